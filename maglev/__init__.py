@@ -1,0 +1,1 @@
+"""maglev-cosim physics core: plain Python (numpy, scipy, python-control), no FMI."""

@@ -1,0 +1,180 @@
+"""Run configuration: TOML tables, defaults, ``--set KEY=VALUE`` overrides, range checks.
+
+The same keys serve every command (``reference``, ``run``, ``export-ssp``)::
+
+    [train]      cars, speed_kmh, load ("empty"|"normal"|"full"), car_spacing_m
+    [guideway]   girders, spans_per_girder (1|2|3), span_m, deflection_ratio, damping_ratio,
+                 rigid (true = firm ground, no deflection), modes_file (optional),
+                 modes_per_span, mass_per_length_kg_m (0 = Table 2), lead_in_m (0 = auto),
+                 lead_out_m
+    [roughness]  level ("none"|"fair"|"normal"|"poor"), seed, file (CSV x_m,z_m; optional),
+                 psd ("fra-white"|"fra")
+    [controller] preset ("paper"|"robust"), softness (-1 = the preset's), parameters (table,
+                 for a foreign controller FMU)
+    [cosim]      method, step_s, controller_period_s, tolerance, max_iterations
+    [output]     sample_step_s
+
+An unknown table or key, a value of the wrong type or out of range is refused with a
+one-line :class:`~maglev.errors.ConfigError` / :class:`~maglev.errors.ParameterError` naming it.
+"""
+
+from __future__ import annotations
+
+import copy
+import tomllib
+from pathlib import Path
+
+from .errors import ConfigError, ParameterError, check_choice, check_range
+
+# key: (default, type, check) ; check is (lo, hi) for numbers, a tuple of choices for strings
+SCHEMA: dict[str, dict[str, tuple]] = {
+    "train": {
+        "cars": (2, int, (1, 4)),
+        "speed_kmh": (110.0, float, (0.0, 500.0, "open-lo")),
+        "load": ("normal", str, ("empty", "normal", "full")),
+        "car_spacing_m": (13.5, float, (7.2, 100.0, "open-lo")),
+    },
+    "guideway": {
+        "girders": (6, int, (1, 40)),
+        "spans_per_girder": (1, int, (1, 3)),
+        "span_m": (25.0, float, (5.0, 200.0)),
+        "deflection_ratio": (1500.0, float, (100.0, 20000.0)),
+        "damping_ratio": (0.01, float, (0.0, 0.5)),
+        "rigid": (False, bool, None),
+        "modes_file": ("", str, None),
+        "modes_per_span": (6, int, (1, 60)),
+        "mass_per_length_kg_m": (0.0, float, (0.0, 1e6)),
+        "lead_in_m": (0.0, float, (0.0, 10000.0)),
+        "lead_out_m": (10.0, float, (0.0, 10000.0)),
+    },
+    "roughness": {
+        "level": ("normal", str, ("none", "fair", "normal", "poor")),
+        "seed": (1, int, (0, 2 ** 32 - 1)),
+        "file": ("", str, None),
+        "psd": ("fra-white", str, ("fra-white", "fra")),
+    },
+    "controller": {
+        "preset": ("paper", str, ("paper", "robust")),
+        "softness": (-1.0, float, (-1.0, 1.0)),
+        "parameters": ({}, dict, None),
+    },
+    "cosim": {
+        "method": ("gauss-seidel", str, None),       # checked against the orchestrator's registry
+        "step_s": (0.0, float, (0.0, 0.1)),          # 0 = the method's default
+        "controller_period_s": (0.0, float, (0.0, 0.1)),
+        "tolerance": (1e-6, float, (1e-14, 1.0)),
+        "max_iterations": (10, int, (1, 1000)),
+    },
+    "output": {
+        "sample_step_s": (0.001, float, (1e-5, 0.1)),
+    },
+}
+
+
+def defaults() -> dict:
+    """The paper's baseline: every key at its default."""
+    return {t: {k: copy.deepcopy(v[0]) for k, v in keys.items()} for t, keys in SCHEMA.items()}
+
+
+def _coerce(name: str, value, typ, check):
+    if typ is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{name} must be true or false, got {value!r}")
+        return value
+    if typ is int:
+        if isinstance(value, bool) or not (isinstance(value, int) or
+                                           (isinstance(value, float) and value.is_integer())):
+            raise ConfigError(f"{name} must be an integer, got {value!r}")
+        value = int(value)
+        lo, hi = check[0], check[1]
+        if not lo <= value <= hi:
+            raise ParameterError(f"{name} = {value} is out of range; allowed [{lo}, {hi}]")
+        return value
+    if typ is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{name} must be a number, got {value!r}")
+        lo, hi = check[0], check[1]
+        unit = name.rsplit("_", 1)[-1] if name.endswith(("_kmh", "_m", "_s")) else ""
+        unit = {"kmh": "km/h"}.get(unit, unit)
+        check_range(name, value, lo, hi, unit=unit, lo_open=len(check) > 2)
+        return float(value)
+    if typ is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{name} must be a string, got {value!r}")
+        if check is not None:
+            check_choice(name, value, check)
+        return value
+    if typ is dict:
+        if not isinstance(value, dict):
+            raise ConfigError(f"{name} must be a table, got {value!r}")
+        return dict(value)
+    raise AssertionError(typ)
+
+
+def merge(base: dict, overrides: dict, *, where: str = "") -> dict:
+    """Return ``base`` updated by ``overrides`` (a nested dict), checking every key and value."""
+    out = copy.deepcopy(base)
+    for table, keys in overrides.items():
+        if table not in SCHEMA:
+            raise ConfigError(f"unknown configuration table [{table}]{where}; "
+                              f"valid tables: {', '.join(SCHEMA)}")
+        if not isinstance(keys, dict):
+            raise ConfigError(f"[{table}]{where} must be a table of keys")
+        for key, value in keys.items():
+            name = f"{table}.{key}"
+            if key not in SCHEMA[table]:
+                raise ConfigError(f"unknown configuration key {name}{where}; valid keys of "
+                                  f"[{table}]: {', '.join(SCHEMA[table])}")
+            _, typ, check = SCHEMA[table][key]
+            value = _coerce(name, value, typ, check)
+            if typ is dict:                 # tables merge key by key (--set controller.parameters.kp=1)
+                value = {**out[table][key], **value}
+            out[table][key] = value
+    return out
+
+
+def parse_set(items) -> dict:
+    """``["train.speed_kmh=80", ...]`` to a nested dict; values are TOML literals or bare strings."""
+    over: dict = {}
+    for item in items or ():
+        if "=" not in item:
+            raise ConfigError(f"--set {item!r}: expected KEY=VALUE, e.g. train.speed_kmh=80")
+        key, raw = item.split("=", 1)
+        key = key.strip()
+        parts = key.split(".")
+        if len(parts) < 2:
+            raise ConfigError(f"--set {item!r}: KEY must be TABLE.KEY, e.g. train.speed_kmh")
+        try:
+            value = tomllib.loads(f"v = {raw.strip()}")["v"]
+        except tomllib.TOMLDecodeError:
+            value = raw.strip()
+        d = over
+        for p in parts[:-1]:
+            d = d.setdefault(p, {})
+        d[parts[-1]] = value
+    # controller.parameters.NAME=V arrives as a nested table
+    return over
+
+
+def load(path: str | Path | None = None, sets=None) -> dict:
+    """Resolved configuration: defaults, then the TOML file, then the ``--set`` overrides.
+
+    Relative file paths in the configuration (``modes_file``, ``roughness.file``) are resolved
+    against the directory of the TOML file.
+    """
+    cfg = defaults()
+    if path is not None:
+        p = Path(path)
+        if not p.is_file():
+            raise ConfigError(f"configuration file {str(p)!r} not found")
+        try:
+            data = tomllib.loads(p.read_text())
+        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
+            raise ConfigError(f"configuration file {str(p)!r} is not valid TOML: {e}") from None
+        cfg = merge(cfg, data, where=f" in {p.name}")
+        for table, key in (("guideway", "modes_file"), ("roughness", "file")):
+            f = cfg[table][key]
+            if f and not Path(f).is_absolute():
+                cfg[table][key] = str((p.parent / f).resolve())
+    cfg = merge(cfg, parse_set(sets), where=" (--set)")
+    return cfg

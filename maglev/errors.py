@@ -1,0 +1,93 @@
+"""Exception hierarchy of maglev-cosim.
+
+Every error a user can cause (bad parameter, unknown configuration key, unreadable data file)
+derives from :class:`MaglevError` and carries a one-line message that names the offending
+parameter and, where there is one, the allowed range. The command line turns these into a
+message on stderr and exit code 2, without a traceback.
+"""
+
+from __future__ import annotations
+
+import math
+
+
+class MaglevError(Exception):
+    """Base class of all errors raised by maglev-cosim on purpose."""
+
+
+class ParameterError(MaglevError, ValueError):
+    """A parameter value is out of its allowed range or of the wrong type."""
+
+
+class ConfigError(MaglevError):
+    """The configuration is malformed: unknown key, wrong table, unparsable value."""
+
+
+class DataFileError(MaglevError):
+    """A data file (roughness profile, modal data) is missing or malformed."""
+
+
+class SimulationError(MaglevError):
+    """A run failed midway; results up to the failure are kept by the caller."""
+
+
+class GapClosedError(SimulationError):
+    """A magnet touched the rail: z_0 + dz_j <= 0."""
+
+
+def check_range(name: str, value, lo: float | None = None, hi: float | None = None, *,
+                unit: str = "", lo_open: bool = False, hi_open: bool = False) -> float:
+    """Return ``float(value)`` or raise :class:`ParameterError` naming ``name`` and the range.
+
+    Parameters
+    ----------
+    name : str
+        Name of the parameter as the user wrote it (e.g. ``"train.speed_kmh"``).
+    value : float
+        The value to check; bools and non-numbers are refused.
+    lo, hi : float or None
+        Bounds; ``None`` means unbounded on that side.
+    unit : str
+        Unit printed in the message.
+    lo_open, hi_open : bool
+        Whether the bound itself is excluded.
+    """
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        try:
+            import numpy as np
+            if isinstance(value, np.generic) and np.isreal(value):
+                value = float(value)
+            else:
+                raise TypeError
+        except TypeError:
+            raise ParameterError(f"{name} must be a number, got {value!r}") from None
+    v = float(value)
+    u = f" {unit}" if unit else ""
+    lo_s = "-inf" if lo is None else f"{lo:g}"
+    hi_s = "inf" if hi is None else f"{hi:g}"
+    rng = f"{'(' if lo_open or lo is None else '['}{lo_s}, {hi_s}{')' if hi_open or hi is None else ']'}"
+    bad = not math.isfinite(v)
+    if lo is not None and (v < lo or (lo_open and v == lo)):
+        bad = True
+    if hi is not None and (v > hi or (hi_open and v == hi)):
+        bad = True
+    if bad:
+        raise ParameterError(f"{name} = {value!r}{u} is out of range; allowed {rng}{u}")
+    return v
+
+
+def check_int(name: str, value, lo: int | None = None, hi: int | None = None) -> int:
+    """Return ``int(value)`` or raise :class:`ParameterError` for non-integers or out of range."""
+    if isinstance(value, bool) or not isinstance(value, (int,)) and not (
+            isinstance(value, float) and value.is_integer()):
+        raise ParameterError(f"{name} must be an integer, got {value!r}")
+    check_range(name, value, lo, hi)
+    return int(value)
+
+
+def check_choice(name: str, value, choices) -> str:
+    """Return ``value`` if it is one of ``choices`` else raise naming the valid ones."""
+    if value not in choices:
+        valid = ", ".join(repr(c) for c in choices)
+        raise ParameterError(f"{name} = {value!r} is not allowed; choose one of {valid}")
+    return value

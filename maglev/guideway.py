@@ -1,0 +1,117 @@
+"""A line of identical girders on rigid piers, with rigid lead-in and lead-out, plus roughness.
+
+Girder ``g`` (0-based) occupies ``g * L_g <= x < (g + 1) * L_g`` with ``L_g = n_spans * span``;
+x < 0 is the rigid lead-in, x >= n_girders * L_g the rigid lead-out. The modal coordinates of
+all girders are stacked girder by girder: ``q = [q_(0,1..n), q_(1,1..n), ...]``, so that for
+magnets at positions ``x_j``::
+
+    z_g(x_j)  = Phi(x) q,                    Phi[j, g*n + l] = phi_l(x_j - g L_g)
+    r_j       = Phi q + z_r(x_j)
+    r_j'      = Phi q' + V (dPhi q + z_r'(x_j))
+    q''       = -Omega^2 q - 2 xi Omega q' + Phi^T F     (F: downward magnet forces)
+
+(spec section 4, paper Eq. 6). ``Phi`` is (n_magnets, n_girders * n) and rebuilt at each
+evaluation from the vectorised mode-shape evaluation of the one girder's :class:`ModeSet`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .modes import ModeSet
+
+
+@dataclass
+class GuidewayLine:
+    """Modal model of ``n_girders`` identical girders; ``modes`` is None for rigid ground."""
+
+    modes: ModeSet | None
+    n_girders: int
+    girder_length: float
+    damping_ratio: float
+    n_spans: int = 1
+
+    def __post_init__(self):
+        if self.modes is None:
+            self.n_modes = 0
+            self.omega = np.zeros(0)
+        else:
+            self.n_modes = self.modes.n_modes
+            self.omega = np.tile(self.modes.omega, self.n_girders)
+        self.n_q = self.n_modes * self.n_girders
+        self.stiffness = self.omega ** 2
+        self.damping = 2.0 * self.damping_ratio * self.omega
+        self._mid = self.midspan_positions()
+        self._Phi_mid = self.Phi(self._mid) if self.n_q else np.zeros((len(self._mid), 0))
+
+    @property
+    def rigid(self) -> bool:
+        return self.n_q == 0
+
+    @property
+    def total_length(self) -> float:
+        return self.n_girders * self.girder_length
+
+    def midspan_positions(self) -> np.ndarray:
+        """Global x of every span's midspan, girder by girder [m]."""
+        span = self.girder_length / self.n_spans
+        return np.array([g * self.girder_length + (k + 0.5) * span
+                         for g in range(self.n_girders) for k in range(self.n_spans)])
+
+    def locate(self, x):
+        """(girder index, local coordinate, on-girder mask) of the points ``x``."""
+        x = np.asarray(x, dtype=float)
+        g = np.floor(x / self.girder_length).astype(int)
+        on = (g >= 0) & (g < self.n_girders)
+        s = x - g * self.girder_length
+        return g, s, on
+
+    def Phi_dPhi(self, x):
+        """Mode shapes and slopes of the whole line at the points ``x``: two (len(x), n_q) arrays."""
+        x = np.atleast_1d(np.asarray(x, dtype=float))
+        k = x.size
+        if self.n_q == 0:
+            z = np.zeros((k, 0))
+            return z, z
+        g, s, on = self.locate(x)
+        n = self.n_modes
+        Phi = np.zeros((k, self.n_girders, n))
+        dPhi = np.zeros((k, self.n_girders, n))
+        idx = np.nonzero(on)[0]
+        if idx.size:
+            p, dp = self.modes.phi_dphi(s[idx])
+            Phi[idx, g[idx], :] = p
+            dPhi[idx, g[idx], :] = dp
+        return Phi.reshape(k, -1), dPhi.reshape(k, -1)
+
+    def Phi(self, x):
+        return self.Phi_dPhi(x)[0]
+
+    def midspan_deflection(self, q) -> np.ndarray:
+        """Deflection at every span's midspan [m] for modal coordinates ``q`` ((n_q,) or (n_q, k))."""
+        return self._Phi_mid @ q
+
+    def girder_of_span(self) -> np.ndarray:
+        return np.repeat(np.arange(self.n_girders), self.n_spans)
+
+    def static_midspan_envelope(self, offsets, forces, x_front, V=None):
+        """Largest |static midspan deflection| of every span under the train crawling across [m].
+
+        The train's static forces ``forces`` (N, downward) at ``x_front + offsets`` are swept
+        over ``x_front`` (an array of front-magnet positions) and the quasi-static modal
+        response q_l = sum_j phi_l(x_j) F_j / omega_l^2 is evaluated with the same modes as the
+        dynamic run, so that the DMF tends to 1 as V tends to 0.
+        """
+        if self.n_q == 0:
+            return np.zeros(len(self._mid))
+        env = np.zeros(len(self._mid))
+        offsets = np.asarray(offsets)
+        forces = np.asarray(forces)
+        for chunk in np.array_split(np.asarray(x_front), max(1, len(x_front) // 2000)):
+            xs = (chunk[:, None] + offsets[None, :]).ravel()
+            Phi = self.Phi(xs).reshape(len(chunk), len(offsets), -1)
+            Q = np.einsum("kjn,j->nk", Phi, forces) / self.stiffness[:, None]
+            env = np.maximum(env, np.abs(self._Phi_mid @ Q).max(axis=1))
+        return env

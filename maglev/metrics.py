@@ -1,0 +1,86 @@
+"""What a run reports (spec section 7): gap fluctuation, DMF, energy balance, peaks.
+
+Definitions
+-----------
+max air-gap fluctuation
+    max over time and magnets of |dz_j|, on the girders (0 <= x_j <= end of the last girder)
+    and over the whole run, reported separately.
+DMF of a span
+    max |dynamic midspan deflection| / max |static midspan deflection| under the same train
+    (forces F0) crawling across, the static response computed with the same modes, so that the
+    DMF tends to 1 as V tends to 0. A girder's DMF is the largest of its spans'.
+energy balance residual
+    max_t |E_K + E_S - (E_C + E_M - E_D)| / max over terms and time of |E_*| (paper Eq. 15).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .results import RunResult
+from .scenario import Scenario
+
+
+def on_girders_mask(sc: Scenario, res: RunResult) -> np.ndarray:
+    """(N, nm) True where the magnet is on a girder."""
+    x = res.x_front[:, None] + sc.offsets[None, :]
+    return (x >= 0.0) & (x <= sc.line.total_length)
+
+
+def max_gap(sc: Scenario, res: RunResult, on_girders: bool = True) -> float:
+    """Max |dz_j| [m] on the girders (or over the whole run)."""
+    g = np.abs(res.gap)
+    if on_girders:
+        g = np.where(on_girders_mask(sc, res), g, 0.0)
+    return float(g.max()) if g.size else 0.0
+
+
+def dmf(sc: Scenario, res: RunResult, static_envelope: np.ndarray | None = None) -> np.ndarray | None:
+    """DMF of every girder (largest of its spans'); None on rigid ground."""
+    if sc.line.rigid:
+        return None
+    env = sc.static_envelope() if static_envelope is None else static_envelope
+    dyn = np.abs(res.midspan).max(axis=0)
+    per_span = dyn / env
+    return per_span.reshape(sc.line.n_girders, sc.girder.n_spans).max(axis=1)
+
+
+def energy_residual(res: RunResult) -> float:
+    """Relative residual of E_K + E_S = E_C + E_M - E_D (paper Eq. 15)."""
+    if res.energy is None or len(res.energy) == 0:
+        return float("nan")
+    EK, ES, EC, EM, ED = res.energy.T
+    resid = np.abs(EK + ES - (EC + EM - ED)).max()
+    scale = np.abs(res.energy).max()
+    return float(resid / scale) if scale > 0 else 0.0
+
+
+def summarize(sc: Scenario, res: RunResult, wall_time_s: float) -> dict:
+    """The ``summary.json`` content (lengths in mm at this interface, as the key names say)."""
+    d = dmf(sc, res)
+    modes = sc.line.modes
+    op = sc.op
+    out = {
+        "status": res.status,
+        "airgap_max_mm": 1e3 * max_gap(sc, res, True),
+        "airgap_max_run_mm": 1e3 * max_gap(sc, res, False),
+        "dmf_max": None if d is None else float(d.max()),
+        "dmf": None if d is None else [float(v) for v in d],
+        "girder_frequencies_hz": [] if modes is None else [float(f) for f in modes.frequencies_hz[:6]],
+        "energy_balance_residual": energy_residual(res),
+        "midspan_deflection_max_mm": float(1e3 * np.abs(res.midspan).max()) if res.midspan.size else 0.0,
+        "voltage_peak_V": float(np.abs(res.voltage + op.v0[0]).max()) if res.voltage.size else None,
+        "voltage_increment_peak_V": float(np.abs(res.voltage).max()) if res.voltage.size else None,
+        "current_peak_A": float(np.abs(res.current + op.i0[0]).max()) if res.current.size else None,
+        "heave_accel_peak_m_s2": float(np.abs(res.heave_accel).max()) if res.heave_accel.size else None,
+        "nominal_current_A": float(op.i0[0]),
+        "nominal_voltage_V": float(op.v0[0]),
+        "simulated_time_s": float(res.time[-1]) if res.time.size else 0.0,
+        "wall_time_s": float(wall_time_s),
+        "lead_in_m": sc.lead_in_m,
+        "roughness_peak_mm": 1e3 * float(sc.roughness.peak()),
+        "config": sc.config,
+    }
+    if res.message:
+        out["message"] = res.message
+    return out

@@ -1,0 +1,156 @@
+"""One run's set-up, resolved from a configuration: train, guideway line, roughness, timing.
+
+Geometry (spec section 1): at t = 0 the first car's front magnet is at x = -lead_in; every
+magnet moves at x_j(t) = x_front(0) + off_j + V t with ``off_j`` <= 0 its offset behind the
+front magnet. The roughness is zero up to x = -lead_in and fades in (C2 ramp) over the first
+quarter of the lead-in, so every magnet starts in equilibrium on flat rigid track and sees the
+same lead-in stretch before the first girder. The run ends when the last magnet is
+``lead_out_m`` beyond the last girder.
+
+Default lead-in: 4 s of travel (at least 40 m). The slowest closed-loop vehicle mode (cabin
+bounce, 0.64 Hz, damping ratio about 0.3) decays by e^-5 in 3 s, the time left after the fade.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .controller import LQGWeights
+from .errors import ParameterError
+from .guideway import GuidewayLine
+from .modes import ModeSet, girder_modes, read_modes_file
+from .parameters import GirderParams, OperatingPoint, TrainParams, VehicleParams
+from .roughness import make_profile
+
+LEAD_IN_TIME_S = 4.0
+LEAD_IN_MIN_M = 40.0
+FADE_FRACTION = 0.25
+
+
+@dataclass
+class Scenario:
+    config: dict
+    train: TrainParams
+    girder: GirderParams
+    line: GuidewayLine
+    roughness: object
+    weights: LQGWeights
+    lead_in_m: float
+    lead_out_m: float
+    offsets: np.ndarray = field(repr=False)   # magnet offsets behind the front magnet [m]
+    op: OperatingPoint = field(repr=False, default=None)
+
+    @property
+    def V(self) -> float:
+        return self.train.speed
+
+    @property
+    def n_magnets(self) -> int:
+        return len(self.offsets)
+
+    @property
+    def x_front0(self) -> float:
+        return -self.lead_in_m
+
+    @property
+    def t_end(self) -> float:
+        dist = self.lead_in_m + self.line.total_length + self.lead_out_m + self.train.length_m
+        return dist / self.V
+
+    def positions(self, t):
+        """Magnet positions [m]: (n_magnets,) for scalar t, (len(t), n_magnets) for an array."""
+        t = np.asarray(t, dtype=float)
+        return self.x_front0 + self.V * t[..., None] + self.offsets
+
+    def magnet_forces_static(self) -> np.ndarray:
+        """Static force F0 of every magnet of the train [N]."""
+        return np.tile(self.op.F0, self.train.n_cars)
+
+    def roughness_z_slope(self, x):
+        return self.roughness.z_slope(x)
+
+    def crossing_times(self) -> np.ndarray:
+        """Times at which some magnet crosses a pier or an inner support (slope discontinuities)."""
+        span = self.girder.span_m
+        n_sup = self.line.n_girders * self.girder.n_spans + 1
+        xs = np.arange(n_sup) * span
+        t = (xs[None, :] - self.x_front0 - self.offsets[:, None]) / self.V
+        t = np.unique(np.round(t.ravel(), 12))
+        return t[(t > 0) & (t < self.t_end)]
+
+    def static_envelope(self, dx: float = 0.02) -> np.ndarray:
+        """Max |static midspan deflection| of every span under the crawling train [m]."""
+        xf = np.arange(0.0, self.line.total_length + self.train.length_m + dx, dx)
+        return self.line.static_midspan_envelope(self.offsets, self.magnet_forces_static(), xf)
+
+
+def build(cfg: dict) -> Scenario:
+    """Resolve a configuration (see :mod:`maglev.config`) into a :class:`Scenario`."""
+    t, g, r, c = cfg["train"], cfg["guideway"], cfg["roughness"], cfg["controller"]
+    car = VehicleParams.for_load(t["load"])
+    train = TrainParams(car=car, n_cars=t["cars"], car_spacing_m=t["car_spacing_m"],
+                        speed=t["speed_kmh"] / 3.6)
+    girder = GirderParams(span_m=g["span_m"], n_spans=g["spans_per_girder"],
+                          deflection_ratio=g["deflection_ratio"], damping_ratio=g["damping_ratio"],
+                          mass_per_length=g["mass_per_length_kg_m"] or None,
+                          modes_per_span=g["modes_per_span"])
+    modes: ModeSet | None
+    if g["rigid"]:
+        modes = None
+    elif g["modes_file"]:
+        modes = read_modes_file(g["modes_file"], span_m=girder.span_m, n_spans=girder.n_spans,
+                                mass_per_length=g["mass_per_length_kg_m"] or None)
+        if abs(modes.length - girder.length_m) > 1e-6 * girder.length_m:
+            raise ParameterError(
+                f"guideway.modes_file describes a girder of {modes.length:g} m but spans_per_girder x "
+                f"span_m = {girder.length_m:g} m")
+    else:
+        modes = girder_modes(girder.span_m, girder.n_spans, girder.EI, girder.mass_per_length,
+                             girder.n_modes)
+    line = GuidewayLine(modes, g["girders"], girder.length_m, girder.damping_ratio, girder.n_spans)
+    V = train.speed
+    lead_in = g["lead_in_m"] or max(LEAD_IN_MIN_M, V * LEAD_IN_TIME_S)
+    if lead_in < 10.0:
+        raise ParameterError(f"guideway.lead_in_m = {lead_in:g} m is too short; allowed >= 10 m (0 = auto)")
+    lead_out = g["lead_out_m"]
+    off = train.magnet_offsets()
+    off = off - off.max()
+    x0 = -lead_in
+    x1 = line.total_length + lead_out + train.length_m + 1.0
+    profile = make_profile(level=r["level"], seed=r["seed"], file=r["file"] or None,
+                           x_start=x0, x_end=x1, fade_in_m=FADE_FRACTION * lead_in,
+                           psd_shape=r["psd"])
+    profile = _ZeroBefore(profile, x0)
+    softness = c["softness"]
+    weights = (LQGWeights.preset(c["preset"]) if softness < 0 else LQGWeights.from_softness(softness))
+    sc = Scenario(config=cfg, train=train, girder=girder, line=line, roughness=profile,
+                  weights=weights, lead_in_m=lead_in, lead_out_m=lead_out, offsets=off)
+    sc.op = OperatingPoint.of(car)
+    return sc
+
+
+class _ZeroBefore:
+    """Roughness that is exactly zero before ``x0`` (where the profile itself fades in from 0)."""
+
+    def __init__(self, profile, x0):
+        self.profile, self.x0 = profile, x0
+        self.x_end = profile.x_end
+
+    def z_slope(self, x):
+        x = np.asarray(x, dtype=float)
+        xc = np.clip(x, self.x0, self.x_end)
+        z, s = self.profile.z_slope(xc)
+        before = x < self.x0
+        return np.where(before, 0.0, z), np.where(before, 0.0, s)
+
+    def z(self, x):
+        return self.z_slope(x)[0]
+
+    def slope(self, x):
+        return self.z_slope(x)[1]
+
+    def peak(self):
+        return self.profile.peak()

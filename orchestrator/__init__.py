@@ -1,0 +1,1 @@
+"""maglev-cosim orchestrator: master algorithms over the FMUs, reference solve, CLI."""
