@@ -41,6 +41,8 @@ class GuidewayLine:
             self.n_modes = self.modes.n_modes
             self.omega = np.tile(self.modes.omega, self.n_girders)
         self.n_q = self.n_modes * self.n_girders
+        self._inv_length = 1.0 / self.girder_length
+        self._arange = np.arange(64)
         self.stiffness = self.omega ** 2
         self.damping = 2.0 * self.damping_ratio * self.omega
         self._mid = self.midspan_positions()
@@ -75,15 +77,16 @@ class GuidewayLine:
         if self.n_q == 0:
             z = np.zeros((k, 0))
             return z, z
-        g, s, on = self.locate(x)
-        n = self.n_modes
-        Phi = np.zeros((k, self.n_girders, n))
-        dPhi = np.zeros((k, self.n_girders, n))
-        idx = np.nonzero(on)[0]
-        if idx.size:
-            p, dp = self.modes.phi_dphi(s[idx])
-            Phi[idx, g[idx], :] = p
-            dPhi[idx, g[idx], :] = dp
+        # Points off the line are mapped to the nearest girder with a local coordinate
+        # outside [0, length], where the mode shapes are zero: no mask needed.
+        g = np.floor(x * self._inv_length).astype(np.intp)
+        np.clip(g, 0, self.n_girders - 1, out=g)
+        p, dp = self.modes._shapes(x - g * self.girder_length)
+        Phi = np.zeros((k, self.n_girders, self.n_modes))
+        dPhi = np.zeros((k, self.n_girders, self.n_modes))
+        ar = self._arange[:k] if k <= len(self._arange) else np.arange(k)
+        Phi[ar, g] = p
+        dPhi[ar, g] = dp
         return Phi.reshape(k, -1), dPhi.reshape(k, -1)
 
     def Phi(self, x):

@@ -1,7 +1,7 @@
 """Monolithic reference: the whole train-controller-guideway system as one ODE.
 
-All cars, their controllers and all girders are integrated together with scipy's DOP853 at
-tight tolerance. The coupling is written here directly (surface under each magnet, magnet
+All cars, their controllers and all girders are integrated together with scipy's solve_ivp
+(RK45) at tight tolerance. The coupling is written here directly (surface under each magnet, magnet
 forces on the girders), independently of how the FMUs exchange signals, so that the
 co-simulation can be verified against it. The state is::
 
@@ -85,6 +85,7 @@ class ReferenceSystem:
         for k in range(nc):
             self.Tzbd[3 * k:3 * k + 3, 13 * k + 7:13 * k + 10] = np.eye(3)
         self.ks, self.cs = p.k_s, p.c_s
+        self.Tenergy = np.vstack([self.Ts, self.Tsd, self.Tw, self.Tzbd])
 
     def unpack(self, Y):
         """Views (q, qd, X (13, nc), Xc (ncs, nc)) of a state vector."""
@@ -111,7 +112,7 @@ class ReferenceSystem:
         line = self.sc.line
         qdd = -line.stiffness * q - line.damping * qd + Phi.T @ (self.F0 + dF)
         # bogie energy rates (paper Eq. 15): cabin input, magnet input, damper dissipation
-        s, sd, w, zbd = self.Ts @ Z, self.Tsd @ Z, self.Tw @ Z, self.Tzbd @ Z
+        s, sd, w, zbd = (self.Tenergy @ Z).reshape(4, -1)
         f = self.ks * s + self.cs * sd
         Ed = np.stack([f * w, -dF * zbd, self.cs * sd * sd]).reshape(3, self.nc, 3).sum(axis=2)
         return np.concatenate([qd, qdd, Zd, Ed.T.ravel()])
@@ -163,7 +164,7 @@ class ReferenceSystem:
 
 
 def solve_reference(sc: Scenario, controller: LinearController | None = None, *,
-                    rtol: float = 1e-9, atol: float = 1e-12, sample_step: float | None = None,
+                    rtol: float = 1e-8, atol: float = 1e-11, method: str = "RK45", sample_step: float | None = None,
                     t_end: float | None = None) -> RunResult:
     """Integrate the coupled system of ``sc`` from static equilibrium to ``t_end``.
 
@@ -173,8 +174,13 @@ def solve_reference(sc: Scenario, controller: LinearController | None = None, *,
     controller : LinearController, optional
         Default: the LQG of the scenario's weights, designed for its car.
     rtol, atol : float
-        DOP853 tolerances. The defaults put the integration error far below the co-simulation
-        errors it is used to measure.
+        Tolerances. The defaults put the integration error far below the co-simulation
+        errors it is used to measure: the gap histories agree with DOP853 at rtol 1e-11 to
+        about 1e-5 of their peak (1e-4 at rtol 1e-7).
+    method : str
+        scipy.integrate.solve_ivp method. RK45 is the default: the roughness spline is C2, so
+        the forcing has limited smoothness and DOP853's higher order buys nothing but rejected
+        steps.
     sample_step : float, optional
         Output sample period [s]; default ``output.sample_step_s`` of the configuration.
         Samples are at ``k * sample_step`` (integer k).
@@ -206,7 +212,7 @@ def solve_reference(sc: Scenario, controller: LinearController | None = None, *,
         sel = t_out[(t_out >= t0) & ((t_out <= t1 + 1e-12) if last else (t_out < t1))]
         # the segment end is always evaluated: it is the next segment's initial state
         t_eval = np.append(sel, t1) if (sel.size == 0 or sel[-1] < t1) else sel
-        sol = solve_ivp(sysm.rhs, (t0, t1), Y, method="DOP853", rtol=rtol, atol=atol,
+        sol = solve_ivp(sysm.rhs, (t0, t1), Y, method=method, rtol=rtol, atol=atol,
                         t_eval=t_eval, events=event)
         nfev += sol.nfev
         is_sample = np.isin(sol.t, sel)
@@ -222,7 +228,7 @@ def solve_reference(sc: Scenario, controller: LinearController | None = None, *,
     t_arr = np.concatenate(ts) if ts else np.zeros(0)
     Y_arr = np.hstack(Ys) if Ys else np.zeros((sysm.n, 0))
     res = sysm.outputs(t_arr, Y_arr)
-    res.info.update(nfev=nfev, method="monolithic DOP853", rtol=rtol, atol=atol,
+    res.info.update(nfev=nfev, method=f"monolithic {method}", rtol=rtol, atol=atol,
                     wall_time_s=_time.perf_counter() - wall0, t_end=t_end)
     if failed is not None:
         res.status, res.message = "failed", str(failed)

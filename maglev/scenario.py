@@ -140,11 +140,8 @@ class _ZeroBefore:
         self.x_end = profile.x_end
 
     def z_slope(self, x):
-        x = np.asarray(x, dtype=float)
-        xc = np.clip(x, self.x0, self.x_end)
-        z, s = self.profile.z_slope(xc)
-        before = x < self.x0
-        return np.where(before, 0.0, z), np.where(before, 0.0, s)
+        # the profile fades in from z = z' = 0 at x0, so clipping to x0 gives the zero stretch
+        return self.profile.z_slope(np.clip(x, self.x0, self.x_end))
 
     def z(self, x):
         return self.z_slope(x)[0]

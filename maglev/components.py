@@ -1,0 +1,962 @@
+"""The three co-simulation components as plain Python discrete-time steppers.
+
+Each class here is the whole behaviour of one FMU (``fmus/*/..._fmu.py`` are thin pythonfmu
+wrappers around them); nothing in this module imports pythonfmu or fmpy, so the components can
+be tested, profiled and used by a Python master directly.
+
+* :class:`VehicleComponent`: one car (5 dof plus 3 magnets, :class:`~maglev.vehicle.CarModel`).
+* :class:`GuidewayComponent`: a line of girders with rigid lead-in/out and roughness
+  (:class:`~maglev.guideway.GuidewayLine`), 12 magnet ports.
+* :class:`ControllerComponent`: the LQG of one car (:func:`~maglev.controller.design_lqg`).
+
+Common contract
+---------------
+``comp = VehicleComponent(params, start_time=0.0, **more_params)``
+    Parameters are SI values by name (see ``PARAMETERS``); unknown names and out-of-range
+    values raise :class:`~maglev.errors.ParameterError`.
+``comp.set_input(name, value)`` / ``comp.set_inputs(vector)``
+    Inputs are held until changed (``INPUTS`` gives names, order, units).
+``comp.do_step(t, h)``
+    Advances from ``t`` to ``t + h`` with the input model below; ``comp.t`` becomes ``t + h``
+    and ``comp.n_steps`` is incremented. The component trusts the master's ``t``.
+``comp.output_vector()`` / ``comp.outputs()`` / ``comp.output(name)``
+    Outputs computed on demand from the state **and the current inputs** (so direct
+    feedthrough, e.g. ``airgap = z_0 + z_b - surface``, is right as soon as the master has set
+    new inputs), cached until an input, the state or a parameter changes.
+``comp.get_state()`` / ``comp.set_state(s)``
+    A deep copy of everything that evolves (state vectors, time, counters, inputs, tunable
+    parameters, status); a restore reproduces the following steps bit for bit.
+``comp.status`` / ``comp.message``
+    ``"ok"`` or a short code (``"gap_closed"`` for the vehicle) and a human-readable message.
+
+Input model over a step
+-----------------------
+Every input ``u`` that has a paired rate input ``u_rate`` is taken as the straight line
+``u(t + tau) = u + u_rate * tau`` over ``0 <= tau <= h``; inputs without a rate are held
+constant. (The vehicle's ``surface_j`` has ``surface_rate_j``, ``voltage_j`` has
+``voltage_rate_j``; the guideway's ``force_k`` has ``force_rate_k``; the controller's
+``airgap_j`` has ``airgap_rate_j``.) A master that sets the rates consistently therefore
+gets a first-order-hold (second-order accurate) coupling; one that leaves them at zero gets a
+zero-order hold. Where the rate is itself an input of the ODE (the surface rate ``r'`` drives
+the magnet current), it is held at the given value over the step.
+
+The linear ODE ``x' = A x + B u(tau)`` with ``u(tau) = u0 + u1 tau`` is then integrated exactly::
+
+    x(t + h) = Ad x + G0 u0 + G1 u1,
+    expm([[A, B, 0], [0, 0, I], [0, 0, 0]] h) = [[Ad, G0, G1], [0, I, h I], [0, 0, I]]
+
+(:func:`foh_matrices`, one ``scipy.linalg.expm`` of the augmented matrix), with the matrices
+cached per step size ``h``; a step is a few matrix-vector products, without Python loops
+over modes or magnets.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg
+
+from .controller import LQGWeights, design_lqg
+from .errors import ParameterError, SimulationError, check_choice, check_int, check_range
+from .parameters import LOAD_CASES, OperatingPoint, VehicleParams
+from .vehicle import CarModel
+
+__all__ = [
+    "Port", "foh_matrices", "VehicleComponent", "GuidewayComponent", "ControllerComponent",
+    "component_parameters", "car_params", "N_MAGNETS", "N_PORTS", "MAX_SPANS",
+    "MAX_GIRDERS", "MAX_SPANS_PER_GIRDER", "UNUSED_POSITION",
+]
+
+N_MAGNETS = 3                 #: magnets per car
+N_PORTS = 12                  #: magnet ports of the guideway (4 cars x 3 magnets)
+MAX_GIRDERS = 20              #: build-time maximum of girders with midspan outputs ...
+MAX_SPANS_PER_GIRDER = 3      #: ... and of spans per girder
+MAX_SPANS = 60                #: midspan outputs of the guideway (girders * spans <= 60)
+UNUSED_POSITION = -1.0e6      #: position of an unused guideway port [m] (zero surface, no force)
+_CACHE_SIZE = 32              #: step sizes whose discretisations are kept
+
+
+# --------------------------------------------------------------------------------------------
+# discretisation
+# --------------------------------------------------------------------------------------------
+
+def foh_matrices(A, B, h):
+    """Exact discretisation of ``x' = A x + B u(tau)`` for a linear input ``u0 + u1 tau``.
+
+    Parameters
+    ----------
+    A : array_like, shape (..., n, n)
+        System matrix (a stack of systems is allowed: every leading axis is a batch axis).
+    B : array_like, shape (..., n, m)
+        Input matrix.
+    h : float
+        Step size [s], > 0.
+
+    Returns
+    -------
+    Ad, G0, G1 : numpy.ndarray, shapes (..., n, n), (..., n, m), (..., n, m)
+        ``x(h) = Ad x(0) + G0 u0 + G1 u1``, i.e. ``Ad = e^{A h}``,
+        ``G0 = int_0^h e^{A (h - s)} B ds`` and ``G1 = int_0^h e^{A (h - s)} B s ds``,
+        from one matrix exponential of the augmented matrix
+        ``[[A, B, 0], [0, 0, I], [0, 0, 0]] h``.
+    """
+    A = np.asarray(A, dtype=float)
+    B = np.asarray(B, dtype=float)
+    n, m = A.shape[-1], B.shape[-1]
+    batch = np.broadcast_shapes(A.shape[:-2], B.shape[:-2])
+    M = np.zeros(batch + (n + 2 * m, n + 2 * m))
+    M[..., :n, :n] = A
+    M[..., :n, n:n + m] = B
+    M[..., n:n + m, n + m:] = np.eye(m)
+    E = scipy.linalg.expm(M * h)
+    return E[..., :n, :n], E[..., :n, n:n + m], E[..., :n, n + m:]
+
+
+class _StepCache(dict):
+    """Discretisations per step size, at most ``_CACHE_SIZE`` of them (oldest dropped)."""
+
+    def get_or_make(self, h, make):
+        m = self.get(h)
+        if m is None:
+            if len(self) >= _CACHE_SIZE:
+                del self[next(iter(self))]
+            m = self[h] = make(h)
+        return m
+
+
+# --------------------------------------------------------------------------------------------
+# ports
+# --------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Port:
+    """One variable of a component (and of its FMU).
+
+    Attributes
+    ----------
+    name : str
+    causality : str
+        ``"parameter"``, ``"input"`` or ``"output"``.
+    type : str
+        ``"Real"``, ``"Integer"``, ``"Boolean"`` or ``"String"``.
+    unit : str
+        SI unit ("" for dimensionless and non-Real variables); ``1`` is written as ``""``.
+    description : str
+    start : object
+        Start value (parameters, inputs); None for outputs.
+    variability : str
+        ``"fixed"`` or ``"tunable"`` for parameters, ``"continuous"`` for Real inputs and
+        outputs.
+    """
+
+    name: str
+    causality: str
+    type: str
+    unit: str
+    description: str
+    start: object = None
+    variability: str = "continuous"
+
+
+def _par(name, typ, unit, start, desc, tunable=False):
+    return Port(name, "parameter", typ, unit, desc, start, "tunable" if tunable else "fixed")
+
+
+def _inp(name, unit, start, desc):
+    return Port(name, "input", "Real", unit, desc, start, "continuous")
+
+
+def _out(name, unit, desc):
+    return Port(name, "output", "Real", unit, desc, None, "continuous")
+
+
+def _j(fmt, n=N_MAGNETS):
+    return [fmt.format(j=j) for j in range(1, n + 1)]
+
+
+# defaults of the paper's baseline run (maglev.config.defaults()), so that an FMU left at its
+# start values is that run's component: 110 km/h, lead-in 4 s of travel, 6 girders of 25 m,
+# lead-out 10 m, 2 cars of 7.2 m magnet base at 13.5 m (train 20.7 m long)
+_V_DEFAULT = 110.0 / 3.6
+_LEAD_IN_DEFAULT = max(40.0, _V_DEFAULT * 4.0)
+_X_START_DEFAULT = -_LEAD_IN_DEFAULT
+_X_END_DEFAULT = 6 * 25.0 + 10.0 + 20.7 + 1.0
+_FADE_DEFAULT = 0.25 * _LEAD_IN_DEFAULT
+_CAR0 = VehicleParams()
+_OP0 = OperatingPoint.of(_CAR0)
+
+
+def _car_ports():
+    c = _CAR0
+    return [
+        _par("load", "String", "", "normal",
+             "Load case of the car, sets the cabin mass (Table 1): empty 12.1 t, normal 15.5 t, "
+             "full 20.0 t"),
+        _par("cabin_mass", "Real", "kg", 0.0, "Cabin mass m_c; 0 = from the load case"),
+        _par("cabin_inertia", "Real", "kg.m2", c.I_c, "Cabin pitch inertia I_c"),
+        _par("bogie_mass", "Real", "kg", c.m_b, "Mass of each bogie m_b"),
+        *[_par(f"bogie_position_{j}", "Real", "m", c.a[j - 1],
+               f"Position a_{j} of bogie {j} from the cabin centre, positive forward "
+               f"(front bogie first)") for j in range(1, 4)],
+        _par("suspension_stiffness", "Real", "N/m", c.k_s, "Secondary suspension stiffness k_s per bogie"),
+        _par("suspension_damping", "Real", "N.s/m", c.c_s, "Secondary suspension damping c_s per bogie"),
+        _par("coil_resistance", "Real", "Ohm", c.R, "Circuit resistance R per magnet"),
+        _par("coil_turns", "Real", "", c.N, "Number of turns N of each magnet coil"),
+        _par("pole_area", "Real", "m2", c.A, "Pole area A of each magnet"),
+        _par("nominal_gap", "Real", "m", c.z0, "Nominal air gap z_0"),
+    ]
+
+
+_CAR_KEYS = ("load", "cabin_mass", "cabin_inertia", "bogie_mass", "bogie_position_1",
+             "bogie_position_2", "bogie_position_3", "suspension_stiffness",
+             "suspension_damping", "coil_resistance", "coil_turns", "pole_area", "nominal_gap")
+
+
+def car_params(p: dict) -> VehicleParams:
+    """The :class:`~maglev.parameters.VehicleParams` of a vehicle or controller parameter dict."""
+    load = check_choice("load", p["load"], tuple(LOAD_CASES))
+    m_c = check_range("cabin_mass", p["cabin_mass"], 0.0, 1e6, unit="kg")
+    return VehicleParams(
+        m_c=m_c if m_c > 0.0 else LOAD_CASES[load], I_c=p["cabin_inertia"], m_b=p["bogie_mass"],
+        a=(p["bogie_position_1"], p["bogie_position_2"], p["bogie_position_3"]),
+        k_s=p["suspension_stiffness"], c_s=p["suspension_damping"], R=p["coil_resistance"],
+        N=p["coil_turns"], A=p["pole_area"], z0=p["nominal_gap"])
+
+
+def _car_dict(car: VehicleParams, load: str) -> dict:
+    return {"load": load, "cabin_mass": float(car.m_c), "cabin_inertia": car.I_c,
+            "bogie_mass": car.m_b, "bogie_position_1": car.a[0], "bogie_position_2": car.a[1],
+            "bogie_position_3": car.a[2], "suspension_stiffness": car.k_s,
+            "suspension_damping": car.c_s, "coil_resistance": car.R, "coil_turns": car.N,
+            "pole_area": car.A, "nominal_gap": car.z0}
+
+
+# --------------------------------------------------------------------------------------------
+# base class
+# --------------------------------------------------------------------------------------------
+
+class Component:
+    """Base of the three components (see the module docstring for the contract).
+
+    Class attributes ``PARAMETERS``, ``INPUTS``, ``OUTPUTS`` are tuples of :class:`Port`;
+    ``TUNABLE`` names the parameters that :meth:`set_parameter` accepts after construction.
+    """
+
+    PARAMETERS: tuple = ()
+    INPUTS: tuple = ()
+    OUTPUTS: tuple = ()
+    MODEL_NAME = ""
+
+    def __init__(self, params: dict | None = None, *, start_time: float = 0.0, **kwargs):
+        given = dict(params or {})
+        given.update(kwargs)
+        self.params = self.resolve_parameters(given)
+        self.t = check_range("start_time", start_time, unit="s")
+        self.n_steps = 0
+        self.status = "ok"
+        self.message = ""
+        self._in_index = {p.name: i for i, p in enumerate(self.INPUTS)}
+        self._out_index = {p.name: i for i, p in enumerate(self.OUTPUTS)}
+        self.u = np.array([p.start for p in self.INPUTS], dtype=float)
+        self._out = None
+        self._cache = _StepCache()
+        self._setup()
+
+    # --- parameters ---------------------------------------------------------------------
+    @classmethod
+    def parameter_names(cls):
+        return tuple(p.name for p in cls.PARAMETERS)
+
+    @classmethod
+    def input_names(cls):
+        return tuple(p.name for p in cls.INPUTS)
+
+    @classmethod
+    def output_names(cls):
+        return tuple(p.name for p in cls.OUTPUTS)
+
+    @classmethod
+    def defaults(cls) -> dict:
+        return {p.name: p.start for p in cls.PARAMETERS}
+
+    @classmethod
+    def resolve_parameters(cls, given: dict) -> dict:
+        """Defaults updated by ``given``; names and types checked (ranges: by the model)."""
+        out = cls.defaults()
+        ports = {p.name: p for p in cls.PARAMETERS}
+        for name, value in given.items():
+            if name not in ports:
+                raise ParameterError(f"{cls.MODEL_NAME}: unknown parameter {name!r}; valid: "
+                                     f"{', '.join(ports)}")
+            out[name] = _coerce(cls.MODEL_NAME, ports[name], value)
+        return out
+
+    TUNABLE: tuple = ()
+
+    def set_parameter(self, name: str, value) -> None:
+        """Change a tunable parameter between steps (``TUNABLE``); others are refused."""
+        if name not in self.TUNABLE:
+            raise ParameterError(f"{self.MODEL_NAME}: parameter {name!r} is fixed after "
+                                 f"initialisation (tunable: {', '.join(self.TUNABLE) or 'none'})")
+        port = next(p for p in self.PARAMETERS if p.name == name)
+        self._tune(name, _coerce(self.MODEL_NAME, port, value))
+        self._out = None
+
+    def _tune(self, name, value):   # pragma: no cover - overridden where TUNABLE is non-empty
+        raise NotImplementedError
+
+    # --- inputs -------------------------------------------------------------------------
+    def set_input(self, name: str, value: float) -> None:
+        """Set one input by name (SI)."""
+        try:
+            i = self._in_index[name]
+        except KeyError:
+            raise ParameterError(f"{self.MODEL_NAME}: unknown input {name!r}; valid: "
+                                 f"{', '.join(self._in_index)}") from None
+        self.u[i] = value
+        self._out = None
+
+    def set_inputs(self, values) -> None:
+        """Set all inputs at once, in the order of ``INPUTS``."""
+        v = np.asarray(values, dtype=float)
+        if v.shape != self.u.shape:
+            raise ParameterError(f"{self.MODEL_NAME}: set_inputs needs {self.u.size} values, "
+                                 f"got shape {v.shape}")
+        self.u[:] = v
+        self._out = None
+
+    def inputs(self) -> dict:
+        return dict(zip(self._in_index, self.u.tolist()))
+
+    # --- outputs ------------------------------------------------------------------------
+    def output_vector(self) -> np.ndarray:
+        """All outputs in the order of ``OUTPUTS`` (a cached array: do not modify it)."""
+        if self._out is None:
+            self._out = self._outputs()
+        return self._out
+
+    def outputs(self) -> dict:
+        return dict(zip(self._out_index, self.output_vector().tolist()))
+
+    def output(self, name: str) -> float:
+        return float(self.output_vector()[self._out_index[name]])
+
+    # --- stepping -----------------------------------------------------------------------
+    def do_step(self, t: float, h: float) -> None:
+        """Advance from ``t`` to ``t + h`` [s] with the input model of the module docstring.
+
+        Raises
+        ------
+        ParameterError
+            For a step size that is not a finite positive number.
+        SimulationError
+            If the step cannot be taken (the guideway: a port beyond the roughness profile);
+            the state is then unchanged.
+        """
+        if not (h > 0.0 and math.isfinite(h)):
+            raise ParameterError(f"{self.MODEL_NAME}: step size h = {h!r} s must be finite and > 0")
+        self._advance(float(t), float(h))
+        self.t = float(t) + float(h)
+        self.n_steps += 1
+        self._out = None
+
+    # --- state --------------------------------------------------------------------------
+    def get_state(self) -> dict:
+        """Deep copy of everything that evolves (numpy arrays copied)."""
+        s = {"t": self.t, "n_steps": self.n_steps, "u": self.u.copy(), "status": self.status,
+             "message": self.message}
+        s.update(copy.deepcopy(self._state()))
+        return s
+
+    def set_state(self, s: dict) -> None:
+        """Restore a state from :meth:`get_state` (copied: ``s`` may be reused)."""
+        self.t = float(s["t"])
+        self.n_steps = int(s["n_steps"])
+        self.u[:] = s["u"]
+        self.status = s["status"]
+        self.message = s["message"]
+        self._restore(copy.deepcopy({k: v for k, v in s.items()
+                                     if k not in ("t", "n_steps", "u", "status", "message")}))
+        self._out = None
+
+    # hooks
+    def _setup(self):
+        raise NotImplementedError
+
+    def _advance(self, t, h):
+        raise NotImplementedError
+
+    def _outputs(self):
+        raise NotImplementedError
+
+    def _state(self) -> dict:
+        raise NotImplementedError
+
+    def _restore(self, s: dict):
+        raise NotImplementedError
+
+    def __repr__(self):
+        return f"{type(self).__name__}(t={self.t:.6g} s, n_steps={self.n_steps}, status={self.status!r})"
+
+
+def _coerce(model, port: Port, value):
+    name = f"{model}.{port.name}" if model else port.name
+    if port.type == "Real":
+        return check_range(name, value, unit=port.unit)
+    if port.type == "Integer":
+        return check_int(name, value)
+    if port.type == "Boolean":
+        if isinstance(value, (bool, np.bool_)) or value in (0, 1):
+            return bool(value)
+        raise ParameterError(f"{name} must be true or false, got {value!r}")
+    if port.type == "String":
+        if not isinstance(value, str):
+            raise ParameterError(f"{name} must be a string, got {value!r}")
+        return value
+    raise AssertionError(port.type)
+
+
+# --------------------------------------------------------------------------------------------
+# vehicle
+# --------------------------------------------------------------------------------------------
+
+class VehicleComponent(Component):
+    """One car: cabin heave and pitch, three bogies, three magnets (:class:`~maglev.vehicle.CarModel`).
+
+    State: the 13 deviations from static equilibrium (starts at zero). Inputs (``INPUTS``):
+    ``surface_j`` r_j [m] and ``surface_rate_j`` r_j' [m/s] under magnet j (girder deflection plus
+    roughness, positive downward), ``voltage_j`` [V] absolute coil voltage and ``voltage_rate_j``
+    [V/s] its slope (default 0). Over a step ``r(tau) = r + r' tau`` with ``r'`` held as the
+    rate input of the current equation, ``v(tau) = v + v' tau``; ``dv = v - R i_0``.
+
+    Outputs (``OUTPUTS``): absolute ``airgap_j = z_0 + z_bj - r_j``, ``airgap_rate_j``,
+    ``current_j = i_0 + di_j``, total magnet force ``force_j = F0_j + dF_j`` on the guideway
+    (downward), its rate ``force_rate_j = k_i di_j' - k_z dz_j'`` from the state derivative with
+    the current inputs, ``position_j = x_c(t) + a_j`` (``x_c(t) = initial_position + V t``),
+    ``heave`` z_c, ``pitch`` theta_c (nose-up), ``heave_accel`` z_c'' and ``bogie_j`` z_bj.
+
+    After every step the gap is checked at the step end: ``z_0 + dz_j <= 0`` sets
+    ``status = "gap_closed"`` and a message naming the magnet, the time and x (the model is
+    linear and keeps going; the master decides).
+    """
+
+    MODEL_NAME = "MaglevVehicle"
+    PARAMETERS = tuple(_car_ports() + [
+        _par("speed", "Real", "m/s", _V_DEFAULT, "Train speed V (constant)", tunable=True),
+        _par("initial_position", "Real", "m", _X_START_DEFAULT - _CAR0.a[0],
+             "Track position x_c of the car centre at t = 0 (the default puts the front magnet "
+             "of the baseline run's first car at the lead-in start)"),
+    ])
+    INPUTS = tuple(
+        [_inp(n, "m", 0.0, f"Guideway surface under magnet {j} (girder deflection + roughness), "
+                           f"positive downward") for j, n in enumerate(_j("surface_{j}"), 1)]
+        + [_inp(n, "m/s", 0.0, f"Rate of surface_{j}, used as its slope over the step")
+           for j, n in enumerate(_j("surface_rate_{j}"), 1)]
+        + [_inp(n, "V", float(_OP0.v0[j - 1]),
+                f"Absolute coil voltage of magnet {j} (start: R i_0 of the normal-load car)")
+           for j, n in enumerate(_j("voltage_{j}"), 1)]
+        + [_inp(n, "V/s", 0.0, f"Slope of voltage_{j} over the step (optional)")
+           for j, n in enumerate(_j("voltage_rate_{j}"), 1)])
+    OUTPUTS = tuple(
+        [_out(n, "m", f"Air gap of magnet {j}, absolute (z_0 at equilibrium)")
+         for j, n in enumerate(_j("airgap_{j}"), 1)]
+        + [_out(n, "m/s", f"Rate of airgap_{j}") for j, n in enumerate(_j("airgap_rate_{j}"), 1)]
+        + [_out(n, "A", f"Coil current of magnet {j}, absolute (i_0 + di)")
+           for j, n in enumerate(_j("current_{j}"), 1)]
+        + [_out(n, "N", f"Total force of magnet {j} on the guideway (F0 + dF), downward")
+           for j, n in enumerate(_j("force_{j}"), 1)]
+        + [_out(n, "N/s", f"Rate of force_{j} (exact, from the state derivative)")
+           for j, n in enumerate(_j("force_rate_{j}"), 1)]
+        + [_out(n, "m", f"Track position x_j of magnet {j} (front bogie is 1)")
+           for j, n in enumerate(_j("position_{j}"), 1)]
+        + [_out("heave", "m", "Cabin heave z_c from equilibrium, positive downward"),
+           _out("pitch", "rad", "Cabin pitch theta_c, positive nose-up"),
+           _out("heave_accel", "m/s2", "Cabin heave acceleration z_c''")]
+        + [_out(n, "m", f"Bogie {j} displacement z_b{j} from equilibrium, positive downward")
+           for j, n in enumerate(_j("bogie_{j}"), 1)])
+    TUNABLE = ("speed",)
+
+    def _setup(self):
+        p = self.params
+        self.car = car = CarModel.of(car_params(p))
+        self.op = op = car.op
+        self.v0 = op.v0.copy()
+        self.V = check_range(f"{self.MODEL_NAME}.speed", p["speed"], 0.0, 500.0 / 3.6, unit="m/s")
+        self.a = np.asarray(car.params.a)
+        self.x = np.zeros(13)
+        # position x_c(t) = x_ref + V (t - t_ref); (x_ref, t_ref) move when V is tuned
+        self.x_ref = check_range(f"{self.MODEL_NAME}.initial_position", p["initial_position"],
+                                 unit="m")
+        self.t_ref = 0.0
+        # z = [x (13), r (3), r' (3), dv (3), v' (3)]: derivative and output maps
+        A, Br, Brd, Bv = car.A, car.Br, car.Brd, car.Bv
+        self._D = np.hstack([A, Br, Brd, Bv, np.zeros((13, 3))])        # x' = D z
+        nz = 25
+        S = np.eye(nz)
+        zb, zbd, di = S[2:5], S[7:10], S[10:13]
+        r, rd = S[13:16], S[16:19]
+        kz, ki = np.diag(op.k_z), np.diag(op.k_i)
+        D = self._D
+        rows = [zb - r, zbd - rd, di, ki @ di - kz @ (zb - r),
+                ki @ D[10:13] - kz @ (zbd - rd), np.zeros((3, nz)),
+                S[0:1], S[1:2], D[5:6], zb]
+        self._C = np.vstack(rows)
+        self._c0 = np.concatenate([np.full(3, op.z0), np.zeros(3), op.i0, op.F0, np.zeros(3),
+                                   self.a, np.zeros(6)])
+        self._pos = slice(15, 18)
+
+    def _make_step(self, h):
+        car = self.car
+        # inputs over the step: dv(tau) = dv + v' tau, r(tau) = r + r' tau, r'(tau) = r'
+        B = np.hstack([car.Bv, car.Br, car.Brd])
+        Ad, G0, G1 = foh_matrices(car.A, B, h)
+        Pv, Pr, Prd = G0[:, 0:3], G0[:, 3:6], G0[:, 6:9] + G1[:, 3:6]
+        Pvr = G1[:, 0:3]
+        M = np.hstack([Ad, Pr, Prd, Pv, Pvr])             # x+ = M [x, r, r', dv, v']
+        # three more rows: the gap fluctuation at the step end, z_b+ - (r + r' h)
+        S = np.zeros((3, 25))
+        S[:, 13:16] = -np.eye(3)
+        S[:, 16:19] = -h * np.eye(3)
+        return np.vstack([M, M[2:5] + S])
+
+    def _z(self):
+        u = self.u
+        return np.concatenate([self.x, u[0:6], u[6:9] - self.v0, u[9:12]])
+
+    def _advance(self, t, h):
+        res = self._cache.get_or_make(h, self._make_step) @ self._z()
+        self.x = res[:13]
+        if self.status == "ok":
+            dz = res[13:].tolist()
+            if min(dz) <= -self.op.z0:
+                j = dz.index(min(dz))
+                te = t + h
+                self.status = "gap_closed"
+                self.message = (f"magnet {j + 1} touched the rail at t = {te:.4f} s, x = "
+                                f"{self._xc(te) + self.a[j]:.2f} m (gap fluctuation "
+                                f"{dz[j] * 1e3:.3f} mm)")
+
+    def _xc(self, t):
+        return self.x_ref + self.V * (t - self.t_ref)
+
+    def _outputs(self):
+        out = self._C @ self._z() + self._c0
+        out[self._pos] += self._xc(self.t)
+        return out
+
+    def derivative(self) -> np.ndarray:
+        """State derivative x' (13,) with the current inputs."""
+        return self._D @ self._z()
+
+    def _tune(self, name, value):
+        V = check_range(f"{self.MODEL_NAME}.speed", value, 0.0, 500.0 / 3.6, unit="m/s")
+        self.x_ref, self.t_ref, self.V = self._xc(self.t), self.t, V
+
+    def _state(self):
+        return {"x": self.x, "V": self.V, "x_ref": self.x_ref, "t_ref": self.t_ref}
+
+    def _restore(self, s):
+        self.x = np.array(s["x"], dtype=float)
+        self.V, self.x_ref, self.t_ref = s["V"], s["x_ref"], s["t_ref"]
+
+
+# --------------------------------------------------------------------------------------------
+# controller
+# --------------------------------------------------------------------------------------------
+
+class ControllerComponent(Component):
+    """The LQG levitation controller of one car (paper section 3.1, spec section 6).
+
+    Designed at construction with :func:`~maglev.controller.design_lqg` for the car of its own
+    parameters (the same names as the vehicle's, so it is designed for the same operating
+    point) and the weights of ``preset``/``softness``/``gap_ref``/``accel_ref``.
+
+    Inputs per the controller contract (``docs/interfaces``): ``airgap_j`` [m],
+    ``airgap_rate_j`` [m/s], ``current_j`` [A] (declared, unused by the LQG). Over a step the gap
+    is taken as ``airgap + airgap_rate tau`` and the rate held. Observer::
+
+        x_hat' = (A - B G - L C) x_hat + L y,   y = [dz_1, dz_1', dz_2, dz_2', dz_3, dz_3']
+
+    with ``dz_j = airgap_j - z_0``. Outputs: ``voltage_j = R i_0 + u_j``, ``u = -G x_hat``
+    (no feedthrough), and ``voltage_rate_j = -G x_hat'`` (exact, with the current inputs). At
+    the nominal point (gap z_0, no motion) the state stays zero and the output is R i_0.
+
+    ``preset``, ``softness``, ``gap_ref`` and ``accel_ref`` are tunable: changing one re-designs
+    the gains and keeps the observer state.
+    """
+
+    MODEL_NAME = "MaglevLQGController"
+    PARAMETERS = tuple(_car_ports() + [
+        _par("preset", "String", "", "paper",
+             "LQG tuning preset: 'paper' (soft loop, section 8 of the paper) or 'robust'",
+             tunable=True),
+        _par("softness", "Real", "", -1.0,
+             "Tuning between robust (0) and paper (1), log-linear; -1 = the preset's", tunable=True),
+        _par("gap_ref", "Real", "m", LQGWeights().gap_ref,
+             "LQR weight: gap fluctuation that costs as much as voltage_ref", tunable=True),
+        _par("accel_ref", "Real", "m/s2", LQGWeights().accel_ref,
+             "LQR weight: cabin heave acceleration of the same cost", tunable=True),
+    ])
+    INPUTS = tuple(
+        [_inp(n, "m", _CAR0.z0, f"Air gap of magnet {j} (z_0 at nominal)")
+         for j, n in enumerate(_j("airgap_{j}"), 1)]
+        + [_inp(n, "m/s", 0.0, f"Time derivative of airgap_{j}")
+           for j, n in enumerate(_j("airgap_rate_{j}"), 1)]
+        + [_inp(n, "A", float(_OP0.i0[j - 1]),
+                f"Coil current of magnet {j} (not used by the LQG)")
+           for j, n in enumerate(_j("current_{j}"), 1)])
+    OUTPUTS = tuple(
+        [_out(n, "V", f"Coil voltage commanded to magnet {j} (R i_0 at nominal)")
+         for j, n in enumerate(_j("voltage_{j}"), 1)]
+        + [_out(n, "V/s", f"Rate of voltage_{j} (exact, from the observer derivative)")
+           for j, n in enumerate(_j("voltage_rate_{j}"), 1)])
+    TUNABLE = ("preset", "softness", "gap_ref", "accel_ref")
+
+    def _setup(self):
+        self.car_params = car_params(self.params)
+        self.xh = None
+        self._design()
+
+    def weights(self) -> LQGWeights:
+        p = self.params
+        check_choice(f"{self.MODEL_NAME}.preset", p["preset"], ("paper", "robust"))
+        s = check_range(f"{self.MODEL_NAME}.softness", p["softness"], -1.0, 1.0)
+        kw = dict(gap_ref=p["gap_ref"], accel_ref=p["accel_ref"])
+        return LQGWeights.preset(p["preset"], **kw) if s < 0 else LQGWeights.from_softness(s, **kw)
+
+    def _design(self):
+        self.lqg = lqg = design_lqg(self.car_params, self.weights())
+        self.op = op = lqg.plant.op
+        self.z0 = op.z0
+        self.v0 = op.v0.copy()
+        n = lqg.Ac.shape[0]
+        if self.xh is None:
+            self.xh = np.zeros(n)
+        Ac, L, G = lqg.Ac, lqg.L, lqg.G
+        # z = [x_hat (n), dz (3), dz' (3)]; y = [dz1, dz1', dz2, ...]
+        self._Lz = np.hstack([L[:, 0::2], L[:, 1::2]])
+        self._D = np.hstack([Ac, self._Lz])                    # x_hat' = D z
+        self._C = np.vstack([np.hstack([-G, np.zeros((3, 6))]), -G @ self._D])
+        self._c0 = np.concatenate([self.v0, np.zeros(3)])
+        self._cache.clear()
+
+    def _make_step(self, h):
+        lqg = self.lqg
+        Ad, G0, G1 = foh_matrices(lqg.Ac, lqg.L, h)
+        # y(tau) = [dz + dz' tau, dz'] interleaved: y0 = [dz, dz'], y1 = [dz', 0]
+        K_dz = G0[:, 0::2]
+        K_dzd = G0[:, 1::2] + G1[:, 0::2]
+        return np.hstack([Ad, K_dz, K_dzd])
+
+    def _z(self):
+        u = self.u
+        return np.concatenate([self.xh, u[0:3] - self.z0, u[3:6]])
+
+    def _advance(self, t, h):
+        M = self._cache.get_or_make(h, self._make_step)
+        self.xh = M @ self._z()
+
+    def _outputs(self):
+        return self._C @ self._z() + self._c0
+
+    def _tune(self, name, value):
+        old = dict(self.params)
+        self.params[name] = value
+        try:
+            self._design()
+        except Exception:
+            self.params = old
+            self._design()
+            raise
+
+    def _state(self):
+        return {"xh": self.xh, "weights": {k: self.params[k] for k in self.TUNABLE}}
+
+    def _restore(self, s):
+        w = s["weights"]
+        if any(self.params[k] != w[k] for k in self.TUNABLE):
+            self.params.update(w)
+            self._design()
+        self.xh = np.array(s["xh"], dtype=float)
+
+
+# --------------------------------------------------------------------------------------------
+# guideway
+# --------------------------------------------------------------------------------------------
+
+class GuidewayComponent(Component):
+    """A line of girders on rigid piers with rigid lead-in/out, plus roughness, 12 magnet ports.
+
+    Built exactly as :func:`maglev.scenario.build` builds the guideway and the roughness of a
+    run with the same configuration (girder parameters, modes computed or read from
+    ``modes_file``, roughness zero before ``roughness_start`` and :func:`~maglev.roughness.make_profile`
+    over ``[roughness_start, roughness_end]`` with ``fade_in_length``).
+
+    Ports k = 1..12 (car c, magnet j: k = 3 (c - 1) + j). Inputs: ``force_k`` [N] downward on
+    the girder, ``force_rate_k`` [N/s] its slope (default 0), ``position_k`` [m]. An unused port
+    keeps force 0 and position -1e6 m: zero surface, no force, no error.
+
+    Outputs: ``surface_k = Phi(x_k) q + z_r(x_k)``, ``surface_rate_k = Phi q' + V (dPhi q +
+    z_r'(x_k))``, and ``midspan_m`` (m = 1..60, girder by girder, span by span) the deflection
+    at each span's midspan (0 for spans that do not exist).
+
+    Step: the modal oscillators ``q'' + 2 xi w q' + w^2 q = Q(t)`` with ``Q`` linear in time
+    between ``Q(0) = Phi(x)^T F`` and ``Q(h) = Phi(x + V h)^T (F + F' h)`` (the forces move at
+    speed V over the step), integrated exactly per mode (vectorised 2x2 blocks). A port beyond
+    ``roughness_end`` makes :meth:`do_step` raise :class:`~maglev.errors.SimulationError`
+    naming the port and x.
+    """
+
+    MODEL_NAME = "MaglevGuideway"
+    PARAMETERS = (
+        _par("girders", "Integer", "", 6,
+             f"Number of girders (girders * spans_per_girder <= {MAX_SPANS})"),
+        _par("spans_per_girder", "Integer", "", 1,
+             "Equal spans per girder: 1 simply supported, 2 or 3 continuous"),
+        _par("span_length", "Real", "m", 25.0, "Span length L"),
+        _par("deflection_ratio", "Real", "", 1500.0,
+             "Deflection ratio L/delta under 359 kN at midspan of one simple span (sets EI)"),
+        _par("damping_ratio", "Real", "", 0.01, "Modal damping ratio xi of every mode",
+             tunable=True),
+        _par("rigid", "Boolean", "", False, "Rigid ground: no girder deflection"),
+        _par("modes_file", "String", "", "",
+             "Modal data file (frequencies and sampled shapes); '' = computed modes"),
+        _par("modes_per_span", "Integer", "", 6, "Modes per span of a computed girder"),
+        _par("mass_per_length", "Real", "kg/m", 0.0, "Girder mass per length; 0 = Table 2"),
+        _par("roughness_level", "String", "", "normal",
+             "Roughness level: none, fair (2.1 mm), normal (4.1 mm), poor (6.1 mm)"),
+        _par("roughness_seed", "Integer", "", 1, "Seed of the synthetic roughness profile"),
+        _par("roughness_file", "String", "", "", "Roughness CSV (x_m, z_m); '' = synthetic"),
+        _par("roughness_psd", "String", "", "fra-white",
+             "PSD shape of the synthetic profile: fra-white or fra"),
+        _par("speed", "Real", "m/s", _V_DEFAULT, "Train speed V (constant)", tunable=True),
+        _par("roughness_start", "Real", "m", _X_START_DEFAULT,
+             "Track position where the roughness fades in from zero (0 before it)"),
+        _par("roughness_end", "Real", "m", _X_END_DEFAULT,
+             "End of the roughness profile; a port beyond it is an error"),
+        _par("fade_in_length", "Real", "m", _FADE_DEFAULT,
+             "Length of the roughness fade-in from roughness_start"),
+    )
+    INPUTS = tuple(
+        [_inp(f"force_{k}", "N", 0.0, f"Force of magnet port {k} on the girder, downward")
+         for k in range(1, N_PORTS + 1)]
+        + [_inp(f"force_rate_{k}", "N/s", 0.0, f"Slope of force_{k} over the step (optional)")
+           for k in range(1, N_PORTS + 1)]
+        + [_inp(f"position_{k}", "m", UNUSED_POSITION,
+                f"Track position of magnet port {k} (-1e6 = unused)")
+           for k in range(1, N_PORTS + 1)])
+    OUTPUTS = tuple(
+        [_out(f"surface_{k}", "m", f"Guideway surface under port {k}: girder deflection + "
+                                   f"roughness, positive downward") for k in range(1, N_PORTS + 1)]
+        + [_out(f"surface_rate_{k}", "m/s", f"Rate of surface_{k} seen by the moving magnet")
+           for k in range(1, N_PORTS + 1)]
+        + [_out(f"midspan_{m}", "m", f"Deflection at midspan of span {m} (girder by girder; "
+                                     f"0 if the span does not exist)")
+           for m in range(1, MAX_SPANS + 1)])
+    TUNABLE = ("speed", "damping_ratio")
+
+    def _setup(self):
+        from .guideway import GuidewayLine
+        from .modes import girder_modes, read_modes_file
+        from .parameters import GirderParams
+        from .roughness import make_profile
+        from .scenario import _ZeroBefore
+
+        p, name = self.params, self.MODEL_NAME
+        ng = check_int(f"{name}.girders", p["girders"], 1, None)
+        ns = check_int(f"{name}.spans_per_girder", p["spans_per_girder"], 1, MAX_SPANS_PER_GIRDER)
+        if ng * ns > MAX_SPANS:
+            raise ParameterError(
+                f"{name}: girders * spans_per_girder = {ng} * {ns} = {ng * ns} spans exceeds the "
+                f"{MAX_SPANS} midspan outputs of this FMU (at most {MAX_GIRDERS} girders of "
+                f"{MAX_SPANS_PER_GIRDER} spans)")
+        m = p["mass_per_length"]
+        girder = GirderParams(span_m=p["span_length"], n_spans=ns,
+                              deflection_ratio=p["deflection_ratio"],
+                              damping_ratio=p["damping_ratio"], mass_per_length=m or None,
+                              modes_per_span=p["modes_per_span"])
+        if p["rigid"]:
+            modes = None
+        elif p["modes_file"]:
+            modes = read_modes_file(p["modes_file"], span_m=girder.span_m, n_spans=ns,
+                                    mass_per_length=m or None)
+            if abs(modes.length - girder.length_m) > 1e-6 * girder.length_m:
+                raise ParameterError(
+                    f"{name}.modes_file describes a girder of {modes.length:g} m but "
+                    f"spans_per_girder x span_length = {girder.length_m:g} m")
+        else:
+            modes = girder_modes(girder.span_m, ns, girder.EI, girder.mass_per_length,
+                                 girder.n_modes)
+        self.girder = girder
+        self.line = GuidewayLine(modes, ng, girder.length_m, girder.damping_ratio, ns)
+        self.V = check_range(f"{name}.speed", p["speed"], 0.0, 500.0 / 3.6, unit="m/s",
+                             lo_open=True)
+        x0, x1 = p["roughness_start"], p["roughness_end"]
+        level = p["roughness_level"]
+        profile = make_profile(level=level, seed=p["roughness_seed"],
+                               file=p["roughness_file"] or None, x_start=x0, x_end=x1,
+                               fade_in_m=p["fade_in_length"], psd_shape=p["roughness_psd"])
+        self.roughness = _ZeroBefore(profile, x0)
+        self.x_end = float(x1)
+        nq = self.line.n_q
+        self.q = np.zeros(nq)
+        self.qd = np.zeros(nq)
+        self.xi = float(girder.damping_ratio)
+        self._n_mid = ng * ns
+        self._inv_Lg = 1.0 / self.line.girder_length
+        self._mode_index = np.arange(self.line.n_modes)
+        self._loc_key = None
+        self._loc = None
+
+    # mode shapes under the ports: for port k on girder g, the n modes of that girder are the
+    # columns cols[k] = g n + (0..n-1) of the line's Phi; off the girders the shapes are zero
+    def _local(self, x):
+        """(cols, phi, dphi), each (n_ports, n_modes), for positions ``x``; cached for the last x."""
+        key = x.tobytes()
+        if key == self._loc_key:
+            return self._loc
+        ln = self.line
+        gi = np.floor(x * self._inv_Lg)
+        s = x - gi * ln.girder_length                 # in [0, L_g): no masking in the shapes
+        on = ((gi >= 0.0) & (gi < ln.n_girders))[:, None]
+        p, dp = ln.modes.phi_dphi(s)
+        p = p * on
+        dp = dp * on
+        gc = np.minimum(np.maximum(gi, 0.0), ln.n_girders - 1.0).astype(np.intp)
+        cols = gc[:, None] * ln.n_modes + self._mode_index
+        self._loc_key, self._loc = key, (cols, p, dp)
+        return self._loc
+
+    def _make_step(self, h):
+        w = self.line.omega
+        n = w.size
+        A = np.zeros((n, 2, 2))
+        A[:, 0, 1] = 1.0
+        A[:, 1, 0] = -w ** 2
+        A[:, 1, 1] = -2.0 * self.xi * w
+        B = np.zeros((n, 2, 1))
+        B[:, 1, 0] = 1.0
+        Ad, G0, G1 = foh_matrices(A, B, h)
+        # q+ = a00 q + a01 q' + g0q Q0 + g1q Qs,  q'+ = a10 q + a11 q' + g0v Q0 + g1v Qs
+        return (Ad[:, 0, 0].copy(), Ad[:, 0, 1].copy(), Ad[:, 1, 0].copy(), Ad[:, 1, 1].copy(),
+                G0[:, 0, 0].copy(), G0[:, 1, 0].copy(), G1[:, 0, 0].copy(), G1[:, 1, 0].copy())
+
+    def _modal_force(self, x, F):
+        """Q = Phi(x)^T F (n_q,) without forming Phi: a scatter-add of phi_l(s_k) F_k."""
+        cols, p, _ = self._local(x)
+        return np.bincount(cols.ravel(), weights=(p * F[:, None]).ravel(), minlength=self.line.n_q)
+
+    def _advance(self, t, h):
+        u = self.u
+        F, Fr, x = u[0:12], u[12:24], u[24:36]
+        x1 = x + self.V * h
+        if x1.max() > self.x_end:
+            k = int(np.argmax(x1))
+            raise SimulationError(
+                f"{self.MODEL_NAME}: port {k + 1} at x = {x[k]:.3f} m reaches x = {x1[k]:.3f} m in "
+                f"the step from t = {t:.6g} s, beyond roughness_end = {self.x_end:g} m")
+        if self.line.n_q == 0:
+            return
+        Q0 = self._modal_force(x, F)
+        Q1 = self._modal_force(x1, F + Fr * h)
+        Qs = (Q1 - Q0) / h
+        a00, a01, a10, a11, g0q, g0v, g1q, g1v = self._cache.get_or_make(h, self._make_step)
+        q, qd = self.q, self.qd
+        self.q = a00 * q + a01 * qd + g0q * Q0 + g1q * Qs
+        self.qd = a10 * q + a11 * qd + g0v * Q0 + g1v * Qs
+
+    def _outputs(self):
+        x = self.u[24:36]
+        out = np.zeros(2 * N_PORTS + MAX_SPANS)
+        zr, zs = self.roughness.z_slope(x)
+        if self.line.n_q:
+            cols, p, dp = self._local(x)
+            qc, qdc = self.q[cols], self.qd[cols]
+            out[0:12] = (p * qc).sum(axis=1) + zr
+            out[12:24] = (p * qdc).sum(axis=1) + self.V * ((dp * qc).sum(axis=1) + zs)
+            out[24:24 + self._n_mid] = self.line.midspan_deflection(self.q)
+        else:
+            out[0:12] = zr
+            out[12:24] = self.V * zs
+        return out
+
+    def midspan(self) -> np.ndarray:
+        """Deflection at every existing span's midspan [m] (girder by girder)."""
+        return self.output_vector()[24:24 + self._n_mid].copy()
+
+    def _tune(self, name, value):
+        if name == "speed":
+            self.V = check_range(f"{self.MODEL_NAME}.speed", value, 0.0, 500.0 / 3.6,
+                                 unit="m/s", lo_open=True)
+        else:
+            self.xi = check_range(f"{self.MODEL_NAME}.damping_ratio", value, 0.0, 0.5)
+            self._cache.clear()
+        self.params[name] = value
+
+    def _state(self):
+        return {"q": self.q, "qd": self.qd, "V": self.V, "xi": self.xi}
+
+    def _restore(self, s):
+        self.q = np.array(s["q"], dtype=float)
+        self.qd = np.array(s["qd"], dtype=float)
+        self.V = s["V"]
+        if s["xi"] != self.xi:
+            self.xi = s["xi"]
+            self.params["damping_ratio"] = s["xi"]
+            self._cache.clear()
+
+
+# --------------------------------------------------------------------------------------------
+# parameters of a run
+# --------------------------------------------------------------------------------------------
+
+def component_parameters(sc) -> dict:
+    """Parameter dicts of the components of a :class:`~maglev.scenario.Scenario`.
+
+    Returns
+    -------
+    dict
+        ``{"guideway": {...}, "vehicle": [{...} per car], "controller": [{...} per car]}``,
+        every value by its parameter name in SI, so that the orchestrator and the SSP export
+        set the same values and the components reproduce the scenario (the same girders and
+        roughness as :func:`maglev.scenario.build`, magnet positions
+        ``x_front0 + V t + offsets``).
+    """
+    cfg = sc.config
+    g, r, c, t = cfg["guideway"], cfg["roughness"], cfg["controller"], cfg["train"]
+    nc = sc.train.n_cars
+    if nc * N_MAGNETS > N_PORTS:
+        raise ParameterError(f"train.cars = {nc}: the guideway FMU has {N_PORTS} magnet ports "
+                             f"({N_PORTS // N_MAGNETS} cars)")
+    from .scenario import FADE_FRACTION
+    guideway = {
+        "girders": int(g["girders"]), "spans_per_girder": int(g["spans_per_girder"]),
+        "span_length": float(g["span_m"]), "deflection_ratio": float(g["deflection_ratio"]),
+        "damping_ratio": float(g["damping_ratio"]), "rigid": bool(g["rigid"]),
+        "modes_file": str(g["modes_file"]), "modes_per_span": int(g["modes_per_span"]),
+        "mass_per_length": float(g["mass_per_length_kg_m"]),
+        "roughness_level": str(r["level"]), "roughness_seed": int(r["seed"]),
+        "roughness_file": str(r["file"]), "roughness_psd": str(r["psd"]),
+        "speed": float(sc.V), "roughness_start": float(sc.x_front0),
+        "roughness_end": float(sc.roughness.x_end),
+        "fade_in_length": float(FADE_FRACTION * sc.lead_in_m),
+    }
+    car = sc.train.car
+    base = _car_dict(car, t["load"])
+    base["cabin_mass"] = 0.0 if car.m_c == LOAD_CASES[t["load"]] else float(car.m_c)
+    a1 = car.a[0]
+    vehicles = []
+    for k in range(nc):
+        v = dict(base)
+        v["speed"] = float(sc.V)
+        v["initial_position"] = float(sc.x_front0 + sc.offsets[N_MAGNETS * k] - a1)
+        vehicles.append(v)
+    w = sc.weights
+    ctrl = dict(base)
+    ctrl.update(preset=str(c["preset"]), softness=float(c["softness"]),
+                gap_ref=float(w.gap_ref), accel_ref=float(w.accel_ref))
+    return {"guideway": guideway, "vehicle": vehicles,
+            "controller": [dict(ctrl) for _ in range(nc)]}
