@@ -37,8 +37,13 @@ constant. (The vehicle's ``surface_j`` has ``surface_rate_j``, ``voltage_j`` has
 ``voltage_rate_j``; the guideway's ``force_k`` has ``force_rate_k``; the controller's
 ``airgap_j`` has ``airgap_rate_j``.) A master that sets the rates consistently therefore
 gets a first-order-hold (second-order accurate) coupling; one that leaves them at zero gets a
-zero-order hold. Where the rate is itself an input of the ODE (the surface rate ``r'`` drives
-the magnet current), it is held at the given value over the step.
+zero-order hold. Where the model itself has the rate as an input (the surface rate ``r'`` in
+the magnet current equation, the gap rate as a measurement of the observer), it is the slope
+of the straight line, i.e. held over the step; the integrated states are chosen so that it
+drops out of the integration (the magnet flux instead of the current, ``xi = x_hat - L_r dz``
+instead of x_hat), so that correcting an extrapolated input at the next communication point
+moves the current, the gap and x_hat at once, as in the continuous system, instead of leaving
+the extrapolation error in the states (which would make an explicit master first order).
 
 The linear ODE ``x' = A x + B u(tau)`` with ``u(tau) = u0 + u1 tau`` is then integrated exactly::
 
@@ -67,7 +72,8 @@ from .vehicle import CarModel
 __all__ = [
     "Port", "foh_matrices", "VehicleComponent", "GuidewayComponent", "ControllerComponent",
     "component_parameters", "car_params", "N_MAGNETS", "N_PORTS", "MAX_SPANS",
-    "MAX_GIRDERS", "MAX_SPANS_PER_GIRDER", "UNUSED_POSITION",
+    "MAX_GIRDERS", "MAX_SPANS_PER_GIRDER", "UNUSED_POSITION", "FmuAdapter", "UNITS",
+    "annotate_model_description",
 ]
 
 N_MAGNETS = 3                 #: magnets per car
@@ -295,6 +301,9 @@ class Component:
         return out
 
     TUNABLE: tuple = ()
+    #: direct feedthrough: output name -> names of the inputs it depends on within a step
+    #: (outputs not listed depend on the state only)
+    FEEDTHROUGH: dict = {}
 
     def set_parameter(self, name: str, value) -> None:
         """Change a tunable parameter between steps (``TUNABLE``); others are refused."""
@@ -426,17 +435,31 @@ def _coerce(model, port: Port, value):
 class VehicleComponent(Component):
     """One car: cabin heave and pitch, three bogies, three magnets (:class:`~maglev.vehicle.CarModel`).
 
-    State: the 13 deviations from static equilibrium (starts at zero). Inputs (``INPUTS``):
-    ``surface_j`` r_j [m] and ``surface_rate_j`` r_j' [m/s] under magnet j (girder deflection plus
-    roughness, positive downward), ``voltage_j`` [V] absolute coil voltage and ``voltage_rate_j``
-    [V/s] its slope (default 0). Over a step ``r(tau) = r + r' tau`` with ``r'`` held as the
-    rate input of the current equation, ``v(tau) = v + v' tau``; ``dv = v - R i_0``.
+    Inputs (``INPUTS``): ``surface_j`` r_j [m] and ``surface_rate_j`` r_j' [m/s] under magnet j
+    (girder deflection plus roughness, positive downward), ``voltage_j`` [V] absolute coil
+    voltage and ``voltage_rate_j`` [V/s] its slope (default 0). Over a step
+    ``r(tau) = r + r' tau`` (so ``r'`` is the surface rate in the current equation) and
+    ``v(tau) = v + v' tau``; ``dv = v - R i_0``.
 
     Outputs (``OUTPUTS``): absolute ``airgap_j = z_0 + z_bj - r_j``, ``airgap_rate_j``,
     ``current_j = i_0 + di_j``, total magnet force ``force_j = F0_j + dF_j`` on the guideway
-    (downward), its rate ``force_rate_j = k_i di_j' - k_z dz_j'`` from the state derivative with
-    the current inputs, ``position_j = x_c(t) + a_j`` (``x_c(t) = initial_position + V t``),
-    ``heave`` z_c, ``pitch`` theta_c (nose-up), ``heave_accel`` z_c'' and ``bogie_j`` z_bj.
+    (downward), its rate ``force_rate_j = dF_j'`` (exact, with the current inputs),
+    ``position_j = x_c(t) + a_j`` (``x_c(t) = initial_position + V t``), ``heave`` z_c,
+    ``pitch`` theta_c (nose-up), ``heave_accel`` z_c'' and ``bogie_j`` z_bj.
+
+    State (starts at zero, static equilibrium): the 10 mechanical deviations of
+    :mod:`maglev.vehicle` and, for each magnet, instead of the current the flux deviation::
+
+        phi_j = di_j - (i_0 / z_0) dz_j,     dF_j = k_i phi_j  (k_i i_0 / z_0 = k_z)
+        L_0 phi_j' = dv_j - R di_j,          di_j = phi_j + (i_0 / z_0)(z_bj - r_j)
+
+    (the current equation of :mod:`maglev.vehicle` rewritten: the same model). The flux, and so
+    the force, is what stays continuous when the master sets a surface that differs from the
+    end of the previous step's straight line; the current and the gap follow the new surface at
+    once, as in a real magnet. The surface rate then enters only as the slope of r, so that even
+    a master that extrapolates with the instantaneous rates couples to second order. Direct
+    feedthrough: airgap and current from the surface, airgap_rate from the surface rate,
+    force_rate from the voltage and the surface; the force depends on the state only.
 
     After every step the gap is checked at the step end: ``z_0 + dz_j <= 0`` sets
     ``status = "gap_closed"`` and a message naming the magnet, the time and x (the model is
@@ -478,6 +501,13 @@ class VehicleComponent(Component):
         + [_out(n, "m", f"Bogie {j} displacement z_b{j} from equilibrium, positive downward")
            for j, n in enumerate(_j("bogie_{j}"), 1)])
     TUNABLE = ("speed",)
+    #: direct feedthrough: output -> the inputs it depends on without delay
+    FEEDTHROUGH = {
+        **{f"airgap_{j}": (f"surface_{j}",) for j in range(1, 4)},
+        **{f"airgap_rate_{j}": (f"surface_rate_{j}",) for j in range(1, 4)},
+        **{f"current_{j}": (f"surface_{j}",) for j in range(1, 4)},
+        **{f"force_rate_{j}": (f"surface_{j}", f"voltage_{j}") for j in range(1, 4)},
+    }
 
     def _setup(self):
         p = self.params
@@ -486,36 +516,44 @@ class VehicleComponent(Component):
         self.v0 = op.v0.copy()
         self.V = check_range(f"{self.MODEL_NAME}.speed", p["speed"], 0.0, 500.0 / 3.6, unit="m/s")
         self.a = np.asarray(car.params.a)
-        self.x = np.zeros(13)
+        self.xf = np.zeros(13)          # [z_c, theta_c, z_b (3), their rates (5), phi (3)]
         # position x_c(t) = x_ref + V (t - t_ref); (x_ref, t_ref) move when V is tuned
         self.x_ref = check_range(f"{self.MODEL_NAME}.initial_position", p["initial_position"],
                                  unit="m")
         self.t_ref = 0.0
-        # z = [x (13), r (3), r' (3), dv (3), v' (3)]: derivative and output maps
-        A, Br, Brd, Bv = car.A, car.Br, car.Brd, car.Bv
-        self._D = np.hstack([A, Br, Brd, Bv, np.zeros((13, 3))])        # x' = D z
+        # physical state x = P xf - Eg r (di = phi + g (z_b - r)); xf' without r'
+        g = np.diag(op.i0 / op.z0)
+        Eg = np.zeros((13, 3))
+        Eg[10:13] = g
+        P = np.eye(13)
+        P[10:13, 2:5] = g
+        Pi = np.eye(13)
+        Pi[10:13, 2:5] = -g
+        A = car.A
+        self._Af = Pi @ A @ P
+        self._Bf = np.hstack([Pi @ car.Bv, Pi @ (car.Br - A @ Eg)])      # inputs [dv, r]
+        # z = [xf (13), r (3), r' (3), dv (3), v' (3)]; Tx z = physical x
         nz = 25
         S = np.eye(nz)
-        zb, zbd, di = S[2:5], S[7:10], S[10:13]
-        r, rd = S[13:16], S[16:19]
+        Tx = np.hstack([P, -Eg, np.zeros((13, 9))])
+        self._D = A @ Tx + np.hstack([np.zeros((13, 13)), car.Br, car.Brd, car.Bv,
+                                      np.zeros((13, 3))])               # x' = D z
+        zb, zbd, phi = S[2:5], S[7:10], S[10:13]
+        r, rd, dv = S[13:16], S[16:19], S[19:22]
         kz, ki = np.diag(op.k_z), np.diag(op.k_i)
-        D = self._D
-        rows = [zb - r, zbd - rd, di, ki @ di - kz @ (zb - r),
-                ki @ D[10:13] - kz @ (zbd - rd), np.zeros((3, nz)),
-                S[0:1], S[1:2], D[5:6], zb]
+        di = phi + g @ (zb - r)
+        rows = [zb - r, zbd - rd, di, ki @ phi, ki @ (dv - op.R * di) / op.L0,
+                np.zeros((3, nz)), S[0:1], S[1:2], self._D[5:6], zb]
         self._C = np.vstack(rows)
         self._c0 = np.concatenate([np.full(3, op.z0), np.zeros(3), op.i0, op.F0, np.zeros(3),
                                    self.a, np.zeros(6)])
         self._pos = slice(15, 18)
+        self._P, self._Pi, self._Eg = P, Pi, Eg
 
     def _make_step(self, h):
-        car = self.car
-        # inputs over the step: dv(tau) = dv + v' tau, r(tau) = r + r' tau, r'(tau) = r'
-        B = np.hstack([car.Bv, car.Br, car.Brd])
-        Ad, G0, G1 = foh_matrices(car.A, B, h)
-        Pv, Pr, Prd = G0[:, 0:3], G0[:, 3:6], G0[:, 6:9] + G1[:, 3:6]
-        Pvr = G1[:, 0:3]
-        M = np.hstack([Ad, Pr, Prd, Pv, Pvr])             # x+ = M [x, r, r', dv, v']
+        # inputs over the step: dv(tau) = dv + v' tau, r(tau) = r + r' tau
+        Ad, G0, G1 = foh_matrices(self._Af, self._Bf, h)
+        M = np.hstack([Ad, G0[:, 3:6], G1[:, 3:6], G0[:, 0:3], G1[:, 0:3]])   # xf+ = M z
         # three more rows: the gap fluctuation at the step end, z_b+ - (r + r' h)
         S = np.zeros((3, 25))
         S[:, 13:16] = -np.eye(3)
@@ -524,11 +562,21 @@ class VehicleComponent(Component):
 
     def _z(self):
         u = self.u
-        return np.concatenate([self.x, u[0:6], u[6:9] - self.v0, u[9:12]])
+        return np.concatenate([self.xf, u[0:6], u[6:9] - self.v0, u[9:12]])
+
+    @property
+    def x(self) -> np.ndarray:
+        """Physical state of :mod:`maglev.vehicle` (13,), currents with the current surface input."""
+        return self._P @ self.xf - self._Eg @ self.u[0:3]
+
+    def set_physical_state(self, x) -> None:
+        """Set the state from the physical state of :mod:`maglev.vehicle` (with the current inputs)."""
+        self.xf = self._Pi @ (np.asarray(x, dtype=float) + self._Eg @ self.u[0:3])
+        self._out = None
 
     def _advance(self, t, h):
         res = self._cache.get_or_make(h, self._make_step) @ self._z()
-        self.x = res[:13]
+        self.xf = res[:13]
         if self.status == "ok":
             dz = res[13:].tolist()
             if min(dz) <= -self.op.z0:
@@ -556,10 +604,10 @@ class VehicleComponent(Component):
         self.x_ref, self.t_ref, self.V = self._xc(self.t), self.t, V
 
     def _state(self):
-        return {"x": self.x, "V": self.V, "x_ref": self.x_ref, "t_ref": self.t_ref}
+        return {"xf": self.xf, "V": self.V, "x_ref": self.x_ref, "t_ref": self.t_ref}
 
     def _restore(self, s):
-        self.x = np.array(s["x"], dtype=float)
+        self.xf = np.array(s["xf"], dtype=float)
         self.V, self.x_ref, self.t_ref = s["V"], s["x_ref"], s["t_ref"]
 
 
@@ -574,18 +622,27 @@ class ControllerComponent(Component):
     parameters (the same names as the vehicle's, so it is designed for the same operating
     point) and the weights of ``preset``/``softness``/``gap_ref``/``accel_ref``.
 
-    Inputs per the controller contract (``docs/interfaces``): ``airgap_j`` [m],
+    Inputs per the controller contract (``interfaces.md``): ``airgap_j`` [m],
     ``airgap_rate_j`` [m/s], ``current_j`` [A] (declared, unused by the LQG). Over a step the gap
     is taken as ``airgap + airgap_rate tau`` and the rate held. Observer::
 
         x_hat' = (A - B G - L C) x_hat + L y,   y = [dz_1, dz_1', dz_2, dz_2', dz_3, dz_3']
 
-    with ``dz_j = airgap_j - z_0``. Outputs: ``voltage_j = R i_0 + u_j``, ``u = -G x_hat``
-    (no feedthrough), and ``voltage_rate_j = -G x_hat'`` (exact, with the current inputs). At
-    the nominal point (gap z_0, no motion) the state stays zero and the output is R i_0.
+    with ``dz_j = airgap_j - z_0``. Outputs: ``voltage_j = R i_0 + u_j``, ``u = -G x_hat``, and
+    ``voltage_rate_j = -G x_hat'`` (exact, with the current inputs). At the nominal point (gap
+    z_0, no motion) the state stays zero and the output is R i_0.
+
+    State: ``xi = x_hat - L_r dz`` (``L_r`` the columns of L on the gap rates), which obeys
+    ``xi' = Ac xi + (Ac L_r + L_z) dz`` (the same observer, the rate measurement integrated
+    once). It stays continuous when the master sets a gap that differs from the end of the
+    previous step's straight line: x_hat then moves with the measured gap at once, as the
+    observer's response to that gap change (whose rate is an impulse) is. So the held rate never
+    enters the integration, which keeps an extrapolating master second order. Direct
+    feedthrough: ``voltage_j`` from every airgap, ``voltage_rate_j`` from every airgap and
+    airgap rate.
 
     ``preset``, ``softness``, ``gap_ref`` and ``accel_ref`` are tunable: changing one re-designs
-    the gains and keeps the observer state.
+    the gains and keeps x_hat.
     """
 
     MODEL_NAME = "MaglevLQGController"
@@ -614,10 +671,13 @@ class ControllerComponent(Component):
         + [_out(n, "V/s", f"Rate of voltage_{j} (exact, from the observer derivative)")
            for j, n in enumerate(_j("voltage_rate_{j}"), 1)])
     TUNABLE = ("preset", "softness", "gap_ref", "accel_ref")
+    FEEDTHROUGH = {**{f"voltage_{j}": tuple(_j("airgap_{j}")) for j in range(1, 4)},
+                   **{f"voltage_rate_{j}": tuple(_j("airgap_{j}") + _j("airgap_rate_{j}"))
+                      for j in range(1, 4)}}
 
     def _setup(self):
         self.car_params = car_params(self.params)
-        self.xh = None
+        self.xi = None
         self._design()
 
     def weights(self) -> LQGWeights:
@@ -628,36 +688,47 @@ class ControllerComponent(Component):
         return LQGWeights.preset(p["preset"], **kw) if s < 0 else LQGWeights.from_softness(s, **kw)
 
     def _design(self):
+        xh = None if self.xi is None else self.xh          # kept through a re-design
         self.lqg = lqg = design_lqg(self.car_params, self.weights())
         self.op = op = lqg.plant.op
         self.z0 = op.z0
         self.v0 = op.v0.copy()
-        n = lqg.Ac.shape[0]
-        if self.xh is None:
-            self.xh = np.zeros(n)
         Ac, L, G = lqg.Ac, lqg.L, lqg.G
-        # z = [x_hat (n), dz (3), dz' (3)]; y = [dz1, dz1', dz2, ...]
-        self._Lz = np.hstack([L[:, 0::2], L[:, 1::2]])
-        self._D = np.hstack([Ac, self._Lz])                    # x_hat' = D z
-        self._C = np.vstack([np.hstack([-G, np.zeros((3, 6))]), -G @ self._D])
+        n = Ac.shape[0]
+        Lz, Lr = L[:, 0::2], L[:, 1::2]                    # y = [dz1, dz1', dz2, ...]
+        self._Lr = Lr
+        self._Bxi = Ac @ Lr + Lz                           # xi' = Ac xi + Bxi dz
+        # z = [xi (n), dz (3), dz' (3)]; x_hat = xi + Lr dz; x_hat' = Ac xi + Bxi dz + Lr dz'
+        Xh = np.hstack([np.eye(n), Lr, np.zeros((n, 3))])
+        Xhd = np.hstack([Ac, self._Bxi, Lr])
+        self._C = np.vstack([-G @ Xh, -G @ Xhd])
         self._c0 = np.concatenate([self.v0, np.zeros(3)])
+        self._Xh = Xh
         self._cache.clear()
+        self.xi = np.zeros(n) if xh is None else xh - Lr @ (self.u[0:3] - self.z0)
+
+    @property
+    def xh(self) -> np.ndarray:
+        """Observer state x_hat (with the current gap inputs)."""
+        return self._Xh @ self._z()
+
+    def set_observer_state(self, xh) -> None:
+        """Set x_hat (with the current gap inputs)."""
+        self.xi = np.asarray(xh, dtype=float) - self._Lr @ (self.u[0:3] - self.z0)
+        self._out = None
 
     def _make_step(self, h):
-        lqg = self.lqg
-        Ad, G0, G1 = foh_matrices(lqg.Ac, lqg.L, h)
-        # y(tau) = [dz + dz' tau, dz'] interleaved: y0 = [dz, dz'], y1 = [dz', 0]
-        K_dz = G0[:, 0::2]
-        K_dzd = G0[:, 1::2] + G1[:, 0::2]
-        return np.hstack([Ad, K_dz, K_dzd])
+        # dz(tau) = dz + dz' tau: xi+ = Ad xi + G0 dz + G1 dz'
+        Ad, G0, G1 = foh_matrices(self.lqg.Ac, self._Bxi, h)
+        return np.hstack([Ad, G0, G1])
 
     def _z(self):
         u = self.u
-        return np.concatenate([self.xh, u[0:3] - self.z0, u[3:6]])
+        return np.concatenate([self.xi, u[0:3] - self.z0, u[3:6]])
 
     def _advance(self, t, h):
         M = self._cache.get_or_make(h, self._make_step)
-        self.xh = M @ self._z()
+        self.xi = M @ self._z()
 
     def _outputs(self):
         return self._C @ self._z() + self._c0
@@ -673,14 +744,14 @@ class ControllerComponent(Component):
             raise
 
     def _state(self):
-        return {"xh": self.xh, "weights": {k: self.params[k] for k in self.TUNABLE}}
+        return {"xi": self.xi, "weights": {k: self.params[k] for k in self.TUNABLE}}
 
     def _restore(self, s):
         w = s["weights"]
         if any(self.params[k] != w[k] for k in self.TUNABLE):
             self.params.update(w)
             self._design()
-        self.xh = np.array(s["xh"], dtype=float)
+        self.xi = np.array(s["xi"], dtype=float)
 
 
 # --------------------------------------------------------------------------------------------
@@ -757,6 +828,8 @@ class GuidewayComponent(Component):
                                      f"0 if the span does not exist)")
            for m in range(1, MAX_SPANS + 1)])
     TUNABLE = ("speed", "damping_ratio")
+    FEEDTHROUGH = {**{f"surface_{k}": (f"position_{k}",) for k in range(1, N_PORTS + 1)},
+                   **{f"surface_rate_{k}": (f"position_{k}",) for k in range(1, N_PORTS + 1)}}
 
     def _setup(self):
         from .guideway import GuidewayLine
@@ -800,6 +873,11 @@ class GuidewayComponent(Component):
                                file=p["roughness_file"] or None, x_start=x0, x_end=x1,
                                fade_in_m=p["fade_in_length"], psd_shape=p["roughness_psd"])
         self.roughness = _ZeroBefore(profile, x0)
+        z0, s0 = profile.z_slope(np.array([float(x0)]))
+        if not (z0[0] == 0.0 and s0[0] == 0.0):
+            # no fade-in: clipping to x0 (what the scenario does, exact with its fade-in)
+            # would continue the profile's start value; zero before x0 is what is promised
+            self.roughness = _MaskedBefore(profile, x0)
         self.x_end = float(x1)
         nq = self.line.n_q
         self.q = np.zeros(nq)
@@ -909,6 +987,25 @@ class GuidewayComponent(Component):
             self._cache.clear()
 
 
+class _MaskedBefore:
+    """Roughness exactly zero before ``x0`` for a profile that does not start from zero there."""
+
+    def __init__(self, profile, x0):
+        self.profile, self.x0, self.x_end = profile, float(x0), profile.x_end
+
+    def z_slope(self, x):
+        x = np.asarray(x, dtype=float)
+        z, s = self.profile.z_slope(np.clip(x, self.x0, self.x_end))
+        before = x < self.x0
+        return np.where(before, 0.0, z), np.where(before, 0.0, s)
+
+    def z(self, x):
+        return self.z_slope(x)[0]
+
+    def slope(self, x):
+        return self.z_slope(x)[1]
+
+
 # --------------------------------------------------------------------------------------------
 # parameters of a run
 # --------------------------------------------------------------------------------------------
@@ -960,3 +1057,235 @@ def component_parameters(sc) -> dict:
                 gap_ref=float(w.gap_ref), accel_ref=float(w.accel_ref))
     return {"guideway": guideway, "vehicle": vehicles,
             "controller": [dict(ctrl) for _ in range(nc)]}
+
+
+# --------------------------------------------------------------------------------------------
+# FMI glue without pythonfmu: value references, caching, state, modelDescription additions
+# --------------------------------------------------------------------------------------------
+
+#: SI units of the ports as FMI 2.0 UnitDefinitions (exponents of the base units)
+UNITS = {
+    "m": {"m": 1}, "m/s": {"m": 1, "s": -1}, "m/s2": {"m": 1, "s": -2}, "m2": {"m": 2},
+    "s": {"s": 1}, "kg": {"kg": 1}, "kg.m2": {"kg": 1, "m": 2}, "kg/m": {"kg": 1, "m": -1},
+    "rad": {"rad": 1}, "A": {"A": 1}, "N": {"kg": 1, "m": 1, "s": -2},
+    "N/s": {"kg": 1, "m": 1, "s": -3}, "N/m": {"kg": 1, "s": -2}, "N.s/m": {"kg": 1, "s": -1},
+    "V": {"kg": 1, "m": 2, "s": -3, "A": -1}, "V/s": {"kg": 1, "m": 2, "s": -4, "A": -1},
+    "Ohm": {"kg": 1, "m": 2, "s": -3, "A": -2},
+}
+
+
+class FmuAdapter:
+    """Everything an FMI 2.0 co-simulation slave of a component needs, without pythonfmu.
+
+    The variables are the component's ``PARAMETERS + INPUTS + OUTPUTS`` in that order; a
+    variable's value reference is its index in :attr:`ports`. Values live in one list
+    (:attr:`values`) so that a get is a list lookup: outputs are recomputed once after each
+    step or input change (all of them, one matrix product) and then served from the list.
+
+    Parameters are held until :meth:`initialize` builds the component from them (the FMU
+    calls it in ``exit_initialization_mode``); afterwards a tunable parameter is passed to
+    :meth:`Component.set_parameter` and a fixed one is refused with a logged error.
+
+    Parameters
+    ----------
+    cls : type
+        The component class.
+    log : callable, optional
+        ``log(message, level)`` with level ``"warning"`` or ``"error"``.
+    """
+
+    def __init__(self, cls, log=None):
+        self.cls = cls
+        self.ports = tuple(cls.PARAMETERS) + tuple(cls.INPUTS) + tuple(cls.OUTPUTS)
+        self.n_par = len(cls.PARAMETERS)
+        self.i0 = self.n_par
+        self.o0 = self.i0 + len(cls.INPUTS)
+        self.o1 = self.o0 + len(cls.OUTPUTS)
+        self.values = [p.start for p in self.ports[:self.o0]] + [0.0] * len(cls.OUTPUTS)
+        self.index = {p.name: i for i, p in enumerate(self.ports)}
+        self.comp = None
+        self.start_time = 0.0
+        self.initialized = False
+        self._inputs_dirty = True
+        self._outputs_dirty = True
+        self._params_dirty = True
+        self._warned = set()
+        self.log = log or (lambda msg, level: None)
+
+    # --- values -------------------------------------------------------------------------
+    def parameters(self) -> dict:
+        return {p.name: self.values[i] for i, p in enumerate(self.ports[:self.n_par])}
+
+    def get(self, vr: int):
+        """Value of one variable (outputs refreshed first)."""
+        if vr >= self.o0 and self._outputs_dirty:
+            self.refresh()
+        return self.values[vr]
+
+    def get_many(self, vrs):
+        """Values of several variables: the fast path of fmi2GetReal."""
+        if self._outputs_dirty:
+            self.refresh()
+        v = self.values
+        return [v[i] for i in vrs]
+
+    def set_many(self, vrs, values):
+        """Set several variables: the fast path of fmi2SetReal."""
+        i0, o0 = self.i0, self.o0
+        for vr, value in zip(vrs, values):
+            if i0 <= vr < o0:
+                self.values[vr] = value
+                self._inputs_dirty = self._outputs_dirty = True
+            else:
+                self.set(vr, value)
+
+    def set(self, vr: int, value) -> None:
+        """Set one parameter or input (outputs cannot be set)."""
+        port = self.ports[vr]
+        if vr >= self.o0:
+            self.log(f"{port.name} is an output and cannot be set", "error")
+            return
+        if vr >= self.i0:
+            self.values[vr] = value
+            self._inputs_dirty = self._outputs_dirty = True
+            return
+        if not self.initialized:
+            self.values[vr] = value
+            self._params_dirty = self._outputs_dirty = True
+            return
+        if port.name not in self.cls.TUNABLE:
+            self.log(f"parameter {port.name} is fixed after initialisation; the new value "
+                     f"{value!r} is ignored", "error")
+            return
+        try:
+            self.comp.set_parameter(port.name, value)
+        except Exception as e:          # keep the instance alive: report and keep the old value
+            self.log(f"{port.name} = {value!r} refused: {e}", "error")
+            return
+        self.values[vr] = value
+        self._outputs_dirty = True
+
+    # --- life cycle ---------------------------------------------------------------------
+    def build(self):
+        """(Re)build the component from the parameter values (raises on bad parameters)."""
+        self.comp = self.cls(self.parameters(), start_time=self.start_time)
+        self._params_dirty = False
+        self._inputs_dirty = self._outputs_dirty = True
+
+    def initialize(self):
+        """Build the component if needed (``exit_initialization_mode``); raises with a clear message."""
+        if self.comp is None or self._params_dirty:
+            self.build()
+        self.initialized = True
+        self.refresh()
+
+    def _push_inputs(self):
+        self.comp.set_inputs(self.values[self.i0:self.o0])
+        self._inputs_dirty = False
+
+    def refresh(self):
+        """Recompute all outputs from the component's state and the current inputs."""
+        if self.comp is None or self._params_dirty:
+            try:                        # outputs asked for in initialization mode
+                self.build()
+            except Exception as e:
+                self.log(f"outputs not available: {e}", "error")
+                self.values[self.o0:self.o1] = [math.nan] * (self.o1 - self.o0)
+                self._outputs_dirty = False
+                return
+        if self._inputs_dirty:
+            self._push_inputs()
+        self.values[self.o0:self.o1] = self.comp.output_vector().tolist()
+        self._outputs_dirty = False
+
+    def do_step(self, t: float, h: float) -> bool:
+        """One step; False (with a logged error) if the component refuses it."""
+        comp = self.comp
+        if comp is None or not self.initialized:
+            self.log("do_step called before exit_initialization_mode", "error")
+            return False
+        if self._inputs_dirty:
+            self._push_inputs()
+        try:
+            comp.do_step(t, h)
+        except Exception as e:
+            self.log(str(e), "error")
+            return False
+        self._outputs_dirty = True
+        if comp.status != "ok" and comp.status not in self._warned:
+            self._warned.add(comp.status)
+            self.log(comp.message, "warning")
+        return True
+
+    # --- FMU state ----------------------------------------------------------------------
+    def get_state(self) -> dict:
+        """Everything needed to come back here bit for bit (deep copies)."""
+        return {"values": list(self.values), "initialized": self.initialized,
+                "start_time": self.start_time, "params_dirty": self._params_dirty,
+                "comp": None if self.comp is None else self.comp.get_state()}
+
+    def set_state(self, s: dict) -> None:
+        self.values = list(s["values"])
+        self.initialized = s["initialized"]
+        self.start_time = s["start_time"]
+        if s["comp"] is not None:
+            if self.comp is None:
+                self.build()
+            self.comp.set_state(s["comp"])
+        self._params_dirty = s["params_dirty"]
+        self._inputs_dirty = self._outputs_dirty = True
+
+    # --- model description ----------------------------------------------------------------
+    def dependencies(self) -> dict:
+        """1-based variable index of each output -> 1-based indices of its feedthrough inputs."""
+        ft = self.cls.FEEDTHROUGH
+        return {i + 1: [self.index[n] + 1 for n in ft.get(p.name, ())]
+                for i, p in enumerate(self.ports) if p.causality == "output"}
+
+
+def annotate_model_description(root, cls) -> None:
+    """Complete a pythonfmu modelDescription (an ``xml.etree`` root) for component ``cls``.
+
+    Adds the UnitDefinitions of the units used and the ``unit`` of every Real variable
+    (pythonfmu 0.7 has no units), the direct-feedthrough ``dependencies`` of each output
+    in ModelStructure/Outputs (pythonfmu writes none, which means "depends on everything")
+    and ModelStructure/InitialUnknowns (required by FMI 2.0 for calculated outputs).
+    """
+    from xml.etree.ElementTree import Element, SubElement
+
+    ports = {p.name: p for p in tuple(cls.PARAMETERS) + tuple(cls.INPUTS) + tuple(cls.OUTPUTS)}
+    used = []
+    for sv in root.iter("ScalarVariable"):
+        p = ports.get(sv.get("name"))
+        real = sv.find("Real")
+        if p is None or real is None or not p.unit:
+            continue
+        if p.unit not in UNITS:
+            raise ValueError(f"unit {p.unit!r} of {p.name} has no UnitDefinition")
+        real.set("unit", p.unit)
+        if p.unit not in used:
+            used.append(p.unit)
+    if used:
+        ud = Element("UnitDefinitions")
+        for u in used:
+            SubElement(SubElement(ud, "Unit", name=u), "BaseUnit",
+                       {k: str(v) for k, v in UNITS[u].items()})
+        children = list(root)
+        pos = next((i + 1 for i, c in enumerate(children) if c.tag in ("CoSimulation",
+                                                                        "ModelExchange")), 0)
+        root.insert(pos, ud)
+    order = [sv.get("name") for sv in root.iter("ScalarVariable")]
+    index = {n: i + 1 for i, n in enumerate(order)}
+    ft = cls.FEEDTHROUGH
+    structure = root.find("ModelStructure")
+    outputs = structure.find("Outputs") if structure is not None else None
+    if outputs is not None:
+        for unk in outputs.findall("Unknown"):
+            name = order[int(unk.get("index")) - 1]
+            unk.set("dependencies", " ".join(str(index[n]) for n in ft.get(name, ())))
+        # every output is initial="calculated": FMI 2.0 wants them as InitialUnknowns too
+        # (no dependencies attribute: may depend on every parameter and input)
+        if structure.find("InitialUnknowns") is None:
+            init = SubElement(structure, "InitialUnknowns")
+            for unk in outputs.findall("Unknown"):
+                SubElement(init, "Unknown", index=unk.get("index"))

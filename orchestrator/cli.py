@@ -82,14 +82,28 @@ def _report(summary, paths):
         print(f"wrote {p}")
 
 
-COMMANDS = {"reference": cmd_reference}
+def cmd_run(args) -> int:
+    from .run import cmd_run as run
+    return run(args)
+
+
+def cmd_build(args) -> int:
+    from .build import cmd_build as build
+    return build(args)
+
+
+def cmd_export_ssp(args) -> int:
+    from .ssp import cmd_export_ssp as export
+    return export(args)
+
+
+COMMANDS = {"reference": cmd_reference, "run": cmd_run, "build": cmd_build,
+            "export-ssp": cmd_export_ssp}
 
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        if args.command not in COMMANDS:
-            from . import commands  # noqa: F401  (FMU commands register themselves)
         return COMMANDS[args.command](args)
     except SimulationError as e:
         print(f"error: {e}", file=sys.stderr)

@@ -17,9 +17,8 @@ def build(*sets):
 
 
 @pytest.fixture(scope="module")
-def baseline():
-    sc = build()
-    return sc, solve_reference(sc)
+def baseline(reference_cache):
+    return reference_cache()
 
 
 def independent_rhs(sc, ctrl):

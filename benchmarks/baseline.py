@@ -1,0 +1,127 @@
+"""Benchmark of the baseline co-simulation (not a test: it prints figures).
+
+2 cars, normal load, six simple 25 m girders, DR 1500, normal roughness, 110 km/h. Prints:
+
+- the monolithic reference's wall time;
+- for each master algorithm at its default step (and any --steps given): wall time, real-time
+  factor (simulated / wall), wall time per simulated second, steps, FMU calls, time per step in
+  FMU calls versus in the master, and the errors of max gap and DMF against the reference;
+- libcosim (libcosimpy) running the same FMUs from the exported SSP with the same step.
+
+Usage: ``python benchmarks/baseline.py [--fmus build/fmus] [--methods jacobi,iterative]
+[--steps 0.005,0.0025] [--set KEY=VALUE ...]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+
+from maglev import config, scenario
+from maglev.metrics import dmf, max_gap
+from maglev.reference import solve_reference
+from orchestrator import instances
+from orchestrator.master import ALGORITHMS, DEFAULT_METHOD, DEFAULT_STEP
+from orchestrator.run import cosimulate, fmu_paths
+
+
+def timed_fmu_calls():
+    """Wrap FMUInstance's C calls to accumulate the time spent inside FMI calls."""
+    acc = {"t": 0.0}
+    orig_pg, orig_step = instances.FMUInstance.port_group, instances.FMUInstance.do_step
+
+    def port_group(self, names):
+        g = orig_pg(self, names)
+        s, gt = g._set, g._get
+
+        def ts(v):
+            t0 = time.perf_counter(); s(v); acc["t"] += time.perf_counter() - t0
+
+        def tg():
+            t0 = time.perf_counter(); r = gt(); acc["t"] += time.perf_counter() - t0
+            return r
+        g._set, g._get = ts, tg
+        return g
+
+    def do_step(self, t, h):
+        t0 = time.perf_counter(); orig_step(self, t, h); acc["t"] += time.perf_counter() - t0
+
+    for name in ("get_state", "set_state", "free_state"):
+        f = getattr(instances.FMUInstance, name)
+
+        def wrapped(self, *a, f=f):
+            t0 = time.perf_counter(); r = f(self, *a); acc["t"] += time.perf_counter() - t0
+            return r
+        setattr(instances.FMUInstance, name, wrapped)
+    instances.FMUInstance.port_group, instances.FMUInstance.do_step = port_group, do_step
+    return acc
+
+
+def libcosim_time(sc, fmus, h):
+    try:
+        from libcosimpy.CosimExecution import CosimExecution
+        from orchestrator.ssp import export_ssp
+    except ImportError as e:
+        return None, f"libcosim not available ({e})"
+    ssp = Path("build") / "benchmark_system.ssp"
+    export_ssp(sc, fmus, ssp)
+    t0 = time.perf_counter()
+    ex = CosimExecution.from_ssp_file(str(ssp), step_size=int(round(h * 1e9)))
+    t1 = time.perf_counter()
+    ex.simulate_until(int(round(sc.t_end * 1e9)))
+    t2 = time.perf_counter()
+    return (t1 - t0, t2 - t1), None
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--fmus", default="build/fmus")
+    ap.add_argument("--methods", default=",".join(ALGORITHMS))
+    ap.add_argument("--steps", default="", help="extra steps [s] to time, comma separated")
+    ap.add_argument("--set", action="append", default=[])
+    ap.add_argument("--no-libcosim", action="store_true")
+    args = ap.parse_args()
+    sc = scenario.build(config.load(None, args.set))
+    fmus = fmu_paths(args.fmus)
+    t0 = time.perf_counter()
+    ref = solve_reference(sc)
+    t_ref = time.perf_counter() - t0
+    T = sc.t_end
+    g0, d0 = max_gap(sc, ref), dmf(sc, ref).max()
+    print(f"baseline: {T:.2f} s simulated; reference (monolithic, {ref.info['method']}): "
+          f"{t_ref:.1f} s wall, max gap {1e3*g0:.4f} mm, DMF {d0:.5f}")
+    acc = timed_fmu_calls()
+    print(f"{'method':13s} {'step ms':>8s} {'wall s':>7s} {'x real':>7s} {'s/sim-s':>8s} {'steps':>6s} "
+          f"{'calls':>7s} {'us/step FMU':>11s} {'us/step master':>14s} {'gap err':>8s} {'DMF err':>8s}")
+    extra = [float(s) for s in args.steps.split(",") if s]
+    for method in args.methods.split(","):
+        for h in [DEFAULT_STEP[method], *extra]:
+            acc["t"] = 0.0
+            t0 = time.perf_counter()
+            res, m, _ = cosimulate(sc, fmus=fmus, method=method, step=h)
+            wall = time.perf_counter() - t0
+            loop = res.info["wall_time_s"]
+            if res.status != "ok":
+                print(f"{method:13s} {1e3*h:8.3f} failed: {res.message}")
+                continue
+            eg = max_gap(sc, res) / g0 - 1
+            ed = dmf(sc, res).max() / d0 - 1
+            n = max(m.n_steps, 1)
+            print(f"{method:13s} {1e3*h:8.3f} {wall:7.2f} {T/wall:7.1f} {wall/T:8.3f} {m.n_steps:6d} "
+                  f"{res.info['fmu_calls']:7d} {1e6*acc['t']/n:11.1f} {1e6*(loop-acc['t'])/n:14.1f} "
+                  f"{100*eg:+7.3f}% {100*ed:+7.3f}%")
+    if not args.no_libcosim:
+        h = DEFAULT_STEP[DEFAULT_METHOD]
+        times, err = libcosim_time(sc, fmus, h)
+        if err:
+            print(err)
+        else:
+            print(f"libcosim (from_ssp_file, fixed step {1e3*h:g} ms): set-up {times[0]:.2f} s, "
+                  f"simulation {times[1]:.2f} s ({T/times[1]:.1f} x real time)")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,56 @@
+"""Convergence of a co-simulation to the monolithic reference: errors and observed orders.
+
+``study(sc, ref, method, steps)`` co-simulates ``sc`` with ``method`` at every step of
+``steps`` and returns, per step, the errors of the gap histories and midspan deflections
+(max over time and magnets / spans, relative to the reference's peak) and of the max gap and
+DMF; ``observed_orders(errors)`` gives log2 of the error ratios of successive halvings.
+The steps must be integer multiples of the reference's sample step, so that both are compared
+at the same instants.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from maglev.metrics import dmf, max_gap
+
+
+def errors(sc, res, ref) -> dict:
+    """Errors of ``res`` against ``ref`` (both RunResults of scenario ``sc``)."""
+    dt = ref.time[1] - ref.time[0]
+    idx = np.round(res.time / dt).astype(int)
+    if not np.allclose(ref.time[np.clip(idx, 0, len(ref.time) - 1)], res.time, atol=1e-9):
+        raise ValueError("co-simulation steps must be multiples of the reference's sample step")
+    ok = idx < len(ref.time)
+    idx = idx[ok]
+    e = {
+        "gap": float(np.abs(res.gap[ok] - ref.gap[idx]).max() / np.abs(ref.gap).max()),
+        "max_gap": float(abs(max_gap(sc, res) / max_gap(sc, ref) - 1.0)),
+    }
+    if not sc.line.rigid:
+        e["midspan"] = float(np.abs(res.midspan[ok] - ref.midspan[idx]).max()
+                             / np.abs(ref.midspan).max())
+        e["dmf"] = float(abs(dmf(sc, res).max() / dmf(sc, ref).max() - 1.0))
+    return e
+
+
+def study(sc, ref, method: str, steps, *, in_process: bool = True, fmus=None, **kw) -> list[dict]:
+    """Errors of ``method`` at each step (a list of dicts with ``step`` and the errors)."""
+    from .run import cosimulate
+    out = []
+    for h in steps:
+        res, m, _ = cosimulate(sc, method=method, step=h, in_process=in_process, fmus=fmus, **kw)
+        if res.status != "ok":
+            out.append({"step": h, "failed": res.message})
+            continue
+        e = errors(sc, res, ref)
+        e.update(step=h, iterations=m.n_iterations, cap_hits=m.n_cap_hits,
+                 wall_s=res.info["wall_time_s"])
+        out.append(e)
+    return out
+
+
+def observed_orders(rows, key="gap") -> list[float]:
+    """log2(e(h) / e(h/2)) for successive rows (steps halving)."""
+    e = [r.get(key, np.nan) for r in rows]
+    return [float(np.log2(a / b)) for a, b in zip(e[:-1], e[1:])]

@@ -1,0 +1,48 @@
+"""Shared pytest fixtures."""
+
+import pytest
+
+
+@pytest.fixture(scope="session")
+def fmus(tmp_path_factory):
+    """The three FMUs, built once per test session into a temporary folder.
+
+    Returns ``{"vehicle": path, "guideway": path, "controller": path}`` (``pathlib.Path`` of the
+    ``.fmu`` files), built by :func:`orchestrator.build.build_fmus` from the working tree.
+    """
+    from orchestrator.build import build_fmus
+
+    out = tmp_path_factory.mktemp("fmus")
+    paths = build_fmus(out)
+    return {name: paths[name] for name in ("vehicle", "guideway", "controller")}
+
+
+@pytest.fixture(scope="session")
+def pd_fmu(tmp_path_factory):
+    """A foreign controller FMU (PD on the gap with a current loop), built from
+    ``tests/foreign/pd_controller_fmu.py`` with plain pythonfmu: none of the project's code."""
+    from pathlib import Path
+
+    from pythonfmu.builder import FmuBuilder
+
+    script = Path(__file__).parent / "foreign" / "pd_controller_fmu.py"
+    out = tmp_path_factory.mktemp("foreign")
+    return Path(FmuBuilder.build_FMU(script, dest=out / "PDController.fmu",
+                                     needsExecutionTool=False, canGetAndSetFMUstate=True))
+
+
+@pytest.fixture(scope="session")
+def reference_cache():
+    """Monolithic reference solutions shared by the tests of a session, by configuration."""
+    from maglev import config, scenario
+    from maglev.reference import solve_reference
+
+    cache = {}
+
+    def get(*sets, controller=None, key=None):
+        k = (tuple(sets), key)
+        if k not in cache:
+            sc = scenario.build(config.load(None, list(sets)))
+            cache[k] = (sc, solve_reference(sc, controller))
+        return cache[k]
+    return get

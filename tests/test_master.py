@@ -1,0 +1,107 @@
+"""Master algorithms against the monolithic reference: observed orders, accuracy at the
+default step, the iterative method's tolerance, the multirate controller.
+
+The algorithms step the plain-Python components in process here (the FMUs are thin wrappers
+of the same components: ``test_fmu_run_equals_in_process_run`` shows the two agree to
+round-off), so that the convergence studies fit in CI's time.
+"""
+
+import numpy as np
+import pytest
+
+from maglev import config, scenario
+from orchestrator.convergence import errors, observed_orders, study
+from orchestrator.master import DEFAULT_METHOD, DEFAULT_STEP
+from orchestrator.run import cosimulate
+
+TWO_SPAN = ("guideway.girders=2", "guideway.spans_per_girder=2")
+
+
+@pytest.mark.parametrize("method", ["jacobi", "gauss-seidel", "iterative"])
+def test_second_order_on_the_baseline(method, reference_cache):
+    """Errors of the gap histories and midspan deflections at h, h/2, h/4 (8, 4, 2 ms) fall
+    at order 2: the FMUs take every coupled input along its exchanged rate over the step (the
+    surface rate, force rate, voltage rate, gap rate). The observed orders lie in [1.6, 2.5]:
+    the leading term dominates below 8 ms (measured 1.8-2.05); a first-order coupling gives
+    1.0-1.2 here."""
+    sc, ref = reference_cache()
+    rows = study(sc, ref, method, [0.008, 0.004, 0.002])
+    assert all("failed" not in r for r in rows), rows
+    for key in ("gap", "midspan"):
+        p = observed_orders(rows, key)
+        assert all(1.6 < o < 2.5 for o in p), (key, p, rows)
+    assert rows[-1]["gap"] < 0.01 and rows[-1]["midspan"] < 0.001
+
+
+@pytest.mark.parametrize("method", ["jacobi", "gauss-seidel", "iterative"])
+def test_second_order_on_a_two_span_girder(method, reference_cache):
+    """The same on two continuous two-span girders (FE modes): one halving, 8 -> 4 ms."""
+    sc, ref = reference_cache(*TWO_SPAN)
+    rows = study(sc, ref, method, [0.008, 0.004])
+    for key in ("gap", "midspan"):
+        p = observed_orders(rows, key)[0]
+        assert 1.6 < p < 2.5, (key, p, rows)
+
+
+def test_multirate_controller_is_first_order(reference_cache):
+    """A digital controller holds its voltage over its sample period (here 2 steps): the
+    zero-order hold makes the method first order (observed order in [0.7, 1.4])."""
+    sc, ref = reference_cache()
+    rows = []
+    for h in (0.002, 0.001):
+        sc.config["cosim"]["controller_period_s"] = 2 * h
+        rows += study(sc, ref, "multirate", [h])
+    sc.config["cosim"]["controller_period_s"] = 0.0
+    p = observed_orders(rows, "gap")[0]
+    assert 0.7 < p < 1.4, rows
+
+
+def test_default_step_is_the_largest_meeting_the_bounds(reference_cache):
+    """With the default method at its default step the max-gap error is below 1 % and the DMF
+    error below 0.5 %; one millisecond more breaks a bound (steps on the 1 ms grid of the
+    reference samples; the max gap is one extreme value, so its error is not monotonic in
+    the step and the grid is the honest resolution)."""
+    sc, ref = reference_cache()
+    h = DEFAULT_STEP[DEFAULT_METHOD]
+    at, above = study(sc, ref, DEFAULT_METHOD, [h, h + 0.001])
+    assert at["max_gap"] < 0.01 and at["dmf"] < 0.005, at
+    assert above.get("failed") or above["max_gap"] >= 0.01 or above["dmf"] >= 0.005, above
+
+
+def test_iterative_meets_its_tolerance_and_beats_gauss_seidel(reference_cache):
+    sc, ref = reference_cache()
+    h = 0.004
+    res, m, _ = cosimulate(sc, method="iterative", step=h, in_process=True)
+    assert m.n_cap_hits == 0
+    assert m.max_final_change < sc.config["cosim"]["tolerance"]
+    assert m.n_iterations >= 2 * m.n_steps          # it really iterates
+    gs, _, _ = cosimulate(sc, method="gauss-seidel", step=h, in_process=True)
+    assert errors(sc, res, ref)["gap"] <= errors(sc, gs, ref)["gap"]
+    assert errors(sc, res, ref)["midspan"] <= errors(sc, gs, ref)["midspan"]
+
+
+def test_iteration_cap_is_reported(reference_cache):
+    sc, _ = reference_cache()
+    sc.config["cosim"]["max_iterations"] = 1
+    try:
+        res, m, _ = cosimulate(sc, method="iterative", step=0.008, in_process=True)
+    finally:
+        sc.config["cosim"]["max_iterations"] = 10
+    assert m.n_cap_hits == m.n_steps and res.info["iteration_cap_hits"] == m.n_steps
+
+
+def test_fmu_run_equals_in_process_run(fmus):
+    """The FMUs and the in-process components give the same result (one girder, 1 s): the FMU
+    layer only moves values."""
+    sc = scenario.build(config.load(None, ["guideway.girders=1", "guideway.lead_in_m=10"]))
+    a, _, _ = cosimulate(sc, fmus=fmus, method="gauss-seidel", step=0.005)
+    b, _, _ = cosimulate(sc, method="gauss-seidel", step=0.005, in_process=True)
+    np.testing.assert_allclose(a.gap, b.gap, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(a.midspan, b.midspan, rtol=0, atol=1e-12)
+
+
+def test_unknown_method_lists_the_valid_ones(reference_cache):
+    from maglev.errors import ConfigError
+    sc, _ = reference_cache()
+    with pytest.raises(ConfigError, match="jacobi, gauss-seidel, iterative, multirate"):
+        cosimulate(sc, method="rk4", in_process=True)

@@ -1,0 +1,471 @@
+"""SSP 1.0 export (orchestrator.ssp) and its run in libcosim (libcosimpy), another FMI master.
+
+The scenario is short for CI: one girder, a 20 m lead-in, 2 cars (so that two instances of the
+vehicle FMU and two of the controller FMU run in one process): 2.48 s of travel at 110 km/h.
+
+Figures measured when these tests were written (2-core machine), max |error| over all samples
+and magnets against the monolithic reference (peak gap fluctuation 4.52 mm, peak midspan
+deflection 14.14 mm); the 1 ms and 0.125 ms rows are not run here:
+
+=========  ============  ============  ================  ========
+step       gap max [mm]  gap rms [mm]  midspan max [mm]  wall [s]
+=========  ============  ============  ================  ========
+1 ms       2.331         0.573         0.266             3.2
+0.5 ms     1.013         0.237         0.125             5.3
+0.25 ms    0.470         0.110         0.060             8.8
+0.125 ms   0.226         0.054         0.029             14.3
+=========  ============  ============  ================  ========
+
+The same system assembled with libcosimpy's API gives bit-identical results to the SSP run.
+The error constants depend on the components' formulation (which outputs have direct
+feedthrough): an earlier formulation gave half these errors, with the same first order.
+
+``pytest -s tests/test_ssp_libcosim.py`` prints them again.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import math
+import shutil
+import time
+import zipfile
+from pathlib import Path
+from xml.etree import ElementTree as ET
+
+import numpy as np
+import pytest
+
+from maglev import config, scenario
+from maglev.components import (ControllerComponent, GuidewayComponent, VehicleComponent,
+                               component_parameters)
+from maglev.errors import ConfigError, ParameterError
+from orchestrator import ssp
+
+SETS = ["guideway.girders=1", "guideway.lead_in_m=20"]
+NS = ssp.NS
+DT = 1e-3                          # comparison sample period = the reference's sample step [s]
+STEPS = (5e-4, 2.5e-4)             # h and h/2: in the asymptotic range (below)
+#: first-order error constants e(h) / h measured in that range (largest of the two steps):
+#: max gap error 2.03 mm per ms, max midspan error 0.250 mm per ms
+C_GAP, C_MID = 2.03e-3 / 1e-3, 0.250e-3 / 1e-3
+CLASSES = {"guideway": GuidewayComponent, "vehicle": VehicleComponent,
+           "controller": ControllerComponent}
+
+
+def q(prefix, tag):
+    return f"{{{NS[prefix]}}}{tag}"
+
+
+# --------------------------------------------------------------------------------------------
+# fixtures
+# --------------------------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def built(request, tmp_path_factory):
+    """The three FMUs: the session fixture ``fmus`` of conftest.py if there is one, else built."""
+    try:
+        return request.getfixturevalue("fmus")
+    except pytest.FixtureLookupError:
+        from orchestrator.build import build_fmus
+        return build_fmus(tmp_path_factory.mktemp("fmus"))
+
+
+@pytest.fixture(scope="module")
+def sc():
+    return scenario.build(config.load(None, SETS))
+
+
+@pytest.fixture(scope="module")
+def ssp_file(sc, built, tmp_path_factory):
+    return ssp.export_ssp(sc, built, tmp_path_factory.mktemp("ssp") / "system.ssp")
+
+
+@pytest.fixture(scope="module")
+def ssd_root(ssp_file):
+    with zipfile.ZipFile(ssp_file) as z:
+        return ET.fromstring(z.read(ssp.SSD_NAME))
+
+
+@pytest.fixture(scope="module")
+def reference(sc):
+    from maglev.reference import solve_reference
+    # rtol 1e-7: the gaps agree with the default rtol 1e-8 to 4e-4 mm (measured), a thousandth
+    # of the smallest co-simulation error measured below (0.5 mm), at 2/3 of the cost
+    t0 = time.perf_counter()
+    ref = solve_reference(sc, rtol=1e-7, atol=1e-10, sample_step=DT)
+    assert ref.status == "ok", ref.message
+    ref.info["test_wall_s"] = time.perf_counter() - t0
+    return ref
+
+
+# --------------------------------------------------------------------------------------------
+# the .ssd
+# --------------------------------------------------------------------------------------------
+
+def _expected_connections(sc):
+    """(start element, start connector, end element, end connector) of orchestrator/system.py.
+
+    Derived from the port groups of :class:`orchestrator.system.CosimSystem` (in-process
+    components) and the data flow of the master's exchange, independently of
+    :func:`orchestrator.ssp.connections`.
+    """
+    from orchestrator.system import CosimSystem
+    S = CosimSystem(sc)
+    nc, nm = S.nc, S.nm
+    out = set()
+    for k in range(nc):
+        car, ctrl = f"car{k + 1}", f"ctrl{k + 1}"
+        sl = slice(3 * k, 3 * k + 3)
+        # car positions -> guideway positions
+        for a, b in zip(S.car_pos[k].names, S.gw_pos.names[sl]):
+            out.add((car, a, "guideway", b))
+        # guideway surface and rate -> car
+        gw = S.gw_out.names
+        src = list(gw[sl]) + list(gw[nm + 3 * k:nm + 3 * k + 3])
+        for a, b in zip(src, S.car_surf[k].names):
+            out.add(("guideway", a, car, b))
+        # car gaps, rates, currents -> controller (those it declares)
+        for i, b in zip(S._ctrl_src, S.ctrl_in[k].names):
+            out.add((car, S.car_out[k].names[i], ctrl, b))
+        # controller voltages (and rates) -> car
+        for a, b in zip(S.ctrl_out[k].names, S.car_volt[k].names):
+            out.add((ctrl, a, car, b))
+        # car forces and force rates -> guideway
+        src = list(S.car_out[k].names[9:12]) + list(S.car_frate[k].names)
+        dst = list(S.gw_force.names[sl]) + list(S.gw_force.names[nm + 3 * k:nm + 3 * k + 3])
+        for a, b in zip(src, dst):
+            out.add((car, a, "guideway", b))
+    return out
+
+
+def test_ssd_is_valid_ssp_1_0(ssd_root, ssp_file):
+    """Well-formed XML in the SSP 1.0 namespaces, valid against the SSP 1.0 schemas."""
+    assert ssd_root.tag == q("ssd", "SystemStructureDescription")
+    assert ssd_root.get("version") == "1.0"
+    with zipfile.ZipFile(ssp_file) as z:
+        names = set(z.namelist())
+        data = z.read(ssp.SSD_NAME)
+        assert ssp.SSD_NAME in names                     # at the root of the archive
+    # libcosim reads the prefixes literally (boost property_tree): they must be the standard's
+    head = data[:1000].decode()
+    for p in ("ssd", "ssc", "ssv"):
+        assert f'xmlns:{p}="{NS[p]}"' in head
+    lxml = pytest.importorskip("lxml.etree")             # fmpy depends on it
+    import fmpy
+    schema_dir = Path(fmpy.__file__).parent / "ssp" / "schema"
+    if not (schema_dir / "SystemStructureDescription.xsd").is_file():
+        pytest.skip(f"no SSP 1.0 schemas in {schema_dir}")
+    assert "Version: 1.0" in (schema_dir / "SystemStructureDescription.xsd").read_text()
+    root = lxml.fromstring(data)
+    xsd = lxml.XMLSchema(file=str(schema_dir / "SystemStructureDescription.xsd"))
+    assert xsd.validate(root), str(xsd.error_log)
+    # the inline parameter sets are processContents="lax" in the SSD schema: validate each
+    # against the ParameterValues schema on its own
+    xsv = lxml.XMLSchema(file=str(schema_dir / "SystemStructureParameterValues.xsd"))
+    sets = root.findall(".//{%s}ParameterSet" % NS["ssv"])
+    assert len(sets) == 5
+    for ps in sets:
+        assert xsv.validate(lxml.ElementTree(copy.deepcopy(ps))), str(xsv.error_log)
+    # and FMPy's SSP reader (which validates too) reads it
+    from fmpy.ssp.ssd import read_ssd
+    s = read_ssd(str(ssp_file))
+    assert len(s.system.elements) == 5 and len(s.system.connections) == 60
+
+
+def test_ssd_names_every_component_connection_and_parameter(sc, ssd_root, ssp_file, built):
+    from fmpy import read_model_description
+    system = ssd_root.find(q("ssd", "System"))
+    comps = {c.get("name"): c for c in system.find(q("ssd", "Elements"))}
+    kinds = {"guideway": "guideway", "car1": "vehicle", "car2": "vehicle",
+             "ctrl1": "controller", "ctrl2": "controller"}
+    assert set(comps) == set(kinds)
+    with zipfile.ZipFile(ssp_file) as z:
+        archive = set(z.namelist())
+    units = {u.get("name") for u in ssd_root.find(q("ssd", "Units"))}
+    params = component_parameters(sc)
+    expected_params = {"guideway": params["guideway"], "car1": params["vehicle"][0],
+                       "car2": params["vehicle"][1], "ctrl1": params["controller"][0],
+                       "ctrl2": params["controller"][1]}
+    connectors = {}
+    for name, c in comps.items():
+        kind = kinds[name]
+        src = c.get("source")
+        assert src == f"resources/{Path(built[kind]).name}" and src in archive
+        # connectors: every variable of the FMU, with its causality, type and unit
+        md = {v.name: v for v in read_model_description(str(built[kind])).modelVariables}
+        conns = {}
+        for con in c.find(q("ssd", "Connectors")):
+            (t,) = list(con)
+            conns[con.get("name")] = (con.get("kind"), t.tag.split("}")[1], t.get("unit"))
+        assert set(conns) == set(md), name
+        for n, (k, t, u) in conns.items():
+            assert (k, t) == (md[n].causality, md[n].type), (name, n)
+            assert (u or None) == (md[n].unit or None), (name, n)      # FMI unit == SSP unit
+            assert u is None or u in units                             # defined in ssd:Units
+        connectors[name] = conns
+        # parameter binding: one inline set with every parameter of component_parameters
+        (binding,) = c.find(q("ssd", "ParameterBindings"))
+        assert binding.get("source") is None
+        pset = binding.find(q("ssd", "ParameterValues")).find(q("ssv", "ParameterSet"))
+        got = {}
+        for p in pset.find(q("ssv", "Parameters")):
+            (v,) = list(p)
+            t, raw = v.tag.split("}")[1], v.get("value")
+            assert conns[p.get("name")][:2] == ("parameter", t)
+            got[p.get("name")] = {"Real": float, "Integer": int, "String": str,
+                                  "Boolean": lambda s: s == "true"}[t](raw)
+        assert got == expected_params[name]          # exact: reals written with repr
+    # connections: exactly those of orchestrator/system.py, output -> input
+    links = [(e.get("startElement"), e.get("startConnector"), e.get("endElement"),
+              e.get("endConnector")) for e in system.find(q("ssd", "Connections"))]
+    expected = _expected_connections(sc)
+    nc = sc.train.n_cars
+    # per car and magnet: position, surface, surface rate, gap, gap rate, current, voltage,
+    # voltage rate, force, force rate = 10 links, 3 magnets
+    assert len(expected) == 30 * nc == 60
+    assert len(links) == len(set(links)) == len(expected)
+    assert set(links) == expected
+    ends = [(b, cb) for _, _, b, cb in links]
+    assert len(ends) == len(set(ends))                 # one source per input
+    for a, ca, b, cb in links:
+        assert connectors[a][ca][0] == "output" and connectors[b][cb][0] == "input"
+        assert connectors[a][ca][1:] == connectors[b][cb][1:]          # same type and unit
+    exp = ssd_root.find(q("ssd", "DefaultExperiment"))
+    assert float(exp.get("startTime")) == 0.0
+    assert float(exp.get("stopTime")) == sc.t_end
+    alg = exp.find(f"{q('ssd', 'Annotations')}/{q('ssc', 'Annotation')}/{q('osp', 'Algorithm')}")
+    assert alg is not None and not alg.attrib          # libcosim reads each child as an algorithm
+    assert [a.tag for a in alg] == [q("osp", "FixedStepAlgorithm")]
+
+
+def test_export_refuses_what_ssp_cannot_carry(built, tmp_path):
+    big = scenario.build(config.load(None, SETS + ["roughness.seed=3000000000"]))
+    with pytest.raises(ParameterError, match="roughness_seed"):
+        ssp.export_ssp(big, built, tmp_path / "a.ssp")
+    small = scenario.build(config.load(None, SETS))
+    with pytest.raises(ConfigError, match=r"\.ssp"):
+        ssp.export_ssp(small, built, tmp_path / "a.zip")
+    with pytest.raises(ConfigError, match="controller FMU"):
+        ssp.export_ssp(small, {**built, "controller": tmp_path / "none.fmu"}, tmp_path / "a.ssp")
+    # the vehicle FMU in the guideway's place: its ports do not match
+    with pytest.raises(ConfigError, match="guideway FMU"):
+        ssp.export_ssp(small, {**built, "guideway": built["vehicle"]}, tmp_path / "a.ssp")
+    assert not list(tmp_path.glob("*.ssp"))
+
+
+def test_cli_export_builds_missing_fmus(built, tmp_path, capsys):
+    folder = tmp_path / "fmus"
+    folder.mkdir()
+    for k in ("vehicle", "guideway"):                  # the controller FMU is missing
+        shutil.copy(built[k], folder)
+    out = tmp_path / "out" / "system.ssp"
+    args = argparse.Namespace(config=None, set=SETS + ["train.cars=1", "cosim.step_s=0.0005"],
+                              out=str(out), fmus=str(folder))
+    assert ssp.cmd_export_ssp(args) == 0
+    assert capsys.readouterr().out.strip().splitlines()[-1] == str(out)
+    assert (folder / "MaglevLQGController.fmu").is_file()
+    with zipfile.ZipFile(out) as z:
+        root = ET.fromstring(z.read(ssp.SSD_NAME))
+    system = root.find(q("ssd", "System"))
+    assert {c.get("name") for c in system.find(q("ssd", "Elements"))} == {"guideway", "car1",
+                                                                           "ctrl1"}
+    assert len(system.find(q("ssd", "Connections"))) == 30
+    alg = root.find(f"{q('ssd', 'DefaultExperiment')}/{q('ssd', 'Annotations')}/"
+                    f"{q('ssc', 'Annotation')}/{q('osp', 'Algorithm')}")
+    assert float(alg[0].get("baseStepSize")) == 0.0005         # the run's cosim.step_s
+
+
+# --------------------------------------------------------------------------------------------
+# libcosim
+# --------------------------------------------------------------------------------------------
+
+def _libcosim():
+    pytest.importorskip("libcosimpy")
+    from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
+    log_output_level(CosimLogLevel.ERROR)
+    from libcosimpy import CosimExecution, CosimObserver, CosimSlave
+    from libcosimpy._internal import get_last_error_message
+    return CosimExecution.CosimExecution, CosimObserver.CosimObserver, CosimSlave, \
+        get_last_error_message
+
+
+def _ns(seconds):
+    n = round(seconds * 1e9)
+    assert abs(n - seconds * 1e9) < 1e-3
+    return n
+
+
+def _run(ex, sc, h, n_samples):
+    """Step ``ex`` at ``h`` and record gaps, midspan and positions every DT (samples 1..n-1)."""
+    _, Observer, _, err = _libcosim()
+    idx = {s.name.decode(): s.index for s in ex.slave_infos()}
+    vr = {n: {v.name.decode(): v.reference for v in ex.slave_variables(i)}
+          for n, i in idx.items()}
+    obs = Observer.create_last_value()
+    assert ex.add_observer(obs)
+    nc = sc.train.n_cars
+    per = round(DT / h)
+    assert abs(per * h - DT) < 1e-15
+    z0 = sc.train.car.z0
+    gap = np.zeros((n_samples, 3 * nc))
+    pos = np.zeros((n_samples, 3 * nc))
+    mid = np.zeros((n_samples, sc.line.n_girders * sc.girder.n_spans))
+    gvr = [[vr[f"car{k + 1}"][f"airgap_{j}"] for j in (1, 2, 3)] for k in range(nc)]
+    pvr = [[vr[f"car{k + 1}"][f"position_{j}"] for j in (1, 2, 3)] for k in range(nc)]
+    mvr = [vr["guideway"][f"midspan_{m + 1}"] for m in range(mid.shape[1])]
+    t0 = time.perf_counter()
+    for i in range(1, n_samples):
+        assert ex.step(per), f"libcosim step failed at sample {i}: {err()}"
+        for k in range(nc):
+            c = idx[f"car{k + 1}"]
+            gap[i, 3 * k:3 * k + 3] = np.array(obs.last_real_values(c, gvr[k])) - z0
+            pos[i, 3 * k:3 * k + 3] = obs.last_real_values(c, pvr[k])
+        mid[i] = obs.last_real_values(idx["guideway"], mvr)
+    wall = time.perf_counter() - t0
+    status = ex.status()
+    assert status.current_time == _ns((n_samples - 1) * DT)
+    return {"gap": gap, "pos": pos, "mid": mid, "wall": wall, "obs": obs, "idx": idx, "vr": vr,
+            "ex": ex}
+
+
+@pytest.fixture(scope="module")
+def ssp_runs(sc, ssp_file, reference):
+    Execution, _, _, err = _libcosim()
+    n = len(reference.time)
+    out = {}
+    for h in STEPS:
+        ex = Execution.from_ssp_file(str(ssp_file), step_size=_ns(h))
+        assert ex is not None, err()
+        out[h] = _run(ex, sc, h, n)
+    return out
+
+
+def _errors(run, ref):
+    s = slice(1, None)                # t = 0: both in static equilibrium, not sampled
+    eg = run["gap"][s] - ref.gap[s]
+    em = run["mid"][s] - ref.midspan[s]
+    return {"gap_max": np.abs(eg).max(), "gap_rms": math.sqrt(np.mean(eg ** 2)),
+            "mid_max": np.abs(em).max()}
+
+
+def test_libcosim_runs_the_ssp_first_order_in_the_step(sc, reference, ssp_runs):
+    """libcosim's fixed-step master is first order: halving the step halves the error.
+
+    Its algorithm steps every FMU from the values at t_k and transfers each output once after
+    the step, as read at the step end with the inputs of the step start. So every
+    direct-feedthrough link (car position -> guideway surface -> car air gap -> controller
+    voltage) is one step late: an O(h) error in the coupling, whatever the exact integration
+    inside the FMUs and the rate inputs (which the project's own master, resolving the
+    feedthrough in data-flow order, turns into second order).
+    """
+    ref = reference
+    e = {h: _errors(ssp_runs[h], ref) for h in STEPS}
+    peak_gap = np.abs(ref.gap).max()
+    peak_mid = np.abs(ref.midspan).max()
+    h1, h2 = STEPS
+    print(f"\nreference: peak gap fluctuation {peak_gap * 1e3:.3f} mm, peak midspan "
+          f"{peak_mid * 1e3:.3f} mm, {ref.info['test_wall_s']:.1f} s")
+    for h in STEPS:
+        print(f"libcosim SSP h = {h * 1e3:g} ms: gap max {e[h]['gap_max'] * 1e3:.4f} mm "
+              f"({e[h]['gap_max'] / peak_gap:.1%} of peak), "
+              f"gap rms {e[h]['gap_rms'] * 1e3:.4f} mm, "
+              f"midspan max {e[h]['mid_max'] * 1e3:.5f} mm, wall {ssp_runs[h]['wall']:.1f} s")
+    ratios = {k: e[h1][k] / e[h2][k] for k in e[h1]}
+    print("error ratios h/(h/2): " + ", ".join(f"{k} {v:.2f}" for k, v in ratios.items()))
+    # Richardson: for a first-order method y_h - y_{h/2} ~ e(h/2), an error estimate that
+    # needs no reference; it must agree with the measured error of the finer run
+    rich = np.abs(ssp_runs[h1]["gap"][1:] - ssp_runs[h2]["gap"][1:]).max()
+    print(f"Richardson estimate of the h/2 gap error {rich * 1e3:.4f} mm, measured "
+          f"{e[h2]['gap_max'] * 1e3:.4f} mm")
+
+    # first order: e(h) = C h (1 + O(h)), so e(h)/e(h/2) = 2 (1 + O(h)). Measured from 1 ms
+    # down: 2.42, 2.14, 2.06 (gap rms) for 1/0.5, 0.5/0.25, 0.25/0.125 ms: at 1 ms the O(h^2)
+    # term still shows, hence h = 0.5 ms here. The bounds allow 15 % for the O(h) term; the
+    # max-norm of the gap error picks the worst of 5000 samples, whose place moves with h:
+    # wider bounds. A second-order master would give 4, a non-converging one 1.
+    assert 1.7 < ratios["gap_rms"] < 2.3
+    assert 1.7 < ratios["mid_max"] < 2.3
+    assert 1.5 < ratios["gap_max"] < 2.5
+    # exact first order gives 1; 30 % for the O(h^2) terms
+    assert 0.7 < e[h2]["gap_max"] / rich < 1.3
+    # bounds from the measured first-order constants (C_GAP, C_MID at the top) with 30 %
+    # margin: 2.0 mm per ms is 45 % of the peak gap per ms, 0.25 mm per ms 1.8 % of the peak
+    # deflection
+    for h in STEPS:
+        assert e[h]["gap_max"] < 1.3 * C_GAP * h
+        assert e[h]["mid_max"] < 1.3 * C_MID * h
+
+
+def test_libcosim_takes_the_step_from_the_osp_annotation(ssp_file):
+    """Without a step of its own, libcosim runs the fixed step written in the annotation."""
+    Execution, _, _, err = _libcosim()
+    ex = Execution.from_ssp_file(str(ssp_file))          # refuses a malformed annotation
+    assert ex.step(3), err()
+    assert ex.status().current_time == 3 * _ns(ssp.DEFAULT_STEP)
+
+
+def test_libcosim_applies_the_parameter_bindings(sc, ssp_runs, reference):
+    """Every bound parameter reached its instance (libcosim only warns about a failed one)."""
+    run = ssp_runs[STEPS[0]]
+    obs, idx, vr = run["obs"], run["idx"], run["vr"]
+    table = ssp.component_table(sc)
+    assert set(idx) == {name for name, _, _ in table}
+    for name, kind, params in table:
+        ports = {p.name: p for p in CLASSES[kind].PARAMETERS}
+        for pname, value in params.items():
+            t = ports[pname].type
+            ref_ = [vr[name][pname]]
+            if t == "Real":
+                got = obs.last_real_values(idx[name], ref_)[0]
+            elif t == "Integer":
+                got = obs.last_integer_values(idx[name], ref_)[0]
+            elif t == "Boolean":
+                got = bool(obs.last_boolean_values(idx[name], ref_)[0])
+            else:
+                got = obs.last_string_values(idx[name], ref_)[0].decode()
+            assert got == value, (name, pname, got, value)
+    # the magnets move where the scenario puts them (initial_position and speed of each car)
+    t = reference.time
+    np.testing.assert_allclose(run["pos"][1:], sc.positions(t[1:]), rtol=0, atol=1e-9)
+
+
+def _add_system_by_api(ex, sc, built):
+    """The system through libcosimpy's own API: slaves, initial values, connections."""
+    _, _, Slave, err = _libcosim()
+    idx, vr = {}, {}
+    for name, kind, params in ssp.component_table(sc):
+        i = ex.add_local_slave(Slave.CosimLocalSlave(str(built[kind]), name))
+        assert i >= 0, err()
+        idx[name] = i
+        vr[name] = {v.name.decode(): v.reference for v in ex.slave_variables(i)}
+        ports = {p.name: p for p in CLASSES[kind].PARAMETERS}
+        for pname, value in params.items():
+            t, r = ports[pname].type, vr[name][pname]
+            ok = {"Real": lambda: ex.real_initial_value(i, r, float(value)),
+                  "Integer": lambda: ex.integer_initial_value(i, r, int(value)),
+                  "Boolean": lambda: ex.boolean_initial_value(i, r, bool(value)),
+                  "String": lambda: ex.string_initial_value(i, r, str(value))}[t]()
+            assert ok, f"{name}.{pname}: {err()}"
+    for a, ca, b, cb in ssp.connections(sc.train.n_cars):
+        rc = ex.connect_real_variables(idx[a], vr[a][ca], idx[b], vr[b][cb])
+        assert rc == 0, f"{a}.{ca} -> {b}.{cb}: {err()}"
+
+
+def test_libcosimpy_api_system_matches_the_ssp_run(sc, built, reference, ssp_runs):
+    Execution, _, _, err = _libcosim()
+    h = STEPS[0]
+    ex = Execution.from_step_size(_ns(h))
+    _add_system_by_api(ex, sc, built)
+    api = _run(ex, sc, h, len(reference.time))
+    ssp_run = ssp_runs[h]
+    d_gap = np.abs(api["gap"] - ssp_run["gap"]).max()
+    d_mid = np.abs(api["mid"] - ssp_run["mid"]).max()
+    print(f"\nlibcosimpy API vs SSP at h = {h * 1e3:g} ms: gap {d_gap:.3g} m, midspan "
+          f"{d_mid:.3g} m, wall {api['wall']:.1f} s")
+    # the same FMUs, parameters, connections and algorithm: the same arithmetic, so the runs
+    # agree to round-off. 1e-12 m is a millionth of the 1 mm co-simulation error and 1e-9 of
+    # the 4.5 mm peak gap; double round-off over 2500 steps is ~1e-16 m
+    assert d_gap < 1e-12 and d_mid < 1e-12
+    np.testing.assert_array_equal(api["pos"], ssp_run["pos"])
