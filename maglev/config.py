@@ -35,7 +35,7 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "car_spacing_m": (13.5, float, (7.2, 100.0, "open-lo")),
     },
     "guideway": {
-        "girders": (6, int, (1, 40)),
+        "girders": (6, int, (1, 20)),             # the guideway FMU has 60 midspan outputs
         "spans_per_girder": (1, int, (1, 3)),
         "span_m": (25.0, float, (5.0, 200.0)),
         "deflection_ratio": (1500.0, float, (100.0, 20000.0)),
@@ -49,7 +49,7 @@ SCHEMA: dict[str, dict[str, tuple]] = {
     },
     "roughness": {
         "level": ("normal", str, ("none", "fair", "normal", "poor")),
-        "seed": (1, int, (0, 2 ** 32 - 1)),
+        "seed": (1, int, (0, 2 ** 31 - 1)),      # FMI and SSP integers are 32-bit signed
         "file": ("", str, None),
         "psd": ("fra-white", str, ("fra-white", "fra")),
     },

@@ -89,39 +89,31 @@ class Master:
         self.gap, self.gapd, self.cur, self.F, self.Fr = z(nm), z(nm), z(nm), z(nm), z(nm)
         self.v, self.vr = self.v0.copy(), z(nm)
         self.heave, self.pitch, self.acc = z(nc), z(nc), z(nc)
-        # slopes of the surface rate and the gap rate: backward differences over the last step
-        self.rdd, self.gdd = z(nm), z(nm)
-        self._rd_prev, self._gd_prev = None, None
         self._ctrl_sample_every = 1
 
     # -- exchange -----------------------------------------------------------------------
-    def refresh(self, controllers: bool = True):
-        """Read outputs and set inputs in data-flow order at the current communication point."""
+    def refresh(self, controllers: bool = True, positions: bool = True):
+        """Read outputs and set inputs in data-flow order at the current communication point
+        (``positions=False``: the car positions were read already, right after the step)."""
         S = self.sys
         nc = self.nc
         for k in range(nc):
-            self.pos[3 * k:3 * k + 3] = S.car_pos[k].get()
+            if positions:
+                self.pos[3 * k:3 * k + 3] = S.car_pos[k].get()
         S.gw_pos.set(self.pos)
         o = S.gw_out.get()
         nm = self.nm
         self.r[:] = o[:nm]
         self.rd[:] = o[nm:2 * nm]
         self.mid[:] = o[2 * nm:]
-        slopes = self.rates and self._rd_prev is not None
-        if slopes:
-            self.rdd[:] = (self.rd - self._rd_prev) / self.h
         for k in range(nc):
             sl = slice(3 * k, 3 * k + 3)
-            S.car_surf[k].set(np.concatenate([self.r[sl], self.rd[sl], self.rdd[sl]] if S.has_saccel
-                                             else [self.r[sl], self.rd[sl]]))
+            S.car_surf[k].set(np.concatenate([self.r[sl], self.rd[sl]]))
             o = S.car_out[k].get()
             self.gap[sl], self.gapd[sl], self.cur[sl], self.F[sl] = o[0:3], o[3:6], o[6:9], o[9:12]
             self.heave[k], self.pitch[k], self.acc[k] = o[12], o[13], o[14]
-            if slopes:
-                self.gdd[sl] = (self.gapd[sl] - self._gd_prev[sl]) / self.h
             if controllers:
-                y = o[S._ctrl_src]
-                S.ctrl_in[k].set(np.concatenate([y, self.gdd[sl]]) if S.has_gaccel else y)
+                S.ctrl_in[k].set(o[S._ctrl_src])
                 c = S.ctrl_out[k].get()
                 self.v[sl] = c[0:3]
                 self.vr[sl] = c[3:6] if (S.has_vrate and self.rates) else 0.0
@@ -137,13 +129,8 @@ class Master:
         raise NotImplementedError
 
     # -- stepper contract ----------------------------------------------------------------
-    def _accept(self):
-        # the rates at the communication point just passed, for the next backward difference
-        self._rd_prev, self._gd_prev = self.rd.copy(), self.gapd.copy()
-
     def step(self):
         t = self.k * self.h
-        self._accept()
         self._advance(t, self.h)
         self.k += 1
         self.n_steps += 1
@@ -222,20 +209,25 @@ class GaussSeidel(Master):
             # the controller's voltage at the step end, read with its inputs at their step-end
             # values along the straight lines it integrated (its outputs feed through)
             y = np.concatenate([self.gap[sl] + h * self.gapd[sl], self.gapd[sl], self.cur[sl]])
-            S.ctrl_in[k].set(np.concatenate([y[S._ctrl_src], self.gdd[sl]]) if S.has_gaccel
-                             else y[S._ctrl_src])
+            S.ctrl_in[k].set(y[S._ctrl_src])
             c = S.ctrl_out[k].get()
             slope = (c[0:3] - v0[sl]) / h if self.rates else np.zeros(3)
             S.car_volt[k].set(np.concatenate([v0[sl], slope]))
             S.cars[k].do_step(t, h)
-            # the car's force at the step end, with the surface extrapolated along its rate
-            surf = [self.r[sl] + h * self.rd[sl], self.rd[sl]] + ([self.rdd[sl]] if S.has_saccel else [])
-            S.car_surf[k].set(np.concatenate(surf))
-            S.car_volt[k].set(np.concatenate([c[0:3], c[3:6] if S.has_vrate else np.zeros(3)]))
-            F1 = S.car_out[k].get()[9:12]
-            self.Fr[sl] = (F1 - self.F[sl]) / h if self.rates else 0.0
+            # the car's force at the step end (a function of its state only) and its positions
+            o = S.car_post[k].get()
+            self.Fr[sl] = (o[0:3] - self.F[sl]) / h if self.rates else 0.0
+            self.pos[sl] = o[3:6]
         S.gw_force.set(np.concatenate([self.F, self.Fr]))
         S.guideway.do_step(t, h)
+
+    def step(self):
+        t = self.k * self.h
+        self._advance(t, self.h)
+        self.k += 1
+        self.n_steps += 1
+        self.refresh(positions=False)
+        self._check_gaps(self.k * self.h)
 
 
 class Iterative(Master):
@@ -254,8 +246,7 @@ class Iterative(Master):
         S = self.sys
         insts = S.instances
         states = [i.get_state() for i in insts]
-        start = {k: getattr(self, k).copy() for k in ("r", "rd", "F", "Fr", "v", "vr", "gap", "gapd", "cur",
-                                                      "rdd", "gdd")}
+        start = {k: getattr(self, k).copy() for k in ("r", "rd", "F", "Fr", "v", "vr", "gap", "gapd", "cur")}
         prev = None
         change = np.inf
         try:
@@ -286,32 +277,20 @@ class Iterative(Master):
         S = self.sys
         for k in range(self.nc):
             sl = slice(3 * k, 3 * k + 3)
-            if S.has_saccel:
-                # the rate at t_k and the secant of the rate: the surface becomes the
-                # trapezoidal interpolant between the two ends
-                acc = (self.rd[sl] - s["rd"][sl]) / h if self.rates else np.zeros(3)
-                S.car_surf[k].set(np.concatenate([s["r"][sl], s["rd"][sl], acc]))
-            else:
-                r_sl = (self.r[sl] - s["r"][sl]) / h if self.rates else s["rd"][sl]
-                S.car_surf[k].set(np.concatenate([s["r"][sl], r_sl]))
+            r_sl = (self.r[sl] - s["r"][sl]) / h if self.rates else s["rd"][sl]
+            S.car_surf[k].set(np.concatenate([s["r"][sl], r_sl]))
             v_sl = (self.v[sl] - s["v"][sl]) / h if self.rates else np.zeros(3)
             S.car_volt[k].set(np.concatenate([s["v"][sl], v_sl]))
-            if S.has_gaccel:
-                acc = (self.gapd[sl] - s["gapd"][sl]) / h if self.rates else np.zeros(3)
-                y = np.concatenate([s["gap"][sl], s["gapd"][sl], s["cur"][sl]])
-                S.ctrl_in[k].set(np.concatenate([y[S._ctrl_src], acc]))
-            else:
-                # the controller's gap rate is the slope of its gap input: the secant too
-                g_sl = (self.gap[sl] - s["gap"][sl]) / h if self.rates else s["gapd"][sl]
-                y = np.concatenate([s["gap"][sl], g_sl, s["cur"][sl]])
-                S.ctrl_in[k].set(y[S._ctrl_src])
+            # the controller's gap rate is the slope of its gap input: the secant too
+            g_sl = (self.gap[sl] - s["gap"][sl]) / h if self.rates else s["gapd"][sl]
+            y = np.concatenate([s["gap"][sl], g_sl, s["cur"][sl]])
+            S.ctrl_in[k].set(y[S._ctrl_src])
         f_sl = (self.F - s["F"]) / h if self.rates else np.zeros(self.nm)
         S.gw_force.set(np.concatenate([s["F"], f_sl]))
 
     def step(self):
         # the iteration already refreshed at t_{k+1}
         t = self.k * self.h
-        self._accept()
         self._advance(t, self.h)
         self.k += 1
         self.n_steps += 1

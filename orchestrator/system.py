@@ -97,14 +97,13 @@ class CosimSystem:
                                     + [f"midspan_{i}" for i in range(1, ns + 1)])
         self.gw_force = gw.port_group([f"force_{i}" for i in m] + [f"force_rate_{i}" for i in m])
         self.car_pos = [c.port_group(_j("position_{j}")) for c in self.cars]
-        # the cars take the slope of the surface rate too when they declare it (second order)
-        self.has_saccel = all(f"surface_accel_{j}" in self.cars[0].input_names for j in (1, 2, 3))
-        surf = _j("surface_{j}") + _j("surface_rate_{j}") + (_j("surface_accel_{j}") if self.has_saccel else [])
-        self.car_surf = [c.port_group(surf) for c in self.cars]
+        self.car_surf = [c.port_group(_j("surface_{j}") + _j("surface_rate_{j}")) for c in self.cars]
         self.car_out = [c.port_group(_j("airgap_{j}") + _j("airgap_rate_{j}") + _j("current_{j}")
                                      + _j("force_{j}") + ["heave", "pitch", "heave_accel"])
                         for c in self.cars]
         self.car_frate = [c.port_group(_j("force_rate_{j}")) for c in self.cars]
+        # right after a car's step: its forces (state only) and positions (time only)
+        self.car_post = [c.port_group(_j("force_{j}") + _j("position_{j}")) for c in self.cars]
         # the controller: the contract's inputs it declares, its voltages, its rates if any
         c0 = self.ctrls[0]
         outs = set(c0.output_names)
@@ -125,10 +124,7 @@ class CosimSystem:
         self.has_vrate = all(f"voltage_rate_{j}" in outs for j in (1, 2, 3))
         vout = CONTRACT_OUTPUTS + (_j("voltage_rate_{j}") if self.has_vrate else [])
         self.ctrl_out = [c.port_group(vout) for c in self.ctrls]
-        # an optional extension input: the slope of the gap rate over the step
-        self.has_gaccel = all(f"airgap_accel_{j}" in ins for j in (1, 2, 3))
-        self.ctrl_in = [c.port_group(self.ctrl_inputs + (_j("airgap_accel_{j}") if self.has_gaccel else []))
-                        for c in self.ctrls]
+        self.ctrl_in = [c.port_group(self.ctrl_inputs) for c in self.ctrls]
         # what the controller's inputs take from the vehicle outputs (airgap, rate, current)
         names = self.car_out[0].names
         self._ctrl_src = np.array([names.index(n) for n in self.ctrl_inputs], dtype=int)
