@@ -83,7 +83,8 @@ class FMUInstance:
                              modelIdentifier=self.md.coSimulation.modelIdentifier,
                              instanceName=name)
         self.calls = 0
-        self.fmu.instantiate(loggingOn=False)
+        self.last_log = ""
+        self.fmu.instantiate(loggingOn=True, callbacks=self._callbacks())
         self.fmu.setupExperiment(startTime=start_time)
         self._apply_parameters(parameters or {})
         self.fmu.enterInitializationMode()
@@ -94,6 +95,23 @@ class FMUInstance:
         self._c_get = f["fmi2GetReal"]
         self._c_step = f["fmi2DoStep"]
         self._comp = self.fmu.component
+
+    def _callbacks(self):
+        """FMI callbacks whose logger keeps the FMU's last warning or error for the messages."""
+        from fmpy import calloc, free
+        from fmpy.fmi2 import (fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
+                               fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
+
+        def logger(component, instance_name, status, category, message):
+            if status >= 1:                       # warning and worse
+                self.last_log = " ".join(message.decode("utf-8", "replace").split())
+
+        cb = fmi2CallbackFunctions()
+        cb.logger = fmi2CallbackLoggerTYPE(logger)
+        cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+        cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        self._cb = cb                             # the FMU keeps a pointer: keep it alive
+        return cb
 
     @property
     def input_names(self):
@@ -158,9 +176,8 @@ class FMUInstance:
                             f"({_STATUS.get(status, '?')}){self._last_message()}")
 
     def _last_message(self):
-        # pythonfmu logs the exception text; the master passes a logger that keeps it
-        msg = getattr(self, "last_log", "")
-        return f": {msg}" if msg else ""
+        # pythonfmu logs the exception text through the logger callback
+        return f": {self.last_log}" if self.last_log else ""
 
     def get_state(self):
         self.calls += 1

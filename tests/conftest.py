@@ -46,3 +46,16 @@ def reference_cache():
             cache[k] = (sc, solve_reference(sc, controller))
         return cache[k]
     return get
+
+
+@pytest.fixture(scope="session")
+def failing_fmu(tmp_path_factory):
+    """A foreign controller FMU that raises in its step at ``fail_time``."""
+    from pathlib import Path
+
+    from pythonfmu.builder import FmuBuilder
+
+    script = Path(__file__).parent / "foreign" / "failing_controller_fmu.py"
+    out = tmp_path_factory.mktemp("failing")
+    return Path(FmuBuilder.build_FMU(script, dest=out / "FailingController.fmu",
+                                     needsExecutionTool=False, canGetAndSetFMUstate=True))

@@ -80,3 +80,21 @@ def test_gap_closing_midway_keeps_the_results(fmus, tmp_path):
     rows = np.loadtxt(out / "timeseries.csv", delimiter=",", skiprows=1)
     assert rows.shape[0] > 10
     assert rows[-1, 0] == pytest.approx(s["simulated_time_s"])
+
+
+def test_fmu_error_midway_names_instance_time_and_cause(fmus, failing_fmu, tmp_path):
+    """An FMU that fails its step at t = 0.2 s: the run stops with a message naming the
+    instance, the time and the cause the FMU logged, exits 1 and keeps the samples before;
+    the contract inputs the FMU does not declare are reported, not silently left open."""
+    out = tmp_path / "err"
+    p = run_cli("run", *sum((["--set", s] for s in SHORT), []), "--set", "controller.parameters.fail_time=0.2",
+                "--controller", str(failing_fmu), "--fmus", str(fmus["vehicle"].parent),
+                "--out", str(out), "--step", "0.002")
+    assert p.returncode == 1, p.stderr
+    assert "Traceback" not in p.stderr
+    assert "ctrl1" in p.stderr and "t = 0.2" in p.stderr and "sensor bus lost" in p.stderr
+    assert "airgap_rate_1" in p.stderr and "not connected" in p.stderr
+    s = json.loads((out / "summary.json").read_text())
+    assert s["status"] == "failed" and "ctrl1" in s["message"]
+    rows = np.loadtxt(out / "timeseries.csv", delimiter=",", skiprows=1)
+    assert rows[-1, 0] == pytest.approx(0.2, abs=1e-9)      # every step before the failure
