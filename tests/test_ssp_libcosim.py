@@ -241,9 +241,9 @@ def test_ssd_names_every_component_connection_and_parameter(sc, ssd_root, ssp_fi
 
 
 def test_export_refuses_what_ssp_cannot_carry(built, tmp_path):
-    big = scenario.build(config.load(None, SETS + ["roughness.seed=3000000000"]))
-    with pytest.raises(ParameterError, match="roughness_seed"):
-        ssp.export_ssp(big, built, tmp_path / "a.ssp")
+    # FMI and SSP integers are 32-bit: the configuration already refuses a larger seed
+    with pytest.raises(ParameterError, match="roughness.seed"):
+        config.load(None, SETS + ["roughness.seed=3000000000"])
     small = scenario.build(config.load(None, SETS))
     with pytest.raises(ConfigError, match=r"\.ssp"):
         ssp.export_ssp(small, built, tmp_path / "a.zip")
