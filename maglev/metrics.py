@@ -45,10 +45,11 @@ def dmf(sc: Scenario, res: RunResult, static_envelope: np.ndarray | None = None)
     return per_span.reshape(sc.line.n_girders, sc.girder.n_spans).max(axis=1)
 
 
-def energy_residual(res: RunResult) -> float:
-    """Relative residual of E_K + E_S = E_C + E_M - E_D (paper Eq. 15)."""
+def energy_residual(res: RunResult) -> float | None:
+    """Relative residual of E_K + E_S = E_C + E_M - E_D (paper Eq. 15); None without energies
+    (a co-simulation records no bogie velocities, so its energies are not integrated)."""
     if res.energy is None or len(res.energy) == 0:
-        return float("nan")
+        return None
     EK, ES, EC, EM, ED = res.energy.T
     resid = np.abs(EK + ES - (EC + EM - ED)).max()
     scale = np.abs(res.energy).max()

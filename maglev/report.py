@@ -18,7 +18,18 @@ def write_timeseries(res: RunResult, path: Path) -> None:
 
 
 def write_summary(summary: dict, path: Path) -> None:
-    path.write_text(json.dumps(summary, indent=2, default=_json_default) + "\n")
+    # strict JSON: a value that is not finite is written as null
+    path.write_text(json.dumps(_finite(summary), indent=2, default=_json_default, allow_nan=False) + "\n")
+
+
+def _finite(o):
+    if isinstance(o, dict):
+        return {k: _finite(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_finite(v) for v in o]
+    if isinstance(o, float) and not np.isfinite(o):
+        return None
+    return o
 
 
 def _json_default(o):

@@ -76,16 +76,18 @@ def cmd_run(args) -> int:
         cfg["cosim"]["method"] = args.method
     if args.step is not None:
         cfg["cosim"]["step_s"] = args.step
+    paths = fmu_paths(args.fmus)          # a build, if needed, is not part of the run's time
     wall0 = time.perf_counter()
     sc = scenario.build(cfg)
-    paths = fmu_paths(args.fmus)
     ctrl = None
     if args.controller:
         ctrl = Path(args.controller)
         if not ctrl.is_file():
             raise ConfigError(f"--controller {args.controller!r}: no such FMU file")
     progress = (not args.no_progress) and sys.stderr.isatty()
+    t0 = time.perf_counter()
     res, m, system = cosimulate(sc, fmus=paths, controller_fmu=ctrl, progress=progress)
+    t_cosim = time.perf_counter() - t0      # loading the FMUs, initialising and stepping them
     for note in res.info.get("notes", []):
         print(f"note: {note}", file=sys.stderr)
     wall = time.perf_counter() - wall0
@@ -93,7 +95,8 @@ def cmd_run(args) -> int:
     summary.update(method=m.name, step_s=m.h, n_steps=m.n_steps, fmu_calls=res.info["fmu_calls"],
                    iterations=m.n_iterations, iteration_cap_hits=m.n_cap_hits,
                    controller=str(ctrl) if ctrl else "MaglevLQGController (LQG)",
-                   realtime_factor=(summary["simulated_time_s"] / wall) if wall > 0 else None,
+                   cosim_wall_time_s=t_cosim,
+                   realtime_factor=summary["simulated_time_s"] / t_cosim,
                    notes=res.info.get("notes", []))
     if m.n_cap_hits:
         print(f"note: the iteration cap ({m.max_iterations}) was hit in {m.n_cap_hits} of "
