@@ -469,3 +469,25 @@ def test_libcosimpy_api_system_matches_the_ssp_run(sc, built, reference, ssp_run
     # the 4.5 mm peak gap; double round-off over 2500 steps is ~1e-16 m
     assert d_gap < 1e-12 and d_mid < 1e-12
     np.testing.assert_array_equal(api["pos"], ssp_run["pos"])
+
+
+def test_libcosim_runs_the_baseline(built, reference_cache, tmp_path):
+    """The paper's baseline (2 cars, six 25 m girders, the default lead-in) exported as SSP
+    and run by libcosim at 0.5 ms: its gaps and midspan deflections agree with the
+    monolithic reference within the first-order error the step explains, with the constants
+    measured on the short scenario above (C_GAP, C_MID per ms) and a 50 % margin for the
+    longer run (more support crossings, the worst of 20000 samples)."""
+    Execution, _, _, err = _libcosim()
+    sc_b, ref = reference_cache()
+    h = 5e-4
+    path = ssp.export_ssp(sc_b, built, tmp_path / "baseline.ssp")
+    ex = Execution.from_ssp_file(str(path), step_size=_ns(h))
+    assert ex is not None, err()
+    run = _run(ex, sc_b, h, len(ref.time))
+    e = _errors(run, ref)
+    print(f"\nlibcosim baseline h = 0.5 ms: gap max {e['gap_max'] * 1e3:.4f} mm "
+          f"({e['gap_max'] / np.abs(ref.gap).max():.1%} of peak), midspan max "
+          f"{e['mid_max'] * 1e3:.5f} mm, wall {run['wall']:.1f} s")
+    np.testing.assert_allclose(run["pos"][1:], sc_b.positions(ref.time[1:]), atol=1e-9)
+    assert e["gap_max"] < 1.5 * C_GAP * h
+    assert e["mid_max"] < 1.5 * C_MID * h
