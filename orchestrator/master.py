@@ -335,7 +335,7 @@ ALGORITHMS = {"jacobi": Jacobi, "gauss-seidel": GaussSeidel, "iterative": Iterat
 
 #: default communication step of each method [s] (the largest meeting the accuracy bounds:
 #: see docs/orchestrator.md and benchmarks/)
-DEFAULT_STEP = {"jacobi": 0.006, "gauss-seidel": 0.009, "iterative": 0.008, "multirate": 0.002}
+DEFAULT_STEP = {"jacobi": 0.006, "gauss-seidel": 0.009, "iterative": 0.009, "multirate": 0.001}
 DEFAULT_METHOD = "gauss-seidel"
 
 
