@@ -92,9 +92,11 @@ class Master:
         self._ctrl_sample_every = 1
 
     # -- exchange -----------------------------------------------------------------------
-    def refresh(self, controllers: bool = True, positions: bool = True):
+    def refresh(self, controllers: bool = True, positions: bool = True, force_rates: bool = True):
         """Read outputs and set inputs in data-flow order at the current communication point
-        (``positions=False``: the car positions were read already, right after the step)."""
+        (``positions=False``: the car positions were read already, right after the step;
+        ``force_rates=False``: the caller sets the cars' voltages and the guideway's forces
+        itself before the next step, so the last stage is skipped)."""
         S = self.sys
         nc = self.nc
         for k in range(nc):
@@ -117,9 +119,11 @@ class Master:
                 c = S.ctrl_out[k].get()
                 self.v[sl] = c[0:3]
                 self.vr[sl] = c[3:6] if (S.has_vrate and self.rates) else 0.0
-            S.car_volt[k].set(np.concatenate([self.v[sl], self.vr[sl]]))
-            self.Fr[sl] = S.car_frate[k].get() if self.rates else 0.0
-        S.gw_force.set(np.concatenate([self.F, self.Fr]))
+            if force_rates:
+                S.car_volt[k].set(np.concatenate([self.v[sl], self.vr[sl]]))
+                self.Fr[sl] = S.car_frate[k].get() if self.rates else 0.0
+        if force_rates:
+            S.gw_force.set(np.concatenate([self.F, self.Fr]))
 
     def _step_all(self, t, h):
         for inst in self.sys.instances:
@@ -226,7 +230,8 @@ class GaussSeidel(Master):
         self._advance(t, self.h)
         self.k += 1
         self.n_steps += 1
-        self.refresh(positions=False)
+        # the cars' voltages and the guideway's forces are set by the next _advance
+        self.refresh(positions=False, force_rates=False)
         self._check_gaps(self.k * self.h)
 
 
