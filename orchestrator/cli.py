@@ -54,7 +54,6 @@ def cmd_reference(args) -> int:
     from maglev import config, scenario
     from maglev.metrics import summarize
     from maglev.reference import solve_reference
-    from maglev.report import write_all
 
     cfg = config.load(args.config, args.set)
     wall0 = time.perf_counter()
@@ -63,11 +62,17 @@ def cmd_reference(args) -> int:
     wall = time.perf_counter() - wall0
     summary = summarize(sc, res, wall)
     summary["method"] = "monolithic"
-    paths = write_all(sc, res, summary, Path(args.out), title=f"reference, V = {sc.V*3.6:.0f} km/h")
-    _report(summary, paths)
+    return finish(sc, res, summary, Path(args.out), f"reference, V = {sc.V*3.6:.0f} km/h")
+
+
+def finish(sc, res, summary, out: Path, title: str) -> int:
+    """Write the run's files, print the figures; exit code 1 if the run failed midway."""
+    from maglev.report import write_all
+
+    _report(summary, write_all(sc, res, summary, out, title=title))
     if res.status != "ok":
-        print(f"error: {res.message}; results up to t = {summary['simulated_time_s']:.3f} s written "
-              f"to {args.out}", file=sys.stderr)
+        print(f"error: {res.message}; results up to t = {summary['simulated_time_s']:.3f} s "
+              f"written to {out}", file=sys.stderr)
         return 1
     return 0
 

@@ -69,7 +69,6 @@ def cosimulate(sc, *, fmus=None, controller_fmu=None, method=None, step=None, pr
 def cmd_run(args) -> int:
     from maglev import config, scenario
     from maglev.metrics import summarize
-    from maglev.report import write_all
 
     cfg = config.load(args.config, args.set)
     if args.method:
@@ -101,13 +100,6 @@ def cmd_run(args) -> int:
     if m.n_cap_hits:
         print(f"note: the iteration cap ({m.max_iterations}) was hit in {m.n_cap_hits} of "
               f"{m.n_steps} steps", file=sys.stderr)
-    from .cli import _report
-    out = Path(args.out)
-    written = write_all(sc, res, summary, out, title=f"{m.name}, h = {m.h*1e3:g} ms, "
-                                                     f"V = {sc.V*3.6:.0f} km/h")
-    _report(summary, written)
-    if res.status != "ok":
-        print(f"error: {res.message}; results up to t = {summary['simulated_time_s']:.3f} s "
-              f"written to {out}", file=sys.stderr)
-        return 1
-    return 0
+    from .cli import finish
+    return finish(sc, res, summary, Path(args.out),
+                  f"{m.name}, h = {m.h*1e3:g} ms, V = {sc.V*3.6:.0f} km/h")
