@@ -84,9 +84,14 @@ class FMUInstance:
                              instanceName=name)
         self.calls = 0
         self.last_log = ""
+        self.failed = False
         self.fmu.instantiate(loggingOn=True, callbacks=self._callbacks())
         self.fmu.setupExperiment(startTime=start_time)
-        self._apply_parameters(parameters or {})
+        try:
+            self._apply_parameters(parameters or {})
+        except ConfigError:             # refused before the FMU saw it: safe to free
+            self.fmu.freeInstance()
+            raise
         self.fmu.enterInitializationMode()
         self.fmu.exitInitializationMode()
         self.calls += 4
@@ -157,13 +162,19 @@ class FMUInstance:
         def setter(values):
             buf[:n] = values
             self.calls += 1
-            if c_set(comp, vr, n, ptr) > 1:
-                raise StepError(self.name, float("nan"), f"fmi2SetReal({', '.join(names)}) failed")
+            status = c_set(comp, vr, n, ptr)
+            if status > 1:
+                self._note_status(status)
+                raise StepError(self.name, float("nan"), f"fmi2SetReal({', '.join(names)}) "
+                                f"returned {_STATUS.get(status, '?')}{self._last_message()}")
 
         def getter():
             self.calls += 1
-            if c_get(comp, vr, n, ptr) > 1:
-                raise StepError(self.name, float("nan"), f"fmi2GetReal({', '.join(names)}) failed")
+            status = c_get(comp, vr, n, ptr)
+            if status > 1:
+                self._note_status(status)
+                raise StepError(self.name, float("nan"), f"fmi2GetReal({', '.join(names)}) "
+                                f"returned {_STATUS.get(status, '?')}{self._last_message()}")
             return buf[:n].copy()
 
         return PortGroup(self, names, setter, getter)
@@ -172,6 +183,7 @@ class FMUInstance:
         self.calls += 1
         status = self._c_step(self._comp, t, h, 1)
         if status > 1:
+            self._note_status(status)
             raise StepError(self.name, t, f"fmi2DoStep returned status {status} "
                             f"({_STATUS.get(status, '?')}){self._last_message()}")
 
@@ -179,23 +191,43 @@ class FMUInstance:
         # pythonfmu logs the exception text through the logger callback
         return f": {self.last_log}" if self.last_log else ""
 
-    def get_state(self):
+    def _note_status(self, status: int):
+        if status >= 3:                 # error or fatal: the instance is unusable
+            self.failed = True
+
+    def _call(self, f, *args):
+        from fmpy.fmi1 import FMICallException
         self.calls += 1
-        return self.fmu.getFMUstate()
+        try:
+            return f(*args)
+        except FMICallException as e:
+            self._note_status(e.status)
+            raise
+
+    def get_state(self):
+        return self._call(self.fmu.getFMUstate)
 
     def set_state(self, s):
-        self.calls += 1
-        self.fmu.setFMUstate(s)
+        self._call(self.fmu.setFMUstate, s)
 
     def free_state(self, s):
-        self.calls += 1
-        self.fmu.freeFMUstate(s)
+        self._call(self.fmu.freeFMUstate, s)
 
     def terminate(self):
+        """Terminate and free the instance; an instance that reported an error is left alone.
+
+        FMI allows ``fmi2FreeInstance`` after ``fmi2Error``, but pythonfmu 0.7 releases the
+        slave's Python objects when it reports an exception and again in ``fmi2FreeInstance``
+        (and ``fmi2Terminate`` would call into the released object): the double release
+        corrupts the heap of the process. Leaving a failed instance loaded costs its memory.
+        """
+        if self.failed:
+            return
         try:
-            self.fmu.terminate()
+            self._call(self.fmu.terminate)
         finally:
-            self.fmu.freeInstance()
+            if not self.failed:
+                self.fmu.freeInstance()
 
 
 _STATUS = {2: "discard", 3: "error", 4: "fatal", 5: "pending"}

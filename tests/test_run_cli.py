@@ -2,6 +2,7 @@
 fail midway, and the summary it writes."""
 
 import json
+import os
 import subprocess
 import sys
 
@@ -17,9 +18,9 @@ from orchestrator.run import cosimulate
 SHORT = ["guideway.girders=1", "guideway.lead_in_m=20", "guideway.lead_out_m=2"]
 
 
-def run_cli(*args):
+def run_cli(*args, env=None):
     return subprocess.run([sys.executable, "-m", "orchestrator", *args], capture_output=True,
-                          text=True, timeout=600)
+                          text=True, timeout=600, env=None if env is None else {**os.environ, **env})
 
 
 def pd_law(kp=3400.0, kd=32.0, kc=3000.0, R=12.8) -> LinearController:
@@ -87,9 +88,12 @@ def test_fmu_error_midway_names_instance_time_and_cause(fmus, failing_fmu, tmp_p
     instance, the time and the cause the FMU logged, exits 1 and keeps the samples before;
     the contract inputs the FMU does not declare are reported, not silently left open."""
     out = tmp_path / "err"
+    # Python's debug allocator turns a use of the failed slave's released objects into a crash
+    # (pythonfmu releases them when it reports the exception): it caught the orchestrator
+    # calling fmi2Terminate and fmi2FreeInstance on the failed instance (exit -11, not 1)
     p = run_cli("run", *sum((["--set", s] for s in SHORT), []), "--set", "controller.parameters.fail_time=0.2",
                 "--controller", str(failing_fmu), "--fmus", str(fmus["vehicle"].parent),
-                "--out", str(out), "--step", "0.002")
+                "--out", str(out), "--step", "0.002", env={"PYTHONMALLOC": "debug"})
     assert p.returncode == 1, p.stderr
     assert "Traceback" not in p.stderr
     assert "ctrl1" in p.stderr and "t = 0.2" in p.stderr and "sensor bus lost" in p.stderr
