@@ -516,7 +516,9 @@ class VehicleComponent(Component):
         self.v0 = op.v0.copy()
         self.V = check_range(f"{self.MODEL_NAME}.speed", p["speed"], 0.0, 500.0 / 3.6, unit="m/s")
         self.a = np.asarray(car.params.a)
-        self.xf = np.zeros(13)          # [z_c, theta_c, z_b (3), their rates (5), phi (3)]
+        # z = [xf (13), r, r', dv, v'] that the step and output matrices act on, with xf =
+        # [z_c, theta_c, z_b (3), their rates (5), phi (3)] a view of it
+        self._zu = np.zeros(25)
         # position x_c(t) = x_ref + V (t - t_ref); (x_ref, t_ref) move when V is tuned
         self.x_ref = check_range(f"{self.MODEL_NAME}.initial_position", p["initial_position"],
                                  unit="m")
@@ -560,9 +562,22 @@ class VehicleComponent(Component):
         S[:, 16:19] = -h * np.eye(3)
         return np.vstack([M, M[2:5] + S])
 
+    @property
+    def xf(self) -> np.ndarray:
+        """The state vector (a view; see the class docstring)."""
+        return self._zu[:13]
+
+    @xf.setter
+    def xf(self, value):
+        self._zu[:13] = value
+
     def _z(self):
-        u = self.u
-        return np.concatenate([self.xf, u[0:6], u[6:9] - self.v0, u[9:12]])
+        # filled in place (the hot path); dv by subtraction, so that v = R i0 gives exactly 0
+        z, u = self._zu, self.u
+        z[13:19] = u[0:6]
+        np.subtract(u[6:9], self.v0, out=z[19:22])
+        z[22:25] = u[9:12]
+        return z
 
     @property
     def x(self) -> np.ndarray:
@@ -604,7 +619,7 @@ class VehicleComponent(Component):
         self.x_ref, self.t_ref, self.V = self._xc(self.t), self.t, V
 
     def _state(self):
-        return {"xf": self.xf, "V": self.V, "x_ref": self.x_ref, "t_ref": self.t_ref}
+        return {"xf": self.xf.copy(), "V": self.V, "x_ref": self.x_ref, "t_ref": self.t_ref}
 
     def _restore(self, s):
         self.xf = np.array(s["xf"], dtype=float)
@@ -705,7 +720,21 @@ class ControllerComponent(Component):
         self._c0 = np.concatenate([self.v0, np.zeros(3)])
         self._Xh = Xh
         self._cache.clear()
+        if getattr(self, "_zu", None) is None or self._zu.size != n + 6:
+            # z = [xi (n), dz, dz'] that the step and output matrices act on (xi a view)
+            self._zu, self._n = np.zeros(n + 6), n
         self.xi = np.zeros(n) if xh is None else xh - Lr @ (self.u[0:3] - self.z0)
+
+    @property
+    def xi(self):
+        """Observer state xi = x_hat - L_r dz (a view; see the class docstring)."""
+        zu = getattr(self, "_zu", None)
+        return None if zu is None else zu[:self._n]
+
+    @xi.setter
+    def xi(self, value):
+        if value is not None:
+            self._zu[:self._n] = value
 
     @property
     def xh(self) -> np.ndarray:
@@ -723,12 +752,14 @@ class ControllerComponent(Component):
         return np.hstack([Ad, G0, G1])
 
     def _z(self):
-        u = self.u
-        return np.concatenate([self.xi, u[0:3] - self.z0, u[3:6]])
+        # filled in place (the hot path); dz by subtraction: exactly 0 at the nominal gap
+        z, u, n = self._zu, self.u, self._n
+        np.subtract(u[0:3], self.z0, out=z[n:n + 3])
+        z[n + 3:] = u[3:6]
+        return z
 
     def _advance(self, t, h):
-        M = self._cache.get_or_make(h, self._make_step)
-        self.xi = M @ self._z()
+        self.xi = self._cache.get_or_make(h, self._make_step) @ self._z()
 
     def _outputs(self):
         return self._C @ self._z() + self._c0
@@ -744,7 +775,7 @@ class ControllerComponent(Component):
             raise
 
     def _state(self):
-        return {"xi": self.xi, "weights": {k: self.params[k] for k in self.TUNABLE}}
+        return {"xi": self.xi.copy(), "weights": {k: self.params[k] for k in self.TUNABLE}}
 
     def _restore(self, s):
         w = s["weights"]
@@ -757,6 +788,12 @@ class ControllerComponent(Component):
 # --------------------------------------------------------------------------------------------
 # guideway
 # --------------------------------------------------------------------------------------------
+
+#: [m] positions closer than this to the last evaluated ones share its mode shapes (1e-10 m
+#: moves a shape by 1e-10 of its largest slope times its amplitude: far below any output's
+#: accuracy, and 10^4 times the round-off of x = x_0 + V t at x ~ 300 m)
+POSITION_MATCH = 1e-10
+
 
 class GuidewayComponent(Component):
     """A line of girders on rigid piers with rigid lead-in/out, plus roughness, 12 magnet ports.
@@ -880,22 +917,27 @@ class GuidewayComponent(Component):
             self.roughness = _MaskedBefore(profile, x0)
         self.x_end = float(x1)
         nq = self.line.n_q
-        self.q = np.zeros(nq)
-        self.qd = np.zeros(nq)
+        # columns: q, q' (the state), then the step's Q(0) and Q' (one batched product)
+        self._Z = np.zeros((nq, 4))
         self.xi = float(girder.damping_ratio)
         self._n_mid = ng * ns
         self._inv_Lg = 1.0 / self.line.girder_length
         self._mode_index = np.arange(self.line.n_modes)
-        self._loc_key = None
         self._loc = None
 
     # mode shapes under the ports: for port k on girder g, the n modes of that girder are the
     # columns cols[k] = g n + (0..n-1) of the line's Phi; off the girders the shapes are zero
     def _local(self, x):
-        """(cols, phi, dphi), each (n_ports, n_modes), for positions ``x``; cached for the last x."""
-        key = x.tobytes()
-        if key == self._loc_key:
-            return self._loc
+        """(cols, phi, dphi), each (n_ports, n_modes), for positions ``x``.
+
+        Cached for the last positions evaluated: positions within ``POSITION_MATCH`` of them
+        reuse the evaluation. In a step the shapes are needed at x and x + V h, for the
+        outputs at the positions the cars report at t + h, which equal x + V h but for the
+        last bits (the cars compute x_0 + V t); so one evaluation per step serves all three.
+        """
+        loc = self._loc
+        if loc is not None and np.max(np.abs(x - loc[0])) <= POSITION_MATCH:
+            return loc[1]
         ln = self.line
         gi = np.floor(x * self._inv_Lg)
         s = x - gi * ln.girder_length                 # in [0, L_g): no masking in the shapes
@@ -905,8 +947,8 @@ class GuidewayComponent(Component):
         dp = dp * on
         gc = np.minimum(np.maximum(gi, 0.0), ln.n_girders - 1.0).astype(np.intp)
         cols = gc[:, None] * ln.n_modes + self._mode_index
-        self._loc_key, self._loc = key, (cols, p, dp)
-        return self._loc
+        self._loc = (x.copy(), (cols, p, dp))
+        return self._loc[1]
 
     def _make_step(self, h):
         w = self.line.omega
@@ -918,9 +960,26 @@ class GuidewayComponent(Component):
         B = np.zeros((n, 2, 1))
         B[:, 1, 0] = 1.0
         Ad, G0, G1 = foh_matrices(A, B, h)
-        # q+ = a00 q + a01 q' + g0q Q0 + g1q Qs,  q'+ = a10 q + a11 q' + g0v Q0 + g1v Qs
-        return (Ad[:, 0, 0].copy(), Ad[:, 0, 1].copy(), Ad[:, 1, 0].copy(), Ad[:, 1, 1].copy(),
-                G0[:, 0, 0].copy(), G0[:, 1, 0].copy(), G1[:, 0, 0].copy(), G1[:, 1, 0].copy())
+        # [q, q']+ = Ad [q, q'] + G0 Q0 + G1 Qs per mode: one (2, 4) block on [q, q', Q0, Qs]
+        return np.concatenate([Ad, G0, G1], axis=2)
+
+    @property
+    def q(self) -> np.ndarray:
+        """Modal coordinates q [sqrt(kg) m] (a view)."""
+        return self._Z[:, 0]
+
+    @q.setter
+    def q(self, value):
+        self._Z[:, 0] = value
+
+    @property
+    def qd(self) -> np.ndarray:
+        """Modal velocities q' (a view)."""
+        return self._Z[:, 1]
+
+    @qd.setter
+    def qd(self, value):
+        self._Z[:, 1] = value
 
     def _modal_force(self, x, F):
         """Q = Phi(x)^T F (n_q,) without forming Phi: a scatter-add of phi_l(s_k) F_k."""
@@ -930,7 +989,7 @@ class GuidewayComponent(Component):
     def _advance(self, t, h):
         u = self.u
         F, Fr, x = u[0:12], u[12:24], u[24:36]
-        x1 = x + self.V * h
+        x1 = np.where(x > UNUSED_POSITION / 2, x + self.V * h, x)    # unused ports stay put
         if x1.max() > self.x_end:
             k = int(np.argmax(x1))
             raise SimulationError(
@@ -938,13 +997,13 @@ class GuidewayComponent(Component):
                 f"the step from t = {t:.6g} s, beyond roughness_end = {self.x_end:g} m")
         if self.line.n_q == 0:
             return
-        Q0 = self._modal_force(x, F)
-        Q1 = self._modal_force(x1, F + Fr * h)
-        Qs = (Q1 - Q0) / h
-        a00, a01, a10, a11, g0q, g0v, g1q, g1v = self._cache.get_or_make(h, self._make_step)
-        q, qd = self.q, self.qd
-        self.q = a00 * q + a01 * qd + g0q * Q0 + g1q * Qs
-        self.qd = a10 * q + a11 * qd + g0v * Q0 + g1v * Qs
+        Z = self._Z
+        Q0 = Z[:, 2]
+        Q0[:] = self._modal_force(x, F)
+        np.subtract(self._modal_force(x1, F + Fr * h), Q0, out=Z[:, 3])
+        Z[:, 3] /= h
+        M = self._cache.get_or_make(h, self._make_step)
+        Z[:, 0:2] = np.matmul(M, Z[:, :, None])[:, :, 0]
 
     def _outputs(self):
         x = self.u[24:36]
@@ -975,11 +1034,14 @@ class GuidewayComponent(Component):
         self.params[name] = value
 
     def _state(self):
-        return {"q": self.q, "qd": self.qd, "V": self.V, "xi": self.xi}
+        # the shape cache too: a restored instance must reuse exactly what it would have
+        return {"q": self.q.copy(), "qd": self.qd.copy(), "V": self.V, "xi": self.xi,
+                "loc": self._loc}
 
     def _restore(self, s):
         self.q = np.array(s["q"], dtype=float)
         self.qd = np.array(s["qd"], dtype=float)
+        self._loc = s["loc"]
         self.V = s["V"]
         if s["xi"] != self.xi:
             self.xi = s["xi"]
@@ -1103,6 +1165,7 @@ class FmuAdapter:
         self.o1 = self.o0 + len(cls.OUTPUTS)
         self.values = [p.start for p in self.ports[:self.o0]] + [0.0] * len(cls.OUTPUTS)
         self.index = {p.name: i for i, p in enumerate(self.ports)}
+        self._plans = {}
         self.comp = None
         self.start_time = 0.0
         self.initialized = False
@@ -1122,22 +1185,50 @@ class FmuAdapter:
             self.refresh()
         return self.values[vr]
 
+    def _runs(self, vrs):
+        """Value references as runs ``(first, end, offset)`` of consecutive ones (cached by the
+        list: a master asks for the same few lists every step) and whether all are inputs."""
+        key = tuple(vrs)
+        plan = self._plans.get(key)
+        if plan is None:
+            runs, k = [], 0
+            while k < len(key):
+                j = k
+                while j + 1 < len(key) and key[j + 1] == key[j] + 1:
+                    j += 1
+                runs.append((key[k], key[j] + 1, k))
+                k = j + 1
+            inputs = bool(key) and all(self.i0 <= vr < self.o0 for vr in key)
+            plan = (tuple(runs), inputs)
+            if len(self._plans) < 1024:
+                self._plans[key] = plan
+        return plan
+
     def get_many(self, vrs):
         """Values of several variables: the fast path of fmi2GetReal."""
         if self._outputs_dirty:
             self.refresh()
         v = self.values
-        return [v[i] for i in vrs]
+        runs, _ = self._runs(vrs)
+        if len(runs) == 1:
+            a, b, _ = runs[0]
+            return v[a:b]
+        out = []
+        for a, b, _ in runs:
+            out += v[a:b]
+        return out
 
     def set_many(self, vrs, values):
         """Set several variables: the fast path of fmi2SetReal."""
-        i0, o0 = self.i0, self.o0
+        runs, inputs = self._runs(vrs)
+        if inputs:
+            v = self.values
+            for a, b, k in runs:
+                v[a:b] = values[k:k + b - a]
+            self._inputs_dirty = self._outputs_dirty = True
+            return
         for vr, value in zip(vrs, values):
-            if i0 <= vr < o0:
-                self.values[vr] = value
-                self._inputs_dirty = self._outputs_dirty = True
-            else:
-                self.set(vr, value)
+            self.set(vr, value)
 
     def set(self, vr: int, value) -> None:
         """Set one parameter or input (outputs cannot be set)."""
