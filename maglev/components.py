@@ -266,7 +266,9 @@ class Component:
         self.message = ""
         self._in_index = {p.name: i for i, p in enumerate(self.INPUTS)}
         self._out_index = {p.name: i for i, p in enumerate(self.OUTPUTS)}
-        self.u = np.array([p.start for p in self.INPUTS], dtype=float)
+        self.u_set = np.array([p.start for p in self.INPUTS], dtype=float)
+        self.t_set = np.full(self.u_set.size, self.t)
+        self.u = self.u_set.copy()
         self._out = None
         self._cache = _StepCache()
         self._setup()
@@ -325,17 +327,41 @@ class Component:
         except KeyError:
             raise ParameterError(f"{self.MODEL_NAME}: unknown input {name!r}; valid: "
                                  f"{', '.join(self._in_index)}") from None
-        self.u[i] = value
+        self.u_set[i] = value
+        self.t_set[i] = self.t
+        self._move_inputs()
+
+    #: pairs ``(values, rates)`` of input slices: an input with a rate moves along it until
+    #: it is set again (``u = u_set + rate (t - t_set)``)
+    INPUT_LINES: tuple = ()
+
+    def set_inputs(self, values, index=None) -> None:
+        """Set the inputs at the component's time: all of them (``values`` in the order of
+        ``INPUTS``) or those at ``index`` (input indices, ``values`` one per index)."""
+        v = np.asarray(values, dtype=float)
+        if index is None:
+            if v.shape != self.u.shape:
+                raise ParameterError(f"{self.MODEL_NAME}: set_inputs needs {self.u.size} "
+                                     f"values, got shape {v.shape}")
+            self.u_set[:] = v
+            self.t_set[:] = self.t
+        else:
+            self.u_set[index] = v
+            self.t_set[index] = self.t
+        self._move_inputs()
+
+    def _move_inputs(self):
+        """The inputs at the component's time ``u``: each set value moved along its rate."""
+        u = self.u_set.copy()
+        dt = self.t - self.t_set
+        for val, rate in self.INPUT_LINES:
+            u[val] += self.u_set[rate] * dt[val]
+        self._move_more(u, dt)
+        self.u = u
         self._out = None
 
-    def set_inputs(self, values) -> None:
-        """Set all inputs at once, in the order of ``INPUTS``."""
-        v = np.asarray(values, dtype=float)
-        if v.shape != self.u.shape:
-            raise ParameterError(f"{self.MODEL_NAME}: set_inputs needs {self.u.size} values, "
-                                 f"got shape {v.shape}")
-        self.u[:] = v
-        self._out = None
+    def _move_more(self, u, dt):
+        """Hook: inputs that move at a rate that is not an input (the guideway's positions)."""
 
     def inputs(self) -> dict:
         return dict(zip(self._in_index, self.u.tolist()))
@@ -370,13 +396,13 @@ class Component:
         self._advance(float(t), float(h))
         self.t = float(t) + float(h)
         self.n_steps += 1
-        self._out = None
+        self._move_inputs()
 
     # --- state --------------------------------------------------------------------------
     def get_state(self) -> dict:
         """Deep copy of everything that evolves (numpy arrays copied)."""
-        s = {"t": self.t, "n_steps": self.n_steps, "u": self.u.copy(), "status": self.status,
-             "message": self.message}
+        s = {"t": self.t, "n_steps": self.n_steps, "u_set": self.u_set.copy(),
+             "t_set": self.t_set.copy(), "status": self.status, "message": self.message}
         s.update(copy.deepcopy(self._state()))
         return s
 
@@ -384,12 +410,13 @@ class Component:
         """Restore a state from :meth:`get_state` (copied: ``s`` may be reused)."""
         self.t = float(s["t"])
         self.n_steps = int(s["n_steps"])
-        self.u[:] = s["u"]
+        self.u_set[:] = s["u_set"]
+        self.t_set[:] = s["t_set"]
         self.status = s["status"]
         self.message = s["message"]
         self._restore(copy.deepcopy({k: v for k, v in s.items()
-                                     if k not in ("t", "n_steps", "u", "status", "message")}))
-        self._out = None
+                                     if k not in _BASE_STATE}))
+        self._move_inputs()
 
     # hooks
     def _setup(self):
@@ -409,6 +436,9 @@ class Component:
 
     def __repr__(self):
         return f"{type(self).__name__}(t={self.t:.6g} s, n_steps={self.n_steps}, status={self.status!r})"
+
+
+_BASE_STATE = ("t", "n_steps", "u_set", "t_set", "status", "message")
 
 
 def _coerce(model, port: Port, value):
@@ -501,6 +531,7 @@ class VehicleComponent(Component):
         + [_out(n, "m", f"Bogie {j} displacement z_b{j} from equilibrium, positive downward")
            for j, n in enumerate(_j("bogie_{j}"), 1)])
     TUNABLE = ("speed",)
+    INPUT_LINES = ((slice(0, 3), slice(3, 6)), (slice(6, 9), slice(9, 12)))
     #: direct feedthrough: output -> the inputs it depends on without delay
     FEEDTHROUGH = {
         **{f"airgap_{j}": (f"surface_{j}",) for j in range(1, 4)},
@@ -686,6 +717,7 @@ class ControllerComponent(Component):
         + [_out(n, "V/s", f"Rate of voltage_{j} (exact, from the observer derivative)")
            for j, n in enumerate(_j("voltage_rate_{j}"), 1)])
     TUNABLE = ("preset", "softness", "gap_ref", "accel_ref")
+    INPUT_LINES = ((slice(0, 3), slice(3, 6)),)
     FEEDTHROUGH = {**{f"voltage_{j}": tuple(_j("airgap_{j}")) for j in range(1, 4)},
                    **{f"voltage_rate_{j}": tuple(_j("airgap_{j}") + _j("airgap_rate_{j}"))
                       for j in range(1, 4)}}
@@ -865,6 +897,7 @@ class GuidewayComponent(Component):
                                      f"0 if the span does not exist)")
            for m in range(1, MAX_SPANS + 1)])
     TUNABLE = ("speed", "damping_ratio")
+    INPUT_LINES = ((slice(0, N_PORTS), slice(N_PORTS, 2 * N_PORTS)),)
     FEEDTHROUGH = {**{f"surface_{k}": (f"position_{k}",) for k in range(1, N_PORTS + 1)},
                    **{f"surface_rate_{k}": (f"position_{k}",) for k in range(1, N_PORTS + 1)}}
 
@@ -980,6 +1013,10 @@ class GuidewayComponent(Component):
     @qd.setter
     def qd(self, value):
         self._Z[:, 1] = value
+
+    def _move_more(self, u, dt):
+        # the magnets move at the train speed
+        u[2 * N_PORTS:] += getattr(self, "V", 0.0) * dt[2 * N_PORTS:]
 
     def _modal_force(self, x, F):
         """Q = Phi(x)^T F (n_q,) without forming Phi: a scatter-add of phi_l(s_k) F_k."""
@@ -1166,6 +1203,7 @@ class FmuAdapter:
         self.values = [p.start for p in self.ports[:self.o0]] + [0.0] * len(cls.OUTPUTS)
         self.index = {p.name: i for i, p in enumerate(self.ports)}
         self._plans = {}
+        self._pending = set()           # inputs set since the last push (input indices)
         self.comp = None
         self.start_time = 0.0
         self.initialized = False
@@ -1187,7 +1225,8 @@ class FmuAdapter:
 
     def _runs(self, vrs):
         """Value references as runs ``(first, end, offset)`` of consecutive ones (cached by the
-        list: a master asks for the same few lists every step) and whether all are inputs."""
+        list: a master asks for the same few lists every step) and, if all are inputs, their
+        input indices."""
         key = tuple(vrs)
         plan = self._plans.get(key)
         if plan is None:
@@ -1199,7 +1238,7 @@ class FmuAdapter:
                 runs.append((key[k], key[j] + 1, k))
                 k = j + 1
             inputs = bool(key) and all(self.i0 <= vr < self.o0 for vr in key)
-            plan = (tuple(runs), inputs)
+            plan = (tuple(runs), frozenset(vr - self.i0 for vr in key) if inputs else None)
             if len(self._plans) < 1024:
                 self._plans[key] = plan
         return plan
@@ -1225,6 +1264,7 @@ class FmuAdapter:
             v = self.values
             for a, b, k in runs:
                 v[a:b] = values[k:k + b - a]
+            self._pending |= inputs
             self._inputs_dirty = self._outputs_dirty = True
             return
         for vr, value in zip(vrs, values):
@@ -1238,6 +1278,7 @@ class FmuAdapter:
             return
         if vr >= self.i0:
             self.values[vr] = value
+            self._pending.add(vr - self.i0)
             self._inputs_dirty = self._outputs_dirty = True
             return
         if not self.initialized:
@@ -1261,6 +1302,7 @@ class FmuAdapter:
         """(Re)build the component from the parameter values (raises on bad parameters)."""
         self.comp = self.cls(self.parameters(), start_time=self.start_time)
         self._params_dirty = False
+        self._pending = set(range(self.o0 - self.i0))       # a new component: every input
         self._inputs_dirty = self._outputs_dirty = True
 
     def initialize(self):
@@ -1271,7 +1313,10 @@ class FmuAdapter:
         self.refresh()
 
     def _push_inputs(self):
-        self.comp.set_inputs(self.values[self.i0:self.o0])
+        # only what was set since the last push: the other inputs keep moving along their rates
+        idx = sorted(self._pending)
+        self.comp.set_inputs([self.values[self.i0 + i] for i in idx], index=idx)
+        self._pending.clear()
         self._inputs_dirty = False
 
     def refresh(self):
@@ -1324,7 +1369,9 @@ class FmuAdapter:
                 self.build()
             self.comp.set_state(s["comp"])
         self._params_dirty = s["params_dirty"]
-        self._inputs_dirty = self._outputs_dirty = True
+        self._pending.clear()           # the restored component has its own inputs
+        self._inputs_dirty = s["comp"] is None
+        self._outputs_dirty = True
 
     # --- model description ----------------------------------------------------------------
     def dependencies(self) -> dict:

@@ -268,8 +268,7 @@ class ComponentInstance:
 
         def setter(values):
             self.calls += 1
-            c.u[in_idx] = values
-            c._out = None
+            c.set_inputs(values, index=in_idx)
 
         def getter():
             self.calls += 1

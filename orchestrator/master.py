@@ -204,34 +204,54 @@ class GaussSeidel(Master):
 
     def _advance(self, t, h):
         S = self.sys
-        nc = self.nc
-        v0 = self.v.copy()
-        for k in range(nc):
-            S.ctrls[k].do_step(t, h)
-        for k in range(nc):
-            sl = slice(3 * k, 3 * k + 3)
-            # the controller's voltage at the step end, read with its inputs at their step-end
-            # values along the straight lines it integrated (its outputs feed through)
-            y = np.concatenate([self.gap[sl] + h * self.gapd[sl], self.gapd[sl], self.cur[sl]])
-            S.ctrl_in[k].set(y[S._ctrl_src])
-            c = S.ctrl_out[k].get()
-            slope = (c[0:3] - v0[sl]) / h if self.rates else np.zeros(3)
-            S.car_volt[k].set(np.concatenate([v0[sl], slope]))
-            S.cars[k].do_step(t, h)
-            # the car's force at the step end (a function of its state only) and its positions
-            o = S.car_post[k].get()
-            self.Fr[sl] = (o[0:3] - self.F[sl]) / h if self.rates else 0.0
-            self.pos[sl] = o[3:6]
-        S.gw_force.set(np.concatenate([self.F, self.Fr]))
+        nm = self.nm
+        rates = self.rates
+        # the guideway first: forces at t_k along their rates, positions at t_k (they move at V)
+        S.gw_in.set(np.concatenate([self.pos, self.F, self.Fr]))
         S.guideway.do_step(t, h)
+        o = S.gw_out.get()
+        for k in range(self.nc):
+            sl = slice(3 * k, 3 * k + 3)
+            S.ctrls[k].do_step(t, h)
+            c = S.ctrl_out[k].get()              # at the gap line's end
+            vs = (c[0:3] - self.v[sl]) / h if rates else np.zeros(3)
+            S.car_volt[k].set(np.concatenate([self.v[sl], vs]))
+            S.cars[k].do_step(t, h)
+            S.car_surf[k].set(np.concatenate([o[:nm][sl], o[nm:2 * nm][sl]]))
+            y = S.car_all[k].get()
+            self._take_car_outputs(k, y)
+            S.ctrl_in[k].set(self._car_y[k])
+            c = S.ctrl_out[k].get()
+            self.v[sl] = c[0:3]
+            self.vr[sl] = c[3:6] if (S.has_vrate and rates) else 0.0
+        self.r[:] = o[:nm]
+        self.rd[:] = o[nm:2 * nm]
+        self.mid[:] = o[2 * nm:]
+
+    def _take_car_outputs(self, k, y):
+        sl = slice(3 * k, 3 * k + 3)
+        self.gap[sl], self.gapd[sl], self.cur[sl], self.F[sl] = y[0:3], y[3:6], y[6:9], y[9:12]
+        self.heave[k], self.pitch[k], self.acc[k] = y[12], y[13], y[14]
+        self.Fr[sl] = y[15:18] if self.rates else 0.0
+        self.pos[sl] = y[18:21]
+        self._car_y[k] = y[self.sys._ctrl_src]
+
+    def refresh(self, **kw):
+        super().refresh(**kw)
+        S = self.sys
+        self._car_y = [None] * self.nc
+        names = list(S.ctrl_inputs)
+        self._gap_in = [names.index(n) for n in ("airgap_1", "airgap_2", "airgap_3") if n in names]
+        self._gap_rate_in = [names.index(f"airgap_rate_{j}") for j in (1, 2, 3)
+                             if f"airgap_rate_{j}" in names and f"airgap_{j}" in names]
+        for k in range(self.nc):
+            self._take_car_outputs(k, S.car_all[k].get())
 
     def step(self):
         t = self.k * self.h
         self._advance(t, self.h)
         self.k += 1
         self.n_steps += 1
-        # the cars' voltages and the guideway's forces are set by the next _advance
-        self.refresh(positions=False, force_rates=False)
         self._check_gaps(self.k * self.h)
 
 

@@ -104,6 +104,13 @@ class CosimSystem:
         self.car_frate = [c.port_group(_j("force_rate_{j}")) for c in self.cars]
         # right after a car's step: its forces (state only) and positions (time only)
         self.car_post = [c.port_group(_j("force_{j}") + _j("position_{j}")) for c in self.cars]
+        # one group per instance and direction: gauss-seidel's exchange of one call each
+        self.gw_in = gw.port_group([f"position_{i}" for i in m] + [f"force_{i}" for i in m]
+                                   + [f"force_rate_{i}" for i in m])
+        self.car_in = [c.port_group(_j("surface_{j}") + _j("surface_rate_{j}") + _j("voltage_{j}")
+                                    + _j("voltage_rate_{j}")) for c in self.cars]
+        self.car_all = [c.port_group(list(self.car_out[0].names) + _j("force_rate_{j}")
+                                     + _j("position_{j}")) for c in self.cars]
         # the controller: the contract's inputs it declares, its voltages, its rates if any
         c0 = self.ctrls[0]
         outs = set(c0.output_names)

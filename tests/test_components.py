@@ -389,15 +389,19 @@ def _cosim(P, h, T, iterations):
     veh = VehicleComponent(P["vehicle"][0])
     ctl = ControllerComponent(P["controller"][0])
 
+    def put(c, sl, v):
+        c.set_inputs(v, index=np.arange(c.u.size)[sl])
+
     def exchange():
-        gw.u[24:27] = veh.output_vector()[15:18]; gw._out = None
+        put(gw, slice(24, 27), veh.output_vector()[15:18])
         go = gw.output_vector()
-        veh.u[0:3] = go[0:3]; veh.u[3:6] = go[12:15]; veh._out = None
+        put(veh, slice(0, 6), np.r_[go[0:3], go[12:15]])
         o = veh.output_vector()
-        gw.u[0:3] = o[9:12]; gw.u[12:15] = o[12:15]; gw._out = None
-        ctl.u[0:9] = o[0:9]; ctl._out = None
+        put(gw, slice(0, 3), o[9:12])
+        put(gw, slice(12, 15), o[12:15])
+        put(ctl, slice(0, 9), o[0:9])
         co = ctl.output_vector()
-        veh.u[6:9] = co[0:3]; veh.u[9:12] = co[3:6]; veh._out = None
+        put(veh, slice(6, 12), np.r_[co[0:3], co[3:6]])
 
     n = int(round(T / h))
     gaps, mids = [], []
@@ -410,21 +414,19 @@ def _cosim(P, h, T, iterations):
             break
         s0 = [c.get_state() for c in (gw, veh, ctl)]
         for it in range(iterations):
+            u0 = [c.u.copy() for c in (gw, veh, ctl)]    # the inputs at t
             for c in (gw, veh, ctl):
                 c.do_step(t, h)
-            u0 = [c.u.copy() for c in (gw, veh, ctl)]
             exchange()                                   # the end values
             f1, s1 = gw.u[0:3].copy(), veh.u[0:3].copy()
             g1, v1 = ctl.u[0:3].copy(), veh.u[6:9].copy()
             for c, st, u in zip((gw, veh, ctl), s0, u0):
                 c.set_state(st)
                 c.set_inputs(u)
-            gw.u[12:15] = (f1 - gw.u[0:3]) / h
-            veh.u[3:6] = (s1 - veh.u[0:3]) / h
-            veh.u[9:12] = (v1 - veh.u[6:9]) / h
-            ctl.u[3:6] = (g1 - ctl.u[0:3]) / h
-            for c in (gw, veh, ctl):
-                c._out = None
+            put(gw, slice(12, 15), (f1 - gw.u[0:3]) / h)
+            put(veh, slice(3, 6), (s1 - veh.u[0:3]) / h)
+            put(veh, slice(9, 12), (v1 - veh.u[6:9]) / h)
+            put(ctl, slice(3, 6), (g1 - ctl.u[0:3]) / h)
         for c in (gw, veh, ctl):
             c.do_step(t, h)
     return np.array(gaps), np.array(mids)
@@ -506,7 +508,7 @@ def test_state_round_trip_is_bit_for_bit(make):
     for r in runs[1:]:
         assert np.array_equal(r[0], runs[0][0]) and r[1] == runs[0][1] and r[2] == runs[0][2]
     # get_state is a deep copy: stepping on does not change the saved arrays
-    assert s["n_steps"] == 20 and not np.shares_memory(s["u"], c.u)
+    assert s["n_steps"] == 20 and not np.shares_memory(s["u_set"], c.u_set)
 
 
 def test_adapter_value_references_and_state():
