@@ -268,7 +268,7 @@ class Component:
         self._out_index = {p.name: i for i, p in enumerate(self.OUTPUTS)}
         self.u_set = np.array([p.start for p in self.INPUTS], dtype=float)
         self.t_set = np.full(self.u_set.size, self.t)
-        self.u = self.u_set.copy()
+        self.u = self.u_set
         self._out = None
         self._cache = _StepCache()
         self._setup()
@@ -331,10 +331,6 @@ class Component:
         self.t_set[i] = self.t
         self._move_inputs()
 
-    #: pairs ``(values, rates)`` of input slices: an input with a rate moves along it until
-    #: it is set again (``u = u_set + rate (t - t_set)``)
-    INPUT_LINES: tuple = ()
-
     def set_inputs(self, values, index=None) -> None:
         """Set the inputs at the component's time: all of them (``values`` in the order of
         ``INPUTS``) or those at ``index`` (input indices, ``values`` one per index)."""
@@ -351,17 +347,11 @@ class Component:
         self._move_inputs()
 
     def _move_inputs(self):
-        """The inputs at the component's time ``u``: each set value moved along its rate."""
-        u = self.u_set.copy()
-        dt = self.t - self.t_set
-        for val, rate in self.INPUT_LINES:
-            u[val] += self.u_set[rate] * dt[val]
-        self._move_more(u, dt)
-        self.u = u
+        """The inputs at the component's time, ``u``: the values as set (``u_set``, set at the
+        times ``t_set``); a component whose inputs move on between sets (the guideway's
+        positions) overrides this."""
+        self.u = self.u_set
         self._out = None
-
-    def _move_more(self, u, dt):
-        """Hook: inputs that move at a rate that is not an input (the guideway's positions)."""
 
     def inputs(self) -> dict:
         return dict(zip(self._in_index, self.u.tolist()))
@@ -531,7 +521,6 @@ class VehicleComponent(Component):
         + [_out(n, "m", f"Bogie {j} displacement z_b{j} from equilibrium, positive downward")
            for j, n in enumerate(_j("bogie_{j}"), 1)])
     TUNABLE = ("speed",)
-    INPUT_LINES = ((slice(0, 3), slice(3, 6)), (slice(6, 9), slice(9, 12)))
     #: direct feedthrough: output -> the inputs it depends on without delay
     FEEDTHROUGH = {
         **{f"airgap_{j}": (f"surface_{j}",) for j in range(1, 4)},
@@ -717,7 +706,6 @@ class ControllerComponent(Component):
         + [_out(n, "V/s", f"Rate of voltage_{j} (exact, from the observer derivative)")
            for j, n in enumerate(_j("voltage_rate_{j}"), 1)])
     TUNABLE = ("preset", "softness", "gap_ref", "accel_ref")
-    INPUT_LINES = ((slice(0, 3), slice(3, 6)),)
     FEEDTHROUGH = {**{f"voltage_{j}": tuple(_j("airgap_{j}")) for j in range(1, 4)},
                    **{f"voltage_rate_{j}": tuple(_j("airgap_{j}") + _j("airgap_rate_{j}"))
                       for j in range(1, 4)}}
@@ -897,7 +885,6 @@ class GuidewayComponent(Component):
                                      f"0 if the span does not exist)")
            for m in range(1, MAX_SPANS + 1)])
     TUNABLE = ("speed", "damping_ratio")
-    INPUT_LINES = ((slice(0, N_PORTS), slice(N_PORTS, 2 * N_PORTS)),)
     FEEDTHROUGH = {**{f"surface_{k}": (f"position_{k}",) for k in range(1, N_PORTS + 1)},
                    **{f"surface_rate_{k}": (f"position_{k}",) for k in range(1, N_PORTS + 1)}}
 
@@ -1014,9 +1001,18 @@ class GuidewayComponent(Component):
     def qd(self, value):
         self._Z[:, 1] = value
 
-    def _move_more(self, u, dt):
-        # the magnets move at the train speed
-        u[2 * N_PORTS:] += getattr(self, "V", 0.0) * dt[2 * N_PORTS:]
+    def _move_inputs(self):
+        # a port moves at the train speed from where and when it was last set (an unused port
+        # stays put), so that the outputs after a step are those at the magnets' new places
+        us, dt = self.u_set, self.t - self.t_set[2 * N_PORTS:]
+        if dt.any():
+            u = us.copy()
+            pos = u[2 * N_PORTS:]
+            pos += np.where(pos > UNUSED_POSITION / 2, getattr(self, "V", 0.0) * dt, 0.0)
+            self.u = u
+        else:
+            self.u = us
+        self._out = None
 
     def _modal_force(self, x, F):
         """Q = Phi(x)^T F (n_q,) without forming Phi: a scatter-add of phi_l(s_k) F_k."""
@@ -1237,8 +1233,12 @@ class FmuAdapter:
                     j += 1
                 runs.append((key[k], key[j] + 1, k))
                 k = j + 1
-            inputs = bool(key) and all(self.i0 <= vr < self.o0 for vr in key)
-            plan = (tuple(runs), frozenset(vr - self.i0 for vr in key) if inputs else None)
+            inputs = None
+            if key and all(self.i0 <= vr < self.o0 for vr in key):
+                idx = [vr - self.i0 for vr in key]        # input indices, for the component
+                inputs = (frozenset(idx), slice(idx[0], idx[-1] + 1) if len(runs) == 1
+                          else np.array(idx, dtype=np.intp))
+            plan = (tuple(runs), inputs)
             if len(self._plans) < 1024:
                 self._plans[key] = plan
         return plan
@@ -1264,8 +1264,12 @@ class FmuAdapter:
             v = self.values
             for a, b, k in runs:
                 v[a:b] = values[k:k + b - a]
-            self._pending |= inputs
-            self._inputs_dirty = self._outputs_dirty = True
+            if self._inputs_dirty or self.comp is None or not self.initialized:
+                self._pending |= inputs[0]          # pushed with the others later
+                self._inputs_dirty = True
+            else:                                   # straight to the component
+                self.comp.set_inputs(values, index=inputs[1])
+            self._outputs_dirty = True
             return
         for vr, value in zip(vrs, values):
             self.set(vr, value)
@@ -1313,7 +1317,7 @@ class FmuAdapter:
         self.refresh()
 
     def _push_inputs(self):
-        # only what was set since the last push: the other inputs keep moving along their rates
+        # only what was set since the last push (the guideway moves the positions not set again)
         idx = sorted(self._pending)
         self.comp.set_inputs([self.values[self.i0 + i] for i in idx], index=idx)
         self._pending.clear()

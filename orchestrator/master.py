@@ -206,26 +206,35 @@ class GaussSeidel(Master):
         S = self.sys
         nm = self.nm
         rates = self.rates
-        # the guideway first: forces at t_k along their rates, positions at t_k (they move at V)
+        # the guideway first: the forces at t_k along their rates, the positions at t_k (the
+        # guideway moves them at the train speed, so its outputs are at the magnets' places
+        # at t_k+1)
         S.gw_in.set(np.concatenate([self.pos, self.F, self.Fr]))
         S.guideway.do_step(t, h)
-        o = S.gw_out.get()
+        o = S.gw_by_car.get()
         for k in range(self.nc):
             sl = slice(3 * k, 3 * k + 3)
+            # the controller, then its voltage at t_k+1 with the gap along its rate to there
             S.ctrls[k].do_step(t, h)
-            c = S.ctrl_out[k].get()              # at the gap line's end
+            y = self._car_y[k].copy()
+            y[self._gap_in] += h * self.gapd[3 * k + self._gap_j]
+            S.ctrl_in[k].set(y)
+            c = S.ctrl_out[k].get()
             vs = (c[0:3] - self.v[sl]) / h if rates else np.zeros(3)
+            # the car: the voltage interpolated over the step, the surface along its rate;
+            # then the surface at t_k+1 and everything the car gives there
             S.car_volt[k].set(np.concatenate([self.v[sl], vs]))
             S.cars[k].do_step(t, h)
-            S.car_surf[k].set(np.concatenate([o[:nm][sl], o[nm:2 * nm][sl]]))
-            y = S.car_all[k].get()
-            self._take_car_outputs(k, y)
+            S.car_surf[k].set(o[6 * k:6 * k + 6])
+            self._take_car_outputs(k, S.car_all[k].get())
+            # the controller's inputs and voltage at t_k+1
             S.ctrl_in[k].set(self._car_y[k])
             c = S.ctrl_out[k].get()
             self.v[sl] = c[0:3]
             self.vr[sl] = c[3:6] if (S.has_vrate and rates) else 0.0
-        self.r[:] = o[:nm]
-        self.rd[:] = o[nm:2 * nm]
+        o2 = o[:2 * nm].reshape(self.nc, 2, 3)
+        self.r[:] = o2[:, 0].ravel()
+        self.rd[:] = o2[:, 1].ravel()
         self.mid[:] = o[2 * nm:]
 
     def _take_car_outputs(self, k, y):
@@ -240,10 +249,10 @@ class GaussSeidel(Master):
         super().refresh(**kw)
         S = self.sys
         self._car_y = [None] * self.nc
-        names = list(S.ctrl_inputs)
-        self._gap_in = [names.index(n) for n in ("airgap_1", "airgap_2", "airgap_3") if n in names]
-        self._gap_rate_in = [names.index(f"airgap_rate_{j}") for j in (1, 2, 3)
-                             if f"airgap_rate_{j}" in names and f"airgap_{j}" in names]
+        gaps = [(i, int(n[-1]) - 1) for i, n in enumerate(S.ctrl_inputs)
+                if n.startswith("airgap_") and not n.startswith("airgap_rate")]
+        self._gap_in = np.array([i for i, _ in gaps], dtype=int)
+        self._gap_j = np.array([j for _, j in gaps], dtype=int)
         for k in range(self.nc):
             self._take_car_outputs(k, S.car_all[k].get())
 
