@@ -44,6 +44,8 @@ def timed_fmu_calls():
             t0 = time.perf_counter(); r = gt(); acc["t"] += time.perf_counter() - t0
             return r
         g._set, g._get = ts, tg
+        if g.n:
+            g.set, g.get = ts, tg
         return g
 
     def do_step(self, t, h):
@@ -71,9 +73,11 @@ def libcosim_time(sc, fmus, h):
     t0 = time.perf_counter()
     ex = CosimExecution.from_ssp_file(str(ssp), step_size=int(round(h * 1e9)))
     t1 = time.perf_counter()
-    ex.simulate_until(int(round(sc.t_end * 1e9)))
+    ok = ex.simulate_until(int(round(sc.t_end * 1e9)))
     t2 = time.perf_counter()
-    return (t1 - t0, t2 - t1), None
+    reached = ex.status().current_time * 1e-9
+    del ex                                # frees the FMU instances now, not at exit
+    return (t1 - t0, t2 - t1, bool(ok), reached), None
 
 
 def main():
@@ -119,8 +123,11 @@ def main():
         if err:
             print(err)
         else:
-            print(f"libcosim (from_ssp_file, fixed step {1e3*h:g} ms): set-up {times[0]:.2f} s, "
-                  f"simulation {times[1]:.2f} s ({T/times[1]:.1f} x real time)")
+            setup, wall, ok, reached = times
+            print(f"libcosim (from_ssp_file, fixed step {1e3*h:g} ms): set-up {setup:.2f} s, "
+                  f"simulation {wall:.2f} s to t = {reached:.3f} s ({reached/wall:.1f} x real "
+                  f"time{'' if ok else ', stopped: a step failed'}); "
+                  f"{1e6*wall/max(round(reached/h), 1):.0f} us/step")
 
 
 if __name__ == "__main__":

@@ -267,7 +267,6 @@ class Component:
         self._in_index = {p.name: i for i, p in enumerate(self.INPUTS)}
         self._out_index = {p.name: i for i, p in enumerate(self.OUTPUTS)}
         self.u_set = np.array([p.start for p in self.INPUTS], dtype=float)
-        self.t_set = np.full(self.u_set.size, self.t)
         self.u = self.u_set
         self._out = None
         self._cache = _StepCache()
@@ -328,29 +327,29 @@ class Component:
             raise ParameterError(f"{self.MODEL_NAME}: unknown input {name!r}; valid: "
                                  f"{', '.join(self._in_index)}") from None
         self.u_set[i] = value
-        self.t_set[i] = self.t
-        self._move_inputs()
+        self._inputs_set(i)
 
     def set_inputs(self, values, index=None) -> None:
         """Set the inputs at the component's time: all of them (``values`` in the order of
         ``INPUTS``) or those at ``index`` (input indices, ``values`` one per index)."""
-        v = np.asarray(values, dtype=float)
         if index is None:
-            if v.shape != self.u.shape:
-                raise ParameterError(f"{self.MODEL_NAME}: set_inputs needs {self.u.size} "
+            v = np.asarray(values, dtype=float)
+            if v.shape != self.u_set.shape:
+                raise ParameterError(f"{self.MODEL_NAME}: set_inputs needs {self.u_set.size} "
                                      f"values, got shape {v.shape}")
             self.u_set[:] = v
-            self.t_set[:] = self.t
+            index = slice(None)
         else:
-            self.u_set[index] = v
-            self.t_set[index] = self.t
-        self._move_inputs()
+            self.u_set[index] = values
+        self._inputs_set(index)
+
+    def _inputs_set(self, index):
+        """Hook: the inputs at ``index`` were just set (the guideway notes when)."""
+        self._out = None
 
     def _move_inputs(self):
-        """The inputs at the component's time, ``u``: the values as set (``u_set``, set at the
-        times ``t_set``); a component whose inputs move on between sets (the guideway's
-        positions) overrides this."""
-        self.u = self.u_set
+        """Hook after a step: the inputs at the component's new time, ``u`` (the values as
+        set; the guideway moves its positions on)."""
         self._out = None
 
     def inputs(self) -> dict:
@@ -392,7 +391,7 @@ class Component:
     def get_state(self) -> dict:
         """Deep copy of everything that evolves (numpy arrays copied)."""
         s = {"t": self.t, "n_steps": self.n_steps, "u_set": self.u_set.copy(),
-             "t_set": self.t_set.copy(), "status": self.status, "message": self.message}
+             "status": self.status, "message": self.message}
         s.update(copy.deepcopy(self._state()))
         return s
 
@@ -401,7 +400,6 @@ class Component:
         self.t = float(s["t"])
         self.n_steps = int(s["n_steps"])
         self.u_set[:] = s["u_set"]
-        self.t_set[:] = s["t_set"]
         self.status = s["status"]
         self.message = s["message"]
         self._restore(copy.deepcopy({k: v for k, v in s.items()
@@ -428,7 +426,7 @@ class Component:
         return f"{type(self).__name__}(t={self.t:.6g} s, n_steps={self.n_steps}, status={self.status!r})"
 
 
-_BASE_STATE = ("t", "n_steps", "u_set", "t_set", "status", "message")
+_BASE_STATE = ("t", "n_steps", "u_set", "status", "message")
 
 
 def _coerce(model, port: Port, value):
@@ -931,11 +929,17 @@ class GuidewayComponent(Component):
                                fade_in_m=p["fade_in_length"], psd_shape=p["roughness_psd"])
         self.roughness = _ZeroBefore(profile, x0)
         z0, s0 = profile.z_slope(np.array([float(x0)]))
+        self._rough_grid = None
         if not (z0[0] == 0.0 and s0[0] == 0.0):
             # no fade-in: clipping to x0 (what the scenario does, exact with its fade-in)
             # would continue the profile's start value; zero before x0 is what is promised
             self.roughness = _MaskedBefore(profile, x0)
+        elif getattr(profile, "_grid", None) is not None:
+            # the profile's own uniform-grid spline, evaluated inline (the same arithmetic as
+            # its z_slope, without the checks: x <= roughness_end is checked in the step)
+            self._rough_grid = (float(x0), float(profile.x_end)) + tuple(profile._grid)
         self.x_end = float(x1)
+        self.t_set = np.full(self.u_set.size, self.t)     # when each input was last set
         nq = self.line.n_q
         # columns: q, q' (the state), then the step's Q(0) and Q' (one batched product)
         self._Z = np.zeros((nq, 4))
@@ -956,7 +960,7 @@ class GuidewayComponent(Component):
         last bits (the cars compute x_0 + V t); so one evaluation per step serves all three.
         """
         loc = self._loc
-        if loc is not None and np.max(np.abs(x - loc[0])) <= POSITION_MATCH:
+        if loc is not None and abs(x - loc[0]).max() <= POSITION_MATCH:
             return loc[1]
         ln = self.line
         gi = np.floor(x * self._inv_Lg)
@@ -1001,6 +1005,10 @@ class GuidewayComponent(Component):
     def qd(self, value):
         self._Z[:, 1] = value
 
+    def _inputs_set(self, index):
+        self.t_set[index] = self.t
+        self._move_inputs()
+
     def _move_inputs(self):
         # a port moves at the train speed from where and when it was last set (an unused port
         # stays put), so that the outputs after a step are those at the magnets' new places
@@ -1038,15 +1046,28 @@ class GuidewayComponent(Component):
         M = self._cache.get_or_make(h, self._make_step)
         Z[:, 0:2] = np.matmul(M, Z[:, :, None])[:, :, 0]
 
+    def _roughness(self, x):
+        g = self._rough_grid
+        if g is None:
+            return self.roughness.z_slope(x)
+        x0, x1, A, inv_h, tab = g
+        xc = np.minimum(np.maximum(x, x0), x1)
+        r = tab[((xc - A) * inv_h).astype(np.intp)]
+        t = xc - r[:, 0]
+        z = ((r[:, 1] * t + r[:, 2]) * t + r[:, 3]) * t + r[:, 4]
+        s = (r[:, 5] * t + r[:, 6]) * t + r[:, 3]
+        return z, s
+
     def _outputs(self):
         x = self.u[24:36]
         out = np.zeros(2 * N_PORTS + MAX_SPANS)
-        zr, zs = self.roughness.z_slope(x)
+        zr, zs = self._roughness(x)
         if self.line.n_q:
             cols, p, dp = self._local(x)
-            qc, qdc = self.q[cols], self.qd[cols]
+            Zc = self._Z[cols]                  # (ports, modes, [q, q', ...])
+            qc = Zc[:, :, 0]
             out[0:12] = (p * qc).sum(axis=1) + zr
-            out[12:24] = (p * qdc).sum(axis=1) + self.V * ((dp * qc).sum(axis=1) + zs)
+            out[12:24] = (p * Zc[:, :, 1]).sum(axis=1) + self.V * ((dp * qc).sum(axis=1) + zs)
             out[24:24 + self._n_mid] = self.line.midspan_deflection(self.q)
         else:
             out[0:12] = zr
@@ -1069,12 +1090,13 @@ class GuidewayComponent(Component):
     def _state(self):
         # the shape cache too: a restored instance must reuse exactly what it would have
         return {"q": self.q.copy(), "qd": self.qd.copy(), "V": self.V, "xi": self.xi,
-                "loc": self._loc}
+                "loc": self._loc, "t_set": self.t_set}
 
     def _restore(self, s):
         self.q = np.array(s["q"], dtype=float)
         self.qd = np.array(s["qd"], dtype=float)
         self._loc = s["loc"]
+        self.t_set = np.array(s["t_set"], dtype=float)
         self.V = s["V"]
         if s["xi"] != self.xi:
             self.xi = s["xi"]
@@ -1215,8 +1237,10 @@ class FmuAdapter:
 
     def get(self, vr: int):
         """Value of one variable (outputs refreshed first)."""
-        if vr >= self.o0 and self._outputs_dirty:
-            self.refresh()
+        if vr >= self.o0:
+            if self._outputs_dirty:
+                self.refresh()
+            return float(self._outv[vr - self.o0])
         return self.values[vr]
 
     def _runs(self, vrs):
@@ -1234,7 +1258,9 @@ class FmuAdapter:
                 runs.append((key[k], key[j] + 1, k))
                 k = j + 1
             inputs = None
-            if key and all(self.i0 <= vr < self.o0 for vr in key):
+            if key and all(self.o0 <= vr < self.o1 for vr in key):
+                inputs = "outputs"
+            elif key and all(self.i0 <= vr < self.o0 for vr in key):
                 idx = [vr - self.i0 for vr in key]        # input indices, for the component
                 inputs = (frozenset(idx), slice(idx[0], idx[-1] + 1) if len(runs) == 1
                           else np.array(idx, dtype=np.intp))
@@ -1247,20 +1273,22 @@ class FmuAdapter:
         """Values of several variables: the fast path of fmi2GetReal."""
         if self._outputs_dirty:
             self.refresh()
-        v = self.values
-        runs, _ = self._runs(vrs)
+        runs, kind = self._runs(vrs)
+        if kind != "outputs":
+            return [self.get(vr) for vr in vrs]
+        ov, o0 = self._outv, self.o0
         if len(runs) == 1:
             a, b, _ = runs[0]
-            return v[a:b]
+            return ov[a - o0:b - o0].tolist()
         out = []
         for a, b, _ in runs:
-            out += v[a:b]
+            out += ov[a - o0:b - o0].tolist()
         return out
 
     def set_many(self, vrs, values):
         """Set several variables: the fast path of fmi2SetReal."""
         runs, inputs = self._runs(vrs)
-        if inputs:
+        if inputs and inputs != "outputs":
             v = self.values
             for a, b, k in runs:
                 v[a:b] = values[k:k + b - a]
@@ -1330,12 +1358,12 @@ class FmuAdapter:
                 self.build()
             except Exception as e:
                 self.log(f"outputs not available: {e}", "error")
-                self.values[self.o0:self.o1] = [math.nan] * (self.o1 - self.o0)
+                self._outv = np.full(self.o1 - self.o0, math.nan)
                 self._outputs_dirty = False
                 return
         if self._inputs_dirty:
             self._push_inputs()
-        self.values[self.o0:self.o1] = self.comp.output_vector().tolist()
+        self._outv = self.comp.output_vector()
         self._outputs_dirty = False
 
     def do_step(self, t: float, h: float) -> bool:

@@ -41,13 +41,15 @@ class PortGroup:
         self.names = tuple(names)
         self.n = len(self.names)
         self._set, self._get = setter, getter
+        if self.n:                      # the hot path: no extra frame per transfer
+            self.set, self.get = setter, getter
 
     def set(self, values):
-        if self.n:
-            self._set(values)
+        """Set the group's variables to ``values`` (one FMI call)."""
 
     def get(self) -> np.ndarray:
-        return self._get() if self.n else np.zeros(0)
+        """The group's values (one FMI call)."""
+        return np.zeros(0)
 
 
 # --------------------------------------------------------------------------------------------

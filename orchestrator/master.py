@@ -88,7 +88,8 @@ class Master:
         self.pos, self.r, self.rd, self.mid = z(nm), z(nm), z(nm), z(ns)
         self.gap, self.gapd, self.cur, self.F, self.Fr = z(nm), z(nm), z(nm), z(nm), z(nm)
         self.v, self.vr = self.v0.copy(), z(nm)
-        self.heave, self.pitch, self.acc = z(nc), z(nc), z(nc)
+        self._hpa = z((nc, 3))             # heave, pitch, heave acceleration of every car
+        self.heave, self.pitch, self.acc = self._hpa[:, 0], self._hpa[:, 1], self._hpa[:, 2]
         self._ctrl_sample_every = 1
 
     # -- exchange -----------------------------------------------------------------------
@@ -145,7 +146,10 @@ class Master:
         return k % self._ctrl_sample_every == 0
 
     def _check_gaps(self, t):
-        dz = self.gap - self.z0
+        g = self.gap
+        if g.min() > 0.0 and g.max() < 2.0 * self.z0:
+            return
+        dz = g - self.z0
         m = int(np.argmax(np.abs(dz)))
         if abs(dz[m]) >= self.z0:
             car, mag = divmod(m, 3)
@@ -202,59 +206,82 @@ class GaussSeidel(Master):
     name = "gauss-seidel"
     order = 2
 
+    def __init__(self, system, h, **kw):
+        super().__init__(system, h, **kw)
+        nm = self.nm
+        # the guideway's inputs in one array whose parts are the signal store's pos, F, F'
+        self._gw_u = np.zeros(3 * nm)
+        self.pos, self.F, self.Fr = self._gw_u[:nm], self._gw_u[nm:2 * nm], self._gw_u[2 * nm:]
+        # each car's voltage input [v(t_k), slope]
+        self._volt = [np.zeros(6) for _ in range(self.nc)]
+
     def _advance(self, t, h):
         S = self.sys
-        nm = self.nm
+        inv_h = 1.0 / h
         rates = self.rates
         # the guideway first: the forces at t_k along their rates, the positions at t_k (the
         # guideway moves them at the train speed, so its outputs are at the magnets' places
         # at t_k+1)
-        S.gw_in.set(np.concatenate([self.pos, self.F, self.Fr]))
+        S.gw_in.set(self._gw_u)
         S.guideway.do_step(t, h)
         o = S.gw_by_car.get()
         for k in range(self.nc):
-            sl = slice(3 * k, 3 * k + 3)
             # the controller, then its voltage at t_k+1 with the gap along its rate to there
-            S.ctrls[k].do_step(t, h)
-            y = self._car_y[k].copy()
-            y[self._gap_in] += h * self.gapd[3 * k + self._gap_j]
-            S.ctrl_in[k].set(y)
+            ctrl = S.ctrls[k]
+            ctrl.do_step(t, h)
+            S.ctrl_in[k].set(self._ctrl_ext[k])
             c = S.ctrl_out[k].get()
-            vs = (c[0:3] - self.v[sl]) / h if rates else np.zeros(3)
             # the car: the voltage interpolated over the step, the surface along its rate;
             # then the surface at t_k+1 and everything the car gives there
-            S.car_volt[k].set(np.concatenate([self.v[sl], vs]))
+            vb = self._volt[k]
+            if rates:
+                np.subtract(c[0:3], vb[0:3], out=vb[3:6])
+                vb[3:6] *= inv_h
+            S.car_volt[k].set(vb)
             S.cars[k].do_step(t, h)
             S.car_surf[k].set(o[6 * k:6 * k + 6])
             self._take_car_outputs(k, S.car_all[k].get())
             # the controller's inputs and voltage at t_k+1
-            S.ctrl_in[k].set(self._car_y[k])
+            S.ctrl_in[k].set(self._ctrl_y[k])
             c = S.ctrl_out[k].get()
-            self.v[sl] = c[0:3]
-            self.vr[sl] = c[3:6] if (S.has_vrate and rates) else 0.0
-        o2 = o[:2 * nm].reshape(self.nc, 2, 3)
-        self.r[:] = o2[:, 0].ravel()
-        self.rd[:] = o2[:, 1].ravel()
-        self.mid[:] = o[2 * nm:]
+            self._take_voltages(k, c)
+        self.mid[:] = o[6 * self.nc:]
 
     def _take_car_outputs(self, k, y):
         sl = slice(3 * k, 3 * k + 3)
         self.gap[sl], self.gapd[sl], self.cur[sl], self.F[sl] = y[0:3], y[3:6], y[6:9], y[9:12]
-        self.heave[k], self.pitch[k], self.acc[k] = y[12], y[13], y[14]
-        self.Fr[sl] = y[15:18] if self.rates else 0.0
+        self._hpa[k] = y[12:15]
+        if self.rates:
+            self.Fr[sl] = y[15:18]
         self.pos[sl] = y[18:21]
-        self._car_y[k] = y[self.sys._ctrl_src]
+        # the controller's inputs at t_k+1, and along the gap rate to t_k+2 (one product)
+        ye = self._W @ y
+        n = ye.size // 2
+        self._ctrl_y[k], self._ctrl_ext[k] = ye[:n], ye[n:]
+
+    def _take_voltages(self, k, c):
+        sl = slice(3 * k, 3 * k + 3)
+        self.v[sl] = c[0:3]
+        self._volt[k][0:3] = c[0:3]
+        self.vr[sl] = c[3:6] if (self.sys.has_vrate and self.rates) else 0.0
 
     def refresh(self, **kw):
         super().refresh(**kw)
         S = self.sys
-        self._car_y = [None] * self.nc
-        gaps = [(i, int(n[-1]) - 1) for i, n in enumerate(S.ctrl_inputs)
-                if n.startswith("airgap_") and not n.startswith("airgap_rate")]
-        self._gap_in = np.array([i for i, _ in gaps], dtype=int)
-        self._gap_j = np.array([j for _, j in gaps], dtype=int)
+        names = list(S.car_all[0].names)
+        ni = len(S.ctrl_inputs)
+        # rows: controller input i from the car's output vector; then the same with the gap
+        # moved along its rate over one step
+        W = np.zeros((2 * ni, len(names)))
+        for i, n in enumerate(S.ctrl_inputs):
+            W[i, names.index(n)] = W[ni + i, names.index(n)] = 1.0
+            if n.startswith("airgap_") and not n.startswith("airgap_rate") and self.rates:
+                W[ni + i, names.index("airgap_rate_" + n[-1])] = self.h
+        self._W = W
+        self._ctrl_y, self._ctrl_ext = [None] * self.nc, [None] * self.nc
         for k in range(self.nc):
             self._take_car_outputs(k, S.car_all[k].get())
+            self._volt[k][0:3] = self.v[3 * k:3 * k + 3]
 
     def step(self):
         t = self.k * self.h
@@ -400,19 +427,20 @@ class _Recorder:
         self.t[i] = i * m.h
         self.x[i] = m.pos[0]
         self.heave[i], self.pitch[i], self.acc[i] = m.heave, m.pitch, m.acc
-        self.gap[i] = m.gap - m.z0
+        self.gap[i] = m.gap                 # absolute here; deviations in result()
         self.gapd[i] = m.gapd
-        self.cur[i] = m.cur - m.i0
-        self.v[i] = m.v - m.v0
+        self.cur[i] = m.cur
+        self.v[i] = m.v
         self.F[i] = m.F
         self.mid[i] = m.mid
         self.n = i + 1
 
     def result(self) -> RunResult:
-        n = self.n
+        n, m = self.n, self.m
         return RunResult(time=self.t[:n], x_front=self.x[:n], heave=self.heave[:n],
-                         pitch=self.pitch[:n], heave_accel=self.acc[:n], gap=self.gap[:n],
-                         gap_rate=self.gapd[:n], current=self.cur[:n], voltage=self.v[:n],
+                         pitch=self.pitch[:n], heave_accel=self.acc[:n], gap=self.gap[:n] - m.z0,
+                         gap_rate=self.gapd[:n], current=self.cur[:n] - m.i0,
+                         voltage=self.v[:n] - m.v0,
                          force=self.F[:n], midspan=self.mid[:n], energy=None,
                          info={"spans_per_girder": self.m.sys.sc.girder.n_spans})
 

@@ -54,6 +54,9 @@ class MaglevLQGController(Fmi2Slave):
         super().__init__(**kwargs)
         self._a = FmuAdapter(ControllerComponent, log=self._log)
         _register(self, self._a)
+        # the per-step calls go straight to the adapter (one Python frame less per call)
+        self.do_step, self.get_real, self.set_real = (self._a.do_step, self._a.get_many,
+                                                      self._a.set_many)
 
     # --- FMI calls --------------------------------------------------------------------------
     def setup_experiment(self, start_time, stop_time=None, tolerance=None):
