@@ -3,9 +3,12 @@
 2 cars, normal load, six simple 25 m girders, DR 1500, normal roughness, 110 km/h. Prints:
 
 - the monolithic reference's wall time;
-- for each master algorithm at its default step (and any --steps given): wall time, real-time
-  factor (simulated / wall), wall time per simulated second, steps, FMU calls, time per step in
-  FMU calls versus in the master, and the errors of max gap and DMF against the reference;
+- for each master algorithm at its default step (and any --steps given): the stepping loop's
+  wall time (best of ``--repeat`` runs) and its real-time factor (simulated / wall), the
+  whole call's wall time (loading and initialising the FMUs included), steps, FMU calls, time
+  per step in FMU calls versus in the master (from one more run with every FMI call timed,
+  which itself costs about 1 us per call), and the errors of max gap and DMF against the
+  reference;
 - libcosim (libcosimpy) running the same FMUs from the exported SSP with the same step.
 
 Usage: ``python benchmarks/baseline.py [--fmus build/fmus] [--methods jacobi,iterative]
@@ -29,8 +32,11 @@ from orchestrator.run import cosimulate, fmu_paths
 
 
 def timed_fmu_calls():
-    """Wrap FMUInstance's C calls to accumulate the time spent inside FMI calls."""
+    """Wrap FMUInstance's C calls to accumulate the time spent inside FMI calls; returns the
+    accumulator and a function that removes the wrappers."""
     acc = {"t": 0.0}
+    saved = {n: getattr(instances.FMUInstance, n)
+             for n in ("port_group", "do_step", "get_state", "set_state", "free_state")}
     orig_pg, orig_step = instances.FMUInstance.port_group, instances.FMUInstance.do_step
 
     def port_group(self, names):
@@ -59,7 +65,11 @@ def timed_fmu_calls():
             return r
         setattr(instances.FMUInstance, name, wrapped)
     instances.FMUInstance.port_group, instances.FMUInstance.do_step = port_group, do_step
-    return acc
+
+    def remove():
+        for n, f in saved.items():
+            setattr(instances.FMUInstance, n, f)
+    return acc, remove
 
 
 def libcosim_time(sc, fmus, h):
@@ -87,6 +97,7 @@ def main():
     ap.add_argument("--steps", default="", help="extra steps [s] to time, comma separated")
     ap.add_argument("--set", action="append", default=[])
     ap.add_argument("--no-libcosim", action="store_true")
+    ap.add_argument("--repeat", type=int, default=3, help="untimed runs per method (best)")
     args = ap.parse_args()
     sc = scenario.build(config.load(None, args.set))
     fmus = fmu_paths(args.fmus)
@@ -97,26 +108,35 @@ def main():
     g0, d0 = max_gap(sc, ref), dmf(sc, ref).max()
     print(f"baseline: {T:.2f} s simulated; reference (monolithic, {ref.info['method']}): "
           f"{t_ref:.1f} s wall, max gap {1e3*g0:.4f} mm, DMF {d0:.5f}")
-    acc = timed_fmu_calls()
-    print(f"{'method':13s} {'step ms':>8s} {'wall s':>7s} {'x real':>7s} {'s/sim-s':>8s} {'steps':>6s} "
+    print(f"{'method':13s} {'step ms':>8s} {'loop s':>7s} {'x real':>7s} {'call s':>7s} {'steps':>6s} "
           f"{'calls':>7s} {'us/step FMU':>11s} {'us/step master':>14s} {'gap err':>8s} {'DMF err':>8s}")
     extra = [float(s) for s in args.steps.split(",") if s]
     for method in args.methods.split(","):
         for h in [DEFAULT_STEP[method], *extra]:
-            acc["t"] = 0.0
-            t0 = time.perf_counter()
-            res, m, _ = cosimulate(sc, fmus=fmus, method=method, step=h)
-            wall = time.perf_counter() - t0
-            loop = res.info["wall_time_s"]
+            loops, walls = [], []
+            for _ in range(max(args.repeat, 1)):
+                t0 = time.perf_counter()
+                res, m, _ = cosimulate(sc, fmus=fmus, method=method, step=h)
+                walls.append(time.perf_counter() - t0)
+                loops.append(res.info["wall_time_s"])
+                if res.status != "ok":
+                    break
             if res.status != "ok":
                 print(f"{method:13s} {1e3*h:8.3f} failed: {res.message}")
                 continue
+            acc, remove = timed_fmu_calls()
+            try:
+                res_t, _, _ = cosimulate(sc, fmus=fmus, method=method, step=h)
+            finally:
+                remove()
+            loop_t = res_t.info["wall_time_s"]
             eg = max_gap(sc, res) / g0 - 1
             ed = dmf(sc, res).max() / d0 - 1
             n = max(m.n_steps, 1)
-            print(f"{method:13s} {1e3*h:8.3f} {wall:7.2f} {T/wall:7.1f} {wall/T:8.3f} {m.n_steps:6d} "
-                  f"{res.info['fmu_calls']:7d} {1e6*acc['t']/n:11.1f} {1e6*(loop-acc['t'])/n:14.1f} "
-                  f"{100*eg:+7.3f}% {100*ed:+7.3f}%")
+            loop = min(loops)
+            print(f"{method:13s} {1e3*h:8.3f} {loop:7.3f} {T/loop:7.1f} {min(walls):7.2f} {m.n_steps:6d} "
+                  f"{res.info['fmu_calls']:7d} {1e6*acc['t']/n:11.1f} "
+                  f"{1e6*(loop_t-acc['t'])/n:14.1f} {100*eg:+7.3f}% {100*ed:+7.3f}%")
     if not args.no_libcosim:
         h = DEFAULT_STEP[DEFAULT_METHOD]
         times, err = libcosim_time(sc, fmus, h)

@@ -966,7 +966,7 @@ class GuidewayComponent(Component):
         gi = np.floor(x * self._inv_Lg)
         s = x - gi * ln.girder_length                 # in [0, L_g): no masking in the shapes
         on = ((gi >= 0.0) & (gi < ln.n_girders))[:, None]
-        p, dp = ln.modes.phi_dphi(s)
+        p, dp = ln.modes.phi_dphi_on(s)
         p = p * on
         dp = dp * on
         gc = np.minimum(np.maximum(gi, 0.0), ln.n_girders - 1.0).astype(np.intp)

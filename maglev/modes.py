@@ -109,10 +109,13 @@ class _SineShapes:
         self.wavenumber = self.k * math.pi / length
         self.slope_amp = self.amp * self.wavenumber
 
-    def __call__(self, s: np.ndarray):
+    def inside(self, s: np.ndarray):
+        """The shapes at points known to lie on the girder (no masking)."""
         arg = np.multiply.outer(s, self.wavenumber)
-        phi = self.amp * np.sin(arg)
-        dphi = self.slope_amp * np.cos(arg)
+        return self.amp * np.sin(arg), self.slope_amp * np.cos(arg)
+
+    def __call__(self, s: np.ndarray):
+        phi, dphi = self.inside(s)
         if s.size and (s.min() < 0.0 or s.max() > self.length):
             off = (s < 0.0) | (s > self.length)
             phi[off] = 0.0
@@ -154,6 +157,9 @@ class _PiecewiseCubic:
     def from_ppoly(cls, pp) -> "_PiecewiseCubic":
         # scipy stores c[power, interval, mode]; the hot path wants the interval axis first
         return cls(pp.x, np.moveaxis(pp.c, 1, 0))
+
+    def inside(self, s: np.ndarray):
+        return self(s)
 
     def __call__(self, s: np.ndarray):
         i = np.searchsorted(self._search, s, side="right")
@@ -283,6 +289,11 @@ class ModeSet:
         if scalar:
             return phi[0], dphi[0]
         return phi, dphi
+
+    def phi_dphi_on(self, s: np.ndarray):
+        """:meth:`phi_dphi` for a 1-d float array ``s`` already within ``[0, length]`` (the
+        guideway's hot path: no checks)."""
+        return self._shapes.inside(s)
 
     def phi(self, s) -> np.ndarray:
         """Mode shapes ``phi_l(s)`` [1/sqrt(kg)]: shape (len(s), n_modes), 0 off the girder.

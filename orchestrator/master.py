@@ -23,9 +23,13 @@ these slopes decides its order (``docs/orchestrator.md``):
     those links; links without a rate (the controller's gap rate and current) are held,
     first order. Cost per step: one exchange, one doStep per FMU.
 ``gauss-seidel``
-    Controllers first, then the cars with the controllers' new voltages interpolated over
-    the step, then the guideway with the cars' new forces interpolated. Same order as
-    jacobi; the voltage and force links are interpolations instead of extrapolations.
+    The guideway first (the cars' forces at t_k along their exact rates; the positions at
+    t_k, which the guideway moves at the train speed); then per car the controller (its
+    voltage at t_k+1 read with the gap moved along its rate), the car with that voltage
+    interpolated over the step, the guideway's surface at t_k+1 set on the car and all the
+    car's outputs read, and the controller's inputs and voltage at t_k+1. The feedthrough
+    chain at t_k+1 (surface -> gap -> voltage) is resolved exactly, as in the exchange
+    above, with 21 FMI calls per step for two cars (3 for the guideway, 9 per car).
 ``iterative``
     Jacobi with rollback (fmi2GetFMUstate / fmi2SetFMUstate): the step is repeated with the
     slopes of the straight lines between the start values and the end values of the
