@@ -102,17 +102,13 @@ class CosimSystem:
                                      + _j("force_{j}") + ["heave", "pitch", "heave_accel"])
                         for c in self.cars]
         self.car_frate = [c.port_group(_j("force_rate_{j}")) for c in self.cars]
-        # right after a car's step: its forces (state only) and positions (time only)
-        self.car_post = [c.port_group(_j("force_{j}") + _j("position_{j}")) for c in self.cars]
-        # one group per instance and direction: gauss-seidel's exchange of one call each
-        # the guideway's outputs car by car: [surface_j, surface_rate_j] of car k at 6k..6k+5
+        # gauss-seidel's groups: the guideway's outputs car by car ([surface_j, surface_rate_j]
+        # of car k at 6k..6k+5, then the midspans), all its inputs, all a car's outputs
         self.gw_by_car = gw.port_group(
             [f"{n}_{3 * k + j}" for k in range(self.nc) for n in ("surface", "surface_rate")
              for j in (1, 2, 3)] + [f"midspan_{i}" for i in range(1, ns + 1)])
         self.gw_in = gw.port_group([f"position_{i}" for i in m] + [f"force_{i}" for i in m]
                                    + [f"force_rate_{i}" for i in m])
-        self.car_in = [c.port_group(_j("surface_{j}") + _j("surface_rate_{j}") + _j("voltage_{j}")
-                                    + _j("voltage_rate_{j}")) for c in self.cars]
         self.car_all = [c.port_group(list(self.car_out[0].names) + _j("force_rate_{j}")
                                      + _j("position_{j}")) for c in self.cars]
         # the controller: the contract's inputs it declares, its voltages, its rates if any
