@@ -14,8 +14,10 @@ Common contract
 ``comp = VehicleComponent(params, start_time=0.0, **more_params)``
     Parameters are SI values by name (see ``PARAMETERS``); unknown names and out-of-range
     values raise :class:`~maglev.errors.ParameterError`.
-``comp.set_input(name, value)`` / ``comp.set_inputs(vector)``
-    Inputs are held until changed (``INPUTS`` gives names, order, units).
+``comp.set_input(name, value)`` / ``comp.set_inputs(vector[, index])``
+    Inputs are held until changed (``INPUTS`` gives names, order, units), but for the
+    guideway's ``position_k``: a port moves at the train speed from where and when it was
+    set until it is set again.
 ``comp.do_step(t, h)``
     Advances from ``t`` to ``t + h`` with the input model below; ``comp.t`` becomes ``t + h``
     and ``comp.n_steps`` is incremented. The component trusts the master's ``t``.
@@ -823,7 +825,9 @@ class GuidewayComponent(Component):
 
     Ports k = 1..12 (car c, magnet j: k = 3 (c - 1) + j). Inputs: ``force_k`` [N] downward on
     the girder, ``force_rate_k`` [N/s] its slope (default 0), ``position_k`` [m]. An unused port
-    keeps force 0 and position -1e6 m: zero surface, no force, no error.
+    keeps force 0 and position -1e6 m: zero surface, no force, no error. A used port moves on
+    at ``speed`` from where and when it was set (``x + V (t - t_set)``) until it is set again,
+    so the outputs after a step are at the magnets' positions at the step end.
 
     Outputs: ``surface_k = Phi(x_k) q + z_r(x_k)``, ``surface_rate_k = Phi q' + V (dPhi q +
     z_r'(x_k))``, and ``midspan_m`` (m = 1..60, girder by girder, span by span) the deflection

@@ -82,7 +82,10 @@ def _report(summary, paths):
     print(f"max air-gap fluctuation on the girders {summary['airgap_max_mm']:.3f} mm "
           f"(whole run {summary['airgap_max_run_mm']:.3f} mm), "
           f"DMF max {'n/a' if dmf is None else f'{dmf:.4f}'}, "
-          f"simulated {summary['simulated_time_s']:.2f} s in {summary['wall_time_s']:.2f} s")
+          f"simulated {summary['simulated_time_s']:.2f} s in {summary['wall_time_s']:.2f} s"
+          + (f" ({summary['stepping_wall_time_s']:.2f} s stepping the FMUs, "
+             f"{summary['realtime_factor']:.1f}x real time)"
+             if summary.get("stepping_wall_time_s") else ""))
     for p in paths:
         print(f"wrote {p}")
 

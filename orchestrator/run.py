@@ -95,7 +95,9 @@ def cmd_run(args) -> int:
                    iterations=m.n_iterations, iteration_cap_hits=m.n_cap_hits,
                    controller=str(ctrl) if ctrl else "MaglevLQGController (LQG)",
                    cosim_wall_time_s=t_cosim,
-                   realtime_factor=summary["simulated_time_s"] / t_cosim,
+                   stepping_wall_time_s=res.info["wall_time_s"],
+                   realtime_factor=summary["simulated_time_s"] / res.info["wall_time_s"],
+                   realtime_factor_with_loading=summary["simulated_time_s"] / t_cosim,
                    notes=res.info.get("notes", []))
     if m.n_cap_hits:
         print(f"note: the iteration cap ({m.max_iterations}) was hit in {m.n_cap_hits} of "
