@@ -1,5 +1,13 @@
+import os
 import sys
 
 from .cli import main
 
-sys.exit(main())
+code = main()
+# Leave without the interpreter's teardown once everything is written and printed: with
+# pythonfmu 0.7 FMUs loaded, glibc sometimes reports heap corruption while the libraries and
+# the embedded slaves are torn down at exit (about one run in ten to twenty here, after every
+# FMI call had returned OK), which would turn a finished run's exit code into 134.
+sys.stdout.flush()
+sys.stderr.flush()
+os._exit(code)

@@ -234,7 +234,7 @@ class GaussSeidel(Master):
             ctrl = S.ctrls[k]
             ctrl.do_step(t, h)
             S.ctrl_in[k].set(self._ctrl_ext[k])
-            c = S.ctrl_out[k].get()
+            c = S.ctrl_v[k].get()
             # the car: the voltage interpolated over the step, the surface along its rate;
             # then the surface at t_k+1 and everything the car gives there
             vb = self._volt[k]
@@ -247,8 +247,7 @@ class GaussSeidel(Master):
             self._take_car_outputs(k, S.car_all[k].get())
             # the controller's inputs and voltage at t_k+1
             S.ctrl_in[k].set(self._ctrl_y[k])
-            c = S.ctrl_out[k].get()
-            self._take_voltages(k, c)
+            self._take_voltages(k, S.ctrl_v[k].get())
         self.mid[:] = o[6 * self.nc:]
 
     def _take_car_outputs(self, k, y):
@@ -264,10 +263,9 @@ class GaussSeidel(Master):
         self._ctrl_y[k], self._ctrl_ext[k] = ye[:n], ye[n:]
 
     def _take_voltages(self, k, c):
-        sl = slice(3 * k, 3 * k + 3)
-        self.v[sl] = c[0:3]
-        self._volt[k][0:3] = c[0:3]
-        self.vr[sl] = c[3:6] if (self.sys.has_vrate and self.rates) else 0.0
+        # the voltage rates are not read: this method interpolates the voltage
+        self.v[3 * k:3 * k + 3] = c
+        self._volt[k][0:3] = c
 
     def refresh(self, **kw):
         super().refresh(**kw)

@@ -131,6 +131,7 @@ class CosimSystem:
         self.has_vrate = all(f"voltage_rate_{j}" in outs for j in (1, 2, 3))
         vout = CONTRACT_OUTPUTS + (_j("voltage_rate_{j}") if self.has_vrate else [])
         self.ctrl_out = [c.port_group(vout) for c in self.ctrls]
+        self.ctrl_v = [c.port_group(CONTRACT_OUTPUTS) for c in self.ctrls]   # voltages only
         self.ctrl_in = [c.port_group(self.ctrl_inputs) for c in self.ctrls]
         # what the controller's inputs take from the vehicle outputs (airgap, rate, current)
         names = self.car_out[0].names

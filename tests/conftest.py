@@ -18,11 +18,12 @@ def pytest_unconfigure(config):
 
     The session loads about a hundred pythonfmu 0.7 instances into this process (fmpy and
     libcosim). Once in CI, after every test had passed and pytest had printed its summary,
-    glibc aborted the teardown ("corrupted double-linked list", exit 134). pythonfmu releases
-    a slave's Python objects twice after the slave raised (once when it reports the exception,
-    again in fmi2FreeInstance), which ``orchestrator.instances`` now avoids. The tests check
-    the FMUs' results, not how the libraries unload, so the process ends here with pytest's
-    exit status. ``MAGLEV_TEST_TEARDOWN=1`` keeps the normal teardown.
+    glibc aborted the teardown ("corrupted double-linked list", exit 134); the same was seen
+    at the exit of a plain script of four co-simulations, with no FMU error. (pythonfmu also
+    releases a slave's Python objects twice after the slave raised, which
+    ``orchestrator.instances`` avoids.) The tests check the FMUs' results, not how the
+    libraries unload, so the process ends here with pytest's exit status, as
+    ``python -m orchestrator`` does. ``MAGLEV_TEST_TEARDOWN=1`` keeps the normal teardown.
     """
     if os.environ.get("MAGLEV_TEST_TEARDOWN") == "1" or "session" not in _SESSION:
         return
