@@ -358,6 +358,55 @@ def test_guideway_unused_ports_rigid_and_errors():
     assert r.line.n_q == 0 and r.output("midspan_1") == 0.0
 
 
+def _twin_with_positions(g, x):
+    """A guideway in the state of ``g`` with its ports set explicitly to ``x`` at ``g.t``."""
+    twin = _guideway(roughness_level="normal")
+    twin.set_state(g.get_state())
+    twin.set_inputs(x, index=np.arange(24, 36))
+    return twin
+
+
+def test_guideway_ports_move_at_the_train_speed_until_set_again():
+    """A port set to x at t_s is at x + V (t - t_s) until set again (an unused one stays put):
+    the outputs after a step, and after a set of the forces alone, equal those of the same
+    state with the ports set at the moved positions. Tolerance 1e-15 m: the two positions
+    differ by round-off (x + V h against x + V (t - t_s)), which moves the roughness term by
+    its slope (< 1e-2) times ~1e-14 m; the mode shapes are shared (POSITION_MATCH)."""
+    g = _guideway(roughness_level="normal")
+    x0 = np.full(12, -1e6)
+    x0[:6] = [10.0, 18.5, 27.0, 36.0, 44.5, 53.0]
+    g.set_inputs(np.r_[np.full(6, 1e5), np.zeros(6), np.zeros(12), x0])
+    h = 2e-3
+    for k in range(3):
+        g.do_step(k * h, h)
+    moved = x0.copy()
+    moved[:6] += V * 3 * h
+    np.testing.assert_allclose(g.u[24:36], moved, rtol=0, atol=1e-12)
+    assert np.all(g.u[30:36] == -1e6)                   # unused ports stay put
+    np.testing.assert_allclose(g.output_vector(), _twin_with_positions(g, moved).output_vector(),
+                               rtol=0, atol=1e-15)
+    # setting only the forces does not stop the ports
+    g.set_inputs(np.full(6, 2e5), index=np.arange(6))
+    g.do_step(3 * h, h)
+    moved[:6] += V * h
+    np.testing.assert_allclose(g.u[24:36], moved, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(g.output_vector(), _twin_with_positions(g, moved).output_vector(),
+                               rtol=0, atol=1e-15)
+    # and the FMU adapter passes on only what was set: the same through fmi2SetReal's path
+    a = FmuAdapter(GuidewayComponent)
+    for name, value in dict(girders=2, roughness_level="normal", speed=V, roughness_start=-50.0,
+                            roughness_end=150.0, fade_in_length=0.0).items():
+        a.set(a.index[name], value)
+    a.initialize()
+    pos = [a.index[f"position_{k}"] for k in range(1, 7)]
+    a.set_many(pos, x0[:6].tolist())
+    a.do_step(0.0, h)
+    a.set_many([a.index[f"force_{k}"] for k in range(1, 7)], [1e5] * 6)
+    a.do_step(h, h)
+    np.testing.assert_allclose(a.comp.u[24:30], x0[:6] + 2 * V * h, rtol=0, atol=1e-12)
+    assert a.get_many(pos) == x0[:6].tolist()           # the inputs read back as they were set
+
+
 def test_component_parameters_reproduce_the_scenario():
     cfg = config.merge(config.defaults(), {"guideway": {"girders": 3, "spans_per_girder": 2},
                                            "train": {"load": "full", "speed_kmh": 80.0}})
