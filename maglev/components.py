@@ -933,15 +933,15 @@ class GuidewayComponent(Component):
                                fade_in_m=p["fade_in_length"], psd_shape=p["roughness_psd"])
         self.roughness = _ZeroBefore(profile, x0)
         z0, s0 = profile.z_slope(np.array([float(x0)]))
-        self._rough_grid = None
+        self._rough_within = None
         if not (z0[0] == 0.0 and s0[0] == 0.0):
             # no fade-in: clipping to x0 (what the scenario does, exact with its fade-in)
             # would continue the profile's start value; zero before x0 is what is promised
             self.roughness = _MaskedBefore(profile, x0)
-        elif getattr(profile, "_grid", None) is not None:
-            # the profile's own uniform-grid spline, evaluated inline (the same arithmetic as
-            # its z_slope, without the checks: x <= roughness_end is checked in the step)
-            self._rough_grid = (float(x0), float(profile.x_end)) + tuple(profile._grid)
+        else:
+            # clipped into the stretch, the profile without its checks (x <= roughness_end
+            # is checked in the step)
+            self._rough_within = (float(x0), float(profile.x_end), profile.z_slope_within)
         self.x_end = float(x1)
         self.t_set = np.full(self.u_set.size, self.t)     # when each input was last set
         nq = self.line.n_q
@@ -1020,7 +1020,7 @@ class GuidewayComponent(Component):
         if dt.any():
             u = us.copy()
             pos = u[2 * N_PORTS:]
-            pos += np.where(pos > UNUSED_POSITION / 2, getattr(self, "V", 0.0) * dt, 0.0)
+            pos += np.where(pos > UNUSED_POSITION / 2, self.V * dt, 0.0)
             self.u = u
         else:
             self.u = us
@@ -1051,16 +1051,10 @@ class GuidewayComponent(Component):
         Z[:, 0:2] = np.matmul(M, Z[:, :, None])[:, :, 0]
 
     def _roughness(self, x):
-        g = self._rough_grid
-        if g is None:
+        if self._rough_within is None:
             return self.roughness.z_slope(x)
-        x0, x1, A, inv_h, tab = g
-        xc = np.minimum(np.maximum(x, x0), x1)
-        r = tab[((xc - A) * inv_h).astype(np.intp)]
-        t = xc - r[:, 0]
-        z = ((r[:, 1] * t + r[:, 2]) * t + r[:, 3]) * t + r[:, 4]
-        s = (r[:, 5] * t + r[:, 6]) * t + r[:, 3]
-        return z, s
+        x0, x1, within = self._rough_within
+        return within(np.minimum(np.maximum(x, x0), x1))
 
     def _outputs(self):
         x = self.u[24:36]

@@ -351,11 +351,17 @@ class RoughnessProfile:
         flat = xa.reshape(-1)
         if flat.size and not (flat.min() >= self._lo and flat.max() <= self._hi):
             self._refuse(flat)
-        r = self._rows(flat)
-        t = flat - r[:, 0]
+        z, s = self.z_slope_within(flat)
+        return z.reshape(xa.shape), s.reshape(xa.shape)
+
+    def z_slope_within(self, x: np.ndarray):
+        """:meth:`z_slope` for a 1-d float array already within the stretch (no checks: the
+        guideway's hot path, which checks its ports in the step)."""
+        r = self._rows(x)
+        t = x - r[:, 0]
         z = ((r[:, 1] * t + r[:, 2]) * t + r[:, 3]) * t + r[:, 4]
         s = (r[:, 5] * t + r[:, 6]) * t + r[:, 3]
-        return z.reshape(xa.shape), s.reshape(xa.shape)
+        return z, s
 
     def z(self, x) -> np.ndarray:
         """Elevation z_r(x) [m], positive downward, shape of ``x``."""

@@ -166,17 +166,13 @@ class FMUInstance:
             self.calls += 1
             status = c_set(comp, vr, n, ptr)
             if status > 1:
-                self._note_status(status)
-                raise StepError(self.name, float("nan"), f"fmi2SetReal({', '.join(names)}) "
-                                f"returned {_STATUS.get(status, '?')}{self._last_message()}")
+                self._transfer_failed("fmi2SetReal", names, status)
 
         def getter():
             self.calls += 1
             status = c_get(comp, vr, n, ptr)
             if status > 1:
-                self._note_status(status)
-                raise StepError(self.name, float("nan"), f"fmi2GetReal({', '.join(names)}) "
-                                f"returned {_STATUS.get(status, '?')}{self._last_message()}")
+                self._transfer_failed("fmi2GetReal", names, status)
             return buf[:n].copy()
 
         return PortGroup(self, names, setter, getter)
@@ -192,6 +188,11 @@ class FMUInstance:
     def _last_message(self):
         # pythonfmu logs the exception text through the logger callback
         return f": {self.last_log}" if self.last_log else ""
+
+    def _transfer_failed(self, function, names, status):
+        self._note_status(status)
+        raise StepError(self.name, float("nan"), f"{function}({', '.join(names)}) returned "
+                        f"{_STATUS.get(status, '?')}{self._last_message()}")
 
     def _note_status(self, status: int):
         if status >= 3:                 # error or fatal: the instance is unusable

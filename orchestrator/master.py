@@ -138,12 +138,16 @@ class Master:
         raise NotImplementedError
 
     # -- stepper contract ----------------------------------------------------------------
+    #: True where ``_advance`` itself leaves every signal at t_k+1 (no exchange after it)
+    exchanges_in_step = False
+
     def step(self):
         t = self.k * self.h
         self._advance(t, self.h)
         self.k += 1
         self.n_steps += 1
-        self.refresh(controllers=self._samples_controller(self.k))
+        if not self.exchanges_in_step:
+            self.refresh(controllers=self._samples_controller(self.k))
         self._check_gaps(self.k * self.h)
 
     def _samples_controller(self, k):
@@ -209,6 +213,7 @@ class Jacobi(Master):
 class GaussSeidel(Master):
     name = "gauss-seidel"
     order = 2
+    exchanges_in_step = True
 
     def __init__(self, system, h, **kw):
         super().__init__(system, h, **kw)
@@ -285,17 +290,12 @@ class GaussSeidel(Master):
             self._take_car_outputs(k, S.car_all[k].get())
             self._volt[k][0:3] = self.v[3 * k:3 * k + 3]
 
-    def step(self):
-        t = self.k * self.h
-        self._advance(t, self.h)
-        self.k += 1
-        self.n_steps += 1
-        self._check_gaps(self.k * self.h)
 
 
 class Iterative(Master):
     name = "iterative"
     order = 2
+    exchanges_in_step = True            # the iteration refreshes at t_k+1
     #: largest scaled change of the interface signals in the last iteration of any step
     max_final_change = 0.0
 
@@ -351,13 +351,6 @@ class Iterative(Master):
         f_sl = (self.F - s["F"]) / h if self.rates else np.zeros(self.nm)
         S.gw_force.set(np.concatenate([s["F"], f_sl]))
 
-    def step(self):
-        # the iteration already refreshed at t_{k+1}
-        t = self.k * self.h
-        self._advance(t, self.h)
-        self.k += 1
-        self.n_steps += 1
-        self._check_gaps(self.k * self.h)
 
 
 class Multirate(Master):
