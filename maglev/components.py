@@ -15,9 +15,11 @@ Common contract
     Parameters are SI values by name (see ``PARAMETERS``); unknown names and out-of-range
     values raise :class:`~maglev.errors.ParameterError`.
 ``comp.set_input(name, value)`` / ``comp.set_inputs(vector[, index])``
-    Inputs are held until changed (``INPUTS`` gives names, order, units), but for the
-    guideway's ``position_k``: a port moves at the train speed from where and when it was
-    set until it is set again.
+    Inputs (``INPUTS`` gives names, order, units) follow the input model below from where
+    and when they were set until they are set again: an input with derivative inputs (a rate,
+    and for the vehicle's surface also its second and third derivatives: ``DERIVATIVES``)
+    moves on its Taylor polynomial, the guideway's ``position_k`` at the train speed, the
+    others are held.
 ``comp.do_step(t, h)``
     Advances from ``t`` to ``t + h`` with the input model below; ``comp.t`` becomes ``t + h``
     and ``comp.n_steps`` is incremented. The component trusts the master's ``t``.
@@ -34,7 +36,9 @@ Common contract
 Input model over a step
 -----------------------
 Every input ``u`` that has a paired rate input ``u_rate`` is taken as the straight line
-``u(t + tau) = u + u_rate * tau`` over ``0 <= tau <= h``; inputs without a rate are held
+``u(t + tau) = u + u_rate * tau`` over ``0 <= tau <= h``, and after the step the input is
+its end value ``u + u_rate * h`` (so the outputs after a step are those at the step end, and
+the next step continues the line if the master sets nothing); inputs without a rate are held
 constant. (The vehicle's ``surface_j`` has ``surface_rate_j``, ``voltage_j`` has
 ``voltage_rate_j``; the guideway's ``force_k`` has ``force_rate_k``; the controller's
 ``airgap_j`` has ``airgap_rate_j``.) A master that sets the rates consistently therefore
@@ -72,7 +76,7 @@ from .parameters import LOAD_CASES, OperatingPoint, VehicleParams
 from .vehicle import CarModel
 
 __all__ = [
-    "Port", "foh_matrices", "VehicleComponent", "GuidewayComponent", "ControllerComponent",
+    "Port", "foh_matrices", "hold_matrices", "VehicleComponent", "GuidewayComponent", "ControllerComponent",
     "component_parameters", "car_params", "N_MAGNETS", "N_PORTS", "MAX_SPANS",
     "MAX_GIRDERS", "MAX_SPANS_PER_GIRDER", "UNUSED_POSITION", "FmuAdapter", "UNITS",
     "annotate_model_description",
@@ -91,8 +95,9 @@ _CACHE_SIZE = 32              #: step sizes whose discretisations are kept
 # discretisation
 # --------------------------------------------------------------------------------------------
 
-def foh_matrices(A, B, h):
-    """Exact discretisation of ``x' = A x + B u(tau)`` for a linear input ``u0 + u1 tau``.
+def hold_matrices(A, B, h, order=1):
+    """Exact discretisation of ``x' = A x + B u(tau)`` for a polynomial input
+    ``u(tau) = sum_j u_j tau^j / j!`` (``u_j`` the j-th derivative at the step start).
 
     Parameters
     ----------
@@ -102,25 +107,35 @@ def foh_matrices(A, B, h):
         Input matrix.
     h : float
         Step size [s], > 0.
+    order : int
+        Degree of the input polynomial (1: a straight line).
 
     Returns
     -------
-    Ad, G0, G1 : numpy.ndarray, shapes (..., n, n), (..., n, m), (..., n, m)
-        ``x(h) = Ad x(0) + G0 u0 + G1 u1``, i.e. ``Ad = e^{A h}``,
-        ``G0 = int_0^h e^{A (h - s)} B ds`` and ``G1 = int_0^h e^{A (h - s)} B s ds``,
-        from one matrix exponential of the augmented matrix
-        ``[[A, B, 0], [0, 0, I], [0, 0, 0]] h``.
+    Ad, G : numpy.ndarray (..., n, n) and a list of ``order + 1`` arrays (..., n, m)
+        ``x(h) = Ad x(0) + sum_j G[j] u_j``, i.e. ``Ad = e^{A h}`` and
+        ``G[j] = int_0^h e^{A (h - s)} B s^j / j! ds``, from one matrix exponential of the
+        augmented matrix ``[[A, B, 0, ..], [0, 0, I, ..], .., [0, .., 0]] h`` (the input and
+        its derivatives as a chain of integrators).
     """
     A = np.asarray(A, dtype=float)
     B = np.asarray(B, dtype=float)
     n, m = A.shape[-1], B.shape[-1]
+    k = int(order) + 1
     batch = np.broadcast_shapes(A.shape[:-2], B.shape[:-2])
-    M = np.zeros(batch + (n + 2 * m, n + 2 * m))
+    M = np.zeros(batch + (n + k * m, n + k * m))
     M[..., :n, :n] = A
     M[..., :n, n:n + m] = B
-    M[..., n:n + m, n + m:] = np.eye(m)
+    for j in range(1, k):
+        M[..., n + (j - 1) * m:n + j * m, n + j * m:n + (j + 1) * m] = np.eye(m)
     E = scipy.linalg.expm(M * h)
-    return E[..., :n, :n], E[..., :n, n:n + m], E[..., :n, n + m:]
+    return E[..., :n, :n], [E[..., :n, n + j * m:n + (j + 1) * m] for j in range(k)]
+
+
+def foh_matrices(A, B, h):
+    """:func:`hold_matrices` for a straight-line input ``u0 + u1 tau``: ``(Ad, G0, G1)``."""
+    Ad, (G0, G1) = hold_matrices(A, B, h, 1)
+    return Ad, G0, G1
 
 
 class _StepCache(dict):
@@ -269,7 +284,9 @@ class Component:
         self._in_index = {p.name: i for i, p in enumerate(self.INPUTS)}
         self._out_index = {p.name: i for i, p in enumerate(self.OUTPUTS)}
         self.u_set = np.array([p.start for p in self.INPUTS], dtype=float)
-        self.u = self.u_set
+        self._u, self._u_stale = self.u_set, False
+        self.t_set = np.full(self.u_set.size, self.t)     # when each input was last set
+        self._taylor_setup()
         self._out = None
         self._cache = _StepCache()
         self._setup()
@@ -304,6 +321,9 @@ class Component:
         return out
 
     TUNABLE: tuple = ()
+    #: chains (input, its rate, its second derivative, ...) of input names: from when the
+    #: input was set it follows its Taylor polynomial in the chain's values as set
+    DERIVATIVES: tuple = ()
     #: direct feedthrough: output name -> names of the inputs it depends on within a step
     #: (outputs not listed depend on the state only)
     FEEDTHROUGH: dict = {}
@@ -346,13 +366,75 @@ class Component:
         self._inputs_set(index)
 
     def _inputs_set(self, index):
-        """Hook: the inputs at ``index`` were just set (the guideway notes when)."""
-        self._out = None
+        """The inputs at ``index`` were just set: note when, and take them."""
+        self.t_set[index] = self.t
+        n = self.u_set.size
+        every = (index.indices(n) == (0, n, 1) if isinstance(index, slice)
+                 else np.size(index) == n)      # (indices of a set are distinct)
+        if every:                       # all set now: one time for all (the hot path)
+            self._t_all = self.t
+            self._u, self._u_stale, self._out = self.u_set, False, None
+        else:
+            self._t_all = None
+            self._move_inputs()
+
+    def _taylor_setup(self):
+        # u(t) = u_set + sum_p (T_p u_set) dt^p, dt per input = t - t_set of its chain's head:
+        # T_p[chain[i], chain[i + p]] = 1 / p! (the chains of DERIVATIVES)
+        n = self.u_set.size
+        root = np.arange(n)
+        deg = max((len(c) - 1 for c in self.DERIVATIVES), default=0)
+        T = np.zeros((deg, n, n))
+        for chain in self.DERIVATIVES:
+            idx = [self._in_index[name] for name in chain]
+            root[idx] = idx[0]
+            for i in range(len(idx)):
+                for p in range(1, len(idx) - i):
+                    T[p - 1, idx[i], idx[i + p]] = 1.0 / math.factorial(p)
+        self._taylor, self._root = T, root
+        self._E, self._E_dt = None, 0.0      # E(dt) = I + sum_p T_p dt^p for the last dt
+        self._t_all = self.t            # the time every input was set at, or None
 
     def _move_inputs(self):
-        """Hook after a step: the inputs at the component's new time, ``u`` (the values as
-        set; the guideway moves its positions on)."""
+        """The time or the inputs changed: ``u`` is recomputed when next used."""
+        self._u_stale = True
         self._out = None
+
+    @property
+    def u(self) -> np.ndarray:
+        """The inputs at the component's time (see :meth:`_inputs_now`; do not modify)."""
+        if self._u_stale:
+            self._u = self._inputs_now()
+            self._u_stale = False
+        return self._u
+
+    def _inputs_now(self) -> np.ndarray:
+        """Each input of a chain of ``DERIVATIVES`` on its Taylor polynomial from when the
+        chain's head was set, the others as set."""
+        us = self.u_set
+        deg = self._taylor.shape[0]
+        if not deg:
+            return us
+        if self._t_all is not None:     # one time for all inputs: u = E(dt) u_set
+            dt = self.t - self._t_all
+            if dt == 0.0:
+                return us
+            E = self._E
+            if E is None or abs(dt - self._E_dt) > 1e-9 * dt:    # (dt: h but for the last bits)
+                E = np.eye(us.size)
+                for p in range(deg):
+                    E += dt ** (p + 1) * self._taylor[p]
+                self._E, self._E_dt = E, dt
+            return E @ us
+        dt = self.t - self.t_set[self._root]
+        if not dt.any():
+            return us
+        u = us.copy()
+        dtp = dt
+        for T in self._taylor:
+            u += (T @ us) * dtp
+            dtp = dtp * dt
+        return u
 
     def inputs(self) -> dict:
         return dict(zip(self._in_index, self.u.tolist()))
@@ -393,7 +475,8 @@ class Component:
     def get_state(self) -> dict:
         """Deep copy of everything that evolves (numpy arrays copied)."""
         s = {"t": self.t, "n_steps": self.n_steps, "u_set": self.u_set.copy(),
-             "status": self.status, "message": self.message}
+             "t_set": self.t_set.copy(), "t_all": self._t_all, "status": self.status,
+             "message": self.message}
         s.update(copy.deepcopy(self._state()))
         return s
 
@@ -402,6 +485,8 @@ class Component:
         self.t = float(s["t"])
         self.n_steps = int(s["n_steps"])
         self.u_set[:] = s["u_set"]
+        self.t_set[:] = s["t_set"]
+        self._t_all = s["t_all"]
         self.status = s["status"]
         self.message = s["message"]
         self._restore(copy.deepcopy({k: v for k, v in s.items()
@@ -428,7 +513,7 @@ class Component:
         return f"{type(self).__name__}(t={self.t:.6g} s, n_steps={self.n_steps}, status={self.status!r})"
 
 
-_BASE_STATE = ("t", "n_steps", "u_set", "status", "message")
+_BASE_STATE = ("t", "n_steps", "u_set", "t_set", "t_all", "status", "message")
 
 
 def _coerce(model, port: Port, value):
@@ -459,7 +544,8 @@ class VehicleComponent(Component):
     (girder deflection plus roughness, positive downward), ``voltage_j`` [V] absolute coil
     voltage and ``voltage_rate_j`` [V/s] its slope (default 0). Over a step
     ``r(tau) = r + r' tau`` (so ``r'`` is the surface rate in the current equation) and
-    ``v(tau) = v + v' tau``; ``dv = v - R i_0``.
+    ``v(tau) = v + v' tau``, from where and when they were set until set again (the outputs
+    after a step are at the end of these lines); ``dv = v - R i_0``.
 
     Outputs (``OUTPUTS``): absolute ``airgap_j = z_0 + z_bj - r_j``, ``airgap_rate_j``,
     ``current_j = i_0 + di_j``, total magnet force ``force_j = F0_j + dF_j`` on the guideway
@@ -502,7 +588,11 @@ class VehicleComponent(Component):
                 f"Absolute coil voltage of magnet {j} (start: R i_0 of the normal-load car)")
            for j, n in enumerate(_j("voltage_{j}"), 1)]
         + [_inp(n, "V/s", 0.0, f"Slope of voltage_{j} over the step (optional)")
-           for j, n in enumerate(_j("voltage_rate_{j}"), 1)])
+           for j, n in enumerate(_j("voltage_rate_{j}"), 1)]
+        + [_inp(n, "m/s2", 0.0, f"Second derivative of surface_{j} (optional)")
+           for j, n in enumerate(_j("surface_accel_{j}"), 1)]
+        + [_inp(n, "m/s3", 0.0, f"Third derivative of surface_{j} (optional)")
+           for j, n in enumerate(_j("surface_jerk_{j}"), 1)])
     OUTPUTS = tuple(
         [_out(n, "m", f"Air gap of magnet {j}, absolute (z_0 at equilibrium)")
          for j, n in enumerate(_j("airgap_{j}"), 1)]
@@ -521,6 +611,9 @@ class VehicleComponent(Component):
         + [_out(n, "m", f"Bogie {j} displacement z_b{j} from equilibrium, positive downward")
            for j, n in enumerate(_j("bogie_{j}"), 1)])
     TUNABLE = ("speed",)
+    DERIVATIVES = (tuple((f"surface_{j}", f"surface_rate_{j}", f"surface_accel_{j}",
+                          f"surface_jerk_{j}") for j in (1, 2, 3))
+                   + tuple((f"voltage_{j}", f"voltage_rate_{j}") for j in (1, 2, 3)))
     #: direct feedthrough: output -> the inputs it depends on without delay
     FEEDTHROUGH = {
         **{f"airgap_{j}": (f"surface_{j}",) for j in range(1, 4)},
@@ -536,9 +629,9 @@ class VehicleComponent(Component):
         self.v0 = op.v0.copy()
         self.V = check_range(f"{self.MODEL_NAME}.speed", p["speed"], 0.0, 500.0 / 3.6, unit="m/s")
         self.a = np.asarray(car.params.a)
-        # z = [xf (13), r, r', dv, v'] that the step and output matrices act on, with xf =
-        # [z_c, theta_c, z_b (3), their rates (5), phi (3)] a view of it
-        self._zu = np.zeros(25)
+        # z = [xf (13), r, r', dv, v', r'', r'''] that the step and output matrices act on,
+        # with xf = [z_c, theta_c, z_b (3), their rates (5), phi (3)] a view of it
+        self._zu = np.zeros(31)
         # position x_c(t) = x_ref + V (t - t_ref); (x_ref, t_ref) move when V is tuned
         self.x_ref = check_range(f"{self.MODEL_NAME}.initial_position", p["initial_position"],
                                  unit="m")
@@ -554,12 +647,12 @@ class VehicleComponent(Component):
         A = car.A
         self._Af = Pi @ A @ P
         self._Bf = np.hstack([Pi @ car.Bv, Pi @ (car.Br - A @ Eg)])      # inputs [dv, r]
-        # z = [xf (13), r (3), r' (3), dv (3), v' (3)]; Tx z = physical x
-        nz = 25
+        # z = [xf (13), r (3), r' (3), dv (3), v' (3), r'' (3), r''' (3)]; Tx z = physical x
+        nz = 31
         S = np.eye(nz)
-        Tx = np.hstack([P, -Eg, np.zeros((13, 9))])
+        Tx = np.hstack([P, -Eg, np.zeros((13, 15))])
         self._D = A @ Tx + np.hstack([np.zeros((13, 13)), car.Br, car.Brd, car.Bv,
-                                      np.zeros((13, 3))])               # x' = D z
+                                      np.zeros((13, 9))])               # x' = D z
         zb, zbd, phi = S[2:5], S[7:10], S[10:13]
         r, rd, dv = S[13:16], S[16:19], S[19:22]
         kz, ki = np.diag(op.k_z), np.diag(op.k_i)
@@ -573,13 +666,17 @@ class VehicleComponent(Component):
         self._P, self._Pi, self._Eg = P, Pi, Eg
 
     def _make_step(self, h):
-        # inputs over the step: dv(tau) = dv + v' tau, r(tau) = r + r' tau
-        Ad, G0, G1 = foh_matrices(self._Af, self._Bf, h)
-        M = np.hstack([Ad, G0[:, 3:6], G1[:, 3:6], G0[:, 0:3], G1[:, 0:3]])   # xf+ = M z
-        # three more rows: the gap fluctuation at the step end, z_b+ - (r + r' h)
-        S = np.zeros((3, 25))
-        S[:, 13:16] = -np.eye(3)
-        S[:, 16:19] = -h * np.eye(3)
+        # inputs over the step: dv(tau) = dv + v' tau, r(tau) = r + r' tau + r'' tau^2 / 2
+        # + r''' tau^3 / 6; rows: xf(h) = M z, then the gap fluctuation at the step end,
+        # z_b(h) - r(h)
+        Ad, G = hold_matrices(self._Af, self._Bf, h, 3)
+        r, v = slice(3, 6), slice(0, 3)
+        M = np.hstack([Ad, G[0][:, r], G[1][:, r], G[0][:, v], G[1][:, v], G[2][:, r],
+                       G[3][:, r]])
+        S = np.zeros((3, 31))
+        I3 = np.eye(3)
+        S[:, 13:16], S[:, 16:19] = -I3, -h * I3
+        S[:, 25:28], S[:, 28:31] = -h * h / 2 * I3, -h ** 3 / 6 * I3
         return np.vstack([M, M[2:5] + S])
 
     @property
@@ -596,7 +693,7 @@ class VehicleComponent(Component):
         z, u = self._zu, self.u
         z[13:19] = u[0:6]
         np.subtract(u[6:9], self.v0, out=z[19:22])
-        z[22:25] = u[9:12]
+        z[22:31] = u[9:18]
         return z
 
     @property
@@ -659,7 +756,8 @@ class ControllerComponent(Component):
 
     Inputs per the controller contract (``interfaces.md``): ``airgap_j`` [m],
     ``airgap_rate_j`` [m/s], ``current_j`` [A] (declared, unused by the LQG). Over a step the gap
-    is taken as ``airgap + airgap_rate tau`` and the rate held. Observer::
+    is taken as ``airgap + airgap_rate tau`` (from where and when it was set, until set again)
+    and the rate held. Observer::
 
         x_hat' = (A - B G - L C) x_hat + L y,   y = [dz_1, dz_1', dz_2, dz_2', dz_3, dz_3']
 
@@ -706,6 +804,7 @@ class ControllerComponent(Component):
         + [_out(n, "V/s", f"Rate of voltage_{j} (exact, from the observer derivative)")
            for j, n in enumerate(_j("voltage_rate_{j}"), 1)])
     TUNABLE = ("preset", "softness", "gap_ref", "accel_ref")
+    DERIVATIVES = tuple((f"airgap_{j}", f"airgap_rate_{j}") for j in (1, 2, 3))
     FEEDTHROUGH = {**{f"voltage_{j}": tuple(_j("airgap_{j}")) for j in range(1, 4)},
                    **{f"voltage_rate_{j}": tuple(_j("airgap_{j}") + _j("airgap_rate_{j}"))
                       for j in range(1, 4)}}
@@ -813,6 +912,7 @@ class ControllerComponent(Component):
 #: moves a shape by 1e-10 of its largest slope times its amplitude: far below any output's
 #: accuracy, and 10^4 times the round-off of x = x_0 + V t at x ~ 300 m)
 POSITION_MATCH = 1e-10
+_UNUSED_HALF = UNUSED_POSITION / 2          # below it a port is unused
 
 
 class GuidewayComponent(Component):
@@ -887,6 +987,7 @@ class GuidewayComponent(Component):
                                      f"0 if the span does not exist)")
            for m in range(1, MAX_SPANS + 1)])
     TUNABLE = ("speed", "damping_ratio")
+    DERIVATIVES = tuple((f"force_{k}", f"force_rate_{k}") for k in range(1, N_PORTS + 1))
     FEEDTHROUGH = {**{f"surface_{k}": (f"position_{k}",) for k in range(1, N_PORTS + 1)},
                    **{f"surface_rate_{k}": (f"position_{k}",) for k in range(1, N_PORTS + 1)}}
 
@@ -943,7 +1044,6 @@ class GuidewayComponent(Component):
             # is checked in the step)
             self._rough_within = (float(x0), float(profile.x_end), profile.z_slope_within)
         self.x_end = float(x1)
-        self.t_set = np.full(self.u_set.size, self.t)     # when each input was last set
         nq = self.line.n_q
         # columns: q, q' (the state), then the step's Q(0) and Q' (one batched product)
         self._Z = np.zeros((nq, 4))
@@ -1009,22 +1109,23 @@ class GuidewayComponent(Component):
     def qd(self, value):
         self._Z[:, 1] = value
 
-    def _inputs_set(self, index):
-        self.t_set[index] = self.t
-        self._move_inputs()
-
-    def _move_inputs(self):
-        # a port moves at the train speed from where and when it was last set (an unused port
-        # stays put), so that the outputs after a step are those at the magnets' new places
-        us, dt = self.u_set, self.t - self.t_set[2 * N_PORTS:]
-        if dt.any():
-            u = us.copy()
-            pos = u[2 * N_PORTS:]
-            pos += np.where(pos > UNUSED_POSITION / 2, self.V * dt, 0.0)
-            self.u = u
+    def _inputs_now(self):
+        # the forces along their rates (base class); a port moves at the train speed from where
+        # and when it was last set (an unused port stays put), so that the outputs after a step
+        # are those at the magnets' new places
+        u = super()._inputs_now()
+        if self._t_all is not None:
+            dt = self.t - self._t_all
+            if dt == 0.0:
+                return u
         else:
-            self.u = us
-        self._out = None
+            dt = self.t - self.t_set[2 * N_PORTS:]
+            if not dt.any():
+                return u
+        u = u.copy() if u is self.u_set else u
+        pos = u[2 * N_PORTS:]
+        pos += (pos > _UNUSED_HALF) * (self.V * dt)
+        return u
 
     def _modal_force(self, x, F):
         """Q = Phi(x)^T F (n_q,) without forming Phi: a scatter-add of phi_l(s_k) F_k."""
@@ -1088,13 +1189,12 @@ class GuidewayComponent(Component):
     def _state(self):
         # the shape cache too: a restored instance must reuse exactly what it would have
         return {"q": self.q.copy(), "qd": self.qd.copy(), "V": self.V, "xi": self.xi,
-                "loc": self._loc, "t_set": self.t_set}
+                "loc": self._loc}
 
     def _restore(self, s):
         self.q = np.array(s["q"], dtype=float)
         self.qd = np.array(s["qd"], dtype=float)
         self._loc = s["loc"]
-        self.t_set = np.array(s["t_set"], dtype=float)
         self.V = s["V"]
         if s["xi"] != self.xi:
             self.xi = s["xi"]
@@ -1180,7 +1280,8 @@ def component_parameters(sc) -> dict:
 
 #: SI units of the ports as FMI 2.0 UnitDefinitions (exponents of the base units)
 UNITS = {
-    "m": {"m": 1}, "m/s": {"m": 1, "s": -1}, "m/s2": {"m": 1, "s": -2}, "m2": {"m": 2},
+    "m": {"m": 1}, "m/s": {"m": 1, "s": -1}, "m/s2": {"m": 1, "s": -2}, "m/s3": {"m": 1, "s": -3},
+    "m2": {"m": 2},
     "s": {"s": 1}, "kg": {"kg": 1}, "kg.m2": {"kg": 1, "m": 2}, "kg/m": {"kg": 1, "m": -1},
     "rad": {"rad": 1}, "A": {"A": 1}, "N": {"kg": 1, "m": 1, "s": -2},
     "N/s": {"kg": 1, "m": 1, "s": -3}, "N/m": {"kg": 1, "s": -2}, "N.s/m": {"kg": 1, "s": -1},

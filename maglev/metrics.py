@@ -4,7 +4,10 @@ Definitions
 -----------
 max air-gap fluctuation
     max over time and magnets of |dz_j|, on the girders (0 <= x_j <= end of the last girder)
-    and over the whole run, reported separately.
+    and over the whole run, reported separately. Between two samples the gap is the cubic
+    through their values and rates (Hermite), and its extreme inside the interval counts, so
+    that a peak between two communication points of a co-simulation is not missed (at a
+    13 ms step, the samples alone miss the baseline's peak by 1.9 %).
 DMF of a span
     max |dynamic midspan deflection| / max |static midspan deflection| under the same train
     (forces F0) crawling across, the static response computed with the same modes, so that the
@@ -28,11 +31,41 @@ def on_girders_mask(sc: Scenario, res: RunResult) -> np.ndarray:
 
 
 def max_gap(sc: Scenario, res: RunResult, on_girders: bool = True) -> float:
-    """Max |dz_j| [m] on the girders (or over the whole run)."""
+    """Max |dz_j| [m] on the girders (or over the whole run), between the samples too."""
     g = np.abs(res.gap)
+    peak = _interval_peaks(res.time, res.gap, res.gap_rate)
     if on_girders:
-        g = np.where(on_girders_mask(sc, res), g, 0.0)
-    return float(g.max()) if g.size else 0.0
+        on = on_girders_mask(sc, res)
+        g = np.where(on, g, 0.0)
+        peak = np.where(on[:-1] | on[1:], peak, 0.0)
+    out = max(g.max(initial=0.0), peak.max(initial=0.0))
+    return float(out)
+
+
+def _interval_peaks(t, z, zd):
+    """(N - 1, m) largest |p(s)| inside each interval, p the cubic Hermite through the samples
+    (values ``z``, rates ``zd`` at times ``t``); 0 where its extreme lies at an end."""
+    if len(t) < 2:
+        return np.zeros((0,) + z.shape[1:])
+    h = np.diff(t)[:, None]
+    z0, z1, d0, d1 = z[:-1], z[1:], zd[:-1] * h, zd[1:] * h
+    # p(s) = z0 + d0 s + a2 s^2 + a3 s^3 on s in [0, 1]; p'(s) = d0 + 2 a2 s + 3 a3 s^2
+    a2 = 3.0 * (z1 - z0) - 2.0 * d0 - d1
+    a3 = 2.0 * (z0 - z1) + d0 + d1
+    A, B, C = 3.0 * a3, 2.0 * a2, d0
+    disc = B * B - 4.0 * A * C
+    sq = np.sqrt(np.maximum(disc, 0.0))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        lin = np.abs(A) <= 1e-12 * (np.abs(B) + np.abs(C))
+        roots = [np.where(lin, -C / B, (-B + sq) / (2.0 * A)),
+                 np.where(lin, np.nan, (-B - sq) / (2.0 * A))]
+    peak = np.zeros_like(z0)
+    for s in roots:
+        ok = (disc >= 0.0) & (s > 0.0) & (s < 1.0)
+        s = np.where(ok, s, 0.0)
+        p = z0 + s * (d0 + s * (a2 + s * a3))
+        peak = np.maximum(peak, np.where(ok, np.abs(p), 0.0))
+    return peak
 
 
 def dmf(sc: Scenario, res: RunResult, static_envelope: np.ndarray | None = None) -> np.ndarray | None:

@@ -6,30 +6,31 @@ communication step, ``status`` ("running", "finished", "failed"), counters ``n_s
 ``n_iterations``, ``n_cap_hits``; ``run(t_end)`` returns a :class:`~maglev.results.RunResult`.
 Time is ``k * h`` with an integer step count ``k``.
 
-Exchange at a communication point (``refresh``): the outputs are read and the inputs set in
-the order of the data flow, so that direct feedthrough is resolved exactly::
+Once, before the loop (``initialize``), the outputs are read and the inputs set in the order of
+the data flow, so that the direct feedthrough of the FMUs is resolved exactly at t = 0::
 
-    car positions -> guideway surface, surface rate -> car gaps, forces
-                  -> controller voltages (and rates) -> car force rates -> guideway forces
+    car positions -> guideway surface -> car gaps, forces -> controller voltages
+                  -> car force rates -> guideway forces
 
-The FMUs take an input with a paired rate input as a straight line over the step
+In the loop every FMU gets its inputs in one ``fmi2SetReal`` call and gives its outputs in
+one ``fmi2GetReal`` call per step (per iteration for ``iterative``). The FMUs take an input
+with a paired rate input as a straight line from where and when it was set
 (``docs/fmus.md``): ``surface + surface_rate * tau``, ``voltage + voltage_rate * tau``,
-``force + force_rate * tau``, ``airgap + airgap_rate * tau``. What each method passes as
-these slopes decides its order (``docs/orchestrator.md``):
+``force + force_rate * tau``, ``airgap + airgap_rate * tau``, and their outputs after a step
+are those at the end of the lines. What each method passes as these slopes, and in which
+order it steps the FMUs, decides its order (``docs/orchestrator.md``):
 
 ``jacobi``
-    All FMUs step from the values at t_k; slopes are the exchanged rates at t_k (the
-    physical surface, force and voltage rates): a linear extrapolation, second order on
-    those links; links without a rate (the controller's gap rate and current) are held,
-    first order. Cost per step: one exchange, one doStep per FMU.
+    All FMUs step from the outputs at t_k, with the exchanged rates at t_k as slopes (an
+    extrapolation), then all are read. Second order on a smooth surface; the gaps read after
+    a step that crosses a girder end were computed with the surface extrapolated over the
+    change of slope, so the max-norm error tends to first order on a line of girders.
 ``gauss-seidel``
-    The guideway first (the cars' forces at t_k along their exact rates; the positions at
-    t_k, which the guideway moves at the train speed); then per car the controller (its
-    voltage at t_k+1 read with the gap moved along its rate), the car with that voltage
-    interpolated over the step, the guideway's surface at t_k+1 set on the car and all the
-    car's outputs read, and the controller's inputs and voltage at t_k+1. The feedthrough
-    chain at t_k+1 (surface -> gap -> voltage) is resolved exactly, as in the exchange
-    above, with 21 FMI calls per step for two cars (3 for the guideway, 9 per car).
+    The guideway first (the cars' forces at t_k along their rates; the positions at t_k,
+    which the guideway moves at the train speed), then per car: the controller (set with
+    the car's outputs at t_k, its voltage and voltage rate read there, stepped), then the car
+    with the surface as the secant to the guideway's surface at t_k+1 and the voltage from
+    t_k along its rate, read at t_k+1. Second order; 3 FMI calls per FMU and step.
 ``iterative``
     Jacobi with rollback (fmi2GetFMUstate / fmi2SetFMUstate): the step is repeated with the
     slopes of the straight lines between the start values and the end values of the
@@ -37,10 +38,10 @@ these slopes decides its order (``docs/orchestrator.md``):
     nominal gap, force and voltage); ``max_iterations`` caps it and the cap hits are counted.
 ``multirate``
     Jacobi for cars and guideway; the controllers run at their own sample period (an integer
-    multiple of the step) with their voltages held between samples, as a digital levitation
-    controller does.
-``rates = False`` (any method) sets every slope to zero: inputs held constant over the
-step, the classic zero-order-hold coupling, first order whatever the iteration.
+    multiple of the step): at a sample a controller takes its car's outputs, gives its voltage
+    at once and holds it until the next sample, as a digital levitation controller does.
+``rates = False`` (any method) holds the voltages, forces and gaps constant over the step
+(the classic zero-order-hold coupling), first order whatever the iteration.
 """
 
 from __future__ import annotations
@@ -87,48 +88,85 @@ class Master:
         self.i0 = np.tile(op.i0, nc)
         self.v0 = np.tile(op.v0, nc)
         self.F0 = np.tile(op.F0, nc)
-        # signal store: the latest value of every exchanged output
+        # signal store: the latest value of every exchanged output. The guideway's inputs are
+        # one array whose parts are pos, F and the force slope; each car's inputs one array
+        # [surface, its slope, voltage, its slope]
         z = np.zeros
-        self.pos, self.r, self.rd, self.mid = z(nm), z(nm), z(nm), z(ns)
-        self.gap, self.gapd, self.cur, self.F, self.Fr = z(nm), z(nm), z(nm), z(nm), z(nm)
+        self._gw_u = z(3 * nm)
+        self.pos, self.F, self.Fr = self._gw_u[:nm], self._gw_u[nm:2 * nm], self._gw_u[2 * nm:]
+        self.r, self.rd, self.mid = z(nm), z(nm), z(ns)
+        self.gap, self.gapd, self.cur = z(nm), z(nm), z(nm)
         self.v, self.vr = self.v0.copy(), z(nm)
         self._hpa = z((nc, 3))             # heave, pitch, heave acceleration of every car
         self.heave, self.pitch, self.acc = self._hpa[:, 0], self._hpa[:, 1], self._hpa[:, 2]
+        self._car_u = [z(18) for _ in range(nc)]
+        self._ctrl_y = [None] * nc         # each controller's inputs (from its car's outputs)
         self._ctrl_sample_every = 1
 
-    # -- exchange -----------------------------------------------------------------------
-    def refresh(self, controllers: bool = True, positions: bool = True, force_rates: bool = True):
-        """Read outputs and set inputs in data-flow order at the current communication point
-        (``positions=False``: the car positions were read already, right after the step;
-        ``force_rates=False``: the caller sets the cars' voltages and the guideway's forces
-        itself before the next step, so the last stage is skipped)."""
+    # -- the exchange ---------------------------------------------------------------------
+    def initialize(self):
+        """Make the outputs at the start consistent: read and set in data-flow order once,
+        before the loop, so that the direct feedthrough of the FMUs is resolved exactly::
+
+            car positions -> guideway surface -> car gaps, currents, forces
+                          -> controller voltages -> car force rates -> guideway forces
+        """
         S = self.sys
-        nc = self.nc
-        for k in range(nc):
-            if positions:
-                self.pos[3 * k:3 * k + 3] = S.car_pos[k].get()
+        for k in range(self.nc):
+            self.pos[3 * k:3 * k + 3] = S.car_pos[k].get()
         S.gw_pos.set(self.pos)
-        o = S.gw_out.get()
+        self._take_guideway_outputs(S.gw_out.get())
+        for k in range(self.nc):
+            sl = slice(3 * k, 3 * k + 3)
+            S.car_surf[k].set(np.concatenate([self.r[sl], self.rd[sl]]))
+            S.ctrl_in[k].set(S.car_out[k].get()[S._ctrl_src])
+            c = S.ctrl_out[k].get()
+            S.car_volt[k].set(np.concatenate([c[0:3], np.zeros(3)]))
+            self._take_car_outputs(k, S.car_all[k].get())
+            self._take_voltages(k, c)
+        S.gw_force.set(np.concatenate([self.F, self.Fr]))
+
+    def _take_guideway_outputs(self, o):
         nm = self.nm
         self.r[:] = o[:nm]
         self.rd[:] = o[nm:2 * nm]
         self.mid[:] = o[2 * nm:]
-        for k in range(nc):
+
+    def _take_car_outputs(self, k, y):
+        sl = slice(3 * k, 3 * k + 3)
+        self.gap[sl], self.gapd[sl], self.cur[sl], self.F[sl] = y[0:3], y[3:6], y[6:9], y[9:12]
+        self._hpa[k] = y[12:15]
+        self.Fr[sl] = y[15:18] if self.rates else 0.0
+        self.pos[sl] = y[18:21]
+        self._ctrl_y[k] = y[self.sys._ctrl_src]
+
+    def _take_voltages(self, k, c):
+        sl = slice(3 * k, 3 * k + 3)
+        self.v[sl] = c[0:3]
+        self.vr[sl] = c[3:6] if (self.sys.has_vrate and self.rates) else 0.0
+
+    def _read_all(self):
+        """Every FMU's outputs in one call each (after a step)."""
+        S = self.sys
+        self._take_guideway_outputs(S.gw_out.get())
+        for k in range(self.nc):
+            self._take_car_outputs(k, S.car_all[k].get())
+            self._take_voltages(k, S.ctrl_out[k].get())
+
+    def _set_all(self, controllers: bool = True):
+        """Every FMU's inputs in one call each, from the signal store (the values at t_k, with
+        the exchanged rates as slopes)."""
+        S = self.sys
+        S.gw_in.set(self._gw_u)
+        for k in range(self.nc):
             sl = slice(3 * k, 3 * k + 3)
-            S.car_surf[k].set(np.concatenate([self.r[sl], self.rd[sl]]))
-            o = S.car_out[k].get()
-            self.gap[sl], self.gapd[sl], self.cur[sl], self.F[sl] = o[0:3], o[3:6], o[6:9], o[9:12]
-            self.heave[k], self.pitch[k], self.acc[k] = o[12], o[13], o[14]
+            cu = self._car_u[k]
+            cu[0:3], cu[3:6] = self.r[sl], self.rd[sl]
+            cu[6:9], cu[9:12] = self.v[sl], self.vr[sl]
+            cu[12:18] = 0.0
+            S.car_in[k].set(cu)
             if controllers:
-                S.ctrl_in[k].set(o[S._ctrl_src])
-                c = S.ctrl_out[k].get()
-                self.v[sl] = c[0:3]
-                self.vr[sl] = c[3:6] if (S.has_vrate and self.rates) else 0.0
-            if force_rates:
-                S.car_volt[k].set(np.concatenate([self.v[sl], self.vr[sl]]))
-                self.Fr[sl] = S.car_frate[k].get() if self.rates else 0.0
-        if force_rates:
-            S.gw_force.set(np.concatenate([self.F, self.Fr]))
+                S.ctrl_in[k].set(self._ctrl_y[k])
 
     def _step_all(self, t, h):
         for inst in self.sys.instances:
@@ -138,20 +176,13 @@ class Master:
         raise NotImplementedError
 
     # -- stepper contract ----------------------------------------------------------------
-    #: True where ``_advance`` itself leaves every signal at t_k+1 (no exchange after it)
-    exchanges_in_step = False
-
     def step(self):
+        """Advance one communication step (every signal of the store is then at t_k+1)."""
         t = self.k * self.h
         self._advance(t, self.h)
         self.k += 1
         self.n_steps += 1
-        if not self.exchanges_in_step:
-            self.refresh(controllers=self._samples_controller(self.k))
         self._check_gaps(self.k * self.h)
-
-    def _samples_controller(self, k):
-        return k % self._ctrl_sample_every == 0
 
     def _check_gaps(self, t):
         g = self.gap
@@ -178,7 +209,7 @@ class Master:
         wall0 = _time.perf_counter()
         bar = _Progress(n) if self.progress else None
         try:
-            self.refresh()
+            self.initialize()
             rec.record(0)
             for i in range(1, n + 1):
                 self.step()
@@ -204,123 +235,99 @@ class Master:
 
 class Jacobi(Master):
     name = "jacobi"
-    order = 2
+    order = 1
 
     def _advance(self, t, h):
+        self._set_all()
         self._step_all(t, h)
+        self._read_all()
 
 
 class GaussSeidel(Master):
     name = "gauss-seidel"
     order = 2
-    exchanges_in_step = True
 
-    def __init__(self, system, h, **kw):
-        super().__init__(system, h, **kw)
-        nm = self.nm
-        # the guideway's inputs in one array whose parts are the signal store's pos, F, F'
-        self._gw_u = np.zeros(3 * nm)
-        self.pos, self.F, self.Fr = self._gw_u[:nm], self._gw_u[nm:2 * nm], self._gw_u[2 * nm:]
-        # each car's voltage input [v(t_k), slope]
-        self._volt = [np.zeros(6) for _ in range(self.nc)]
+    def initialize(self):
+        super().initialize()
+        self._r_start = np.concatenate([self.r, self.rd])   # the surface and its rate at t_k
 
     def _advance(self, t, h):
         S = self.sys
-        inv_h = 1.0 / h
-        rates = self.rates
-        # the guideway first: the forces at t_k along their rates, the positions at t_k (the
-        # guideway moves them at the train speed, so its outputs are at the magnets' places
-        # at t_k+1)
+        nm = self.nm
+        # the guideway: the forces at t_k along their rates, the positions at t_k (which it
+        # moves at the train speed), so its outputs are at the magnets' places at t_k+1
         S.gw_in.set(self._gw_u)
         S.guideway.do_step(t, h)
-        o = S.gw_by_car.get()
-        for k in range(self.nc):
-            # the controller, then its voltage at t_k+1 with the gap along its rate to there
-            ctrl = S.ctrls[k]
-            ctrl.do_step(t, h)
-            S.ctrl_in[k].set(self._ctrl_ext[k])
-            c = S.ctrl_v[k].get()
-            # the car: the voltage interpolated over the step, the surface along its rate;
-            # then the surface at t_k+1 and everything the car gives there
-            vb = self._volt[k]
-            if rates:
-                np.subtract(c[0:3], vb[0:3], out=vb[3:6])
-                vb[3:6] *= inv_h
-            S.car_volt[k].set(vb)
-            S.cars[k].do_step(t, h)
-            S.car_surf[k].set(o[6 * k:6 * k + 6])
-            self._take_car_outputs(k, S.car_all[k].get())
-            # the controller's inputs and voltage at t_k+1
-            S.ctrl_in[k].set(self._ctrl_y[k])
-            self._take_voltages(k, S.ctrl_v[k].get())
-        self.mid[:] = o[6 * self.nc:]
-
-    def _take_car_outputs(self, k, y):
-        sl = slice(3 * k, 3 * k + 3)
-        self.gap[sl], self.gapd[sl], self.cur[sl], self.F[sl] = y[0:3], y[3:6], y[6:9], y[9:12]
-        self._hpa[k] = y[12:15]
+        o = S.gw_out.get()
+        # the surface under every magnet as the cubic through its values and rates at t_k and
+        # t_k+1 (Hermite): r0 + d0 tau + acc tau^2 / 2 + jerk tau^3 / 6
+        a = self._r_start
+        r0, d0 = a[:nm], a[nm:]
         if self.rates:
-            self.Fr[sl] = y[15:18]
-        self.pos[sl] = y[18:21]
-        # the controller's inputs at t_k+1, and along the gap rate to t_k+2 (one product)
-        ye = self._W @ y
-        n = ye.size // 2
-        self._ctrl_y[k], self._ctrl_ext[k] = ye[:n], ye[n:]
-
-    def _take_voltages(self, k, c):
-        # the voltage rates are not read: this method interpolates the voltage
-        self.v[3 * k:3 * k + 3] = c
-        self._volt[k][0:3] = c
-
-    def refresh(self, **kw):
-        super().refresh(**kw)
-        S = self.sys
-        names = list(S.car_all[0].names)
-        ni = len(S.ctrl_inputs)
-        # rows: controller input i from the car's output vector; then the same with the gap
-        # moved along its rate over one step
-        W = np.zeros((2 * ni, len(names)))
-        for i, n in enumerate(S.ctrl_inputs):
-            W[i, names.index(n)] = W[ni + i, names.index(n)] = 1.0
-            if n.startswith("airgap_") and not n.startswith("airgap_rate") and self.rates:
-                W[ni + i, names.index("airgap_rate_" + n[-1])] = self.h
-        self._W = W
-        self._ctrl_y, self._ctrl_ext = [None] * self.nc, [None] * self.nc
+            acc, jerk = _hermite(r0, d0, o[:nm], o[nm:2 * nm], h)
+        else:
+            acc = jerk = np.zeros(nm)
+        vrate = S.has_vrate and self.rates
         for k in range(self.nc):
+            sl = slice(3 * k, 3 * k + 3)
+            cu = self._car_u[k]
+            # the controller: its inputs at t_k, its voltage there, its step
+            S.ctrl_in[k].set(self._ctrl_y[k])
+            c = S.ctrl_out[k].get()
+            S.ctrls[k].do_step(t, h)
+            # the car: that surface, the voltage from t_k along its rate (held without one)
+            cu[0:3], cu[3:6], cu[6:9] = r0[sl], d0[sl], c[0:3]
+            if vrate:
+                cu[9:12] = c[3:6]
+            cu[12:15], cu[15:18] = acc[sl], jerk[sl]
+            S.car_in[k].set(cu)
+            S.cars[k].do_step(t, h)
             self._take_car_outputs(k, S.car_all[k].get())
-            self._volt[k][0:3] = self.v[3 * k:3 * k + 3]
+            # the voltage the car has reached at t_k+1 (the controller's is read next step)
+            self.v[sl] = cu[6:9] + h * cu[9:12]
+        a[:] = o[:2 * nm]
+        self._take_guideway_outputs(o)
 
+
+def _hermite(r0, d0, r1, d1, h):
+    """Second and third derivatives at the start of the cubic through (r0, d0) and (r1, d1)
+    over a step h (values and rates at both ends)."""
+    inv_h = 1.0 / h
+    sec = (r1 - r0) * inv_h
+    return ((6.0 * sec - 4.0 * d0 - 2.0 * d1) * inv_h,
+            (6.0 * (d0 + d1) - 12.0 * sec) * (inv_h * inv_h))
 
 
 class Iterative(Master):
     name = "iterative"
     order = 2
-    exchanges_in_step = True            # the iteration refreshes at t_k+1
     #: largest scaled change of the interface signals in the last iteration of any step
     max_final_change = 0.0
 
     def _scaled(self):
         z0, F0, v0 = self.z0, self.F0, self.v0
         tau = 0.1                     # rates are scaled by nominal value / 0.1 s
-        return np.concatenate([self.r / z0, self.rd * tau / z0, self.gap / z0, self.gapd * tau / z0,
-                               self.F / F0, self.Fr * tau / F0, self.v / v0, self.vr * tau / v0])
+        return np.concatenate([self.r / z0, self.rd * tau / z0, self.gap / z0, self.F / F0,
+                               self.v / v0])
 
     def _advance(self, t, h):
         S = self.sys
         insts = S.instances
         states = [i.get_state() for i in insts]
-        start = {k: getattr(self, k).copy() for k in ("r", "rd", "F", "Fr", "v", "vr", "gap", "gapd", "cur")}
+        start = {k: getattr(self, k).copy() for k in ("pos", "r", "rd", "F", "v", "gap", "gapd", "cur")}
         prev = None
         change = np.inf
         try:
             for it in range(self.max_iterations):
-                if it > 0:
+                if it == 0:
+                    self._set_all()
+                else:
                     for inst, s in zip(insts, states):
                         inst.set_state(s)
                     self._set_secant_inputs(start, h)
                 self._step_all(t, h)
                 self.n_iterations += 1
-                self.refresh()
+                self._read_all()
                 cur = self._scaled()
                 if prev is not None:
                     change = float(np.max(np.abs(cur - prev)))
@@ -333,24 +340,24 @@ class Iterative(Master):
         finally:
             for inst, s in zip(insts, states):
                 inst.free_state(s)
-        self._refreshed = True
 
     def _set_secant_inputs(self, s, h):
-        """Inputs at t_k with the slopes of the lines to the previous iterate's end values."""
+        """Inputs at t_k with the slopes of the lines to the previous iterate's end values
+        (one call per FMU)."""
         S = self.sys
+        rates = self.rates
+        f_sl = (self.F - s["F"]) / h if rates else np.zeros(self.nm)
+        S.gw_in.set(np.concatenate([s["pos"], s["F"], f_sl]))
+        acc, jerk = _hermite(s["r"], s["rd"], self.r, self.rd, h) if rates else (0.0 * s["r"],) * 2
         for k in range(self.nc):
             sl = slice(3 * k, 3 * k + 3)
-            r_sl = (self.r[sl] - s["r"][sl]) / h if self.rates else s["rd"][sl]
-            S.car_surf[k].set(np.concatenate([s["r"][sl], r_sl]))
-            v_sl = (self.v[sl] - s["v"][sl]) / h if self.rates else np.zeros(3)
-            S.car_volt[k].set(np.concatenate([s["v"][sl], v_sl]))
+            v_sl = (self.v[sl] - s["v"][sl]) / h if rates else np.zeros(3)
+            S.car_in[k].set(np.concatenate([s["r"][sl], s["rd"][sl], s["v"][sl], v_sl, acc[sl],
+                                            jerk[sl]]))
             # the controller's gap rate is the slope of its gap input: the secant too
-            g_sl = (self.gap[sl] - s["gap"][sl]) / h if self.rates else s["gapd"][sl]
+            g_sl = (self.gap[sl] - s["gap"][sl]) / h if rates else s["gapd"][sl]
             y = np.concatenate([s["gap"][sl], g_sl, s["cur"][sl]])
             S.ctrl_in[k].set(y[S._ctrl_src])
-        f_sl = (self.F - s["F"]) / h if self.rates else np.zeros(self.nm)
-        S.gw_force.set(np.concatenate([s["F"], f_sl]))
-
 
 
 class Multirate(Master):
@@ -367,23 +374,29 @@ class Multirate(Master):
         self._ctrl_sample_every = int(round(m))
         self.Tc = self._ctrl_sample_every * h
 
-    def refresh(self, controllers: bool = True):
-        super().refresh(controllers)
-        if controllers:
-            # a digital controller holds its output over the sample period: no slope
-            self.vr[:] = 0.0
-            for k in range(self.nc):
-                sl = slice(3 * k, 3 * k + 3)
-                self.sys.car_volt[k].set(np.concatenate([self.v[sl], self.vr[sl]]))
-                self.Fr[sl] = self.sys.car_frate[k].get() if self.rates else 0.0
-            self.sys.gw_force.set(np.concatenate([self.F, self.Fr]))
-
     def _advance(self, t, h):
+        S = self.sys
         if self.k % self._ctrl_sample_every == 0:
-            for c in self.sys.ctrls:
-                c.do_step(t, self.Tc)
-        for inst in [self.sys.guideway, *self.sys.cars]:
+            # a digital controller: it samples the car's outputs, gives its voltage at once and
+            # holds it over the sample period
+            for k in range(self.nc):
+                S.ctrl_in[k].set(self._ctrl_y[k])
+                c = S.ctrl_v[k].get()
+                S.ctrls[k].do_step(t, self.Tc)
+                self.v[3 * k:3 * k + 3] = c
+            self.vr[:] = 0.0
+        # guideway and cars: jacobi (from the outputs at t_k)
+        S.gw_in.set(self._gw_u)
+        for k in range(self.nc):
+            sl = slice(3 * k, 3 * k + 3)
+            cu = self._car_u[k]
+            cu[0:3], cu[3:6], cu[6:9], cu[9:12] = self.r[sl], self.rd[sl], self.v[sl], 0.0
+            S.car_in[k].set(cu)
+        for inst in [S.guideway, *S.cars]:
             inst.do_step(t, h)
+        self._take_guideway_outputs(S.gw_out.get())
+        for k in range(self.nc):
+            self._take_car_outputs(k, S.car_all[k].get())
 
 
 ALGORITHMS = {"jacobi": Jacobi, "gauss-seidel": GaussSeidel, "iterative": Iterative,
@@ -391,7 +404,7 @@ ALGORITHMS = {"jacobi": Jacobi, "gauss-seidel": GaussSeidel, "iterative": Iterat
 
 #: default communication step of each method [s] (the largest meeting the accuracy bounds:
 #: see docs/orchestrator.md and benchmarks/)
-DEFAULT_STEP = {"jacobi": 0.006, "gauss-seidel": 0.009, "iterative": 0.009, "multirate": 0.001}
+DEFAULT_STEP = {"jacobi": 0.001, "gauss-seidel": 0.006, "iterative": 0.010, "multirate": 0.001}
 DEFAULT_METHOD = "gauss-seidel"
 
 

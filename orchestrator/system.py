@@ -102,11 +102,7 @@ class CosimSystem:
                                      + _j("force_{j}") + ["heave", "pitch", "heave_accel"])
                         for c in self.cars]
         self.car_frate = [c.port_group(_j("force_rate_{j}")) for c in self.cars]
-        # gauss-seidel's groups: the guideway's outputs car by car ([surface_j, surface_rate_j]
-        # of car k at 6k..6k+5, then the midspans), all its inputs, all a car's outputs
-        self.gw_by_car = gw.port_group(
-            [f"{n}_{3 * k + j}" for k in range(self.nc) for n in ("surface", "surface_rate")
-             for j in (1, 2, 3)] + [f"midspan_{i}" for i in range(1, ns + 1)])
+        # all the inputs and outputs of an FMU in one group each (the per-step transfers)
         self.gw_in = gw.port_group([f"position_{i}" for i in m] + [f"force_{i}" for i in m]
                                    + [f"force_rate_{i}" for i in m])
         self.car_all = [c.port_group(list(self.car_out[0].names) + _j("force_rate_{j}")
@@ -137,6 +133,9 @@ class CosimSystem:
         names = self.car_out[0].names
         self._ctrl_src = np.array([names.index(n) for n in self.ctrl_inputs], dtype=int)
         self.car_volt = [c.port_group(_j("voltage_{j}") + _j("voltage_rate_{j}")) for c in self.cars]
+        self.car_in = [c.port_group(list(self.car_surf[0].names) + list(self.car_volt[0].names)
+                                    + _j("surface_accel_{j}") + _j("surface_jerk_{j}"))
+                       for c in self.cars]
 
     def terminate(self):
         for inst in self.instances:

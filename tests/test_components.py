@@ -103,7 +103,7 @@ def test_vehicle_matches_solve_ivp_second_order():
         for k in range(int(round(T / h))):
             t = k * h
             v.set_inputs(np.concatenate([r(t), (r(t + h) - r(t)) / h, v.v0 + dv(t),
-                                         (dv(t + h) - dv(t)) / h]))
+                                         (dv(t + h) - dv(t)) / h, np.zeros(6)]))
             v.do_step(t, h)
         v.set_input("surface_1", r(T)[0]); v.set_input("surface_2", r(T)[1])
         v.set_input("surface_3", r(T)[2])            # the currents follow the surface at T
@@ -114,18 +114,53 @@ def test_vehicle_matches_solve_ivp_second_order():
     assert errs[1] < 2e-4
 
 
+def test_vehicle_integrates_a_cubic_surface_exactly():
+    """The surface as the cubic Hermite through its values and rates at both ends of every
+    step (surface, surface_rate, surface_accel, surface_jerk at the step start), the voltage a
+    straight line that is exact here: the error against DOP853 falls at order 4 (the Hermite's
+    own error; ratio 16 for h/2, > 12 allows the next terms), and the gap read after each step
+    without setting anything is the gap at the cubic's end, the true surface there."""
+    w = 2 * np.pi * 5.0
+    shape = np.array([1.0, 0.5, 0.2])
+    r = lambda t: 1e-3 * np.sin(w * t) * shape
+    rd = lambda t: 1e-3 * w * np.cos(w * t) * shape
+    dv = lambda t: 40.0 * t * np.ones(3)
+    T = 0.3
+    car = VehicleComponent().car
+    sol = solve_ivp(lambda t, x: car.derivative(x, dv(t), r(t), rd(t)), (0.0, T), np.zeros(13),
+                    method="DOP853", rtol=1e-13, atol=1e-16)
+    ref = sol.y[:, -1]
+    errs, gap_errs = [], []
+    for h in (4e-3, 2e-3):
+        v = VehicleComponent()
+        for k in range(int(round(T / h))):
+            t = k * h
+            r0, r1, d0, d1 = r(t), r(t + h), rd(t), rd(t + h)
+            c2 = (3 * (r1 - r0) / h - 2 * d0 - d1) / h          # r0 + d0 s + c2 s^2 + c3 s^3
+            c3 = (d0 + d1 - 2 * (r1 - r0) / h) / h ** 2
+            v.set_inputs(np.concatenate([r0, d0, v.v0 + dv(t), np.full(3, 40.0), 2 * c2, 6 * c3]))
+            v.do_step(t, h)
+            o = v.outputs()
+            gap = np.array([o[f"airgap_{j}"] for j in (1, 2, 3)])
+            x = v.x
+            gap_errs.append(np.abs(gap - (v.op.z0 + x[2:5] - r1)).max())
+        errs.append(np.abs(v.x - ref).max() / np.abs(ref).max())
+    assert errs[0] / errs[1] > 12, errs
+    assert max(gap_errs) < 1e-15
+
+
 def test_vehicle_outputs_and_rates():
     """force_rate and airgap_rate are the derivatives of force and airgap along the motion."""
     v = VehicleComponent()
     rng = np.random.default_rng(1)
     r0, r1 = rng.normal(size=3) * 1e-3, rng.normal(size=3) * 1e-2
-    v.set_inputs(np.concatenate([r0, r1, v.v0 + 3.0, np.zeros(3)]))
+    v.set_inputs(np.concatenate([r0, r1, v.v0 + 3.0, np.zeros(9)]))
     v.set_physical_state(rng.normal(size=13) * np.r_[1e-3 * np.ones(5), 1e-2 * np.ones(5),
                                                      np.ones(3)])
     o0 = v.output_vector().copy()
     h = 1e-7
     v.do_step(0.0, h)
-    v.set_inputs(np.concatenate([r0 + h * r1, r1, v.v0 + 3.0, np.zeros(3)]))
+    v.set_inputs(np.concatenate([r0 + h * r1, r1, v.v0 + 3.0, np.zeros(9)]))
     o1 = v.output_vector()
     names = v.output_names()
     i = {n: names.index(n) for n in names}

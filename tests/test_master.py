@@ -17,13 +17,13 @@ from orchestrator.run import cosimulate
 TWO_SPAN = ("guideway.girders=2", "guideway.spans_per_girder=2")
 
 
-@pytest.mark.parametrize("method", ["jacobi", "gauss-seidel", "iterative"])
+@pytest.mark.parametrize("method", ["gauss-seidel", "iterative"])
 def test_second_order_on_the_baseline(method, reference_cache):
     """Errors of the gap histories and midspan deflections at h, h/2, h/4 (8, 4, 2 ms) fall
-    at order 2: the FMUs take every coupled input along its exchanged rate over the step (the
-    surface rate, force rate, voltage rate, gap rate). The observed orders lie in [1.6, 2.5]:
-    the leading term dominates below 8 ms (measured 1.8-2.05); a first-order coupling gives
-    1.0-1.2 here."""
+    at order 2: every coupled input is a straight line over the step (the surface as the
+    secant to the guideway's surface at t_k+1, the voltage, force and gap along their rates,
+    or the secants of the iteration). The observed orders lie in [1.6, 2.5] (measured
+    1.95-2.03); a first-order coupling gives 1.0-1.2 here."""
     sc, ref = reference_cache()
     rows = study(sc, ref, method, [0.008, 0.004, 0.002])
     assert all("failed" not in r for r in rows), rows
@@ -33,11 +33,28 @@ def test_second_order_on_the_baseline(method, reference_cache):
     assert rows[-1]["gap"] < 0.01 and rows[-1]["midspan"] < 0.001
 
 
-@pytest.mark.parametrize("method", ["jacobi", "gauss-seidel", "iterative"])
-def test_second_order_on_a_two_span_girder(method, reference_cache):
-    """The same on two continuous two-span girders (FE modes): one halving, 8 -> 4 ms."""
+def test_jacobi_converges_at_first_order_at_least(reference_cache):
+    """Jacobi reads every output right after the step, computed with the inputs extrapolated
+    along their rates at t_k: second order while the surface is smooth, but in a step that
+    crosses a change of slope (a girder end) the gaps it reads are O(h) wrong, so the
+    max-norm error on six girders tends to order 1 (measured 1.95 then 1.53 at 4-2-1 ms;
+    2.14, 2.01 on the two-girder line). Bounds: [0.8, 2.5] and a 1 ms gap error below 2 %
+    of the peak (measured 1.0 %)."""
+    sc, ref = reference_cache()
+    rows = study(sc, ref, "jacobi", [0.004, 0.002, 0.001])
+    p = observed_orders(rows, "gap")
+    assert all(0.8 < o < 2.5 for o in p), (p, rows)
+    assert all(1.6 < o < 2.5 for o in observed_orders(rows, "midspan")), rows
+    assert rows[-1]["gap"] < 0.02
+
+
+@pytest.mark.parametrize("method,steps", [("jacobi", [0.004, 0.002]),
+                                          ("gauss-seidel", [0.008, 0.004]),
+                                          ("iterative", [0.008, 0.004])])
+def test_second_order_on_a_two_span_girder(method, steps, reference_cache):
+    """The same on two continuous two-span girders (FE modes): one halving (measured 2.0-2.2)."""
     sc, ref = reference_cache(*TWO_SPAN)
-    rows = study(sc, ref, method, [0.008, 0.004])
+    rows = study(sc, ref, method, steps)
     for key in ("gap", "midspan"):
         p = observed_orders(rows, key)[0]
         assert 1.6 < p < 2.5, (key, p, rows)
@@ -57,14 +74,19 @@ def test_multirate_controller_is_first_order(reference_cache):
 
 
 def test_default_step_is_the_largest_meeting_the_bounds(reference_cache):
-    """With the default method at its default step the max-gap error is below 1 % and the DMF
-    error below 0.5 %; one millisecond more breaks a bound (steps on the 1 ms grid of the
-    reference samples; the max gap is one extreme value, so its error is not monotonic in
-    the step and the grid is the honest resolution)."""
+    """With the default method at its default step, and at every step of the 1 ms grid below
+    it, the max-gap error is below 1 % and the DMF error below 0.5 %; one millisecond more
+    breaks a bound. The max gap is one extreme value, 2 m past a girder joint, so its error
+    is not monotonic in the step (it depends on where the joint falls in a step): some
+    larger steps meet the bounds again by chance (measured at 8-12 ms), which is why the
+    default is the largest step below which every step meets them."""
     sc, ref = reference_cache()
     h = DEFAULT_STEP[DEFAULT_METHOD]
-    at, above = study(sc, ref, DEFAULT_METHOD, [h, h + 0.001])
-    assert at["max_gap"] < 0.01 and at["dmf"] < 0.005, at
+    steps = [round(h - 0.001 * i, 6) for i in range(3, -1, -1)] + [round(h + 0.001, 6)]
+    rows = study(sc, ref, DEFAULT_METHOD, steps)
+    for r in rows[:-1]:
+        assert r["max_gap"] < 0.01 and r["dmf"] < 0.005, r
+    above = rows[-1]
     assert above.get("failed") or above["max_gap"] >= 0.01 or above["dmf"] >= 0.005, above
 
 

@@ -33,15 +33,18 @@ def pd_law(kp=3400.0, kd=32.0, kc=3000.0, R=12.8) -> LinearController:
 
 def test_foreign_controller_converges_to_its_reference(fmus, pd_fmu):
     """The PD FMU drives the vehicle FMUs without a change to the project's code, and the
-    co-simulation converges to the monolithic reference solved with the same law. Its current
-    loop (gain 3000 V/A, time constant L0/(R + kc) = 2.9 ms) closes through the coupling and it
-    has no voltage rate output, so the coupling is first order: the error must halve with the
-    step (ratio > 1.7; measured 2.04) and be below 3 % of the peak gap at 1 ms (measured 2.1 %)."""
+    co-simulation (gauss-seidel) converges to the monolithic reference solved with the same
+    law. Its current loop (gain 3000 V/A, time constant L0/(R + kc) = 2.9 ms) closes through
+    the coupling and it has no voltage rate output, so its voltage is held over the step and
+    the coupling is first order: the error must halve with the step (ratio > 1.7; measured
+    1.90) and be below 3 % of the peak gap at 1 ms (measured 2.1 %). It uses the gap rate as a
+    measurement, so the car's gap rate at t_k+1 must be exact: with the surface as a secant
+    over the step instead of the cubic it was 5.7 % at 1 ms."""
     sc = scenario.build(config.load(None, SHORT))
     ref = solve_reference(sc, pd_law())
     errs = []
     for h in (0.002, 0.001):
-        res, m, system = cosimulate(sc, fmus=fmus, controller_fmu=pd_fmu, method="jacobi", step=h)
+        res, m, system = cosimulate(sc, fmus=fmus, controller_fmu=pd_fmu, method="gauss-seidel", step=h)
         assert res.status == "ok", res.message
         errs.append(errors(sc, res, ref))
     assert system.notes == []                    # it declares every contract input

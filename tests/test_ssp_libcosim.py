@@ -5,20 +5,23 @@ vehicle FMU and two of the controller FMU run in one process): 2.48 s of travel 
 
 Figures measured when these tests were written (2-core machine), max |error| over all samples
 and magnets against the monolithic reference (peak gap fluctuation 4.52 mm, peak midspan
-deflection 14.14 mm); the 1 ms and 0.125 ms rows are not run here:
+deflection 14.14 mm); the 1 ms row is not run here:
 
 =========  ============  ============  ================  ========
 step       gap max [mm]  gap rms [mm]  midspan max [mm]  wall [s]
 =========  ============  ============  ================  ========
-1 ms       2.331         0.573         0.266             3.2
-0.5 ms     1.013         0.237         0.125             5.3
-0.25 ms    0.470         0.110         0.060             8.8
-0.125 ms   0.226         0.054         0.029             14.3
+1 ms       0.0566        0.0092        0.0060            2.7
+0.5 ms     0.0198        0.0023        0.0015            4.6
+0.25 ms    0.0027        0.0006        0.0004            8.8
 =========  ============  ============  ================  ========
 
-The same system assembled with libcosimpy's API gives bit-identical results to the SSP run.
-The error constants depend on the components' formulation (which outputs have direct
-feedthrough): an earlier formulation gave half these errors, with the same first order.
+libcosim's fixed-step algorithm sets every FMU's inputs from the outputs of the others, steps
+them all and reads them: the project's ``jacobi``, whose figures at 1 ms are the same (0.0566
+mm). It is second order because the FMUs move every input along its derivative inputs over
+and after a step, so that an output read after the step is the one at the step end with the
+inputs extrapolated; with inputs held instead (FMUs of an earlier version) the same runs were
+first order, 1.01 mm at 0.5 ms. The same system assembled with libcosimpy's API gives
+bit-identical results to the SSP run.
 
 ``pytest -s tests/test_ssp_libcosim.py`` prints them again.
 """
@@ -47,9 +50,9 @@ SETS = ["guideway.girders=1", "guideway.lead_in_m=20"]
 NS = ssp.NS
 DT = 1e-3                          # comparison sample period = the reference's sample step [s]
 STEPS = (5e-4, 2.5e-4)             # h and h/2: in the asymptotic range (below)
-#: first-order error constants e(h) / h measured in that range (largest of the two steps):
-#: max gap error 2.03 mm per ms, max midspan error 0.250 mm per ms
-C_GAP, C_MID = 2.03e-3 / 1e-3, 0.250e-3 / 1e-3
+#: second-order error constants e(h) / h^2 measured in that range (the larger step):
+#: max gap error 0.079 mm per ms^2, max midspan error 0.0061 mm per ms^2
+C_GAP, C_MID = 0.0198e-3 / 0.5e-3 ** 2, 0.00153e-3 / 0.5e-3 ** 2
 CLASSES = {"guideway": GuidewayComponent, "vehicle": VehicleComponent,
            "controller": ControllerComponent}
 
@@ -350,15 +353,16 @@ def _errors(run, ref):
             "mid_max": np.abs(em).max()}
 
 
-def test_libcosim_runs_the_ssp_first_order_in_the_step(sc, reference, ssp_runs):
-    """libcosim's fixed-step master is first order: halving the step halves the error.
+def test_libcosim_runs_the_ssp_second_order_in_the_step(sc, reference, ssp_runs):
+    """libcosim's fixed-step master on these FMUs is second order: halving the step divides
+    the error by four.
 
     Its algorithm steps every FMU from the values at t_k and transfers each output once after
-    the step, as read at the step end with the inputs of the step start. So every
-    direct-feedthrough link (car position -> guideway surface -> car air gap -> controller
-    voltage) is one step late: an O(h) error in the coupling, whatever the exact integration
-    inside the FMUs and the rate inputs (which the project's own master, resolving the
-    feedthrough in data-flow order, turns into second order).
+    the step. The FMUs take every input with derivative inputs (the surface, voltage, force
+    and gap rates, which the SSP connects too) as a polynomial from when it was set, and their
+    outputs after the step are those at its end: an output read after the step is the one at
+    t_k+1 with the inputs extrapolated along their rates, O(h^2) wrong, instead of one step
+    late. So libcosim gets the project's jacobi.
     """
     ref = reference
     e = {h: _errors(ssp_runs[h], ref) for h in STEPS}
@@ -374,28 +378,26 @@ def test_libcosim_runs_the_ssp_first_order_in_the_step(sc, reference, ssp_runs):
               f"midspan max {e[h]['mid_max'] * 1e3:.5f} mm, wall {ssp_runs[h]['wall']:.1f} s")
     ratios = {k: e[h1][k] / e[h2][k] for k in e[h1]}
     print("error ratios h/(h/2): " + ", ".join(f"{k} {v:.2f}" for k, v in ratios.items()))
-    # Richardson: for a first-order method y_h - y_{h/2} ~ e(h/2), an error estimate that
+    # Richardson: for a second-order method y_h - y_{h/2} ~ 3 e(h/2), an error estimate that
     # needs no reference; it must agree with the measured error of the finer run
-    rich = np.abs(ssp_runs[h1]["gap"][1:] - ssp_runs[h2]["gap"][1:]).max()
-    print(f"Richardson estimate of the h/2 gap error {rich * 1e3:.4f} mm, measured "
-          f"{e[h2]['gap_max'] * 1e3:.4f} mm")
+    d = ssp_runs[h1]["gap"][1:] - ssp_runs[h2]["gap"][1:]
+    rich = math.sqrt(np.mean(d ** 2)) / 3.0
+    print(f"Richardson estimate of the h/2 rms gap error {rich * 1e3:.5f} mm, measured "
+          f"{e[h2]['gap_rms'] * 1e3:.5f} mm")
 
-    # first order: e(h) = C h (1 + O(h)), so e(h)/e(h/2) = 2 (1 + O(h)). Measured from 1 ms
-    # down: 2.42, 2.14, 2.06 (gap rms) for 1/0.5, 0.5/0.25, 0.25/0.125 ms: at 1 ms the O(h^2)
-    # term still shows, hence h = 0.5 ms here. The bounds allow 15 % for the O(h) term; the
-    # max-norm of the gap error picks the worst of 5000 samples, whose place moves with h:
-    # wider bounds. A second-order master would give 4, a non-converging one 1.
-    assert 1.7 < ratios["gap_rms"] < 2.3
-    assert 1.7 < ratios["mid_max"] < 2.3
-    assert 1.5 < ratios["gap_max"] < 2.5
-    # exact first order gives 1; 30 % for the O(h^2) terms
-    assert 0.7 < e[h2]["gap_max"] / rich < 1.3
-    # bounds from the measured first-order constants (C_GAP, C_MID at the top) with 30 %
-    # margin: 2.0 mm per ms is 45 % of the peak gap per ms, 0.25 mm per ms 1.8 % of the peak
-    # deflection
+    # second order: e(h)/e(h/2) = 4 (1 + O(h)); measured 4.05 (gap rms) and 3.99 (midspan
+    # max). The max norm of the gap error picks the worst of 2500 samples, whose place moves
+    # with h (measured 7.4): only a loose bound. A first-order master gives 2.
+    assert 3.2 < ratios["gap_rms"] < 4.8
+    assert 3.2 < ratios["mid_max"] < 4.8
+    assert ratios["gap_max"] > 2.8
+    # exact second order gives 1 (measured 0.97); 30 % for the higher-order terms
+    assert 0.7 < e[h2]["gap_rms"] / rich < 1.3
+    # bounds from the measured second-order constants (C_GAP, C_MID at the top) with 30 %
+    # margin: 0.08 mm per ms^2 is 1.8 % of the peak gap per ms^2
     for h in STEPS:
-        assert e[h]["gap_max"] < 1.3 * C_GAP * h
-        assert e[h]["mid_max"] < 1.3 * C_MID * h
+        assert e[h]["gap_max"] < 1.3 * C_GAP * h ** 2
+        assert e[h]["mid_max"] < 1.3 * C_MID * h ** 2
 
 
 def test_libcosim_takes_the_step_from_the_osp_annotation(ssp_file):
@@ -465,7 +467,7 @@ def test_libcosimpy_api_system_matches_the_ssp_run(sc, built, reference, ssp_run
     print(f"\nlibcosimpy API vs SSP at h = {h * 1e3:g} ms: gap {d_gap:.3g} m, midspan "
           f"{d_mid:.3g} m, wall {api['wall']:.1f} s")
     # the same FMUs, parameters, connections and algorithm: the same arithmetic, so the runs
-    # agree to round-off. 1e-12 m is a millionth of the 1 mm co-simulation error and 1e-9 of
+    # agree to round-off. 1e-12 m is 5e-8 of the 0.02 mm co-simulation error and 2e-10 of
     # the 4.5 mm peak gap; double round-off over 2500 steps is ~1e-16 m
     assert d_gap < 1e-12 and d_mid < 1e-12
     np.testing.assert_array_equal(api["pos"], ssp_run["pos"])
@@ -474,9 +476,10 @@ def test_libcosimpy_api_system_matches_the_ssp_run(sc, built, reference, ssp_run
 def test_libcosim_runs_the_baseline(built, reference_cache, tmp_path):
     """The paper's baseline (2 cars, six 25 m girders, the default lead-in) exported as SSP
     and run by libcosim at 0.5 ms: its gaps and midspan deflections agree with the
-    monolithic reference within the first-order error the step explains, with the constants
-    measured on the short scenario above (C_GAP, C_MID per ms) and a 50 % margin for the
-    longer run (more support crossings, the worst of 20000 samples)."""
+    monolithic reference within the second-order error the step explains, with the constants
+    measured on the short scenario above (C_GAP, C_MID per ms^2) and a factor 2 for the longer
+    run (seven girder joints and ends against two, where the extrapolated surface misses a
+    change of slope, and the worst of 20000 samples; measured 1.6 and 0.9)."""
     Execution, _, _, err = _libcosim()
     sc_b, ref = reference_cache()
     h = 5e-4
@@ -489,5 +492,5 @@ def test_libcosim_runs_the_baseline(built, reference_cache, tmp_path):
           f"({e['gap_max'] / np.abs(ref.gap).max():.1%} of peak), midspan max "
           f"{e['mid_max'] * 1e3:.5f} mm, wall {run['wall']:.1f} s")
     np.testing.assert_allclose(run["pos"][1:], sc_b.positions(ref.time[1:]), atol=1e-9)
-    assert e["gap_max"] < 1.5 * C_GAP * h
-    assert e["mid_max"] < 1.5 * C_MID * h
+    assert e["gap_max"] < 2.0 * C_GAP * h ** 2
+    assert e["mid_max"] < 2.0 * C_MID * h ** 2
