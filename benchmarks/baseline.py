@@ -9,7 +9,8 @@
   per step in FMU calls versus in the master (from one more run with every FMI call timed,
   which itself costs about 1 us per call), and the errors of max gap and DMF against the
   reference;
-- libcosim (libcosimpy) running the same FMUs from the exported SSP with the same step.
+- libcosim (libcosimpy) running the same FMUs from the exported SSP at the default method's
+  step and at jacobi's (libcosim's fixed-step algorithm is jacobi), with its max-gap error.
 
 Usage: ``python benchmarks/baseline.py [--fmus build/fmus] [--methods jacobi,iterative]
 [--steps 0.005,0.0025] [--set KEY=VALUE ...]``
@@ -26,6 +27,7 @@ import numpy as np
 from maglev import config, scenario
 from maglev.metrics import dmf, max_gap
 from maglev.reference import solve_reference
+from maglev.results import RunResult
 from orchestrator import instances
 from orchestrator.master import ALGORITHMS, DEFAULT_METHOD, DEFAULT_STEP
 from orchestrator.run import cosimulate, fmu_paths
@@ -73,21 +75,53 @@ def timed_fmu_calls():
 
 
 def libcosim_time(sc, fmus, h):
+    """libcosim running the exported SSP at step h: (set-up s, simulation s, finished, reached
+    time s, result for the metrics or None), or an error text."""
     try:
+        from libcosimpy.CosimEnums import CosimVariableType
         from libcosimpy.CosimExecution import CosimExecution
+        from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
+        from libcosimpy.CosimObserver import CosimObserver
         from orchestrator.ssp import export_ssp
     except ImportError as e:
         return None, f"libcosim not available ({e})"
+    log_output_level(CosimLogLevel.ERROR)
     ssp = Path("build") / "benchmark_system.ssp"
     export_ssp(sc, fmus, ssp)
     t0 = time.perf_counter()
     ex = CosimExecution.from_ssp_file(str(ssp), step_size=int(round(h * 1e9)))
+    # the gaps, their rates and the front magnet's position, recorded inside libcosim
+    idx = {s.name.decode(): s.index for s in ex.slave_infos()}
+    vr = {n: {v.name.decode(): v.reference for v in ex.slave_variables(i)} for n, i in idx.items()}
+    n = int(round(sc.t_end / h)) + 2
+    obs = CosimObserver.create_time_series(buffer_size=n)
+    ex.add_observer(obs)
+    watched = [(f"car{k + 1}", f"{q}_{j}") for k in range(sc.train.n_cars)
+               for q in ("airgap", "airgap_rate") for j in (1, 2, 3)] + [("car1", "position_1")]
+    for car, var in watched:
+        obs.start_time_series(idx[car], vr[car][var], CosimVariableType.REAL)
     t1 = time.perf_counter()
     ok = ex.simulate_until(int(round(sc.t_end * 1e9)))
     t2 = time.perf_counter()
     reached = ex.status().current_time * 1e-9
+    series, times = {}, None
+    for w in watched:                     # (time points [ns], step numbers, values)
+        tp, _, values = obs.time_series_real_samples(idx[w[0]], vr[w[0]][w[1]], 0, n)
+        series[w] = np.array(values)
+        times = np.array(tp) * 1e-9 if times is None else times
     del ex                                # frees the FMU instances now, not at exit
-    return (t1 - t0, t2 - t1, bool(ok), reached), None
+    m = min(len(v) for v in series.values())
+    nm = 3 * sc.train.n_cars
+    gap = np.column_stack([series[(f"car{k + 1}", f"airgap_{j}")][:m]
+                           for k in range(sc.train.n_cars) for j in (1, 2, 3)]) - sc.train.car.z0
+    rate = np.column_stack([series[(f"car{k + 1}", f"airgap_rate_{j}")][:m]
+                            for k in range(sc.train.n_cars) for j in (1, 2, 3)])
+    z = np.zeros((m, nm))
+    res = RunResult(time=times[:m], x_front=series[("car1", "position_1")][:m],
+                    heave=np.zeros((m, sc.train.n_cars)), pitch=np.zeros((m, sc.train.n_cars)),
+                    heave_accel=np.zeros((m, sc.train.n_cars)), gap=gap, gap_rate=rate,
+                    current=z, voltage=z, force=z, midspan=np.zeros((m, 0)))
+    return (t1 - t0, t2 - t1, bool(ok), reached, res), None
 
 
 def main():
@@ -137,17 +171,19 @@ def main():
             print(f"{method:13s} {1e3*h:8.3f} {loop:7.3f} {T/loop:7.1f} {min(walls):7.2f} {m.n_steps:6d} "
                   f"{res.info['fmu_calls']:7d} {1e6*acc['t']/n:11.1f} "
                   f"{1e6*(loop_t-acc['t'])/n:14.1f} {100*eg:+7.3f}% {100*ed:+7.3f}%")
-    if not args.no_libcosim:
-        h = DEFAULT_STEP[DEFAULT_METHOD]
+    # libcosim at the default method's step, and at jacobi's, which is its own algorithm
+    for h in ([] if args.no_libcosim else sorted({DEFAULT_STEP[DEFAULT_METHOD], DEFAULT_STEP["jacobi"]})):
         times, err = libcosim_time(sc, fmus, h)
         if err:
             print(err)
         else:
-            setup, wall, ok, reached = times
+            setup, wall, ok, reached, res = times
+            eg = max_gap(sc, res) / g0 - 1
             print(f"libcosim (from_ssp_file, fixed step {1e3*h:g} ms): set-up {setup:.2f} s, "
                   f"simulation {wall:.2f} s to t = {reached:.3f} s ({reached/wall:.1f} x real "
                   f"time{'' if ok else ', stopped: a step failed'}); "
-                  f"{1e6*wall/max(round(reached/h), 1):.0f} us/step")
+                  f"{1e6*wall/max(round(reached/h), 1):.0f} us/step; max-gap error {100*eg:+.3f} % "
+                  f"(its algorithm is jacobi)")
 
 
 if __name__ == "__main__":

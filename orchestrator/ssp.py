@@ -46,8 +46,9 @@ SSD_NAME = "SystemStructure.ssd"
 SSP_VERSION = "1.0"
 OSP_ANNOTATION = "com.opensimulationplatform"
 #: fixed step of the OSP annotation when the run does not give one [s]: a plain fixed-step
-#: master is first order in it, about 10 % of the peak gap fluctuation at 0.25 ms (docs/ssp.md)
-DEFAULT_STEP = 2.5e-4
+#: master is the orchestrator's jacobi, second order with these FMUs; 1 ms is jacobi's default
+#: step (0.5 % max-gap error on the baseline, docs/ssp.md)
+DEFAULT_STEP = 1e-3
 _INT_MIN, _INT_MAX = -2 ** 31, 2 ** 31 - 1     # xs:int and fmi2Integer
 
 for _p, _uri in NS.items():
@@ -203,7 +204,7 @@ def build_ssd(sc, fmu_files: dict, *, step_size: float | None = None,
         ``{"vehicle": file name, "guideway": ..., "controller": ...}`` inside ``resources/``.
     step_size : float, optional
         Step of the OSP fixed-step annotation [s]; default ``cosim.step_s`` of the run's
-        configuration, or :data:`DEFAULT_STEP` (0.25 ms) if that is 0 (``docs/ssp.md`` on
+        configuration, or :data:`DEFAULT_STEP` (1 ms) if that is 0 (``docs/ssp.md`` on
         choosing it).
     name : str
         Name of the system structure and of its system.

@@ -401,6 +401,59 @@ def _twin_with_positions(g, x):
     return twin
 
 
+def test_inputs_follow_their_derivatives_until_set_again():
+    """An input with derivative inputs follows its Taylor polynomial from where and when it was
+    set: after two steps without a set, the vehicle's surface is the cubic in its rate, second
+    and third derivatives and its rate that cubic's derivative, its voltage the line along
+    its rate, the controller's gap the line along the gap rate; inputs without derivatives
+    (the current) are held. The outputs are those of a twin set to the moved values (to 1e-12
+    of their size). Setting a part restarts that part's clock only; the state carries them."""
+    v = VehicleComponent()
+    rng = np.random.default_rng(3)
+    u = np.concatenate([rng.normal(size=3) * 1e-3, rng.normal(size=3) * 1e-2, v.v0 + 2.0,
+                        np.full(3, 50.0), rng.normal(size=3) * 0.5, rng.normal(size=3) * 20.0])
+    v.set_inputs(u)
+    h = 3e-3
+    v.do_step(0.0, h)
+    v.do_step(h, h)
+    t = 2 * h
+    r, rd, acc, jerk = u[0:3], u[3:6], u[12:15], u[15:18]
+    np.testing.assert_allclose(v.u[0:3], r + rd * t + acc * t ** 2 / 2 + jerk * t ** 3 / 6,
+                               rtol=1e-13, atol=0)
+    np.testing.assert_allclose(v.u[3:6], rd + acc * t + jerk * t ** 2 / 2, rtol=1e-13)
+    np.testing.assert_allclose(v.u[12:15], acc + jerk * t, rtol=1e-13)
+    np.testing.assert_allclose(v.u[6:9], u[6:9] + 50.0 * t, rtol=1e-15)
+    twin = VehicleComponent()
+    x = v.x
+    twin.set_inputs(v.u.copy())
+    twin.set_physical_state(x)
+    keep = np.ones(v.output_vector().size, bool)
+    keep[15:18] = False                      # the positions: the twin is at t = 0
+    np.testing.assert_allclose(v.output_vector()[keep], twin.output_vector()[keep], rtol=1e-12,
+                               atol=1e-15)
+    # a new voltage restarts the voltage's line only
+    v.set_inputs(np.r_[v.v0, np.zeros(3)], index=np.arange(6, 12))
+    v.do_step(t, h)
+    np.testing.assert_allclose(v.u[6:9], v.v0, rtol=0, atol=0)
+    t3 = 3 * h
+    np.testing.assert_allclose(v.u[0:3], r + rd * t3 + acc * t3 ** 2 / 2 + jerk * t3 ** 3 / 6,
+                               rtol=1e-13)
+    # the controller's gap along its rate; the rate and the current held
+    c = ControllerComponent()
+    y = np.r_[c.z0 + np.array([1e-3, -2e-3, 5e-4]), [0.01, -0.02, 0.03], np.full(3, 13.0)]
+    c.set_inputs(y)
+    c.do_step(0.0, h)
+    np.testing.assert_allclose(c.u[0:3], y[0:3] + y[3:6] * h, rtol=1e-15)
+    np.testing.assert_array_equal(c.u[3:9], y[3:9])
+    # the state carries the clocks: a restored copy moves the same way
+    w = VehicleComponent()
+    w.set_state(v.get_state())
+    w.do_step(v.t, h)
+    v.do_step(v.t, h)
+    np.testing.assert_array_equal(w.u, v.u)
+    np.testing.assert_array_equal(w.output_vector(), v.output_vector())
+
+
 def test_guideway_ports_move_at_the_train_speed_until_set_again():
     """A port set to x at t_s is at x + V (t - t_s) until set again (an unused one stays put):
     the outputs after a step, and after a set of the forces alone, equal those of the same
