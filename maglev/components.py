@@ -1051,12 +1051,16 @@ class GuidewayComponent(Component):
         self._n_mid = ng * ns
         self._inv_Lg = 1.0 / self.line.girder_length
         self._mode_index = np.arange(self.line.n_modes)
+        self._port_rows = np.arange(N_PORTS)[:, None]
         self._loc = None
 
     # mode shapes under the ports: for port k on girder g, the n modes of that girder are the
     # columns cols[k] = g n + (0..n-1) of the line's Phi; off the girders the shapes are zero
     def _local(self, x):
-        """(cols, phi, dphi), each (n_ports, n_modes), for positions ``x``.
+        """(P, dP), each (n_ports, n_q), for positions ``x``: row k holds the mode shapes
+        (slopes) of the girder under port k in that girder's columns of the line's modal
+        coordinates, zero elsewhere and off the girders; so ``P q`` is the deflection under
+        the ports and ``P^T F`` the modal force.
 
         Cached for the last positions evaluated: positions within ``POSITION_MATCH`` of them
         reuse the evaluation. In a step the shapes are needed at x and x + V h, for the
@@ -1075,7 +1079,12 @@ class GuidewayComponent(Component):
         dp = dp * on
         gc = np.minimum(np.maximum(gi, 0.0), ln.n_girders - 1.0).astype(np.intp)
         cols = gc[:, None] * ln.n_modes + self._mode_index
-        self._loc = (x.copy(), (cols, p, dp))
+        P = np.zeros((x.size, ln.n_q))
+        dP = np.zeros((x.size, ln.n_q))
+        rows = self._port_rows[:x.size]
+        P[rows, cols] = p
+        dP[rows, cols] = dp
+        self._loc = (x.copy(), (P, dP))
         return self._loc[1]
 
     def _make_step(self, h):
@@ -1128,9 +1137,8 @@ class GuidewayComponent(Component):
         return u
 
     def _modal_force(self, x, F):
-        """Q = Phi(x)^T F (n_q,) without forming Phi: a scatter-add of phi_l(s_k) F_k."""
-        cols, p, _ = self._local(x)
-        return np.bincount(cols.ravel(), weights=(p * F[:, None]).ravel(), minlength=self.line.n_q)
+        """Q = Phi(x)^T F (n_q,)."""
+        return F @ self._local(x)[0]
 
     def _advance(self, t, h):
         u = self.u
@@ -1162,12 +1170,12 @@ class GuidewayComponent(Component):
         out = np.zeros(2 * N_PORTS + MAX_SPANS)
         zr, zs = self._roughness(x)
         if self.line.n_q:
-            cols, p, dp = self._local(x)
-            Zc = self._Z[cols]                  # (ports, modes, [q, q', ...])
-            qc = Zc[:, :, 0]
-            out[0:12] = (p * qc).sum(axis=1) + zr
-            out[12:24] = (p * Zc[:, :, 1]).sum(axis=1) + self.V * ((dp * qc).sum(axis=1) + zs)
-            out[24:24 + self._n_mid] = self.line.midspan_deflection(self.q)
+            P, dP = self._local(x)
+            Z = self._Z
+            w = P @ Z[:, 0:2]                   # deflection and its time rate under the ports
+            out[0:12] = w[:, 0] + zr
+            out[12:24] = w[:, 1] + self.V * (dP @ Z[:, 0] + zs)
+            out[24:24 + self._n_mid] = self.line.midspan_deflection(Z[:, 0])
         else:
             out[0:12] = zr
             out[12:24] = self.V * zs
