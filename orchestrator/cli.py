@@ -73,6 +73,11 @@ def finish(sc, res, summary, out: Path, title: str) -> int:
     if res.status != "ok":
         print(f"error: {res.message}; results up to t = {summary['simulated_time_s']:.3f} s "
               f"written to {out}", file=sys.stderr)
+        h = summary.get("step_s")
+        if h and ("touched the rail" in res.message or "opened beyond" in res.message):
+            # a coupling that is unstable at this step looks the same as a real contact
+            print(f"note: a co-simulation that is unstable at its step ends the same way; "
+                  f"rerun with --step {h / 2:g} to tell the two apart", file=sys.stderr)
         return 1
     return 0
 

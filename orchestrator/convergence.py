@@ -4,8 +4,8 @@
 ``steps`` and returns, per step, the errors of the gap histories and midspan deflections
 (max over time and magnets / spans, relative to the reference's peak) and of the max gap and
 DMF; ``observed_orders(errors)`` gives log2 of the error ratios of successive halvings.
-The steps must be integer multiples of the reference's sample step, so that both are compared
-at the same instants.
+The steps must be integer multiples or divisors of the reference's sample step, so that both
+are compared at the same instants.
 """
 
 from __future__ import annotations
@@ -16,12 +16,17 @@ from maglev.metrics import dmf, max_gap
 
 
 def errors(sc, res, ref) -> dict:
-    """Errors of ``res`` against ``ref`` (both RunResults of scenario ``sc``)."""
+    """Errors of ``res`` against ``ref`` (both RunResults of scenario ``sc``): at the
+    instants they share (a step that divides the reference's sample step is compared at the
+    reference's samples), and of the max gap and DMF of each over its own samples."""
     dt = ref.time[1] - ref.time[0]
     idx = np.round(res.time / dt).astype(int)
-    if not np.allclose(ref.time[np.clip(idx, 0, len(ref.time) - 1)], res.time, atol=1e-9):
-        raise ValueError("co-simulation steps must be multiples of the reference's sample step")
-    ok = idx < len(ref.time)
+    on_grid = np.abs(res.time - idx * dt) < 1e-9
+    per = dt / (res.time[1] - res.time[0]) if len(res.time) > 1 else 1.0
+    if not (on_grid.all() or abs(per - round(per)) < 1e-9):
+        raise ValueError("co-simulation steps must be multiples or divisors of the reference's "
+                         "sample step")
+    ok = on_grid & (idx < len(ref.time))
     idx = idx[ok]
     e = {
         "gap": float(np.abs(res.gap[ok] - ref.gap[idx]).max() / np.abs(ref.gap).max()),

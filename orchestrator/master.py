@@ -402,9 +402,9 @@ class Multirate(Master):
 ALGORITHMS = {"jacobi": Jacobi, "gauss-seidel": GaussSeidel, "iterative": Iterative,
               "multirate": Multirate}
 
-#: default communication step of each method [s] (the largest meeting the accuracy bounds:
-#: see docs/orchestrator.md and benchmarks/)
-DEFAULT_STEP = {"jacobi": 0.001, "gauss-seidel": 0.006, "iterative": 0.010, "multirate": 0.001}
+#: default communication step of each method [s]: the largest below which every step meets the
+#: accuracy bounds on the baseline (docs/orchestrator.md, tests/test_master.py)
+DEFAULT_STEP = {"jacobi": 0.001, "gauss-seidel": 0.006, "iterative": 0.010, "multirate": 0.0005}
 DEFAULT_METHOD = "gauss-seidel"
 
 
