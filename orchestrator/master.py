@@ -40,8 +40,9 @@ order it steps the FMUs, decides its order (``docs/orchestrator.md``):
     Jacobi for cars and guideway; the controllers run at their own sample period (an integer
     multiple of the step): at a sample a controller takes its car's outputs, gives its voltage
     at once and holds it until the next sample, as a digital levitation controller does.
-``rates = False`` (any method) holds the voltages, forces and gaps constant over the step
-(the classic zero-order-hold coupling), first order whatever the iteration.
+``rates = False`` (any method) holds the voltages and forces constant over the step and the
+surface along its rate at t_k (the classic zero-order-hold coupling), first order whatever the
+iteration.
 """
 
 from __future__ import annotations
@@ -90,7 +91,7 @@ class Master:
         self.F0 = np.tile(op.F0, nc)
         # signal store: the latest value of every exchanged output. The guideway's inputs are
         # one array whose parts are pos, F and the force slope; each car's inputs one array
-        # [surface, its slope, voltage, its slope]
+        # [surface, its rate, voltage, its slope, the surface's second and third derivatives]
         z = np.zeros
         self._gw_u = z(3 * nm)
         self.pos, self.F, self.Fr = self._gw_u[:nm], self._gw_u[nm:2 * nm], self._gw_u[2 * nm:]
@@ -101,7 +102,6 @@ class Master:
         self.heave, self.pitch, self.acc = self._hpa[:, 0], self._hpa[:, 1], self._hpa[:, 2]
         self._car_u = [z(18) for _ in range(nc)]
         self._ctrl_y = [None] * nc         # each controller's inputs (from its car's outputs)
-        self._ctrl_sample_every = 1
 
     # -- the exchange ---------------------------------------------------------------------
     def initialize(self):
@@ -153,7 +153,7 @@ class Master:
             self._take_car_outputs(k, S.car_all[k].get())
             self._take_voltages(k, S.ctrl_out[k].get())
 
-    def _set_all(self, controllers: bool = True):
+    def _set_all(self):
         """Every FMU's inputs in one call each, from the signal store (the values at t_k, with
         the exchanged rates as slopes)."""
         S = self.sys
@@ -165,8 +165,7 @@ class Master:
             cu[6:9], cu[9:12] = self.v[sl], self.vr[sl]
             cu[12:18] = 0.0
             S.car_in[k].set(cu)
-            if controllers:
-                S.ctrl_in[k].set(self._ctrl_y[k])
+            S.ctrl_in[k].set(self._ctrl_y[k])
 
     def _step_all(self, t, h):
         for inst in self.sys.instances:
