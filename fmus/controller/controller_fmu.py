@@ -46,8 +46,8 @@ class MaglevLQGController(Fmi2Slave):
                    "feedback, designed at initialisation for the car given by the parameters "
                    "(presets 'paper' and 'robust', softness between them). Inputs: air gaps, gap "
                    "rates, coil currents (unused); outputs: absolute coil voltages (R i0 at the "
-                   "nominal point) and their rates. Exact discretisation, gap taken linear over "
-                   "each step with the gap rate as slope.")
+                   "nominal point) and their rates. Exact discretisation, the gap taken along its "
+                   "rate from when it was set.")
     default_experiment = DefaultExperiment(start_time=0.0, stop_time=10.0, step_size=1e-3)
 
     def __init__(self, **kwargs):

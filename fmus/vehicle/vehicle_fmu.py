@@ -41,10 +41,12 @@ class MaglevVehicle(Fmi2Slave):
     description = ("Maglev car on a guideway (Lee et al., J. Sound Vib. 328, 2009): cabin heave "
                    "and pitch, three bogies on secondary suspensions, three voltage-driven "
                    "electromagnets linearised at the static-load operating point. Inputs: guideway "
-                   "surface under each magnet and its rate, coil voltages (and their slopes); "
-                   "outputs: air gaps, currents, magnet forces on the guideway and their rates, "
-                   "magnet positions, cabin motion. Exact discretisation with inputs linear over "
-                   "each step (rate inputs as slopes).")
+                   "surface under each magnet and its rate (and optional second and third "
+                   "derivatives), coil voltages (and their slopes); outputs: air gaps, currents, "
+                   "magnet forces on the guideway and their rates, magnet positions, cabin "
+                   "motion. Exact discretisation; an input follows its Taylor polynomial in its "
+                   "derivative inputs from when it was set (the surface a cubic, the voltage a "
+                   "line).")
     default_experiment = DefaultExperiment(start_time=0.0, stop_time=10.0, step_size=1e-3)
 
     def __init__(self, **kwargs):
