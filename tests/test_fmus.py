@@ -383,6 +383,11 @@ def test_fmu_imports_maglev_from_its_resources(fmus, tmp_path):
         import maglev
         print(maglev.__file__)
         print(res['voltage_1'][-1])
+        # end without interpreter teardown, as the CLI does: pythonfmu 0.7 sometimes corrupts
+        # the heap at exit (docs/fmus.md), after all the work is done
+        sys.stdout.flush()
+        import os
+        os._exit(0)
     """)
     p = subprocess.run([sys.executable, "-c", script], cwd=tmp_path, capture_output=True,
                        text=True, timeout=120)
