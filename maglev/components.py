@@ -35,13 +35,15 @@ Common contract
 
 Input model over a step
 -----------------------
-Every input ``u`` that has a paired rate input ``u_rate`` is taken as the straight line
-``u(t + tau) = u + u_rate * tau`` over ``0 <= tau <= h``, and after the step the input is
-its end value ``u + u_rate * h`` (so the outputs after a step are those at the step end, and
-the next step continues the line if the master sets nothing); inputs without a rate are held
-constant. (The vehicle's ``surface_j`` has ``surface_rate_j``, ``voltage_j`` has
-``voltage_rate_j``; the guideway's ``force_k`` has ``force_rate_k``; the controller's
-``airgap_j`` has ``airgap_rate_j``.) A master that sets the rates consistently therefore
+Every input ``u`` that has derivative inputs is taken as its Taylor polynomial over
+``0 <= tau <= h``: the straight line ``u(t + tau) = u + u_rate * tau`` for the vehicle's
+``voltage_j`` (with ``voltage_rate_j``), the guideway's ``force_k`` (``force_rate_k``) and the
+controller's ``airgap_j`` (``airgap_rate_j``); the cubic ``r + r' tau + r'' tau^2 / 2 +
+r''' tau^3 / 6`` for the vehicle's ``surface_j`` (``surface_rate_j``, ``surface_accel_j``,
+``surface_jerk_j``; a master that sets only the rate gets a line). After the step the inputs
+are the polynomials' end values (so the outputs after a step are those at the step end, and
+the next step continues the polynomials if the master sets nothing); inputs without
+derivatives are held constant. A master that sets the rates consistently therefore
 gets a first-order-hold (second-order accurate) coupling; one that leaves them at zero gets a
 zero-order hold. Where the model itself has the rate as an input (the surface rate ``r'`` in
 the magnet current equation, the gap rate as a measurement of the observer), it is the slope
@@ -76,8 +78,8 @@ from .parameters import LOAD_CASES, OperatingPoint, VehicleParams
 from .vehicle import CarModel
 
 __all__ = [
-    "Port", "foh_matrices", "hold_matrices", "VehicleComponent", "GuidewayComponent", "ControllerComponent",
-    "component_parameters", "car_params", "N_MAGNETS", "N_PORTS", "MAX_SPANS",
+    "Port", "foh_matrices", "hold_matrices", "hermite_derivatives", "VehicleComponent",
+    "GuidewayComponent", "ControllerComponent", "component_parameters", "car_params", "N_MAGNETS", "N_PORTS", "MAX_SPANS",
     "MAX_GIRDERS", "MAX_SPANS_PER_GIRDER", "UNUSED_POSITION", "FmuAdapter", "UNITS",
     "annotate_model_description",
 ]
@@ -136,6 +138,16 @@ def foh_matrices(A, B, h):
     """:func:`hold_matrices` for a straight-line input ``u0 + u1 tau``: ``(Ad, G0, G1)``."""
     Ad, (G0, G1) = hold_matrices(A, B, h, 1)
     return Ad, G0, G1
+
+
+def hermite_derivatives(z0, d0, z1, d1, h):
+    """Second and third derivatives at tau = 0 of the cubic through the values ``z0``, ``z1``
+    and rates ``d0``, ``d1`` at tau = 0 and tau = h (Hermite):
+    ``z(tau) = z0 + d0 tau + z'' tau^2 / 2 + z''' tau^3 / 6`` (the vehicle's surface input)."""
+    inv_h = 1.0 / h
+    sec = (z1 - z0) * inv_h
+    return ((6.0 * sec - 4.0 * d0 - 2.0 * d1) * inv_h,
+            (6.0 * (d0 + d1) - 12.0 * sec) * (inv_h * inv_h))
 
 
 class _StepCache(dict):
@@ -542,10 +554,12 @@ class VehicleComponent(Component):
 
     Inputs (``INPUTS``): ``surface_j`` r_j [m] and ``surface_rate_j`` r_j' [m/s] under magnet j
     (girder deflection plus roughness, positive downward), ``voltage_j`` [V] absolute coil
-    voltage and ``voltage_rate_j`` [V/s] its slope (default 0). Over a step
-    ``r(tau) = r + r' tau`` (so ``r'`` is the surface rate in the current equation) and
-    ``v(tau) = v + v' tau``, from where and when they were set until set again (the outputs
-    after a step are at the end of these lines); ``dv = v - R i_0``.
+    voltage and ``voltage_rate_j`` [V/s] its slope (default 0), ``surface_accel_j`` [m/s^2] and
+    ``surface_jerk_j`` [m/s^3] the surface's second and third derivatives (default 0). Over a
+    step ``r(tau) = r + r' tau + r'' tau^2 / 2 + r''' tau^3 / 6`` (so ``r'`` is the surface
+    rate in the current equation) and ``v(tau) = v + v' tau``, from where and when they were
+    set until set again (the outputs after a step are at the end of these polynomials);
+    ``dv = v - R i_0``.
 
     Outputs (``OUTPUTS``): absolute ``airgap_j = z_0 + z_bj - r_j``, ``airgap_rate_j``,
     ``current_j = i_0 + di_j``, total magnet force ``force_j = F0_j + dF_j`` on the guideway

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .components import hermite_derivatives
 from .results import RunResult
 from .scenario import Scenario
 
@@ -48,10 +49,10 @@ def _interval_peaks(t, z, zd):
     if len(t) < 2:
         return np.zeros((0,) + z.shape[1:])
     h = np.diff(t)[:, None]
-    z0, z1, d0, d1 = z[:-1], z[1:], zd[:-1] * h, zd[1:] * h
-    # p(s) = z0 + d0 s + a2 s^2 + a3 s^3 on s in [0, 1]; p'(s) = d0 + 2 a2 s + 3 a3 s^2
-    a2 = 3.0 * (z1 - z0) - 2.0 * d0 - d1
-    a3 = 2.0 * (z0 - z1) + d0 + d1
+    z0 = z[:-1]
+    acc, jerk = hermite_derivatives(z0, zd[:-1], z[1:], zd[1:], h)
+    # p(s) = z0 + d0 s + a2 s^2 + a3 s^3 on s = tau / h in [0, 1]; p'(s) = d0 + 2 a2 s + 3 a3 s^2
+    d0, a2, a3 = zd[:-1] * h, acc * h * h / 2.0, jerk * h ** 3 / 6.0
     A, B, C = 3.0 * a3, 2.0 * a2, d0
     disc = B * B - 4.0 * A * C
     sq = np.sqrt(np.maximum(disc, 0.0))

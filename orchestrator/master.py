@@ -53,6 +53,7 @@ import time as _time
 
 import numpy as np
 
+from maglev.components import hermite_derivatives
 from maglev.errors import GapClosedError, ParameterError, SimulationError, check_choice
 from maglev.results import RunResult
 
@@ -156,6 +157,11 @@ class Master:
     def _set_all(self):
         """Every FMU's inputs in one call each, from the signal store (the values at t_k, with
         the exchanged rates as slopes)."""
+        self._set_guideway_and_cars()
+        for k in range(self.nc):
+            self.sys.ctrl_in[k].set(self._ctrl_y[k])
+
+    def _set_guideway_and_cars(self):
         S = self.sys
         S.gw_in.set(self._gw_u)
         for k in range(self.nc):
@@ -165,7 +171,6 @@ class Master:
             cu[6:9], cu[9:12] = self.v[sl], self.vr[sl]
             cu[12:18] = 0.0
             S.car_in[k].set(cu)
-            S.ctrl_in[k].set(self._ctrl_y[k])
 
     def _step_all(self, t, h):
         for inst in self.sys.instances:
@@ -263,7 +268,7 @@ class GaussSeidel(Master):
         a = self._r_start
         r0, d0 = a[:nm], a[nm:]
         if self.rates:
-            acc, jerk = _hermite(r0, d0, o[:nm], o[nm:2 * nm], h)
+            acc, jerk = hermite_derivatives(r0, d0, o[:nm], o[nm:2 * nm], h)
         else:
             acc = jerk = np.zeros(nm)
         vrate = S.has_vrate and self.rates
@@ -288,15 +293,6 @@ class GaussSeidel(Master):
         self._take_guideway_outputs(o)
 
 
-def _hermite(r0, d0, r1, d1, h):
-    """Second and third derivatives at the start of the cubic through (r0, d0) and (r1, d1)
-    over a step h (values and rates at both ends)."""
-    inv_h = 1.0 / h
-    sec = (r1 - r0) * inv_h
-    return ((6.0 * sec - 4.0 * d0 - 2.0 * d1) * inv_h,
-            (6.0 * (d0 + d1) - 12.0 * sec) * (inv_h * inv_h))
-
-
 class Iterative(Master):
     name = "iterative"
     order = 2
@@ -313,7 +309,8 @@ class Iterative(Master):
         S = self.sys
         insts = S.instances
         states = [i.get_state() for i in insts]
-        start = {k: getattr(self, k).copy() for k in ("pos", "r", "rd", "F", "v", "gap", "gapd", "cur")}
+        start = {k: getattr(self, k).copy()
+                 for k in ("pos", "r", "rd", "F", "v", "gap", "gapd", "cur")}
         prev = None
         change = np.inf
         try:
@@ -347,7 +344,10 @@ class Iterative(Master):
         rates = self.rates
         f_sl = (self.F - s["F"]) / h if rates else np.zeros(self.nm)
         S.gw_in.set(np.concatenate([s["pos"], s["F"], f_sl]))
-        acc, jerk = _hermite(s["r"], s["rd"], self.r, self.rd, h) if rates else (0.0 * s["r"],) * 2
+        if rates:
+            acc, jerk = hermite_derivatives(s["r"], s["rd"], self.r, self.rd, h)
+        else:
+            acc = jerk = np.zeros(self.nm)
         for k in range(self.nc):
             sl = slice(3 * k, 3 * k + 3)
             v_sl = (self.v[sl] - s["v"][sl]) / h if rates else np.zeros(3)
@@ -384,13 +384,8 @@ class Multirate(Master):
                 S.ctrls[k].do_step(t, self.Tc)
                 self.v[3 * k:3 * k + 3] = c
             self.vr[:] = 0.0
-        # guideway and cars: jacobi (from the outputs at t_k)
-        S.gw_in.set(self._gw_u)
-        for k in range(self.nc):
-            sl = slice(3 * k, 3 * k + 3)
-            cu = self._car_u[k]
-            cu[0:3], cu[3:6], cu[6:9], cu[9:12] = self.r[sl], self.rd[sl], self.v[sl], 0.0
-            S.car_in[k].set(cu)
+        # guideway and cars: jacobi (from the outputs at t_k; the voltages held)
+        self._set_guideway_and_cars()
         for inst in [S.guideway, *S.cars]:
             inst.do_step(t, h)
         self._take_guideway_outputs(S.gw_out.get())
