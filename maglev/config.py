@@ -7,8 +7,8 @@ The same keys serve every command (``reference``, ``run``, ``export-ssp``)::
                  rigid (true = firm ground, no deflection), modes_file (optional),
                  modes_per_span, mass_per_length_kg_m (0 = Table 2), lead_in_m (0 = auto),
                  lead_out_m
-    [roughness]  level ("none"|"fair"|"normal"|"poor"), seed, file (CSV x_m,z_m; optional),
-                 psd ("fra-white"|"fra")
+    [roughness]  level ("file"|"none"|"fair"|"normal"|"poor"; default "file" when a file is
+                 given, else "normal"), seed, file (CSV x_m,z_m; optional), psd ("fra-white"|"fra")
     [controller] preset ("paper"|"robust"), softness (-1 = the preset's), parameters (table,
                  for a foreign controller FMU)
     [cosim]      method, step_s, controller_period_s, tolerance, max_iterations
@@ -26,7 +26,9 @@ from pathlib import Path
 
 from .errors import ConfigError, ParameterError, check_choice, check_range
 
-# key: (default, type, check) ; check is (lo, hi) for numbers, a tuple of choices for strings
+# key: (default, type, check[, sentinel]) ; check is (lo, hi[, "open-lo"]) for numbers, a tuple
+# of choices for strings; sentinel is (value, meaning): the one value outside the range that
+# stands for an automatic choice
 SCHEMA: dict[str, dict[str, tuple]] = {
     "train": {
         "cars": (2, int, (1, 4)),
@@ -43,19 +45,20 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "rigid": (False, bool, None),
         "modes_file": ("", str, None),
         "modes_per_span": (6, int, (1, 60)),
-        "mass_per_length_kg_m": (0.0, float, (0.0, 1e6)),
+        "mass_per_length_kg_m": (0.0, float, (10.0, 1e6), (0.0, "from Table 2")),
         "lead_in_m": (0.0, float, (0.0, 10000.0)),
         "lead_out_m": (10.0, float, (0.0, 10000.0)),
     },
     "roughness": {
-        "level": ("normal", str, ("none", "fair", "normal", "poor")),
+        # "": not set; resolve() makes it "file" when a file is given, else "normal"
+        "level": ("", str, ("", "file", "none", "fair", "normal", "poor")),
         "seed": (1, int, (0, 2 ** 31 - 1)),      # FMI and SSP integers are 32-bit signed
         "file": ("", str, None),
         "psd": ("fra-white", str, ("fra-white", "fra")),
     },
     "controller": {
         "preset": ("paper", str, ("paper", "robust")),
-        "softness": (-1.0, float, (-1.0, 1.0)),
+        "softness": (-1.0, float, (0.0, 1.0), (-1.0, "the preset's")),
         "parameters": ({}, dict, None),
     },
     "cosim": {
@@ -76,7 +79,23 @@ def defaults() -> dict:
     return {t: {k: copy.deepcopy(v[0]) for k, v in keys.items()} for t, keys in SCHEMA.items()}
 
 
-def _coerce(name: str, value, typ, check):
+_UNITS = {"kmh": "km/h", "kg_m": "kg/m", "m": "m", "s": "s"}
+
+
+def _unit(name: str) -> str:
+    """The unit a key's name ends with (``speed_kmh`` -> km/h, ``mass_per_length_kg_m`` -> kg/m)."""
+    for suffix in ("kg_m", "kmh", "m", "s"):
+        if name.endswith("_" + suffix):
+            return _UNITS[suffix]
+    return ""
+
+
+def _num(v) -> str:
+    """A number for a message, short even when huge (1e308, not its 309 digits)."""
+    return f"{v:g}" if isinstance(v, float) else (str(v) if abs(v) < 10 ** 12 else f"{v:.6g}")
+
+
+def _coerce(name: str, value, typ, check, sentinel=None):
     if typ is bool:
         if not isinstance(value, bool):
             raise ConfigError(f"{name} must be true or false, got {value!r}")
@@ -85,18 +104,23 @@ def _coerce(name: str, value, typ, check):
         if isinstance(value, bool) or not (isinstance(value, int) or
                                            (isinstance(value, float) and value.is_integer())):
             raise ConfigError(f"{name} must be an integer, got {value!r}")
-        value = int(value)
         lo, hi = check[0], check[1]
         if not lo <= value <= hi:
-            raise ParameterError(f"{name} = {value} is out of range; allowed [{lo}, {hi}]")
-        return value
+            raise ParameterError(f"{name} = {_num(value)} is out of range; allowed [{lo}, {hi}]")
+        return int(value)
     if typ is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(f"{name} must be a number, got {value!r}")
+        if sentinel is not None and value == sentinel[0]:
+            return float(value)
         lo, hi = check[0], check[1]
-        unit = name.rsplit("_", 1)[-1] if name.endswith(("_kmh", "_m", "_s")) else ""
-        unit = {"kmh": "km/h"}.get(unit, unit)
-        check_range(name, value, lo, hi, unit=unit, lo_open=len(check) > 2)
+        unit = _unit(name)
+        try:
+            check_range(name, value, lo, hi, unit=unit, lo_open=len(check) > 2)
+        except ParameterError as e:
+            if sentinel is None:
+                raise
+            raise ParameterError(f"{e}, or {sentinel[0]:g} ({sentinel[1]})") from None
         return float(value)
     if typ is str:
         if not isinstance(value, str):
@@ -125,8 +149,8 @@ def merge(base: dict, overrides: dict, *, where: str = "") -> dict:
             if key not in SCHEMA[table]:
                 raise ConfigError(f"unknown configuration key {name}{where}; valid keys of "
                                   f"[{table}]: {', '.join(SCHEMA[table])}")
-            _, typ, check = SCHEMA[table][key]
-            value = _coerce(name, value, typ, check)
+            _, typ, check, *sentinel = SCHEMA[table][key]
+            value = _coerce(name, value, typ, check, *sentinel)
             if typ is dict:                 # tables merge key by key (--set controller.parameters.kp=1)
                 value = {**out[table][key], **value}
             out[table][key] = value
@@ -177,4 +201,19 @@ def load(path: str | Path | None = None, sets=None) -> dict:
             if f and not Path(f).is_absolute():
                 cfg[table][key] = str((p.parent / f).resolve())
     cfg = merge(cfg, parse_set(sets), where=" (--set)")
+    return resolve(cfg)
+
+
+def resolve(cfg: dict) -> dict:
+    """Resolve the automatic values that depend on other keys, in place; returns ``cfg``.
+
+    ``roughness.level`` not set: ``"file"`` (the file as given) when ``roughness.file`` is set,
+    else ``"normal"``. ``"file"`` without a file is refused. Idempotent.
+    """
+    r = cfg["roughness"]
+    if r["level"] == "":
+        r["level"] = "file" if r["file"] else "normal"
+    elif r["level"] == "file" and not r["file"]:
+        raise ConfigError("roughness.level = 'file' uses roughness.file as given, but no "
+                          "roughness.file is set")
     return cfg

@@ -35,6 +35,23 @@ class GapClosedError(SimulationError):
     """A magnet touched the rail: z_0 + dz_j <= 0."""
 
 
+class FMUError(MaglevError):
+    """An FMU file is unusable before the run starts: not an FMU, not FMI 2.0 co-simulation,
+    no binary for this platform, or it fails to instantiate or initialise (bad input, exit 2)."""
+
+
+class OutputError(MaglevError):
+    """An output location cannot be written (a file where a folder is needed, read-only, ...)."""
+
+
+class Interrupted(MaglevError):
+    """The user interrupted a command (SIGINT, i.e. Ctrl-C, or SIGTERM); exit code 130."""
+
+    def __init__(self, signal_name: str = "SIGINT"):
+        super().__init__(f"interrupted by {signal_name}")
+        self.signal_name = signal_name
+
+
 def check_range(name: str, value, lo: float | None = None, hi: float | None = None, *,
                 unit: str = "", lo_open: bool = False, hi_open: bool = False) -> float:
     """Return ``float(value)`` or raise :class:`ParameterError` naming ``name`` and the range.

@@ -90,20 +90,44 @@ def energy_residual(res: RunResult) -> float | None:
     return float(resid / scale) if scale > 0 else 0.0
 
 
+def girders_left(sc: Scenario, res: RunResult) -> int:
+    """Number of girders the whole train has left by the last sample (all of them for a
+    finished run): the girders whose DMF is final."""
+    if res.status == "ok":
+        return sc.line.n_girders
+    if not res.time.size:
+        return 0
+    x_last = res.x_front[-1] + float(sc.offsets.min())
+    L = sc.line.total_length / sc.line.n_girders
+    return int(np.clip(np.floor(x_last / L + 1e-12), 0, sc.line.n_girders))
+
+
 def summarize(sc: Scenario, res: RunResult, wall_time_s: float) -> dict:
-    """The ``summary.json`` content (lengths in mm at this interface, as the key names say)."""
-    d = dmf(sc, res)
+    """The ``summary.json`` content (lengths in mm at this interface, as the key names say).
+
+    A run that did not finish (``status`` ``"failed"`` or ``"interrupted"``) reports what is
+    known up to its last sample: the max gaps so far (null if no magnet reached a girder),
+    the DMF of every girder the train has left and null for the others.
+    """
+    d = dmf(sc, res) if res.time.size else (None if sc.line.rigid else
+                                            np.full(sc.line.n_girders, np.nan))
+    dmf_list = None
+    if d is not None:
+        known = girders_left(sc, res)
+        dmf_list = [float(v) if g < known else None for g, v in enumerate(d)]
+    known_dmf = [v for v in (dmf_list or []) if v is not None]
+    reached = bool(res.time.size) and bool(on_girders_mask(sc, res).any())
     modes = sc.line.modes
     op = sc.op
     out = {
         "status": res.status,
-        "airgap_max_mm": 1e3 * max_gap(sc, res, True),
-        "airgap_max_run_mm": 1e3 * max_gap(sc, res, False),
-        "dmf_max": None if d is None else float(d.max()),
-        "dmf": None if d is None else [float(v) for v in d],
+        "airgap_max_mm": 1e3 * max_gap(sc, res, True) if reached else None,
+        "airgap_max_run_mm": 1e3 * max_gap(sc, res, False) if res.time.size else None,
+        "dmf_max": max(known_dmf) if known_dmf else None,
+        "dmf": dmf_list,
         "girder_frequencies_hz": [] if modes is None else [float(f) for f in modes.frequencies_hz[:6]],
         "energy_balance_residual": energy_residual(res),
-        "midspan_deflection_max_mm": float(1e3 * np.abs(res.midspan).max()) if res.midspan.size else 0.0,
+        "midspan_deflection_max_mm": float(1e3 * np.abs(res.midspan).max()) if res.midspan.size else None,
         "voltage_peak_V": float(np.abs(res.voltage + op.v0[0]).max()) if res.voltage.size else None,
         "voltage_increment_peak_V": float(np.abs(res.voltage).max()) if res.voltage.size else None,
         "current_peak_A": float(np.abs(res.current + op.i0[0]).max()) if res.current.size else None,

@@ -79,6 +79,11 @@ from scipy.interpolate import CubicHermiteSpline, CubicSpline
 
 from .errors import DataFileError, ParameterError, check_int, check_range
 
+#: Highest mode frequency a modal-data file may give [Hz]. The 60th bending mode of a short
+#: stiff span is near 20 kHz (f grows as n^2); far beyond that omega^2 overflows (a 1e300 Hz
+#: mode) and such a mode carries nothing a train can excite.
+MODE_FREQUENCY_MAX_HZ = 1e5
+
 __all__ = [
     "ModeSet",
     "simple_span_modes",
@@ -623,6 +628,10 @@ def read_modes_file(path, span_m=None, n_spans=None, mass_per_length=None) -> Mo
             if bad.size:
                 raise fail(f"frequency of {header[1 + bad[0]]} = {freq[bad[0]]:g} Hz "
                            "must be > 0", lineno)
+            bad = np.nonzero(freq > MODE_FREQUENCY_MAX_HZ)[0]
+            if bad.size:
+                raise fail(f"frequency of {header[1 + bad[0]]} = {freq[bad[0]]:g} Hz is out of "
+                           f"range; allowed (0, {MODE_FREQUENCY_MAX_HZ:g}] Hz", lineno)
             continue
         rows.append([number(f, lineno, "value") for f in fields])
         row_lines.append(lineno)
@@ -674,9 +683,16 @@ def read_modes_file(path, span_m=None, n_spans=None, mass_per_length=None) -> Mo
     shapes = shapes[:, order]
     names = [header[1 + i] for i in order]
 
+    # each shape divided by its largest sample first: the mass integral of a shape given at
+    # 1e300 would overflow to inf and normalise it to zero (a silently rigid girder)
+    amp = np.abs(shapes).max(axis=0)
+    zero = np.nonzero(amp == 0.0)[0]
+    if zero.size:
+        raise fail(f"mode {names[zero[0]]} is zero everywhere")
+    shapes = shapes / amp[None, :]
     pp = CubicSpline(x, shapes, axis=0, bc_type="natural")
     mass = _gauss_mass_integrals(pp, mass_per_length)
-    zero = np.nonzero(mass <= 0.0)[0]
+    zero = np.nonzero(~(mass > 0.0) | ~np.isfinite(mass))[0]
     if zero.size:
         raise fail(f"mode {names[zero[0]]} is zero everywhere")
     scale = 1.0 / np.sqrt(mass)

@@ -18,8 +18,9 @@ import time as _time
 import numpy as np
 from scipy.integrate import solve_ivp
 
+from . import interrupt
 from .controller import LinearController, design_lqg, lqg_as_linear
-from .errors import GapClosedError, SimulationError
+from .errors import GapClosedError, Interrupted, SimulationError
 from .results import RunResult
 from .scenario import Scenario
 from .vehicle import CarModel
@@ -104,6 +105,7 @@ class ReferenceSystem:
         return x, Phi, r, rd
 
     def rhs(self, t, Y):
+        interrupt.check()               # a safe point: stops the segment, the earlier ones stay
         q, qd = Y[self.sl_q], Y[self.sl_qd]
         Z = Y[self.sl_z]
         _, Phi, r, rd = self.surface(t, q, qd)
@@ -189,7 +191,9 @@ def solve_reference(sc: Scenario, controller: LinearController | None = None, *,
     -------
     RunResult
         With ``status == "failed"`` and the samples up to the failure if a gap closes (or
-        opens beyond the nominal gap); the message names car, magnet, time and x.
+        opens beyond the nominal gap); the message names car, magnet, time and x. With
+        ``status == "interrupted"`` and the samples of the segments completed before an
+        interrupt (:mod:`maglev.interrupt`).
     """
     wall0 = _time.perf_counter()
     sysm = ReferenceSystem(sc, controller)
@@ -212,8 +216,12 @@ def solve_reference(sc: Scenario, controller: LinearController | None = None, *,
         sel = t_out[(t_out >= t0) & ((t_out <= t1 + 1e-12) if last else (t_out < t1))]
         # the segment end is always evaluated: it is the next segment's initial state
         t_eval = np.append(sel, t1) if (sel.size == 0 or sel[-1] < t1) else sel
-        sol = solve_ivp(sysm.rhs, (t0, t1), Y, method=method, rtol=rtol, atol=atol,
-                        t_eval=t_eval, events=event)
+        try:
+            sol = solve_ivp(sysm.rhs, (t0, t1), Y, method=method, rtol=rtol, atol=atol,
+                            t_eval=t_eval, events=event)
+        except Interrupted as e:
+            failed = e
+            break
         nfev += sol.nfev
         is_sample = np.isin(sol.t, sel)
         ts.append(sol.t[is_sample])
@@ -230,7 +238,10 @@ def solve_reference(sc: Scenario, controller: LinearController | None = None, *,
     res = sysm.outputs(t_arr, Y_arr)
     res.info.update(nfev=nfev, method=f"monolithic {method}", rtol=rtol, atol=atol,
                     wall_time_s=_time.perf_counter() - wall0, t_end=t_end)
-    if failed is not None:
+    if isinstance(failed, Interrupted):
+        res.status = "interrupted"
+        res.message = f"{failed} at t = {res.time[-1] if res.time.size else 0.0:.6g} s"
+    elif failed is not None:
         res.status, res.message = "failed", str(failed)
         res.info["error"] = failed
     return res

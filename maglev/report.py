@@ -1,25 +1,150 @@
-"""Files a run writes: ``summary.json``, ``timeseries.csv`` and the paper's Fig. 5 as PNG."""
+"""Files a run writes: ``summary.json``, ``timeseries.csv`` and the paper's Fig. 5 as PNG.
+
+Every file is written by :func:`atomic_write`: to a temporary name in the same folder, then
+renamed, so that no file is ever half-written (an interrupt or a full disk leaves the old file
+or none). :func:`check_output_dir` and :func:`check_output_file` validate an output location
+before any computing, so that a run's results are never lost to an unwritable ``--out``.
+:func:`write_all` writes the whole set of a run and removes a file of the set that an older
+run left in the folder and this run does not write (a ``fig5.png`` beside a newer summary).
+"""
 
 from __future__ import annotations
 
+import contextlib
 import json
+import os
+import tempfile
 from pathlib import Path
 
 import numpy as np
 
+from . import interrupt
+from .errors import OutputError
 from .results import RunResult
 from .scenario import Scenario
+
+#: The files of a run's result set, in :func:`write_all`'s order (summary last: it is written
+#: once the others are in place).
+RESULT_FILES = ("timeseries.csv", "fig5.png", "summary.json")
+
+
+def atomic_write(path, write, *, mode: str = "w") -> Path:
+    """Write a file through a temporary file in its folder and an atomic rename.
+
+    Parameters
+    ----------
+    path : str or Path
+        The file to write; its folder must exist.
+    write : callable
+        ``write(fh)`` writes the content to the open file object ``fh``, or, with
+        ``mode="path"``, ``write(tmp_path)`` writes a file at ``tmp_path`` itself (for
+        writers that take a file name, such as matplotlib's or a zip writer).
+    mode : str
+        ``"w"`` (text), ``"wb"`` (binary) or ``"path"``.
+
+    Raises
+    ------
+    OutputError
+        The file cannot be written (the message names it and the system's reason).
+    """
+    path = Path(path)
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=path.parent)
+    except OSError as e:
+        raise OutputError(f"cannot write {path}: {e.strerror or e}") from None
+    tmp = Path(tmp)
+    try:
+        if mode == "path":
+            os.close(fd)
+            write(tmp)
+        else:
+            with os.fdopen(fd, mode, **({"encoding": "utf-8"} if "b" not in mode else {})) as fh:
+                write(fh)
+        os.chmod(tmp, 0o644)            # mkstemp makes it private; results are ordinary files
+        os.replace(tmp, path)
+    except OSError as e:
+        raise OutputError(f"cannot write {path}: {e.strerror or e}") from None
+    finally:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+    return path
+
+
+def _nearest_existing(p: Path) -> Path:
+    q = p
+    while not q.exists() and q != q.parent:
+        q = q.parent
+    return q
+
+
+def _probe_writable(folder: Path, what: str) -> None:
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=".maglev-probe.", dir=folder)
+    except OSError as e:
+        raise OutputError(f"{what}: cannot write in {folder} ({e.strerror or e})") from None
+    os.close(fd)
+    os.unlink(tmp)
+
+
+def check_output_dir(path, option: str = "--out") -> Path:
+    """Validate an output folder before any computing; return it as a Path (not created).
+
+    The folder may exist (then it must be a folder that can be written) or not (then its
+    nearest existing ancestor must be a folder that can be written, and no part of the path
+    a file). Writability is probed by creating and removing a file, which also holds for root
+    and for read-only file systems.
+
+    Raises
+    ------
+    OutputError
+        One line naming ``option``, the path and why it cannot be used.
+    """
+    if path is None or str(path).strip() == "":
+        raise OutputError(f"{option} is empty; give a folder, e.g. {option} results/run")
+    p = Path(path)
+    what = f"{option} {str(p)!r}"
+    if p.exists():
+        if not p.is_dir():
+            raise OutputError(f"{what} is not a folder (it is a file or a device)")
+        _probe_writable(p, what)
+        return p
+    base = _nearest_existing(p)
+    if not base.is_dir():
+        raise OutputError(f"{what}: {base} is a file, not a folder")
+    _probe_writable(base, what)
+    return p
+
+
+def check_output_file(path, option: str = "--out", suffix: str | None = None) -> Path:
+    """Validate an output file's location before any computing (see :func:`check_output_dir`).
+
+    The path must not be an existing folder or device, must end in ``suffix`` when given, and
+    its folder must exist or be creatable, and be writable.
+    """
+    if path is None or str(path).strip() == "":
+        raise OutputError(f"{option} is empty; give a file name")
+    p = Path(path)
+    what = f"{option} {str(p)!r}"
+    if suffix is not None and p.suffix.lower() != suffix:
+        raise OutputError(f"{what} must end in {suffix}")
+    if p.exists() and not p.is_file():
+        raise OutputError(f"{what} is not a regular file (a folder or a device)")
+    check_output_dir(p.parent, option=f"{option} folder")
+    return p
 
 
 def write_timeseries(res: RunResult, path: Path) -> None:
     cols = res.columns()
     data = np.column_stack([c for _, c in cols]) if len(res.time) else np.zeros((0, len(cols)))
-    np.savetxt(path, data, delimiter=",", header=",".join(n for n, _ in cols), comments="", fmt="%.9g")
+    atomic_write(path, lambda fh: np.savetxt(fh, data, delimiter=",",
+                                             header=",".join(n for n, _ in cols), comments="",
+                                             fmt="%.9g"))
 
 
 def write_summary(summary: dict, path: Path) -> None:
     # strict JSON: a value that is not finite is written as null
-    path.write_text(json.dumps(_finite(summary), indent=2, default=_json_default, allow_nan=False) + "\n")
+    text = json.dumps(_finite(summary), indent=2, default=_json_default, allow_nan=False) + "\n"
+    atomic_write(path, lambda fh: fh.write(text))
 
 
 def _finite(o):
@@ -74,17 +199,39 @@ def plot_fig5(sc: Scenario, res: RunResult, path: Path, title: str = "") -> None
         a.axvspan(t_on, t_off, color="0.9", zorder=0)
     fig.suptitle(title or f"V = {sc.V*3.6:.0f} km/h")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    try:
+        atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"), mode="path")
+    finally:
+        plt.close(fig)
 
 
 def write_all(sc: Scenario, res: RunResult, summary: dict, out: Path, title: str = "") -> list[Path]:
-    out.mkdir(parents=True, exist_ok=True)
-    paths = [out / "summary.json", out / "timeseries.csv", out / "fig5.png"]
-    write_summary(summary, paths[0])
-    write_timeseries(res, paths[1])
-    if len(res.time) > 1:
-        plot_fig5(sc, res, paths[2], title)
-    else:
-        paths.pop()
+    """Write the result set of a run into ``out`` (created); returns the files written.
+
+    Each file is written atomically, ``summary.json`` last (an older one is removed first); a file of :data:`RESULT_FILES`
+    that this run does not write (``fig5.png`` of a run with fewer than two samples) is
+    removed, so the folder never mixes two runs. Signals are deferred meanwhile
+    (:mod:`maglev.interrupt`), so an interrupt cannot split the set.
+    """
+    out = Path(out)
+    with interrupt.deferred():
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            raise OutputError(f"cannot create the folder {out}: {e.strerror or e}") from None
+        # the old summary goes first: a set without summary.json is no result, so a process
+        # killed between two renames (SIGKILL, power) never leaves a summary beside foreign files
+        with contextlib.suppress(FileNotFoundError):
+            (out / "summary.json").unlink()
+        paths = [out / "timeseries.csv"]
+        write_timeseries(res, paths[0])
+        fig = out / "fig5.png"
+        if len(res.time) > 1:
+            plot_fig5(sc, res, fig, title)
+            paths.append(fig)
+        else:
+            with contextlib.suppress(FileNotFoundError):
+                fig.unlink()
+        write_summary(summary, out / "summary.json")
+        paths.insert(0, out / "summary.json")
     return paths

@@ -39,6 +39,14 @@ __all__ = [
 #: fair and poor are the normal profile rescaled).
 LEVELS_M = {"none": 0.0, "fair": 2.1e-3, "normal": 4.1e-3, "poor": 6.1e-3}
 
+#: The level that uses a roughness file as given (no rescaling); the default with a file.
+LEVEL_FILE = "file"
+
+#: Largest peak |z_r| [m] of a file used as given. Guideway irregularities are millimetres
+#: (the paper's levels are 2.1 to 6.1 mm against a 10 mm nominal gap); a peak beyond 0.1 m is
+#: almost surely a file written in mm (1000x) or corrupt, and would only end in a closed gap.
+FILE_PEAK_MAX_M = 0.1
+
 #: FRA PSD break frequencies [cycles/m] and the frequency above which "fra-white" is flat.
 FRA_W1 = 0.0233
 FRA_W2 = 0.131
@@ -494,9 +502,16 @@ def _check_stretch(x_start, x_end, fade_in_m):
 
 
 def _check_level(level, allow_none: bool):
+    """None (as given; only where ``allow_none``), or a key of :data:`LEVELS_M`; the level
+    ``"file"`` is None where a file is given and refused otherwise."""
+    if level == LEVEL_FILE and allow_none:
+        return None
     if level is None and allow_none:
         return None
-    return check_choice("roughness.level", level, tuple(LEVELS_M))
+    if level == LEVEL_FILE:
+        raise ParameterError("roughness.level = 'file' uses roughness.file as given, but no "
+                             "roughness.file is set")
+    return check_choice("roughness.level", level, tuple(LEVELS_M) + ((LEVEL_FILE,) if allow_none else ()))
 
 
 def zero_profile(x_start: float, x_end: float) -> RoughnessProfile:
@@ -686,7 +701,7 @@ def profile_from_csv(path, level: str | None = None, fade_in_m: float = 0.0,
     path : str or os.PathLike
         CSV file, see :func:`read_profile_csv`.
     level : str or None
-        None: use the file as given; else a key of :data:`LEVELS_M`.
+        None or ``"file"``: use the file as given; else a key of :data:`LEVELS_M`.
     fade_in_m : float
         Fade-in length [m] from x_start.
     x_start, x_end : float, optional
@@ -695,7 +710,8 @@ def profile_from_csv(path, level: str | None = None, fade_in_m: float = 0.0,
     Raises
     ------
     DataFileError
-        Malformed file, or the file does not cover the stretch.
+        Malformed file, the file does not cover the stretch, or (used as given) its peak over
+        the stretch exceeds :data:`FILE_PEAK_MAX_M`.
     """
     level = _check_level(level, allow_none=True)
     name = os.fspath(path)
@@ -719,6 +735,10 @@ def profile_from_csv(path, level: str | None = None, fade_in_m: float = 0.0,
     else:
         p = RoughnessProfile(full.breaks, full.c, x0, x1, source=full.source, file_path=name,
                              end_value=full.end_value)
+    if level is None and not p.peak() <= FILE_PEAK_MAX_M:
+        raise DataFileError(f"roughness file {name}: peak |z_m| = {p.peak():.4g} m over the run's "
+                            f"stretch; allowed <= {FILE_PEAK_MAX_M:g} m as given (z_m is in metres; "
+                            f"set roughness.level to rescale it)")
     return _scale_to(p, level) if level is not None else p
 
 
@@ -745,15 +765,16 @@ def make_profile(level: str | None, seed: int = 1, file=None, x_start: float | N
     """The profile of a run, from the run configuration's ``[roughness]`` table.
 
     * ``level == "none"``: zero, whatever else is given (the file is not read);
-    * ``file`` given: the file's profile, as given if ``level`` is None, else rescaled to the
-      level's peak over [x_start, x_end]; the file must cover that stretch;
+    * ``file`` given: the file's profile, as given if ``level`` is None or ``"file"``, else
+      rescaled to the level's peak over [x_start, x_end]; the file must cover that stretch;
     * no file: a synthetic profile (:func:`synthetic_profile`) with ``seed`` and
       ``psd_shape``, scaled to ``level`` (which is then required).
 
     Parameters
     ----------
     level : str or None
-        "none", "fair", "normal" or "poor" (peaks 0, 2.1, 4.1, 6.1 mm), or None.
+        "none", "fair", "normal" or "poor" (peaks 0, 2.1, 4.1, 6.1 mm), or "file" / None
+        (the file as given; a file is then required).
     seed : int
         Seed of the synthetic profile.
     file : str or os.PathLike or None

@@ -89,6 +89,8 @@ class Scenario:
 
 def build(cfg: dict) -> Scenario:
     """Resolve a configuration (see :mod:`maglev.config`) into a :class:`Scenario`."""
+    from .config import resolve
+    resolve(cfg)
     t, g, r, c = cfg["train"], cfg["guideway"], cfg["roughness"], cfg["controller"]
     car = VehicleParams.for_load(t["load"])
     train = TrainParams(car=car, n_cars=t["cars"], car_spacing_m=t["car_spacing_m"],

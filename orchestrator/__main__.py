@@ -4,6 +4,10 @@ import sys
 from .cli import main
 
 code = main()
+# the extracted FMU copies of this run (os._exit skips the atexit hook that removes them)
+_inst = sys.modules.get("orchestrator.instances")
+if _inst is not None:
+    _inst.remove_extracted()
 # Leave without the interpreter's teardown once everything is written and printed: with
 # pythonfmu 0.7 FMUs loaded, glibc sometimes reports heap corruption while the libraries and
 # the embedded slaves are torn down at exit (about one run in ten to twenty here, after every

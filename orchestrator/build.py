@@ -12,7 +12,10 @@ Command line: ``python -m orchestrator build [--out DIR]`` (:func:`cmd_build`).
 
 from __future__ import annotations
 
+import os
+import shutil
 import sys
+import tempfile
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -55,8 +58,14 @@ def build_fmus(out_dir="build/fmus", names=None, **options) -> dict:
     """
     from pythonfmu.builder import FmuBuilder
 
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    from maglev.errors import OutputError
+    from maglev.report import check_output_dir
+
+    out = check_output_dir(out_dir)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise OutputError(f"cannot create the folder {out}: {e.strerror or e}") from None
     opts = {**OPTIONS, **options}
     names = list(FMUS) if names is None else list(names)
     unknown = [n for n in names if n not in FMUS]
@@ -66,25 +75,46 @@ def build_fmus(out_dir="build/fmus", names=None, **options) -> dict:
     for name in names:
         script, ident = FMUS[name]
         before = set(sys.path)
+        # built in a temporary folder beside the destination and renamed into place, so that
+        # an interrupt or a failure never leaves a half-written .fmu (an older one stays)
+        tmp = Path(tempfile.mkdtemp(prefix=f".{ident}.", suffix=".part", dir=out))
         try:
-            path = FmuBuilder.build_FMU(script, dest=out / f"{ident}.fmu",
-                                        project_files=[MAGLEV_DIR], **opts)
+            built = FmuBuilder.build_FMU(script, dest=tmp / f"{ident}.fmu",
+                                         project_files=[MAGLEV_DIR], **opts)
+            os.replace(built, out / f"{ident}.fmu")
+        except OSError as e:
+            raise OutputError(f"cannot write {out / (ident + '.fmu')}: {e.strerror or e}") from None
         finally:
+            shutil.rmtree(tmp, ignore_errors=True)
             # pythonfmu imports the script from its folder (and leaves it on sys.path and in
             # sys.modules); drop both so that a later load of the FMU in this process imports
             # the slave from the FMU's own resources
             sys.modules.pop(script.stem, None)
             for p in set(sys.path) - before:
                 sys.path.remove(p)
-        paths[name] = Path(path)
+        paths[name] = out / f"{ident}.fmu"
     return paths
 
 
 def cmd_build(args) -> int:
-    """CLI hook: ``python -m orchestrator build [--out DIR]``; prints the paths. Exit code 0."""
-    paths = build_fmus(getattr(args, "out", None) or "build/fmus")
-    for name, p in paths.items():
-        print(f"{name}: {p}")
+    """CLI hook: ``python -m orchestrator build [--out DIR]``; prints the paths. Exit code 0.
+
+    ``--out`` is checked before building (:func:`maglev.report.check_output_dir`); each FMU is
+    written whole or not at all, so an interrupt keeps the FMUs completed before it.
+    """
+    from maglev.errors import Interrupted
+
+    out = args.out if getattr(args, "out", None) is not None else "build/fmus"
+    done = []
+    try:
+        for name in FMUS:           # one at a time, so an interrupt can say what is complete
+            p = build_fmus(out, names=[name])[name]
+            done.append(p)
+            print(f"{name}: {p}")
+    except Interrupted as e:
+        e.written = (f"complete FMUs kept: {', '.join(str(p) for p in done)}" if done
+                     else "nothing written")
+        raise
     return 0
 
 

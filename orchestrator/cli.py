@@ -7,7 +7,16 @@ run         co-simulation of the FMUs (builds them first if they are missing)
 build       build the three FMUs into a folder
 export-ssp  write the system as an SSP 1.0 file
 
-Exit codes: 0 success, 1 the run failed midway (results so far are written), 2 bad input.
+Exit codes: 0 success, 1 the run failed midway (results so far are written), 2 bad input
+(one line naming the parameter, file or FMU and the cause), 130 interrupted (SIGINT or SIGTERM;
+a run's results up to the time reached are written and marked ``interrupted``). The table of
+every fault and its message is ``docs/faults.md``.
+
+:func:`main` installs the interrupt handler (:mod:`maglev.interrupt`) and turns every
+:class:`~maglev.errors.MaglevError` into its one line and exit code; a new command only has to
+validate its outputs first (:func:`maglev.report.check_output_dir` / ``check_output_file``),
+compute inside ``interrupt.deferred()`` with ``interrupt.check()`` at its safe points, and
+write through :func:`maglev.report.atomic_write`.
 """
 
 from __future__ import annotations
@@ -17,7 +26,11 @@ import sys
 import time
 from pathlib import Path
 
-from maglev.errors import MaglevError, SimulationError
+from maglev import interrupt
+from maglev.errors import Interrupted, MaglevError, SimulationError
+
+#: exit code of an interrupted command (128 + SIGINT, the shell's convention)
+EXIT_INTERRUPTED = 130
 
 
 def _common(p: argparse.ArgumentParser, out_default: str):
@@ -54,42 +67,60 @@ def cmd_reference(args) -> int:
     from maglev import config, scenario
     from maglev.metrics import summarize
     from maglev.reference import solve_reference
+    from maglev.report import check_output_dir
 
     cfg = config.load(args.config, args.set)
+    out = check_output_dir(args.out)
     wall0 = time.perf_counter()
     sc = scenario.build(cfg)
-    res = solve_reference(sc)
-    wall = time.perf_counter() - wall0
-    summary = summarize(sc, res, wall)
-    summary["method"] = "monolithic"
-    return finish(sc, res, summary, Path(args.out), f"reference, V = {sc.V*3.6:.0f} km/h")
+    with interrupt.deferred():          # the solve stops at a safe point; the samples are kept
+        res = solve_reference(sc)
+        wall = time.perf_counter() - wall0
+        summary = summarize(sc, res, wall)
+        summary["method"] = "monolithic"
+        return finish(sc, res, summary, out, f"reference, V = {sc.V*3.6:.0f} km/h")
 
 
 def finish(sc, res, summary, out: Path, title: str) -> int:
-    """Write the run's files, print the figures; exit code 1 if the run failed midway."""
+    """Write the run's files, print the figures; the exit code.
+
+    0: finished; 1: the run failed midway; 130: interrupted (a signal during the run, or while
+    the complete result was being written). The files are written in every case, with
+    ``status`` ``"ok"``, ``"failed"`` or ``"interrupted"`` in ``summary.json``.
+    """
     from maglev.report import write_all
 
     _report(summary, write_all(sc, res, summary, out, title=title))
+    reached = f"results up to t = {summary['simulated_time_s']:.3f} s written to {out}"
+    if res.status == "interrupted":
+        print(f"{res.message}; {reached}", file=sys.stderr)
+        return EXIT_INTERRUPTED
     if res.status != "ok":
-        print(f"error: {res.message}; results up to t = {summary['simulated_time_s']:.3f} s "
-              f"written to {out}", file=sys.stderr)
+        print(f"error: {res.message}; {reached}", file=sys.stderr)
         h = summary.get("step_s")
         if h and ("touched the rail" in res.message or "opened beyond" in res.message):
             # a coupling that is unstable at this step looks the same as a real contact
             print(f"note: a co-simulation that is unstable at its step ends the same way; "
                   f"rerun with --step {h / 2:g} to tell the two apart", file=sys.stderr)
         return 1
+    if interrupt.pending():
+        print(f"interrupted by {interrupt.pending()} while writing; the run had finished and its "
+              f"complete results are written to {out}", file=sys.stderr)
+        return EXIT_INTERRUPTED
     return 0
 
 
+def _fmt(v, spec):
+    return "n/a" if v is None else format(v, spec)
+
+
 def _report(summary, paths):
-    dmf = summary.get("dmf_max")
-    print(f"max air-gap fluctuation on the girders {summary['airgap_max_mm']:.3f} mm "
-          f"(whole run {summary['airgap_max_run_mm']:.3f} mm), "
-          f"DMF max {'n/a' if dmf is None else f'{dmf:.4f}'}, "
+    print(f"max air-gap fluctuation on the girders {_fmt(summary['airgap_max_mm'], '.3f')} mm "
+          f"(whole run {_fmt(summary['airgap_max_run_mm'], '.3f')} mm), "
+          f"DMF max {_fmt(summary.get('dmf_max'), '.4f')}, "
           f"simulated {summary['simulated_time_s']:.2f} s in {summary['wall_time_s']:.2f} s"
           + (f" ({summary['stepping_wall_time_s']:.2f} s stepping the FMUs, "
-             f"{summary['realtime_factor']:.1f}x real time)"
+             f"{_fmt(summary.get('realtime_factor'), '.1f')}x real time)"
              if summary.get("stepping_wall_time_s") else ""))
     for p in paths:
         print(f"wrote {p}")
@@ -115,15 +146,21 @@ COMMANDS = {"reference": cmd_reference, "run": cmd_run, "build": cmd_build,
 
 
 def main(argv=None) -> int:
-    args = build_parser().parse_args(argv)
+    """Run one command; returns its exit code (0, 1, 2 or 130), never raises for a user's
+    mistake, a foreign FMU's fault or an interrupt."""
+    interrupt.install()
     try:
+        args = build_parser().parse_args(argv)
         return COMMANDS[args.command](args)
     except SimulationError as e:
         print(f"error: {e}", file=sys.stderr)
         return 1
+    except Interrupted as e:
+        print(f"{e}; {getattr(e, 'written', 'nothing written')}", file=sys.stderr)
+        return EXIT_INTERRUPTED
     except MaglevError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt:           # before the handler was installed
+        print("interrupted; nothing written", file=sys.stderr)
+        return EXIT_INTERRUPTED

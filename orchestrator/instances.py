@@ -7,22 +7,172 @@ the plain-Python components (no build) and run unchanged on real FMUs:
     Resolve variable names to value references once; ``group.set(values)`` and
     ``group.get() -> array`` then transfer all of them in one FMI call.
 ``do_step(t, h)``, ``get_state()``, ``set_state(s)``, ``free_state(s)``, ``terminate()``
-    ``do_step`` raises :class:`StepError` naming the instance, the time and the cause.
+    ``do_step`` raises :class:`StepError` naming the instance, the time and the cause; so does
+    a transfer that fails or gives a value that is not finite (NaN, inf), naming the variable.
 ``calls``
     Number of FMI calls made (the benchmark reports it).
 
 :class:`FMUInstance` calls the FMI C functions that fmpy loaded (``fmi2SetReal`` and friends)
 with value-reference arrays and value buffers built once, so a transfer costs one C call.
+
+An FMU file is checked before it is used (:func:`check_fmu_file`: a zip with a readable FMI 2.0
+co-simulation modelDescription and a binary for this platform), and every failure up to and
+including its initialisation raises :class:`~maglev.errors.FMUError` naming the file and the
+cause, with the FMU's own last log line where it gave one (:func:`check_fmu` runs that whole
+sequence once without a run, e.g. for a parametric study's workers).
+
+Extraction: :func:`extracted` unzips each FMU file once per process into a temporary folder
+(keyed by its path, size and modification time, so a rebuilt FMU is extracted again) and every
+instance of it shares that copy; :func:`remove_extracted` deletes them all. It is registered with
+:mod:`atexit`, and the command line and the test session, which leave with ``os._exit``, call it
+themselves.
 """
 
 from __future__ import annotations
 
+import atexit
 import ctypes
+import math
+import os
+import shutil
+import tempfile
+import zipfile
 from pathlib import Path
 
 import numpy as np
 
-from maglev.errors import ConfigError, SimulationError
+from maglev.errors import ConfigError, FMUError, ParameterError, SimulationError
+
+#: prefix of the temporary folders of extracted FMUs (so that a leftover one is recognisable)
+EXTRACT_PREFIX = "maglev-fmu-"
+
+_extracted: dict[tuple, str] = {}
+
+
+def _fmu_key(path) -> tuple:
+    p = Path(path).resolve()
+    st = p.stat()
+    return (str(p), st.st_size, st.st_mtime_ns)
+
+
+def extracted(path) -> str:
+    """The folder of an extracted copy of the FMU at ``path``, unzipped once per process.
+
+    The copy is reused while the file keeps its size and modification time; a changed file
+    gets a new copy (the old one is removed). All copies are removed by :func:`remove_extracted`.
+
+    Raises
+    ------
+    FMUError
+        The file cannot be read or unzipped.
+    """
+    from fmpy import extract
+    try:
+        key = _fmu_key(path)
+    except OSError as e:
+        raise FMUError(f"FMU {path}: cannot be read ({e.strerror or e})") from None
+    d = _extracted.get(key)
+    if d is not None and os.path.isdir(d):
+        return d
+    for old in [k for k in _extracted if k[0] == key[0]]:     # the file changed: drop its copy
+        shutil.rmtree(_extracted.pop(old), ignore_errors=True)
+    d = tempfile.mkdtemp(prefix=EXTRACT_PREFIX + Path(path).stem + "-")
+    try:
+        extract(str(path), unzipdir=d)
+    except Exception as e:             # truncated, not a zip, unreadable member
+        shutil.rmtree(d, ignore_errors=True)
+        raise FMUError(f"FMU {path}: cannot be unzipped ({_cause(e)})") from None
+    _extracted[key] = d
+    return d
+
+
+def remove_extracted() -> int:
+    """Remove every extracted FMU copy of this process; returns how many were removed.
+
+    Instances still loaded keep working on Linux (their libraries stay mapped), but call it
+    when the instances are done with (the end of a run or of a worker).
+    """
+    n = 0
+    while _extracted:
+        _, d = _extracted.popitem()
+        shutil.rmtree(d, ignore_errors=True)
+        n += 1
+    return n
+
+
+atexit.register(remove_extracted)
+
+
+def _cause(e: BaseException) -> str:
+    text = " ".join(str(e).split()) or type(e).__name__
+    return text if len(text) <= 300 else text[:297] + "..."
+
+
+def check_fmu_file(path, *, what: str = "FMU"):
+    """Check the FMU file at ``path`` without loading it; returns its model description.
+
+    Checks: the file exists and is a zip; its ``modelDescription.xml`` exists and parses;
+    FMI version 2.0; co-simulation; a binary for this platform.
+
+    Raises
+    ------
+    FMUError
+        One line naming ``what``, the file and the first problem found.
+    """
+    from fmpy import platform, read_model_description
+
+    name = f"{what} {path}"
+    p = Path(path)
+    if not p.is_file():
+        raise FMUError(f"{name}: no such file")
+    if not zipfile.is_zipfile(p):
+        raise FMUError(f"{name}: not a zip file (not an FMU, or truncated)")
+    try:
+        with zipfile.ZipFile(p) as z:
+            members = set(z.namelist())
+            bad = z.testzip()
+    except (zipfile.BadZipFile, OSError, EOFError, ValueError) as e:
+        raise FMUError(f"{name}: damaged zip file ({_cause(e)})") from None
+    if bad is not None:
+        raise FMUError(f"{name}: damaged zip member {bad} (truncated or corrupt)")
+    if "modelDescription.xml" not in members:
+        raise FMUError(f"{name}: no modelDescription.xml (not an FMU)")
+    try:
+        md = read_model_description(str(p))
+    except Exception as e:             # lxml syntax errors, fmpy's own checks, bad attributes
+        raise FMUError(f"{name}: modelDescription.xml cannot be read ({_cause(e)})") from None
+    if md.fmiVersion != "2.0":
+        raise FMUError(f"{name}: FMI version {md.fmiVersion}; only FMI 2.0 is supported")
+    if md.coSimulation is None:
+        raise FMUError(f"{name}: not a co-simulation FMU (model exchange only)")
+    ident = md.coSimulation.modelIdentifier
+    ext = {"win64": ".dll", "win32": ".dll", "darwin64": ".dylib"}.get(platform, ".so")
+    if f"binaries/{platform}/{ident}{ext}" not in members:
+        have = sorted({m.split("/")[1] for m in members
+                       if m.startswith("binaries/") and m.count("/") >= 2 and m.split("/")[1]})
+        raise FMUError(f"{name}: no binary for this platform ({platform}; the FMU has "
+                       f"{', '.join(have) or 'none'})")
+    return md
+
+
+def check_fmu(path, parameters: dict | None = None, *, what: str = "FMU") -> None:
+    """Check an FMU up to and including its initialisation, then free it.
+
+    :func:`check_fmu_file`, then instantiate, set ``parameters`` (checked against the types the
+    FMU declares), ``fmi2SetupExperiment``, ``fmi2EnterInitializationMode`` and
+    ``fmi2ExitInitializationMode``, as a run does. For a command that wants to refuse a bad
+    FMU before it starts computing.
+
+    Raises
+    ------
+    FMUError
+        The file or one of those calls failed (the message names the file and the cause,
+        with the FMU's own log line where it gave one).
+    ParameterError, ConfigError
+        A parameter the FMU does not declare, or of the wrong type or range.
+    """
+    inst = FMUInstance(path, "check", parameters or {}, what=what)
+    inst.terminate()
 
 
 class StepError(SimulationError):
@@ -66,36 +216,49 @@ class FMUInstance:
         Start values by variable name (Real, Integer, Boolean, String), set before
         initialisation; a name the FMU does not declare as a parameter is refused.
     unzipdir : str, optional
-        An already extracted copy (several instances of one FMU share it).
+        An already extracted copy (default: :func:`extracted`, shared by every instance of the
+        file in this process).
+    md : fmpy ModelDescription, optional
+        The file's model description, already checked by :func:`check_fmu_file`.
+    what : str
+        What the file is, for messages (e.g. ``"--controller FMU"``).
+
+    Raises
+    ------
+    FMUError
+        The file is not a usable FMU, or it fails to instantiate, to set up or to initialise.
+    ParameterError, ConfigError
+        A parameter it does not declare, or whose value does not fit the declared type.
     """
 
     def __init__(self, path, name: str, parameters: dict | None = None, *, unzipdir=None,
-                 start_time: float = 0.0, logger=None):
-        from fmpy import extract, read_model_description
+                 start_time: float = 0.0, logger=None, md=None, what: str = "FMU"):
         from fmpy.fmi2 import FMU2Slave
 
         self.name = name
         self.path = str(path)
-        self.md = read_model_description(self.path)
-        if self.md.coSimulation is None:
-            raise ConfigError(f"{path}: not a co-simulation FMU")
-        self.unzipdir = unzipdir or extract(self.path)
+        self.what = what
+        self.md = md if md is not None else check_fmu_file(self.path, what=what)
+        self.unzipdir = unzipdir or extracted(self.path)
         self.vars = {v.name: v for v in self.md.modelVariables}
-        self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self.unzipdir,
-                             modelIdentifier=self.md.coSimulation.modelIdentifier,
-                             instanceName=name)
         self.calls = 0
         self.last_log = ""
         self.failed = False
-        self.fmu.instantiate(loggingOn=True, callbacks=self._callbacks())
-        self.fmu.setupExperiment(startTime=start_time)
+        self.t = float(start_time)      # the time the instance has reached (for messages)
+        self.fmu = None
         try:
-            self._apply_parameters(parameters or {})
-        except ConfigError:             # refused before the FMU saw it: safe to free
-            self.fmu.freeInstance()
-            raise
-        self.fmu.enterInitializationMode()
-        self.fmu.exitInitializationMode()
+            self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self.unzipdir,
+                                 modelIdentifier=self.md.coSimulation.modelIdentifier,
+                                 instanceName=name)
+        except Exception as e:          # the shared library does not load (missing symbols, ...)
+            raise FMUError(f"{what} {self.path}: its binary cannot be loaded ({_cause(e)})") from None
+        params = self._checked_parameters(parameters or {})
+        self._init_call("fmi2Instantiate", self.fmu.instantiate, loggingOn=True,
+                        callbacks=self._callbacks())
+        self._init_call("fmi2SetupExperiment", self.fmu.setupExperiment, startTime=start_time)
+        self._apply_parameters(params)
+        self._init_call("fmi2EnterInitializationMode", self.fmu.enterInitializationMode)
+        self._init_call("fmi2ExitInitializationMode", self.fmu.exitInitializationMode)
         self.calls += 4
         f = self.fmu._functions
         self._c_set = f["fmi2SetReal"]
@@ -132,22 +295,50 @@ class FMUInstance:
     def parameter_names(self):
         return [v.name for v in self.md.modelVariables if v.causality == "parameter"]
 
-    def _apply_parameters(self, params: dict):
+    def _init_call(self, function: str, f, *args, **kw):
+        """One call of the set-up sequence; a failure is an unusable FMU (FMUError)."""
+        from fmpy.fmi1 import FMICallException
+        try:
+            return f(*args, **kw)
+        except FMICallException as e:
+            self._note_status(e.status)
+            if function == "fmi2Instantiate":
+                self.failed = True
+            raise FMUError(f"{self.what} {self.path}: {function} returned "
+                           f"{_STATUS.get(e.status, e.status)}{self._last_message()}") from None
+        except Exception as e:          # fmpy raises a plain Exception for a NULL instance
+            self.failed = True
+            raise FMUError(f"{self.what} {self.path}: {function} failed ({_cause(e)})"
+                           f"{self._last_message()}") from None
+
+    def _checked_parameters(self, params: dict) -> list:
+        """``[(variable, value), ...]`` with every value checked against the declared type
+        (and the declared min/max of a number), before the FMU sees any of them."""
+        out = []
+        fname = Path(self.path).name
         for key, value in params.items():
             v = self.vars.get(key)
             if v is None or v.causality != "parameter":
                 valid = ", ".join(self.parameter_names)
-                raise ConfigError(f"{Path(self.path).name} ({self.name}) has no parameter {key!r}; "
+                raise ConfigError(f"{fname} ({self.name}) has no parameter {key!r}; "
                                   f"its parameters: {valid}")
+            out.append((v, _check_value(f"{fname} parameter {key}", v, value)))
+        return out
+
+    def _apply_parameters(self, params: list):
+        from fmpy.fmi1 import FMICallException
+        for v, value in params:
             vr = [v.valueReference]
-            if v.type == "Real":
-                self.fmu.setReal(vr, [float(value)])
-            elif v.type in ("Integer", "Enumeration"):
-                self.fmu.setInteger(vr, [int(value)])
-            elif v.type == "Boolean":
-                self.fmu.setBoolean(vr, [bool(value)])
-            elif v.type == "String":
-                self.fmu.setString(vr, [str(value)])
+            setter = {"Real": self.fmu.setReal, "Integer": self.fmu.setInteger,
+                      "Enumeration": self.fmu.setInteger, "Boolean": self.fmu.setBoolean,
+                      "String": self.fmu.setString}[v.type]
+            try:
+                setter(vr, [value])
+            except FMICallException as e:
+                self._note_status(e.status)
+                raise FMUError(f"{self.what} {self.path}: setting parameter {v.name} = {value!r} "
+                               f"returned {_STATUS.get(e.status, e.status)}"
+                               f"{self._last_message()}") from None
             self.calls += 1
 
     def port_group(self, names) -> PortGroup:
@@ -161,6 +352,8 @@ class FMUInstance:
         ptr = buf.ctypes.data_as(ctypes.POINTER(ctypes.c_double))
         comp, c_set, c_get = self._comp, self._c_set, self._c_get
 
+        isfinite = math.isfinite
+
         def setter(values):
             buf[:n] = values
             self.calls += 1
@@ -173,7 +366,12 @@ class FMUInstance:
             status = c_get(comp, vr, n, ptr)
             if status > 1:
                 self._transfer_failed("fmi2GetReal", names, status)
-            return buf[:n].copy()
+            v = buf[:n].copy()
+            # one dot product tells all values are finite (a NaN or inf makes it non-finite;
+            # values beyond 1e154 overflow it and are then checked one by one)
+            if not isfinite(v.dot(v)):
+                _check_finite(self.name, self.t, names, v)
+            return v
 
         return PortGroup(self, names, setter, getter)
 
@@ -184,6 +382,7 @@ class FMUInstance:
             self._note_status(status)
             raise StepError(self.name, t, f"fmi2DoStep returned status {status} "
                             f"({_STATUS.get(status, '?')}){self._last_message()}")
+        self.t = t + h
 
     def _last_message(self):
         # pythonfmu logs the exception text through the logger callback
@@ -191,7 +390,8 @@ class FMUInstance:
 
     def _transfer_failed(self, function, names, status):
         self._note_status(status)
-        raise StepError(self.name, float("nan"), f"{function}({', '.join(names)}) returned "
+        shown = ", ".join(names[:4]) + (f", ... ({len(names)} variables)" if len(names) > 4 else "")
+        raise StepError(self.name, self.t, f"{function}({shown}) returned "
                         f"{_STATUS.get(status, '?')}{self._last_message()}")
 
     def _note_status(self, status: int):
@@ -224,16 +424,78 @@ class FMUInstance:
         (and ``fmi2Terminate`` would call into the released object): the double release
         corrupts the heap of the process. Leaving a failed instance loaded costs its memory.
         """
-        if self.failed:
+        if self.failed or self.fmu is None or not getattr(self, "_comp", None):
             return
         try:
             self._call(self.fmu.terminate)
         finally:
             if not self.failed:
                 self.fmu.freeInstance()
+            self._comp = None               # terminated: a second call does nothing
 
 
-_STATUS = {2: "discard", 3: "error", 4: "fatal", 5: "pending"}
+_STATUS = {1: "warning", 2: "discard", 3: "error", 4: "fatal", 5: "pending"}
+
+
+def _check_finite(instance: str, t: float, names, values) -> None:
+    """Raise StepError naming the first variable of ``names`` whose value is NaN or inf."""
+    bad = np.nonzero(~np.isfinite(values))[0]
+    if bad.size:
+        i = int(bad[0])
+        more = f" (and {bad.size - 1} more)" if bad.size > 1 else ""
+        raise StepError(instance, t, f"{names[i]} = {float(values[i])!r} is not finite{more}")
+
+
+_INT32 = (-2 ** 31, 2 ** 31 - 1)
+
+
+def _check_value(name: str, var, value):
+    """``value`` converted to the FMI type of ``var``, or ParameterError naming ``name``.
+
+    Real: a finite number (not a boolean); Integer / Enumeration: a whole number within 32
+    bits; Boolean: true or false; String: a string. A declared min/max bounds a number.
+    """
+    typ = var.type
+    if typ == "Real":
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ParameterError(f"{name} = {value!r}: the FMU declares it Real; give a number")
+        x = float(value)
+        if not math.isfinite(x):
+            raise ParameterError(f"{name} = {value!r} is not a finite number")
+    elif typ in ("Integer", "Enumeration"):
+        if isinstance(value, bool) or not (isinstance(value, int) or
+                                           (isinstance(value, float) and value.is_integer())):
+            raise ParameterError(f"{name} = {value!r}: the FMU declares it {typ}; give a whole number")
+        x = int(value)
+        if not _INT32[0] <= x <= _INT32[1]:
+            raise ParameterError(f"{name} = {value!r} is out of range; allowed "
+                                 f"[{_INT32[0]}, {_INT32[1]}] (32-bit {typ})")
+    elif typ == "Boolean":
+        if not isinstance(value, bool):
+            raise ParameterError(f"{name} = {value!r}: the FMU declares it Boolean; give true or false")
+        return value
+    elif typ == "String":
+        if not isinstance(value, str):
+            raise ParameterError(f"{name} = {value!r}: the FMU declares it String; give a quoted string")
+        return value
+    else:
+        raise ParameterError(f"{name}: the FMU declares it of type {typ}, which cannot be set")
+    lo = _declared(var, "min")
+    hi = _declared(var, "max")
+    if (lo is not None and x < lo) or (hi is not None and x > hi):
+        rng = f"[{'-inf' if lo is None else f'{lo:g}'}, {'inf' if hi is None else f'{hi:g}'}]"
+        raise ParameterError(f"{name} = {value!r} is out of the range the FMU declares; allowed {rng}")
+    return x
+
+
+def _declared(var, attr):
+    v = getattr(var, attr, None)
+    if v in (None, ""):
+        return None
+    try:
+        return float(v)
+    except (TypeError, ValueError):
+        return None
 
 
 # --------------------------------------------------------------------------------------------
@@ -244,6 +506,7 @@ class ComponentInstance:
         self.comp = component
         self.name = name
         self.calls = 0
+        self.t = 0.0
         self.vars = set(component.input_names()) | set(component.output_names())
 
     @property
@@ -275,7 +538,10 @@ class ComponentInstance:
 
         def getter():
             self.calls += 1
-            return c.output_vector()[out_idx].copy()
+            v = c.output_vector()[out_idx].copy()
+            if not math.isfinite(v.dot(v)):
+                _check_finite(self.name, self.t, names, v)
+            return v
 
         return PortGroup(self, names, setter, getter)
 
@@ -287,6 +553,7 @@ class ComponentInstance:
             raise StepError(self.name, t, str(e)) from None
         if self.comp.status != "ok":
             raise StepError(self.name, t, self.comp.message or self.comp.status)
+        self.t = t + h
 
     def get_state(self):
         self.calls += 1

@@ -53,8 +53,9 @@ import time as _time
 
 import numpy as np
 
+from maglev import interrupt
 from maglev.components import hermite_derivatives
-from maglev.errors import GapClosedError, ParameterError, SimulationError, check_choice
+from maglev.errors import GapClosedError, Interrupted, ParameterError, SimulationError, check_choice
 from maglev.results import RunResult
 
 from .instances import StepError
@@ -206,7 +207,9 @@ class Master:
 
         A failure (an FMU error, a gap that closes) stops the run; the result then has
         ``status == "failed"``, the samples up to the failure and a message naming the
-        instance or magnet, the time and the cause.
+        instance or magnet, the time and the cause. An interrupt (:mod:`maglev.interrupt`,
+        checked between two steps, never inside an FMU's call) stops it the same way with
+        ``status == "interrupted"``.
         """
         n = int(math.floor(t_end / self.h + 1e-9))
         rec = _Recorder(self, n + 1)
@@ -215,7 +218,9 @@ class Master:
         try:
             self.initialize()
             rec.record(0)
+            check = interrupt.check
             for i in range(1, n + 1):
+                check()
                 self.step()
                 rec.record(i)
                 if bar is not None:
@@ -223,6 +228,9 @@ class Master:
             self.status = "finished"
         except (StepError, SimulationError) as e:
             self.status, self.message = "failed", str(e)
+        except Interrupted as e:
+            self.status = "interrupted"
+            self.message = f"{e} at t = {(rec.n - 1) * self.h if rec.n else 0.0:.6g} s"
         finally:
             if bar is not None:
                 bar.close()
@@ -232,8 +240,8 @@ class Master:
                         iterations=self.n_iterations, iteration_cap_hits=self.n_cap_hits,
                         max_final_change=getattr(self, "max_final_change", None),
                         wall_time_s=_time.perf_counter() - wall0, rates=self.rates)
-        if self.status == "failed":
-            res.status, res.message = "failed", self.message
+        if self.status in ("failed", "interrupted"):
+            res.status, res.message = self.status, self.message
         return res
 
 

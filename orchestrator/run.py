@@ -9,14 +9,15 @@ method, step, number of steps and FMU calls in ``summary.json``.
 
 from __future__ import annotations
 
+import math
 import sys
 import time
 from pathlib import Path
 
-from maglev.errors import ConfigError
+from maglev.errors import ConfigError, ParameterError
 
 from .build import FMUS, build_fmus
-from .master import ALGORITHMS, DEFAULT_METHOD, DEFAULT_STEP, make_master
+from .master import ALGORITHMS, DEFAULT_STEP, make_master
 
 
 def fmu_paths(folder, build_if_missing: bool = True) -> dict:
@@ -33,22 +34,69 @@ def fmu_paths(folder, build_if_missing: bool = True) -> dict:
     return paths
 
 
+#: Most communication steps a run may take: the recorder holds every step's signals (about
+#: 1 kB per step for four cars on twenty girders) and a step costs about 0.5 ms of stepping.
+MAX_STEPS = 1_000_000
+
+
+def check_step(sc, method: str, h: float, controller_period: float = 0.0) -> int:
+    """Refuse a communication step that cannot give the run asked for; returns the step count.
+
+    The step must lie in (0, 0.1] s; the run (``sc.t_end``) must take at most
+    :data:`MAX_STEPS` steps; the last whole step (the run ends at ``floor(t_end / h) h``) must
+    not end before the last magnet has left the girders, so a coarse step never drops part of
+    the crossing silently; ``controller_period`` is only for ``multirate``.
+
+    Raises
+    ------
+    ParameterError
+        One line naming the step, the run's length and what would work.
+    """
+    if not (isinstance(h, (int, float)) and math.isfinite(h) and 0 < h <= 0.1):
+        raise ParameterError(f"--step / cosim.step_s = {h!r} s is out of range; allowed (0, 0.1] s")
+    t_end = sc.t_end
+    n = int(math.floor(t_end / h + 1e-9))
+    if n > MAX_STEPS:
+        raise ParameterError(f"--step / cosim.step_s = {h:g} s would take {n:,} steps for the "
+                             f"{t_end:.4g} s run; allowed at most {MAX_STEPS:,} steps "
+                             f"(a step >= {t_end / MAX_STEPS:.3g} s)")
+    if n < 1:
+        raise ParameterError(f"--step / cosim.step_s = {h:g} s is longer than the run "
+                             f"({t_end:.4g} s)")
+    t_leave = (sc.line.total_length - sc.x_front0 - float(sc.offsets.min())) / sc.V
+    t_stop = n * h
+    if t_stop < t_leave - 1e-9:
+        raise ParameterError(
+            f"--step / cosim.step_s = {h:g} s: the run would stop at its last whole step, "
+            f"t = {t_stop:.6g} s, before the last magnet leaves the girders at t = {t_leave:.6g} s "
+            f"(run {t_end:.6g} s); use a step <= {max(t_end - t_leave, 0.0):.3g} s or a longer "
+            f"guideway.lead_out_m (>= {sc.V * h:.3g} m)")
+    if controller_period and method != "multirate":
+        raise ParameterError(f"cosim.controller_period_s = {controller_period:g} s is used by the "
+                             f"multirate method only, not by {method}; set it to 0 or use "
+                             f"--method multirate")
+    return n
+
+
 def cosimulate(sc, *, fmus=None, controller_fmu=None, method=None, step=None, progress=False,
                in_process=False):
     """Run the co-simulation of scenario ``sc``; returns (RunResult, master, system).
 
     ``in_process=True`` steps the plain-Python components instead of the FMUs (the same
-    models without FMI: for direct tests of the master algorithms).
+    models without FMI: for direct tests of the master algorithms). ``method`` and ``step``
+    default to ``cosim.method`` and ``cosim.step_s`` (0: the method's default step); the step
+    is checked by :func:`check_step`. A foreign FMU that fails to load or initialise raises
+    :class:`~maglev.errors.FMUError`.
     """
     from .system import CosimSystem
 
     cs = sc.config["cosim"]
-    method = method or cs["method"] or DEFAULT_METHOD
+    method = cs["method"] if method is None else method
     if method not in ALGORITHMS:
-        raise ConfigError(f"cosim.method = {method!r} is unknown; valid methods: {', '.join(ALGORITHMS)}")
-    h = step or cs["step_s"] or DEFAULT_STEP[method]
-    if not (0 < h <= 0.1):
-        raise ConfigError(f"--step / cosim.step_s = {h!r} s is out of range; allowed (0, 0.1] s")
+        raise ConfigError(f"--method / cosim.method = {method!r} is unknown; valid methods: "
+                          f"{', '.join(ALGORITHMS)}")
+    h = step if step is not None else (cs["step_s"] or DEFAULT_STEP[method])
+    check_step(sc, method, h, cs["controller_period_s"])
     params = sc.config["controller"]["parameters"]
     if params and controller_fmu is None:
         raise ConfigError("[controller.parameters] are for a foreign controller FMU "
@@ -67,41 +115,63 @@ def cosimulate(sc, *, fmus=None, controller_fmu=None, method=None, step=None, pr
 
 
 def cmd_run(args) -> int:
-    from maglev import config, scenario
+    from maglev import config, interrupt, scenario
     from maglev.metrics import summarize
+    from maglev.report import check_output_dir
+
+    from .instances import check_fmu_file
 
     cfg = config.load(args.config, args.set)
-    if args.method:
+    if args.method is not None:
+        if args.method not in ALGORITHMS:
+            raise ConfigError(f"--method {args.method!r} is unknown; valid methods: "
+                              f"{', '.join(ALGORITHMS)}")
         cfg["cosim"]["method"] = args.method
     if args.step is not None:
+        if not (math.isfinite(args.step) and args.step > 0):
+            raise ParameterError(f"--step = {args.step:g} s is out of range; allowed (0, 0.1] s "
+                                 f"(leave --step out for the method's default)")
         cfg["cosim"]["step_s"] = args.step
+    # every location and file is checked before any computing (a build included)
+    out = check_output_dir(args.out)
+    ctrl = None
+    if args.controller is not None:
+        if not args.controller.strip():
+            raise ConfigError("--controller is empty; give the path of a controller FMU")
+        ctrl = Path(args.controller)
+        check_fmu_file(ctrl, what="--controller FMU")
+    if not str(args.fmus).strip():
+        raise ConfigError("--fmus is empty; give the folder of the built FMUs")
+    if any(not (Path(args.fmus) / f"{ident}.fmu").is_file() for _, ident in FMUS.values()):
+        check_output_dir(args.fmus, option="--fmus")
     paths = fmu_paths(args.fmus)          # a build, if needed, is not part of the run's time
     wall0 = time.perf_counter()
     sc = scenario.build(cfg)
-    ctrl = None
-    if args.controller:
-        ctrl = Path(args.controller)
-        if not ctrl.is_file():
-            raise ConfigError(f"--controller {args.controller!r}: no such FMU file")
+    check_step(sc, cfg["cosim"]["method"],
+               cfg["cosim"]["step_s"] or DEFAULT_STEP[cfg["cosim"]["method"]],
+               cfg["cosim"]["controller_period_s"])
     progress = (not args.no_progress) and sys.stderr.isatty()
-    t0 = time.perf_counter()
-    res, m, system = cosimulate(sc, fmus=paths, controller_fmu=ctrl, progress=progress)
-    t_cosim = time.perf_counter() - t0      # loading the FMUs, initialising and stepping them
-    for note in res.info.get("notes", []):
-        print(f"note: {note}", file=sys.stderr)
-    wall = time.perf_counter() - wall0
-    summary = summarize(sc, res, wall)
-    summary.update(method=m.name, step_s=m.h, n_steps=m.n_steps, fmu_calls=res.info["fmu_calls"],
-                   iterations=m.n_iterations, iteration_cap_hits=m.n_cap_hits,
-                   controller=str(ctrl) if ctrl else "MaglevLQGController (LQG)",
-                   cosim_wall_time_s=t_cosim,
-                   stepping_wall_time_s=res.info["wall_time_s"],
-                   realtime_factor=summary["simulated_time_s"] / res.info["wall_time_s"],
-                   realtime_factor_with_loading=summary["simulated_time_s"] / t_cosim,
-                   notes=res.info.get("notes", []))
-    if m.n_cap_hits:
-        print(f"note: the iteration cap ({m.max_iterations}) was hit in {m.n_cap_hits} of "
-              f"{m.n_steps} steps", file=sys.stderr)
-    from .cli import finish
-    return finish(sc, res, summary, Path(args.out),
-                  f"{m.name}, h = {m.h*1e3:g} ms, V = {sc.V*3.6:.0f} km/h")
+    with interrupt.deferred():     # signals act between steps, never inside an FMU's call
+        t0 = time.perf_counter()
+        res, m, system = cosimulate(sc, fmus=paths, controller_fmu=ctrl, progress=progress)
+        t_cosim = time.perf_counter() - t0  # loading the FMUs, initialising and stepping them
+        for note in res.info.get("notes", []):
+            print(f"note: {note}", file=sys.stderr)
+        wall = time.perf_counter() - wall0
+        summary = summarize(sc, res, wall)
+        stepping = res.info["wall_time_s"]
+        summary.update(method=m.name, step_s=m.h, n_steps=m.n_steps,
+                       fmu_calls=res.info["fmu_calls"],
+                       iterations=m.n_iterations, iteration_cap_hits=m.n_cap_hits,
+                       controller=str(ctrl) if ctrl else "MaglevLQGController (LQG)",
+                       cosim_wall_time_s=t_cosim,
+                       stepping_wall_time_s=stepping,
+                       realtime_factor=summary["simulated_time_s"] / stepping if stepping else None,
+                       realtime_factor_with_loading=summary["simulated_time_s"] / t_cosim,
+                       notes=res.info.get("notes", []))
+        if m.n_cap_hits:
+            print(f"note: the iteration cap ({m.max_iterations}) was hit in {m.n_cap_hits} of "
+                  f"{m.n_steps} steps", file=sys.stderr)
+        from .cli import finish
+        return finish(sc, res, summary, out,
+                      f"{m.name}, h = {m.h*1e3:g} ms, V = {sc.V*3.6:.0f} km/h")

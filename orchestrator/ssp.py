@@ -29,7 +29,7 @@ import zipfile
 from pathlib import Path
 from xml.etree import ElementTree as ET
 
-from maglev.errors import ConfigError, ParameterError
+from maglev.errors import ConfigError, OutputError, ParameterError
 
 __all__ = ["NS", "SSD_NAME", "connections", "component_table", "build_ssd", "export_ssp",
            "cmd_export_ssp"]
@@ -136,10 +136,8 @@ def _ports(kind):
 
 def _check_fmu(kind: str, path: Path) -> None:
     """The FMU at ``path`` declares every port of its component with the same causality and type."""
-    from fmpy import read_model_description
-    md = read_model_description(str(path))
-    if md.coSimulation is None:
-        raise ConfigError(f"{path}: not a co-simulation FMU")
+    from .instances import check_fmu_file
+    md = check_fmu_file(path, what=f"{kind} FMU")
     have = {v.name: v for v in md.modelVariables}
     for p in _ports(kind):
         v = have.get(p.name)
@@ -328,7 +326,11 @@ def export_ssp(sc, fmus: dict, out_path, *, step_size: float | None = None) -> P
         raise ConfigError(f"the three FMUs need distinct file names, got {names}")
     tree = build_ssd(sc, names, step_size=step_size)
     data = ET.tostring(tree.getroot(), encoding="UTF-8", xml_declaration=True)
-    out.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise OutputError(f"cannot create the folder {out.parent}: {e.strerror or e}") from None
+    # a temporary name and a rename: an interrupt or a full disk never leaves a partial .ssp
     tmp = out.with_name(out.name + ".part")
     try:
         with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_DEFLATED) as z:
@@ -337,6 +339,8 @@ def export_ssp(sc, fmus: dict, out_path, *, step_size: float | None = None) -> P
                 # FMUs are zips already: store them as they are
                 z.write(p, f"resources/{p.name}", compress_type=zipfile.ZIP_STORED)
         tmp.replace(out)
+    except OSError as e:
+        raise OutputError(f"cannot write {out}: {e.strerror or e}") from None
     finally:
         tmp.unlink(missing_ok=True)
     return out
@@ -351,14 +355,23 @@ def cmd_export_ssp(args) -> int:
     from maglev import config, scenario
     from .build import FMUS, build_fmus
 
+    from maglev.report import check_output_dir, check_output_file
+
     cfg = config.load(getattr(args, "config", None), getattr(args, "set", None) or [])
-    sc = scenario.build(cfg)
-    folder = Path(getattr(args, "fmus", None) or "build/fmus")
+    out_arg = args.out if getattr(args, "out", None) is not None else "build/system.ssp"
+    check_output_file(out_arg, suffix=".ssp")          # before any building or computing
+    fmus_arg = args.fmus if getattr(args, "fmus", None) is not None else "build/fmus"
+    if not str(fmus_arg).strip():
+        raise ConfigError("--fmus is empty; give the folder of the built FMUs")
+    folder = Path(fmus_arg)
     fmus = {k: folder / f"{ident}.fmu" for k, (_, ident) in FMUS.items()}
     missing = [k for k, p in fmus.items() if not p.is_file()]
     if missing:
+        check_output_dir(folder, option="--fmus")
+    sc = scenario.build(cfg)
+    if missing:
         fmus.update(build_fmus(folder, names=missing))
-    out = export_ssp(sc, fmus, getattr(args, "out", None) or "build/system.ssp")
+    out = export_ssp(sc, fmus, out_arg)
     for key in (("guideway", "modes_file"), ("roughness", "file")):
         f = cfg[key[0]][key[1]]
         if f:

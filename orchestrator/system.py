@@ -67,21 +67,40 @@ class CosimSystem:
             self.ctrls = [ComponentInstance(ControllerComponent(p), f"ctrl{k+1}")
                           for k, p in enumerate(params["controller"])]
         else:
-            from fmpy import extract
-            from .instances import FMUInstance
-            unz = {k: extract(str(v)) for k, v in fmus.items()}
-            self.guideway = FMUInstance(fmus["guideway"], "guideway", params["guideway"],
-                                        unzipdir=unz["guideway"])
-            self.cars = [FMUInstance(fmus["vehicle"], f"car{k+1}", p, unzipdir=unz["vehicle"])
-                         for k, p in enumerate(params["vehicle"])]
-            if controller_fmu is None:
-                self.ctrls = [FMUInstance(fmus["controller"], f"ctrl{k+1}", p,
-                                          unzipdir=unz["controller"])
-                              for k, p in enumerate(params["controller"])]
-            else:
-                cu = extract(str(controller_fmu))
-                self.ctrls = [FMUInstance(controller_fmu, f"ctrl{k+1}", controller_parameters or {},
-                                          unzipdir=cu) for k in range(nc)]
+            from maglev import interrupt
+            from .instances import FMUInstance, check_fmu_file, extracted
+            files = dict(fmus or {})
+            if controller_fmu is not None:
+                files["controller"] = controller_fmu
+            what = {k: f"{k} FMU" for k in files}
+            if controller_fmu is not None:
+                what["controller"] = "--controller FMU"
+            md = {k: check_fmu_file(v, what=what[k]) for k, v in files.items()}
+            unz = {k: extracted(v) for k, v in files.items()}
+            loaded = []
+
+            def load(kind, name, p):
+                # an interrupt is acted upon between two loads (never inside an FMU's call)
+                interrupt.check()
+                inst = FMUInstance(files[kind], name, p, unzipdir=unz[kind], md=md[kind],
+                                   what=what[kind])
+                loaded.append(inst)
+                return inst
+
+            ctrl_params = (params["controller"] if controller_fmu is None
+                           else [controller_parameters or {}] * nc)
+            try:
+                self.guideway = load("guideway", "guideway", params["guideway"])
+                self.cars = [load("vehicle", f"car{k+1}", p) for k, p in enumerate(params["vehicle"])]
+                self.ctrls = [load("controller", f"ctrl{k+1}", p) for k, p in enumerate(ctrl_params)]
+                interrupt.check()
+            except BaseException:
+                for inst in loaded:
+                    try:
+                        inst.terminate()
+                    except Exception:   # a failed instance may refuse; it is left alone
+                        pass
+                raise
         self._connect()
 
     @property

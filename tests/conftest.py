@@ -28,6 +28,9 @@ def pytest_unconfigure(config):
     if os.environ.get("MAGLEV_TEST_TEARDOWN") == "1" or "session" not in _SESSION:
         return
     status = int(_SESSION["session"].exitstatus)
+    inst = sys.modules.get("orchestrator.instances")
+    if inst is not None:            # the extracted FMU copies (os._exit skips atexit)
+        inst.remove_extracted()
     sys.stdout.flush()
     sys.stderr.flush()
     os._exit(status)
