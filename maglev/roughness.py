@@ -735,8 +735,10 @@ def profile_from_csv(path, level: str | None = None, fade_in_m: float = 0.0,
     else:
         p = RoughnessProfile(full.breaks, full.c, x0, x1, source=full.source, file_path=name,
                              end_value=full.end_value)
-    if level is None and not p.peak() <= FILE_PEAK_MAX_M:
-        raise DataFileError(f"roughness file {name}: peak |z_m| = {p.peak():.4g} m over the run's "
+    with np.errstate(over="ignore", invalid="ignore"):    # a huge file: inf/nan, refused
+        peak = p.peak()
+    if level is None and not peak <= FILE_PEAK_MAX_M:
+        raise DataFileError(f"roughness file {name}: peak |z_m| = {peak:.4g} m over the run's "
                             f"stretch; allowed <= {FILE_PEAK_MAX_M:g} m as given (z_m is in metres; "
                             f"set roughness.level to rescale it)")
     return _scale_to(p, level) if level is not None else p

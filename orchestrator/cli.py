@@ -86,10 +86,15 @@ def finish(sc, res, summary, out: Path, title: str) -> int:
 
     0: finished; 1: the run failed midway; 130: interrupted (a signal during the run, or while
     the complete result was being written). The files are written in every case, with
-    ``status`` ``"ok"``, ``"failed"`` or ``"interrupted"`` in ``summary.json``.
+    ``status`` ``"ok"``, ``"failed"`` or ``"interrupted"`` in ``summary.json``, but for a run
+    interrupted before it had two samples (then nothing is written).
     """
     from maglev.report import write_all
 
+    if res.status == "interrupted" and len(res.time) < 2:
+        # interrupted before the first step or reference segment was done: nothing to keep
+        print(f"{res.message}; nothing written", file=sys.stderr)
+        return EXIT_INTERRUPTED
     _report(summary, write_all(sc, res, summary, out, title=title))
     reached = f"results up to t = {summary['simulated_time_s']:.3f} s written to {out}"
     if res.status == "interrupted":

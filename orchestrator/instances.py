@@ -137,6 +137,17 @@ def check_fmu_file(path, *, what: str = "FMU"):
         raise FMUError(f"{name}: damaged zip member {bad} (truncated or corrupt)")
     if "modelDescription.xml" not in members:
         raise FMUError(f"{name}: no modelDescription.xml (not an FMU)")
+    # the version first: fmpy's schema check of an FMI 1.0 file reports missing attributes
+    # instead of the version
+    from xml.etree import ElementTree as ET
+    try:
+        with zipfile.ZipFile(p) as z:
+            root = ET.fromstring(z.read("modelDescription.xml"))
+    except (ET.ParseError, zipfile.BadZipFile, OSError, ValueError) as e:
+        raise FMUError(f"{name}: modelDescription.xml cannot be read ({_cause(e)})") from None
+    version = root.get("fmiVersion")
+    if version != "2.0":
+        raise FMUError(f"{name}: FMI version {version}; only FMI 2.0 is supported")
     try:
         md = read_model_description(str(p))
     except Exception as e:             # lxml syntax errors, fmpy's own checks, bad attributes
@@ -405,7 +416,13 @@ class FMUInstance:
             return f(*args)
         except FMICallException as e:
             self._note_status(e.status)
-            raise
+            raise StepError(self.name, self.t, f"{e.function} returned "
+                            f"{_STATUS.get(e.status, e.status)}{self._last_message()}") from None
+
+    @property
+    def can_get_and_set_state(self) -> bool:
+        """Whether the FMU declares fmi2GetFMUstate / fmi2SetFMUstate (``iterative`` needs them)."""
+        return bool(self.md.coSimulation.canGetAndSetFMUstate)
 
     def get_state(self):
         return self._call(self.fmu.getFMUstate)
@@ -554,6 +571,8 @@ class ComponentInstance:
         if self.comp.status != "ok":
             raise StepError(self.name, t, self.comp.message or self.comp.status)
         self.t = t + h
+
+    can_get_and_set_state = True
 
     def get_state(self):
         self.calls += 1

@@ -50,6 +50,7 @@ from __future__ import annotations
 import math
 import sys
 import time as _time
+from pathlib import Path
 
 import numpy as np
 
@@ -306,6 +307,14 @@ class Iterative(Master):
     order = 2
     #: largest scaled change of the interface signals in the last iteration of any step
     max_final_change = 0.0
+
+    def __init__(self, system, h, **kw):
+        super().__init__(system, h, **kw)
+        for inst in system.instances:
+            if not getattr(inst, "can_get_and_set_state", True):
+                raise ParameterError(f"--method iterative repeats steps from saved states, but "
+                                     f"{Path(inst.path).name} ({inst.name}) declares "
+                                     f"canGetAndSetFMUstate = false; use another method")
 
     def _scaled(self):
         z0, F0, v0 = self.z0, self.F0, self.v0

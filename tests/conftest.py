@@ -92,3 +92,18 @@ def failing_fmu(tmp_path_factory):
     out = tmp_path_factory.mktemp("failing")
     return Path(FmuBuilder.build_FMU(script, dest=out / "FailingController.fmu",
                                      needsExecutionTool=False, canGetAndSetFMUstate=True))
+
+
+@pytest.fixture(scope="session")
+def faulty_fmu(tmp_path_factory):
+    """A foreign controller FMU with selectable faults (``tests/foreign/faulty_controller_fmu.py``:
+    NaN output, failing initialisation, refused state, failing fmi2GetReal, a SIGINT from
+    inside its own code)."""
+    from pathlib import Path
+
+    from pythonfmu.builder import FmuBuilder
+
+    script = Path(__file__).parent / "foreign" / "faulty_controller_fmu.py"
+    out = tmp_path_factory.mktemp("faulty")
+    return Path(FmuBuilder.build_FMU(script, dest=out / "FaultyController.fmu",
+                                     needsExecutionTool=False, canGetAndSetFMUstate=True))
