@@ -131,7 +131,8 @@ class CosimSystem:
         outs = set(c0.output_names)
         missing_out = [n for n in CONTRACT_OUTPUTS if n not in outs]
         if missing_out:
-            raise ConfigError(f"controller FMU lacks the output(s) {', '.join(missing_out)} "
+            src = f" {c0.path}" if getattr(c0, "path", None) else ""
+            raise ConfigError(f"controller FMU{src} lacks the output(s) {', '.join(missing_out)} "
                               f"of the controller contract")
         ins = set(c0.input_names)
         self.ctrl_inputs = [n for n in CONTRACT_INPUTS if n in ins]
