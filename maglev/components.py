@@ -971,7 +971,8 @@ class GuidewayComponent(Component):
         _par("modes_per_span", "Integer", "", 6, "Modes per span of a computed girder"),
         _par("mass_per_length", "Real", "kg/m", 0.0, "Girder mass per length; 0 = Table 2"),
         _par("roughness_level", "String", "", "normal",
-             "Roughness level: none, fair (2.1 mm), normal (4.1 mm), poor (6.1 mm)"),
+             "Roughness level: none, fair (2.1 mm), normal (4.1 mm), poor (6.1 mm), "
+             "file (roughness_file as given)"),
         _par("roughness_seed", "Integer", "", 1, "Seed of the synthetic roughness profile"),
         _par("roughness_file", "String", "", "", "Roughness CSV (x_m, z_m); '' = synthetic"),
         _par("roughness_psd", "String", "", "fra-white",

@@ -19,7 +19,7 @@ import signal
 
 from .errors import Interrupted
 
-__all__ = ["Interrupted", "install", "deferred", "check", "pending", "reset"]
+__all__ = ["Interrupted", "install", "deferred", "check", "pending", "reset", "settle"]
 
 _SIGNALS = ("SIGINT", "SIGTERM")
 _state = {"signal": None, "depth": 0}
@@ -34,14 +34,24 @@ def _handler(signum, frame):
 
 
 def install() -> None:
-    """Handle SIGINT and SIGTERM as described above (call once, from the main thread)."""
+    """Handle SIGINT and SIGTERM as described above (from the main thread, at the start of a
+    command: it also forgets an earlier command's state, see :func:`reset`)."""
+    reset()
     for name in _SIGNALS:
         signal.signal(getattr(signal, name), _handler)
 
 
 def reset() -> None:
-    """Forget a recorded signal (tests, or a long-lived worker between tasks)."""
+    """Forget a recorded signal and leave every deferred block (tests, or a long-lived worker
+    between tasks)."""
     _state["signal"] = None
+    _state["depth"] = 0
+
+
+def settle() -> None:
+    """From now on only record signals: a command has returned and its files are written, so
+    an interrupt on the way out must not turn into an error message (or a traceback)."""
+    _state["depth"] += 1
 
 
 def pending() -> str | None:

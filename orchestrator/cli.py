@@ -156,7 +156,9 @@ def main(argv=None) -> int:
     interrupt.install()
     try:
         args = build_parser().parse_args(argv)
-        return COMMANDS[args.command](args)
+        code = COMMANDS[args.command](args)
+        interrupt.settle()              # done: a signal from here on changes nothing
+        return code
     except SimulationError as e:
         print(f"error: {e}", file=sys.stderr)
         return 1

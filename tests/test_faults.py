@@ -240,6 +240,18 @@ def test_failing_get_and_refused_state_name_instance_and_time(tmp_path, fmus, fa
     one_line(err, "instance 'ctrl1' failed at t = 0 s", "fmi2GetFMUstate", "state cannot be saved")
 
 
+def test_iterative_refuses_an_fmu_without_state_save(tmp_path, fmus, cli):
+    from pythonfmu.builder import FmuBuilder
+    script = Path(__file__).parent / "foreign" / "faulty_controller_fmu.py"
+    nostate = Path(FmuBuilder.build_FMU(script, dest=tmp_path / "NoState.fmu",
+                                        needsExecutionTool=False, canGetAndSetFMUstate=False))
+    code, _, err = cli("run", *SETS, "--method", "iterative", "--controller", nostate,
+                       "--fmus", fmus_dir(fmus), "--out", tmp_path / "o")
+    assert code == 2
+    one_line(err, "--method iterative", "NoState.fmu (ctrl1)", "canGetAndSetFMUstate = false")
+    assert not (tmp_path / "o").exists()
+
+
 # -- 4. the output location, checked before any computing ---------------------------------------
 def _bad_outs(tmp_path):
     a_file = tmp_path / "a_file"
