@@ -28,6 +28,9 @@ def pytest_unconfigure(config):
     if os.environ.get("MAGLEV_TEST_TEARDOWN") == "1" or "session" not in _SESSION:
         return
     status = int(_SESSION["session"].exitstatus)
+    inst = sys.modules.get("orchestrator.instances")
+    if inst is not None:            # the extracted FMU copies (os._exit skips atexit)
+        inst.remove_extracted()
     sys.stdout.flush()
     sys.stderr.flush()
     os._exit(status)
@@ -88,4 +91,19 @@ def failing_fmu(tmp_path_factory):
     script = Path(__file__).parent / "foreign" / "failing_controller_fmu.py"
     out = tmp_path_factory.mktemp("failing")
     return Path(FmuBuilder.build_FMU(script, dest=out / "FailingController.fmu",
+                                     needsExecutionTool=False, canGetAndSetFMUstate=True))
+
+
+@pytest.fixture(scope="session")
+def faulty_fmu(tmp_path_factory):
+    """A foreign controller FMU with selectable faults (``tests/foreign/faulty_controller_fmu.py``:
+    NaN output, failing initialisation, refused state, failing fmi2GetReal, a SIGINT from
+    inside its own code)."""
+    from pathlib import Path
+
+    from pythonfmu.builder import FmuBuilder
+
+    script = Path(__file__).parent / "foreign" / "faulty_controller_fmu.py"
+    out = tmp_path_factory.mktemp("faulty")
+    return Path(FmuBuilder.build_FMU(script, dest=out / "FaultyController.fmu",
                                      needsExecutionTool=False, canGetAndSetFMUstate=True))
