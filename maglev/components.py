@@ -81,7 +81,7 @@ __all__ = [
     "Port", "foh_matrices", "hold_matrices", "hermite_derivatives", "VehicleComponent",
     "GuidewayComponent", "ControllerComponent", "component_parameters", "car_params", "N_MAGNETS", "N_PORTS", "MAX_SPANS",
     "MAX_GIRDERS", "MAX_SPANS_PER_GIRDER", "UNUSED_POSITION", "FmuAdapter", "UNITS",
-    "annotate_model_description",
+    "annotate_model_description", "MAGNET_MODELS",
 ]
 
 N_MAGNETS = 3                 #: magnets per car
@@ -91,6 +91,7 @@ MAX_SPANS_PER_GIRDER = 3      #: ... and of spans per girder
 MAX_SPANS = 60                #: midspan outputs of the guideway (girders * spans <= 60)
 UNUSED_POSITION = -1.0e6      #: position of an unused guideway port [m] (zero surface, no force)
 _CACHE_SIZE = 32              #: step sizes whose discretisations are kept
+MAGNET_MODELS = ("linear", "nonlinear")   #: the vehicle's ``magnet`` parameter
 
 
 # --------------------------------------------------------------------------------------------
@@ -592,6 +593,10 @@ class VehicleComponent(Component):
         _par("initial_position", "Real", "m", _X_START_DEFAULT - _CAR0.a[0],
              "Track position x_c of the car centre at t = 0 (the default puts the front magnet "
              "of the baseline run's first car at the lead-in start)"),
+        _par("magnet", "String", "", "linear",
+             "Magnet model: 'linear' (linearised at the static-load operating point, exact "
+             "discretisation) or 'nonlinear' (force mu0 N^2 A i^2 / (4 z^2), inductance "
+             "mu0 N^2 A / (2 z), from the same operating point)"),
     ])
     INPUTS = tuple(
         [_inp(n, "m", 0.0, f"Guideway surface under magnet {j} (girder deflection + roughness), "
@@ -621,7 +626,8 @@ class VehicleComponent(Component):
            for j, n in enumerate(_j("position_{j}"), 1)]
         + [_out("heave", "m", "Cabin heave z_c from equilibrium, positive downward"),
            _out("pitch", "rad", "Cabin pitch theta_c, positive nose-up"),
-           _out("heave_accel", "m/s2", "Cabin heave acceleration z_c''")]
+           _out("heave_accel", "m/s2", "Cabin heave acceleration z_c''"),
+           _out("pitch_accel", "rad/s2", "Cabin pitch acceleration theta_c''")]
         + [_out(n, "m", f"Bogie {j} displacement z_b{j} from equilibrium, positive downward")
            for j, n in enumerate(_j("bogie_{j}"), 1)])
     TUNABLE = ("speed",)
@@ -672,12 +678,22 @@ class VehicleComponent(Component):
         kz, ki = np.diag(op.k_z), np.diag(op.k_i)
         di = phi + g @ (zb - r)
         rows = [zb - r, zbd - rd, di, ki @ phi, ki @ (dv - op.R * di) / op.L0,
-                np.zeros((3, nz)), S[0:1], S[1:2], self._D[5:6], zb]
+                np.zeros((3, nz)), S[0:1], S[1:2], self._D[5:7], zb]
         self._C = np.vstack(rows)
         self._c0 = np.concatenate([np.full(3, op.z0), np.zeros(3), op.i0, op.F0, np.zeros(3),
-                                   self.a, np.zeros(6)])
+                                   self.a, np.zeros(7)])
         self._pos = slice(15, 18)
         self._P, self._Pi, self._Eg = P, Pi, Eg
+        self.nonlinear = check_choice(f"{self.MODEL_NAME}.magnet", p["magnet"],
+                                      MAGNET_MODELS) == "nonlinear"
+        # the nonlinear magnet's remainder enters xf' as E n, n = [phi dz / z0, phi^2] (6):
+        # in L0 phi' = dv - R di (di = phi + g dz + phi dz / z0) and in m_b z_b'' = f - dF
+        # (dF = k_i phi + F0 phi^2 / i0^2); see the class docstring
+        E = np.zeros((13, 6))
+        E[10:13, 0:3] = -op.R / op.L0 * np.eye(3)
+        E[7:10, 3:6] = np.diag(-op.F0 / (car.params.m_b * op.i0 ** 2))
+        self._E = E
+        self._F0_i02 = op.F0 / op.i0 ** 2
 
     def _make_step(self, h):
         # inputs over the step: dv(tau) = dv + v' tau, r(tau) = r + r' tau + r'' tau^2 / 2
@@ -713,18 +729,64 @@ class VehicleComponent(Component):
     @property
     def x(self) -> np.ndarray:
         """Physical state of :mod:`maglev.vehicle` (13,), currents with the current surface input."""
-        return self._P @ self.xf - self._Eg @ self.u[0:3]
+        x = self._P @ self.xf - self._Eg @ self.u[0:3]
+        if self.nonlinear:
+            x[10:13] += self.xf[10:13] * (x[2:5] - self.u[0:3]) / self.op.z0
+        return x
 
     def set_physical_state(self, x) -> None:
         """Set the state from the physical state of :mod:`maglev.vehicle` (with the current inputs)."""
-        self.xf = self._Pi @ (np.asarray(x, dtype=float) + self._Eg @ self.u[0:3])
+        x = np.asarray(x, dtype=float)
+        xf = self._Pi @ (x + self._Eg @ self.u[0:3])
+        if self.nonlinear:
+            xf[10:13] /= 1.0 + (x[2:5] - self.u[0:3]) / self.op.z0
+        self.xf = xf
         self._out = None
 
+    def _make_step_nonlinear(self, h):
+        # the linear step to h and to h / 2 (rows of _make_step) and the weights of the
+        # remainder n(s) = n0 + n1 s + n2 s^2 / 2 over the step, int e^{A (t - s)} E s^j / j! ds
+        half = self._make_step(0.5 * h)[:13]
+        full = self._make_step(h)[:13]
+        _, Gh = hold_matrices(self._Af, self._E, 0.5 * h, 2)
+        _, Gf = hold_matrices(self._Af, self._E, h, 2)
+        return full, half, np.hstack(Gf), np.hstack(Gh)
+
+    def _remainder(self, xf, r):
+        """n = [phi dz / z0, phi^2] of the nonlinear magnet at state ``xf`` and surface ``r``."""
+        phi = xf[10:13]
+        return np.concatenate([phi * (xf[2:5] - r) / self.op.z0, phi * phi])
+
+    def _advance_nonlinear(self, t, h):
+        # exponential integrator: the linear part exactly (as the linear magnet), the
+        # remainder n (quadratic in the deviations) as the quadratic through its values at
+        # tau = 0, h/2, h, those at h/2 and h from the corrected states (fixed point, 3 passes)
+        full, half, Gf, Gh = self._cache.get_or_make(h, self._make_step_nonlinear)
+        z = self._z()
+        r0, r1, r2, r3 = z[13:16], z[16:19], z[25:28], z[28:31]
+
+        def surf(s):
+            return r0 + s * (r1 + s * (r2 / 2.0 + s * r3 / 6.0))
+        rh, rf = surf(0.5 * h), surf(h)
+        xh_lin, xf_lin = half @ z, full @ z
+        n0 = self._remainder(z[:13], r0)
+        xh, xe = xh_lin, xf_lin
+        for _ in range(3):
+            nh, nf = self._remainder(xh, rh), self._remainder(xe, rf)
+            c = np.concatenate([n0, (4.0 * nh - 3.0 * n0 - nf) / h,
+                                4.0 * (n0 - 2.0 * nh + nf) / (h * h)])
+            xh, xe = xh_lin + Gh @ c, xf_lin + Gf @ c
+        return xe, xe[2:5] - rf
+
     def _advance(self, t, h):
-        res = self._cache.get_or_make(h, self._make_step) @ self._z()
-        self.xf = res[:13]
-        if self.status == "ok":
+        if self.nonlinear:
+            self.xf, dz = self._advance_nonlinear(t, h)
+            dz = dz.tolist()
+        else:
+            res = self._cache.get_or_make(h, self._make_step) @ self._z()
+            self.xf = res[:13]
             dz = res[13:].tolist()
+        if self.status == "ok":
             if min(dz) <= -self.op.z0:
                 j = dz.index(min(dz))
                 te = t + h
@@ -737,13 +799,31 @@ class VehicleComponent(Component):
         return self.x_ref + self.V * (t - self.t_ref)
 
     def _outputs(self):
-        out = self._C @ self._z() + self._c0
+        z = self._z()
+        out = self._C @ z + self._c0
         out[self._pos] += self._xc(self.t)
+        if self.nonlinear:
+            op, phi = self.op, z[10:13]
+            dz = z[2:5] - z[13:16]
+            out[6:9] += phi * dz / op.z0                       # di = phi + g dz + phi dz / z0
+            out[9:12] += self._F0_i02 * phi * phi              # dF = k_i phi + F0 phi^2 / i0^2
+            di = out[6:9] - op.i0
+            out[12:15] = (op.k_i + 2.0 * self._F0_i02 * phi) * (z[19:22] - op.R * di) / op.L0
         return out
 
     def derivative(self) -> np.ndarray:
-        """State derivative x' (13,) with the current inputs."""
-        return self._D @ self._z()
+        """State derivative x' (13,) with the current inputs (the physical state of
+        :mod:`maglev.vehicle`; with the nonlinear magnet its di_j' and z_bj'')."""
+        z = self._z()
+        xd = self._D @ z
+        if self.nonlinear:
+            op, phi = self.op, z[10:13]
+            dz, dzd = z[2:5] - z[13:16], z[7:10] - z[16:19]
+            xd[7:10] -= self._F0_i02 * phi * phi / self.car.params.m_b
+            di = phi + (op.i0 / op.z0) * dz + phi * dz / op.z0
+            phid = (z[19:22] - op.R * di) / op.L0
+            xd[10:13] = phid * (1.0 + dz / op.z0) + (op.i0 + phi) * dzd / op.z0
+        return xd
 
     def _tune(self, name, value):
         V = check_range(f"{self.MODEL_NAME}.speed", value, 0.0, 500.0 / 3.6, unit="m/s")
@@ -1287,6 +1367,7 @@ def component_parameters(sc) -> dict:
         v = dict(base)
         v["speed"] = float(sc.V)
         v["initial_position"] = float(sc.x_front0 + sc.offsets[N_MAGNETS * k] - a1)
+        v["magnet"] = str(cfg.get("vehicle", {}).get("magnet", "linear"))
         vehicles.append(v)
     w = sc.weights
     ctrl = dict(base)
@@ -1305,7 +1386,7 @@ UNITS = {
     "m": {"m": 1}, "m/s": {"m": 1, "s": -1}, "m/s2": {"m": 1, "s": -2}, "m/s3": {"m": 1, "s": -3},
     "m2": {"m": 2},
     "s": {"s": 1}, "kg": {"kg": 1}, "kg.m2": {"kg": 1, "m": 2}, "kg/m": {"kg": 1, "m": -1},
-    "rad": {"rad": 1}, "A": {"A": 1}, "N": {"kg": 1, "m": 1, "s": -2},
+    "rad": {"rad": 1}, "rad/s2": {"rad": 1, "s": -2}, "A": {"A": 1}, "N": {"kg": 1, "m": 1, "s": -2},
     "N/s": {"kg": 1, "m": 1, "s": -3}, "N/m": {"kg": 1, "s": -2}, "N.s/m": {"kg": 1, "s": -1},
     "V": {"kg": 1, "m": 2, "s": -3, "A": -1}, "V/s": {"kg": 1, "m": 2, "s": -4, "A": -1},
     "Ohm": {"kg": 1, "m": 2, "s": -3, "A": -2},

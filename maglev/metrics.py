@@ -14,12 +14,16 @@ DMF of a span
     DMF tends to 1 as V tends to 0. A girder's DMF is the largest of its spans'.
 energy balance residual
     max_t |E_K + E_S - (E_C + E_M - E_D)| / max over terms and time of |E_*| (paper Eq. 15).
+ride comfort
+    ISO 2631-1 Wk-weighted r.m.s. acceleration, VDV and Sperling's Wz of the cabin floor over
+    the front bogie, the centre and the rear bogie of every car (:mod:`maglev.comfort`).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from .comfort import ride_comfort
 from .components import hermite_derivatives
 from .results import RunResult
 from .scenario import Scenario
@@ -116,6 +120,12 @@ def summarize(sc: Scenario, res: RunResult, wall_time_s: float) -> dict:
         "roughness_peak_mm": 1e3 * float(sc.roughness.peak()),
         "config": sc.config,
     }
+    comfort = ride_comfort(res, sc.train.car.a)
+    if comfort is None:
+        comfort = {"ride_comfort": None, "ride_awk_rms_max_m_s2": None,
+                   "ride_vdv_max_m_s1_75": None, "ride_sperling_wz_max": None}
+    out.update(comfort)
+    out["config"] = out.pop("config")           # the resolved configuration stays last
     if res.message:
         out["message"] = res.message
     return out

@@ -9,6 +9,10 @@ co-simulation can be verified against it. The state is::
 
 Integration is split at every time a magnet crosses a support, where the surface slope (and
 so r_j') jumps, so that the integrator never steps across a discontinuity.
+
+With ``vehicle.magnet = "nonlinear"`` the magnets' force and current equations are the exact
+ones (:meth:`ReferenceSystem.magnet_remainder`, in the physical current and gap; the vehicle
+FMU integrates the same equations in the flux), added to the linear block.
 """
 
 from __future__ import annotations
@@ -19,7 +23,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from .controller import LinearController, design_lqg, lqg_as_linear
-from .errors import GapClosedError, SimulationError
+from .errors import GapClosedError, SimulationError, check_choice
 from .results import RunResult
 from .scenario import Scenario
 from .vehicle import CarModel
@@ -33,8 +37,11 @@ class ReferenceSystem:
     shapes under the moving magnets change with time. Everything constant is assembled once.
     """
 
-    def __init__(self, sc: Scenario, controller: LinearController | None = None):
+    def __init__(self, sc: Scenario, controller: LinearController | None = None,
+                 magnet: str | None = None):
         self.sc = sc
+        magnet = magnet or sc.config.get("vehicle", {}).get("magnet", "linear")
+        self.nonlinear = check_choice("vehicle.magnet", magnet, ("linear", "nonlinear")) == "nonlinear"
         self.car = car = CarModel.of(sc.train.car)
         if controller is None:
             controller = lqg_as_linear(design_lqg(sc.train.car, sc.weights))
@@ -86,6 +93,39 @@ class ReferenceSystem:
             self.Tzbd[3 * k:3 * k + 3, 13 * k + 7:13 * k + 10] = np.eye(3)
         self.ks, self.cs = p.k_s, p.c_s
         self.Tenergy = np.vstack([self.Ts, self.Tsd, self.Tw, self.Tzbd])
+        # the nonlinear magnet: where its states sit in Z, and its constants per magnet
+        base = 13 * np.repeat(np.arange(nc), 3) + np.tile(np.arange(3), nc)
+        self.i_zb, self.i_zbd, self.i_di = base + 2, base + 7, base + 10
+        op = car.op
+        self.i0, self.ki = np.tile(op.i0, nc), np.tile(op.k_i, nc)
+        self.c_mag = 2.0 * op.L0 * op.z0               # mu0 N^2 A
+        self.z0, self.L0, self.R, self.m_b = op.z0, op.L0, op.R, p.m_b
+
+    def magnet_remainder(self, Z, r, rd):
+        """What the nonlinear magnet adds to the linear block (``Z`` (nz,) or (nz, N)).
+
+        Written in the physical variables, gap z = z_0 + dz, current i = i_0 + di::
+
+            F = mu0 N^2 A i^2 / (4 z^2),   L(z) = mu0 N^2 A / (2 z),
+            d(L(z) i)/dt = v - R i   =>   di' = (v - R i) / L(z) + i z' / z
+
+        Returns ``(dZd, dF)``: the difference of Z' from the linear block's (bogie
+        accelerations and current rates) and the magnet force increment F - F0 (all magnets).
+        """
+        zb, zbd, di = Z[self.i_zb], Z[self.i_zbd], Z[self.i_di]
+        F0 = self.F0 if Z.ndim == 1 else self.F0[:, None]
+        i0, ki, kz = ((v if Z.ndim == 1 else v[:, None]) for v in (self.i0, self.ki, self.kz))
+        dz, dzd = zb - r, zbd - rd
+        z, i = self.z0 + dz, i0 + di
+        dv = self.CU @ Z + self.DUr @ r + self.DUrd @ rd
+        F = self.c_mag * i * i / (4.0 * z * z)
+        did = (dv - self.R * di) * (z / (self.z0 * self.L0)) + i * dzd / z     # v - R i = dv - R di
+        did_lin = (dv - self.R * di) / self.L0 + i0 * dzd / self.z0
+        dF = F - F0
+        dZd = np.zeros_like(Z)
+        dZd[self.i_zbd] = -(dF - (ki * di - kz * dz)) / self.m_b
+        dZd[self.i_di] = did - did_lin
+        return dZd, dF
 
     def unpack(self, Y):
         """Views (q, qd, X (13, nc), Xc (ncs, nc)) of a state vector."""
@@ -108,7 +148,11 @@ class ReferenceSystem:
         Z = Y[self.sl_z]
         _, Phi, r, rd = self.surface(t, q, qd)
         Zd = self.Azz @ Z + self.Bzr @ r + self.Bzrd @ rd
-        dF = self.CF @ Z + self.kz * r
+        if self.nonlinear:
+            dZd, dF = self.magnet_remainder(Z, r, rd)
+            Zd += dZd
+        else:
+            dF = self.CF @ Z + self.kz * r
         line = self.sc.line
         qdd = -line.stiffness * q - line.damping * qd + Phi.T @ (self.F0 + dF)
         # bogie energy rates (paper Eq. 15): cabin input, magnet input, damper dissipation
@@ -144,12 +188,15 @@ class ReferenceSystem:
                          + sc.V * (np.einsum("kmn,nk->mk", dPhi, q) + zs.T))
         Z = Ys[self.sl_z]
         Zd = self.Azz @ Z + self.Bzr @ r + self.Bzrd @ rd
+        if self.nonlinear:
+            dZd, dF = self.magnet_remainder(Z, r, rd)
+            Zd += dZd
         Xs = Z[:13 * nc].reshape(nc, 13, N)
         Xd = Zd[:13 * nc].reshape(nc, 13, N)
         gap = Xs[:, 2:5, :].reshape(nm, N) - r
         gapd = Xs[:, 7:10, :].reshape(nm, N) - rd
         U = self.CU @ Z + self.DUr @ r + self.DUrd @ rd
-        F = self.F0[:, None] + self.CF @ Z + self.kz[:, None] * r
+        F = self.F0[:, None] + (dF if self.nonlinear else self.CF @ Z + self.kz[:, None] * r)
         mid = sc.line.midspan_deflection(Ys[self.sl_q])
         s = self.Ts @ Z
         EK = 0.5 * car.params.m_b * ((self.Tzbd @ Z) ** 2).sum(axis=0)
@@ -158,6 +205,7 @@ class ReferenceSystem:
         energy = np.column_stack([EK, ES, E[0], E[1], E[2]])
         return RunResult(time=t, x_front=sc.x_front0 + sc.V * t,
                          heave=Xs[:, 0, :].T, pitch=Xs[:, 1, :].T, heave_accel=Xd[:, 5, :].T,
+                         pitch_accel=Xd[:, 6, :].T,
                          gap=gap.T, gap_rate=gapd.T, current=Xs[:, 10:13, :].reshape(nm, N).T,
                          voltage=U.T, force=F.T, midspan=np.atleast_2d(mid).T if mid.ndim == 1 else mid.T,
                          energy=energy, info={"spans_per_girder": sc.girder.n_spans})
@@ -165,7 +213,7 @@ class ReferenceSystem:
 
 def solve_reference(sc: Scenario, controller: LinearController | None = None, *,
                     rtol: float = 1e-8, atol: float = 1e-11, method: str = "RK45", sample_step: float | None = None,
-                    t_end: float | None = None) -> RunResult:
+                    t_end: float | None = None, magnet: str | None = None) -> RunResult:
     """Integrate the coupled system of ``sc`` from static equilibrium to ``t_end``.
 
     Parameters
@@ -184,6 +232,11 @@ def solve_reference(sc: Scenario, controller: LinearController | None = None, *,
     sample_step : float, optional
         Output sample period [s]; default ``output.sample_step_s`` of the configuration.
         Samples are at ``k * sample_step`` (integer k).
+    t_end : float, optional
+        End time [s]; default the scenario's.
+    magnet : str, optional
+        "linear" or "nonlinear" (:meth:`ReferenceSystem.magnet_remainder`); default
+        ``vehicle.magnet`` of the configuration.
 
     Returns
     -------
@@ -192,7 +245,7 @@ def solve_reference(sc: Scenario, controller: LinearController | None = None, *,
         opens beyond the nominal gap); the message names car, magnet, time and x.
     """
     wall0 = _time.perf_counter()
-    sysm = ReferenceSystem(sc, controller)
+    sysm = ReferenceSystem(sc, controller, magnet)
     dt = sample_step or sc.config["output"]["sample_step_s"]
     t_end = sc.t_end if t_end is None else t_end
     n_samples = int(np.floor(t_end / dt + 1e-9)) + 1

@@ -27,6 +27,8 @@ class RunResult:
     voltage : (N, nm) control voltage increment dv_j [V];  force : (N, nm) total F_j [N]
     midspan : (N, ns) deflection at every span's midspan, girder by girder [m]
     energy : (N, 5) bogie energy terms E_K, E_S, E_C, E_M, E_D of all cars [J], or None
+    pitch_accel : (N, nc) cabin pitch acceleration theta_c'' [rad/s^2], or None (then no ride
+        comfort, :mod:`maglev.comfort`)
     status : "ok" or "failed";  message : why it failed, where it stopped
     """
 
@@ -42,6 +44,7 @@ class RunResult:
     force: np.ndarray
     midspan: np.ndarray
     energy: np.ndarray | None = None
+    pitch_accel: np.ndarray | None = None
     status: str = "ok"
     message: str = ""
     info: dict = field(default_factory=dict)
@@ -63,6 +66,8 @@ class RunResult:
             cols += [(f"car{k+1}_heave_mm", 1e3 * self.heave[:, k]),
                      (f"car{k+1}_pitch_mrad", 1e3 * self.pitch[:, k]),
                      (f"car{k+1}_heave_accel_m_s2", self.heave_accel[:, k])]
+            if self.pitch_accel is not None:
+                cols.append((f"car{k+1}_pitch_accel_rad_s2", self.pitch_accel[:, k]))
             for j in range(3):
                 m = 3 * k + j
                 cols += [(f"car{k+1}_gap{j+1}_mm", 1e3 * self.gap[:, m]),

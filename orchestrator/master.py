@@ -99,8 +99,9 @@ class Master:
         self.r, self.rd, self.mid = z(nm), z(nm), z(ns)
         self.gap, self.gapd, self.cur = z(nm), z(nm), z(nm)
         self.v, self.vr = self.v0.copy(), z(nm)
-        self._hpa = z((nc, 3))             # heave, pitch, heave acceleration of every car
+        self._hpa = z((nc, 4))             # heave, pitch, their accelerations, of every car
         self.heave, self.pitch, self.acc = self._hpa[:, 0], self._hpa[:, 1], self._hpa[:, 2]
+        self.pacc = self._hpa[:, 3]
         self._car_u = [z(18) for _ in range(nc)]
         self._ctrl_y = [None] * nc         # each controller's inputs (from its car's outputs)
 
@@ -136,9 +137,9 @@ class Master:
     def _take_car_outputs(self, k, y):
         sl = slice(3 * k, 3 * k + 3)
         self.gap[sl], self.gapd[sl], self.cur[sl], self.F[sl] = y[0:3], y[3:6], y[6:9], y[9:12]
-        self._hpa[k] = y[12:15]
-        self.Fr[sl] = y[15:18] if self.rates else 0.0
-        self.pos[sl] = y[18:21]
+        self._hpa[k] = y[12:16]
+        self.Fr[sl] = y[16:19] if self.rates else 0.0
+        self.pos[sl] = y[19:22]
         self._ctrl_y[k] = y[self.sys._ctrl_src]
 
     def _take_voltages(self, k, c):
@@ -420,7 +421,7 @@ class _Recorder:
         z = np.zeros
         nc, nm, ns = m.nc, m.nm, m.ns
         self.t = z(n); self.x = z(n)
-        self.heave, self.pitch, self.acc = z((n, nc)), z((n, nc)), z((n, nc))
+        self.heave, self.pitch, self.acc, self.pacc = (z((n, nc)) for _ in range(4))
         self.gap, self.gapd, self.cur, self.v, self.F = (z((n, nm)) for _ in range(5))
         self.mid = z((n, ns))
 
@@ -428,7 +429,7 @@ class _Recorder:
         m = self.m
         self.t[i] = i * m.h
         self.x[i] = m.pos[0]
-        self.heave[i], self.pitch[i], self.acc[i] = m.heave, m.pitch, m.acc
+        self.heave[i], self.pitch[i], self.acc[i], self.pacc[i] = m.heave, m.pitch, m.acc, m.pacc
         self.gap[i] = m.gap                 # absolute here; deviations in result()
         self.gapd[i] = m.gapd
         self.cur[i] = m.cur
@@ -444,6 +445,7 @@ class _Recorder:
                          gap_rate=self.gapd[:n], current=self.cur[:n] - m.i0,
                          voltage=self.v[:n] - m.v0,
                          force=self.F[:n], midspan=self.mid[:n], energy=None,
+                         pitch_accel=self.pacc[:n],
                          info={"spans_per_girder": self.m.sys.sc.girder.n_spans})
 
 

@@ -99,7 +99,8 @@ class CosimSystem:
         self.car_pos = [c.port_group(_j("position_{j}")) for c in self.cars]
         self.car_surf = [c.port_group(_j("surface_{j}") + _j("surface_rate_{j}")) for c in self.cars]
         self.car_out = [c.port_group(_j("airgap_{j}") + _j("airgap_rate_{j}") + _j("current_{j}")
-                                     + _j("force_{j}") + ["heave", "pitch", "heave_accel"])
+                                     + _j("force_{j}")
+                                     + ["heave", "pitch", "heave_accel", "pitch_accel"])
                         for c in self.cars]
         self.car_frate = [c.port_group(_j("force_rate_{j}")) for c in self.cars]
         # all the inputs and outputs of an FMU in one group each (the per-step transfers)
