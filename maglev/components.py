@@ -566,7 +566,8 @@ class VehicleComponent(Component):
     ``current_j = i_0 + di_j``, total magnet force ``force_j = F0_j + dF_j`` on the guideway
     (downward), its rate ``force_rate_j = dF_j'`` (exact, with the current inputs),
     ``position_j = x_c(t) + a_j`` (``x_c(t) = initial_position + V t``), ``heave`` z_c,
-    ``pitch`` theta_c (nose-up), ``heave_accel`` z_c'' and ``bogie_j`` z_bj.
+    ``pitch`` theta_c (nose-up), ``heave_accel`` z_c'', ``pitch_accel`` theta_c'' and
+    ``bogie_j`` z_bj.
 
     State (starts at zero, static equilibrium): the 10 mechanical deviations of
     :mod:`maglev.vehicle` and, for each magnet, instead of the current the flux deviation::
@@ -581,6 +582,19 @@ class VehicleComponent(Component):
     a master that extrapolates with the instantaneous rates couples to second order. Direct
     feedthrough: airgap and current from the surface, airgap_rate from the surface rate,
     force_rate from the voltage and the surface; the force depends on the state only.
+
+    Nonlinear magnet (``magnet = "nonlinear"``): force mu0 N^2 A i^2 / (4 z^2) and inductance
+    L(z) = mu0 N^2 A / (2 z) at gap z = z_0 + dz_j, from the same operating point. The same
+    state is then the exact flux, L(z) i = L_0 (i_0 + phi_j), so that::
+
+        F_j = F0_j (1 + phi_j / i_0)^2 = F0_j + k_i phi_j + F0_j phi_j^2 / i_0^2
+        di_j = phi_j + (i_0 / z_0) dz_j + phi_j dz_j / z_0,     L_0 phi_j' = dv_j - R di_j
+
+    (no singularity at z = 0: the force depends on the flux only), the linear model plus the
+    remainder ``E n``, n = [phi_j dz_j / z_0, phi_j^2]. A step is the linear magnet's exact
+    step plus the remainder integrated through the same matrix exponentials as the quadratic
+    through its values at tau = 0, h/2, h (those from the corrected states, three fixed-point
+    passes): fourth order in h, 1.3e-7 of the gap swing at 6 ms (``tests/test_magnet.py``).
 
     After every step the gap is checked at the step end: ``z_0 + dz_j <= 0`` sets
     ``status = "gap_closed"`` and a message naming the magnet, the time and x (the model is

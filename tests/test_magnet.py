@@ -245,3 +245,24 @@ def test_reference_agreement_order_and_cosim_convergence():
     sc, cos = cosim_scaled(RIGID, 1.0, "nonlinear")
     ref = solve_reference(sc)
     assert max_gap(sc, cos) == pytest.approx(max_gap(sc, ref), rel=5e-3)
+
+
+@pytest.mark.slow
+def test_differences_on_the_baseline_and_softer_girders():
+    """The figures of docs/model.md ("Nonlinear magnet"), co-simulated (in process, the FMUs'
+    components, gauss-seidel 6 ms): max |dz_nl - dz_lin| 0.59 mm on the baseline (DR 1500) and
+    1.04 mm at DR 1000 (within 3 %: the figures are rounded to 2 digits, the co-simulation
+    reproduces them bit for bit); at DR 500 the paper-preset car touches the rail on the
+    second girder with either magnet, the nonlinear one 6 ms earlier."""
+    expected = {1500: 0.59, 1000: 1.04}
+    for dr, d_mm in expected.items():
+        runs = {m: cosim_scaled([f"guideway.deflection_ratio={dr}"], 1.0, m)[1]
+                for m in ("linear", "nonlinear")}
+        assert all(r.status == "ok" for r in runs.values())
+        d = 1e3 * np.abs(runs["nonlinear"].gap - runs["linear"].gap).max()
+        assert d == pytest.approx(d_mm, rel=3e-2)
+    runs = {m: cosim_scaled(["guideway.deflection_ratio=500"], 1.0, m)[1]
+            for m in ("linear", "nonlinear")}
+    for r in runs.values():
+        assert r.status == "failed" and "touched the rail" in r.message
+    assert runs["nonlinear"].time[-1] < runs["linear"].time[-1] < runs["nonlinear"].time[-1] + 0.02

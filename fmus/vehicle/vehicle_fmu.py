@@ -33,18 +33,21 @@ _LEVEL = {"warning": Fmi2Status.warning, "error": Fmi2Status.error}
 
 
 class MaglevVehicle(Fmi2Slave):
-    """One car of the maglev train: cabin heave/pitch, 3 bogies, 3 linearised magnets."""
+    """One car of the maglev train: cabin heave/pitch, 3 bogies, 3 magnets (linearised or
+    nonlinear, parameter ``magnet``)."""
 
     author = "maglev-cosim"
     version = "0.1.0"
     license = "MIT"
     description = ("Maglev car on a guideway (Lee et al., J. Sound Vib. 328, 2009): cabin heave "
                    "and pitch, three bogies on secondary suspensions, three voltage-driven "
-                   "electromagnets linearised at the static-load operating point. Inputs: guideway "
+                   "electromagnets, linearised at the static-load operating point or nonlinear "
+                   "(parameter magnet). Inputs: guideway "
                    "surface under each magnet and its rate (and optional second and third "
                    "derivatives), coil voltages (and their slopes); outputs: air gaps, currents, "
                    "magnet forces on the guideway and their rates, magnet positions, cabin "
-                   "motion. Exact discretisation; an input follows its Taylor polynomial in its "
+                   "motion. Exact discretisation (with the nonlinear magnet: exact for the linear "
+                   "part, fourth order for the remainder); an input follows its Taylor polynomial in its "
                    "derivative inputs from when it was set (the surface a cubic, the voltage a "
                    "line).")
     default_experiment = DefaultExperiment(start_time=0.0, stop_time=10.0, step_size=1e-3)
