@@ -184,14 +184,17 @@ def test_agreement_is_second_order_in_the_roughness():
 
 def test_nonlinear_fmu_is_the_component(fmus):
     """The vehicle FMU with ``magnet = "nonlinear"`` (set from the configuration through
-    ``component_parameters``) gives the same run as the in-process components: gaps to 1e-12
+    ``component_parameters``, which the SSP export binds too) gives the same run as the in-process components: gaps to 1e-12
     of the peak (the same Python code; only the FMI transport differs). The default run's
     vehicle is linear."""
     sets = RIGID[:3] + ("guideway.girders=1", "guideway.lead_in_m=20")
     sc, a = cosim_scaled(sets, 1.0, "nonlinear", fmus=fmus)
     _, b = cosim_scaled(sets, 1.0, "nonlinear")
     _, c = cosim_scaled(sets, 1.0, "linear")
+    from orchestrator.ssp import component_table
     assert component_parameters(sc)["vehicle"][0]["magnet"] == "nonlinear"
+    # the SSP export binds the same parameter set
+    assert {i: p for i, _, p in component_table(sc)}["car1"]["magnet"] == "nonlinear"
     np.testing.assert_allclose(a.gap, b.gap, rtol=0, atol=1e-12 * np.abs(b.gap).max())
     assert np.abs(a.gap - c.gap).max() > 1e-3 * np.abs(c.gap).max()
     np.testing.assert_allclose(a.pitch_accel, b.pitch_accel, rtol=0,
