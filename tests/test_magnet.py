@@ -168,7 +168,7 @@ def cosim_scaled(sets, scale, magnet, fmus=None):
 def test_agreement_is_second_order_in_the_roughness():
     """On firm ground (roughness the only disturbance) the nonlinear and the linear magnet
     differ by max |dz_nl - dz_lin| that shrinks 4x when the roughness is halved: second
-    order (ratio in [3.6, 4.4]; measured 4.05 and 4.02 with the reference, the same here).
+    order (ratio in [3.6, 4.4]; measured 4.04 and 4.02 here, 4.05 and 4.02 with the reference).
     At normal roughness the difference is 3.5 % of the 3.4 mm peak gap (the linear limit of a
     tiny disturbance: test_tiny_disturbance_gives_the_linear_model)."""
     d, peak = [], []
