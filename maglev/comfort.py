@@ -163,15 +163,15 @@ def ride_comfort(res, a_bogies) -> dict | None:
     dict or None
         ``{"ride_comfort": [per car {"front"|"centre"|"rear": {"awk_rms_m_s2", "vdv_m_s1_75",
         "sperling_wz"}}], "ride_awk_rms_max_m_s2", "ride_vdv_max_m_s1_75",
-        "ride_sperling_wz_max"}``; None if the record has no pitch acceleration or fewer than
-        two samples.
+        "ride_sperling_wz_max"}``; None if the record has no pitch acceleration, fewer than
+        two samples or is not uniformly sampled.
     """
     t = np.asarray(res.time, dtype=float)
     if res.pitch_accel is None or t.size < 2 or res.heave_accel.size == 0:
         return None
     dt = float(t[1] - t[0])
     if not np.allclose(np.diff(t), dt, rtol=1e-6, atol=1e-12):
-        raise ValueError("ride comfort needs uniformly sampled results")
+        return None                 # the filters need a uniform record (every run gives one)
     acc = floor_accelerations(res, a_bogies)
     per = {name: (weighted_rms(v, dt), vdv(v, dt), sperling_wz(v, dt)) for name, v in acc.items()}
     cars = []
