@@ -2,7 +2,6 @@
 linearisation, the vehicle's integration of it against an independent ODE solve, the linear
 limit, the second-order agreement with the linear magnet, the FMU, the reference."""
 
-import math
 import subprocess
 import sys
 
@@ -15,7 +14,6 @@ from maglev.components import VehicleComponent, component_parameters
 from maglev.constants import MU0
 from maglev.errors import ParameterError
 from maglev.parameters import OperatingPoint, VehicleParams
-from maglev.vehicle import CarModel
 
 #: a short run on firm ground, so that the roughness is the only disturbance: one car, two
 #: girders' length, 40 m lead-in (3.5 s)
