@@ -28,7 +28,8 @@ from maglev.errors import DataFileError, FMUError, OutputError, ParameterError
 from maglev.report import atomic_write, check_output_dir, check_output_file, write_all
 
 SHORT = ["guideway.girders=1", "guideway.lead_in_m=20", "guideway.lead_out_m=2"]
-SETS = sum((["--set", s] for s in SHORT), [])
+# one car: three FMU instances to load instead of five (loading dominates these runs)
+SETS = sum((["--set", s] for s in SHORT + ["train.cars=1"]), [])
 
 
 @pytest.fixture
