@@ -159,15 +159,20 @@ def main(argv=None) -> int:
         code = COMMANDS[args.command](args)
         interrupt.settle()              # done: a signal from here on changes nothing
         return code
+    # each handler first settles, so a second signal cannot interrupt the message itself
     except SimulationError as e:
+        interrupt.settle()
         print(f"error: {e}", file=sys.stderr)
         return 1
     except Interrupted as e:
+        interrupt.settle()
         print(f"{e}; {getattr(e, 'written', 'nothing written')}", file=sys.stderr)
         return EXIT_INTERRUPTED
     except MaglevError as e:
+        interrupt.settle()
         print(f"error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:           # before the handler was installed
+        interrupt.settle()
         print("interrupted; nothing written", file=sys.stderr)
         return EXIT_INTERRUPTED
