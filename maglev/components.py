@@ -8,6 +8,7 @@ be tested, profiled and used by a Python master directly.
 * :class:`GuidewayComponent`: a line of girders with rigid lead-in/out and roughness
   (:class:`~maglev.guideway.GuidewayLine`), 12 magnet ports.
 * :class:`ControllerComponent`: the LQG of one car (:func:`~maglev.controller.design_lqg`).
+* :class:`PIDControllerComponent`: the PID of one car (:func:`~maglev.pid.pid_law`).
 
 Common contract
 ---------------
@@ -74,12 +75,13 @@ import scipy.linalg
 
 from .controller import LQGWeights, design_lqg
 from .errors import ParameterError, SimulationError, check_choice, check_int, check_range
+from .pid import GAIN_NAMES, PIDGains, pid_law
 from .parameters import LOAD_CASES, OperatingPoint, VehicleParams
 from .vehicle import CarModel
 
 __all__ = [
     "Port", "foh_matrices", "hold_matrices", "hermite_derivatives", "VehicleComponent",
-    "GuidewayComponent", "ControllerComponent", "component_parameters", "car_params", "N_MAGNETS", "N_PORTS", "MAX_SPANS",
+    "GuidewayComponent", "ControllerComponent", "PIDControllerComponent", "component_parameters", "car_params", "N_MAGNETS", "N_PORTS", "MAX_SPANS",
     "MAX_GIRDERS", "MAX_SPANS_PER_GIRDER", "UNUSED_POSITION", "FmuAdapter", "UNITS",
     "annotate_model_description",
 ]
@@ -918,6 +920,149 @@ class ControllerComponent(Component):
         self.xi = np.array(s["xi"], dtype=float)
 
 
+class PIDControllerComponent(Component):
+    """The PID levitation controller of one car (:mod:`maglev.pid`): decentralised, per
+    magnet an outer gap loop (PID on the gap and gap rate), an inner current loop, a voltage
+    amplifier lag and the feed-forward of the nominal voltage R i_0.
+
+    Parameters: the car's (the same names as the vehicle's: R, i_0 and z_0 come from them)
+    and the gains ``kp`` [A/m], ``kd`` [A s/m], ``ki`` [A/(m s)], ``kc`` [V/A], ``tau_a`` [s]
+    (:class:`~maglev.pid.PIDGains`), all gains tunable between steps (the state is kept).
+
+    Inputs per the controller contract (``interfaces.md``): ``airgap_j`` [m],
+    ``airgap_rate_j`` [m/s], ``current_j`` [A]. Over a step the gap is taken as
+    ``airgap + airgap_rate tau`` and the current held (the contract has no current rate).
+    Outputs: ``voltage_j = R i_0 + dv_j`` and ``voltage_rate_j = dv_j'`` (exact, with the
+    current inputs: the law has no direct feedthrough, its voltage is a state).
+
+    State: the law's ``xc = [eta (3), dv (3)]`` of :func:`~maglev.pid.pid_law` as
+    ``xi = xc - B_d dz`` (``B_d`` its columns on the gap rates), which obeys
+    ``xi' = Ac xi + (Ac B_d + B_z) dz + B_i di``: the gap rate enters only as the slope of the
+    gap, as in the LQG's observer, so the held rate never enters the integration. Direct
+    feedthrough: ``voltage_j`` from ``airgap_j`` (through ``B_d dz``), ``voltage_rate_j`` from
+    the gap, gap rate and current of magnet j.
+    """
+
+    MODEL_NAME = "MaglevPIDController"
+    PARAMETERS = tuple(_car_ports() + [
+        _par("kp", "Real", "A/m", PIDGains().kp,
+             "Gap gain: reference current per metre of gap opening", tunable=True),
+        _par("kd", "Real", "A.s/m", PIDGains().kd, "Gap-rate gain", tunable=True),
+        _par("ki", "Real", "A/(m.s)", PIDGains().ki,
+             "Integral gain on the gap (0: a PD)", tunable=True),
+        _par("kc", "Real", "V/A", PIDGains().kc, "Current-loop gain", tunable=True),
+        _par("tau_a", "Real", "s", PIDGains().tau_a,
+             "Time constant of the voltage amplifier", tunable=True),
+    ])
+    INPUTS = ControllerComponent.INPUTS[:6] + tuple(
+        _inp(n, "A", float(_OP0.i0[j - 1]), f"Coil current of magnet {j}")
+        for j, n in enumerate(_j("current_{j}"), 1))
+    OUTPUTS = tuple(
+        [_out(n, "V", f"Coil voltage commanded to magnet {j} (R i_0 at nominal)")
+         for j, n in enumerate(_j("voltage_{j}"), 1)]
+        + [_out(n, "V/s", f"Rate of voltage_{j} (exact, from the controller state derivative)")
+           for j, n in enumerate(_j("voltage_rate_{j}"), 1)])
+    TUNABLE = GAIN_NAMES
+    DERIVATIVES = tuple((f"airgap_{j}", f"airgap_rate_{j}") for j in (1, 2, 3))
+    FEEDTHROUGH = {**{f"voltage_{j}": (f"airgap_{j}",) for j in range(1, 4)},
+                   **{f"voltage_rate_{j}": (f"airgap_{j}", f"airgap_rate_{j}", f"current_{j}")
+                      for j in range(1, 4)}}
+
+    def _setup(self):
+        self.car_params = car_params(self.params)
+        self.op = op = OperatingPoint.of(self.car_params)
+        self.z0, self.i0, self.v0 = op.z0, op.i0.copy(), op.v0.copy()
+        self.xi = None
+        self._design()
+
+    def gains(self) -> PIDGains:
+        return PIDGains(**{k: self.params[k] for k in GAIN_NAMES})
+
+    def _design(self):
+        xc = None if self.xi is None else self.xc            # kept through a change of gains
+        self.law = law = pid_law(self.gains(), self.car_params)
+        Ac, Bc, Cc = law.Ac, law.Bc, law.Cc
+        Bz, Bd, Bi = Bc[:, 0:3], Bc[:, 3:6], Bc[:, 6:9]
+        self._Bd = Bd
+        self._Bxi = np.hstack([Ac @ Bd + Bz, Bi])          # xi' = Ac xi + Bxi [dz, di]
+        # z = [xi (6), dz (3), dz' (3), di (3)]; xc = xi + Bd dz; xc' = Ac xc + Bc y
+        Xc = np.hstack([np.eye(6), Bd, np.zeros((6, 6))])
+        Xcd = np.hstack([Ac, Ac @ Bd + Bz, Bd, Bi])
+        self._C = np.vstack([Cc @ Xc, Cc @ Xcd])
+        self._c0 = np.concatenate([self.v0, np.zeros(3)])
+        self._Xc = Xc
+        # the current's rate over a step, from the coil equation with the controller's own
+        # voltage: L_0 di' = dv - R di + L_0 (i_0 / z_0) dz' (the contract has no current rate;
+        # holding the current would make the current loop's link first order)
+        op = self.op
+        Di = np.zeros((3, 15))
+        Di += Cc @ Xc / op.L0
+        Di[:, 12:15] -= np.eye(3) * op.R / op.L0
+        Di[:, 9:12] += np.diag(op.i0 / op.z0)
+        self._Di = Di
+        self._cache.clear()
+        if getattr(self, "_zu", None) is None:
+            self._zu = np.zeros(15)
+        self.xi = np.zeros(6) if xc is None else xc - Bd @ (self.u[0:3] - self.z0)
+
+    @property
+    def xi(self):
+        """Controller state xi = xc - B_d dz (a view; see the class docstring)."""
+        zu = getattr(self, "_zu", None)
+        return None if zu is None else zu[:6]
+
+    @xi.setter
+    def xi(self, value):
+        if value is not None:
+            self._zu[:6] = value
+
+    @property
+    def xc(self) -> np.ndarray:
+        """The law's state [eta (3) m s, dv (3) V] (with the current gap inputs)."""
+        return self._Xc @ self._z()
+
+    def _make_step(self, h):
+        # dz(tau) = dz + dz' tau, di(tau) = di + di' tau with di' = D z from the coil
+        # equation: xi+ = Ad xi + G0 [dz, di] + G1 [dz', D z]
+        Ad, G0, G1 = foh_matrices(self.law.Ac, self._Bxi, h)
+        M = np.hstack([Ad, G0[:, 0:3], G1[:, 0:3], G0[:, 3:6]])
+        return M + G1[:, 3:6] @ self._Di
+
+    def _z(self):
+        # filled in place; deviations by subtraction: exactly 0 at the nominal point
+        z, u = self._zu, self.u
+        np.subtract(u[0:3], self.z0, out=z[6:9])
+        z[9:12] = u[3:6]
+        np.subtract(u[6:9], self.i0, out=z[12:15])
+        return z
+
+    def _advance(self, t, h):
+        self.xi = self._cache.get_or_make(h, self._make_step) @ self._z()
+
+    def _outputs(self):
+        return self._C @ self._z() + self._c0
+
+    def _tune(self, name, value):
+        old = dict(self.params)
+        self.params[name] = value
+        try:
+            self._design()
+        except Exception:
+            self.params = old
+            self._design()
+            raise
+
+    def _state(self):
+        return {"xi": self.xi.copy(), "gains": {k: self.params[k] for k in self.TUNABLE}}
+
+    def _restore(self, s):
+        g = s["gains"]
+        if any(self.params[k] != g[k] for k in self.TUNABLE):
+            self.params.update(g)
+            self._design()
+        self.xi = np.array(s["xi"], dtype=float)
+
+
 # --------------------------------------------------------------------------------------------
 # guideway
 # --------------------------------------------------------------------------------------------
@@ -1257,7 +1402,9 @@ def component_parameters(sc) -> dict:
         every value by its parameter name in SI, so that the orchestrator and the SSP export
         set the same values and the components reproduce the scenario (the same girders and
         roughness as :func:`maglev.scenario.build`, magnet positions
-        ``x_front0 + V t + offsets``).
+        ``x_front0 + V t + offsets``). The controller's are those of the run's
+        ``controller.kind``: the LQG's, the PID's (the car and its gains) or a foreign FMU's
+        ``[controller.parameters]``.
     """
     cfg = sc.config
     g, r, c, t = cfg["guideway"], cfg["roughness"], cfg["controller"], cfg["train"]
@@ -1290,8 +1437,13 @@ def component_parameters(sc) -> dict:
         vehicles.append(v)
     w = sc.weights
     ctrl = dict(base)
-    ctrl.update(preset=str(c["preset"]), softness=float(c["softness"]),
-                gap_ref=float(w.gap_ref), accel_ref=float(w.accel_ref))
+    if sc.controller_kind == "pid":                 # the PID FMU: the car and the gains
+        ctrl.update(sc.pid_gains.as_dict())
+    elif sc.controller_kind == "fmu":               # a foreign FMU: its own parameters only
+        ctrl = dict(c["parameters"])
+    else:
+        ctrl.update(preset=str(c["preset"]), softness=float(c["softness"]),
+                    gap_ref=float(w.gap_ref), accel_ref=float(w.accel_ref))
     return {"guideway": guideway, "vehicle": vehicles,
             "controller": [dict(ctrl) for _ in range(nc)]}
 
@@ -1309,6 +1461,8 @@ UNITS = {
     "N/s": {"kg": 1, "m": 1, "s": -3}, "N/m": {"kg": 1, "s": -2}, "N.s/m": {"kg": 1, "s": -1},
     "V": {"kg": 1, "m": 2, "s": -3, "A": -1}, "V/s": {"kg": 1, "m": 2, "s": -4, "A": -1},
     "Ohm": {"kg": 1, "m": 2, "s": -3, "A": -2},
+    "A/m": {"A": 1, "m": -1}, "A.s/m": {"A": 1, "m": -1, "s": 1},
+    "A/(m.s)": {"A": 1, "m": -1, "s": -1}, "V/A": {"kg": 1, "m": 2, "s": -3, "A": -2},
 }
 
 

@@ -9,8 +9,9 @@ The same keys serve every command (``reference``, ``run``, ``export-ssp``)::
                  lead_out_m
     [roughness]  level ("none"|"fair"|"normal"|"poor"), seed, file (CSV x_m,z_m; optional),
                  psd ("fra-white"|"fra")
-    [controller] preset ("paper"|"robust"), softness (-1 = the preset's), parameters (table,
-                 for a foreign controller FMU)
+    [controller] kind ("lqg"|"pid"|path of a controller FMU), preset ("paper"|"robust"),
+                 softness (-1 = the preset's), parameters (table: the PID's gains by name,
+                 or a foreign controller FMU's parameters)
     [cosim]      method, step_s, controller_period_s, tolerance, max_iterations
     [output]     sample_step_s
 
@@ -54,6 +55,7 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "psd": ("fra-white", str, ("fra-white", "fra")),
     },
     "controller": {
+        "kind": ("lqg", str, None),                 # "lqg" | "pid" | path of a controller FMU
         "preset": ("paper", str, ("paper", "robust")),
         "softness": (-1.0, float, (-1.0, 1.0)),
         "parameters": ({}, dict, None),
@@ -176,5 +178,30 @@ def load(path: str | Path | None = None, sets=None) -> dict:
             f = cfg[table][key]
             if f and not Path(f).is_absolute():
                 cfg[table][key] = str((p.parent / f).resolve())
+        k = cfg["controller"]["kind"]
+        if k not in CONTROLLER_KINDS and not Path(k).is_absolute():
+            cfg["controller"]["kind"] = str((p.parent / k).resolve())
     cfg = merge(cfg, parse_set(sets), where=" (--set)")
     return cfg
+
+
+#: the controllers shipped, by name; any other ``controller.kind`` is a controller FMU's path
+CONTROLLER_KINDS = ("lqg", "pid")
+
+
+def controller_kind(cfg: dict) -> str:
+    """``"lqg"``, ``"pid"`` or ``"fmu"`` (a foreign controller FMU at ``controller.kind``).
+
+    Raises
+    ------
+    ConfigError
+        For a kind that is neither a shipped controller nor an existing ``.fmu`` file.
+    """
+    k = cfg["controller"]["kind"]
+    if k in CONTROLLER_KINDS:
+        return k
+    p = Path(k)
+    if p.suffix.lower() != ".fmu" or not p.is_file():
+        raise ConfigError(f"controller.kind = {k!r}: allowed \"lqg\", \"pid\" or the path of "
+                          f"an existing controller .fmu file")
+    return "fmu"

@@ -90,6 +90,12 @@ def energy_residual(res: RunResult) -> float | None:
     return float(resid / scale) if scale > 0 else 0.0
 
 
+def _margins(sc: Scenario):
+    """Stability margins of the run's car with its controller (None for a foreign FMU)."""
+    from .margins import stability_margins
+    return stability_margins(sc.train.car, sc.controller_law())
+
+
 def summarize(sc: Scenario, res: RunResult, wall_time_s: float) -> dict:
     """The ``summary.json`` content (lengths in mm at this interface, as the key names say)."""
     d = dmf(sc, res)
@@ -113,6 +119,7 @@ def summarize(sc: Scenario, res: RunResult, wall_time_s: float) -> dict:
         "simulated_time_s": float(res.time[-1]) if res.time.size else 0.0,
         "wall_time_s": float(wall_time_s),
         "lead_in_m": sc.lead_in_m,
+        "stability_margins": _margins(sc),
         "roughness_peak_mm": 1e3 * float(sc.roughness.peak()),
         "config": sc.config,
     }

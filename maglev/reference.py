@@ -18,8 +18,8 @@ import time as _time
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from .controller import LinearController, design_lqg, lqg_as_linear
-from .errors import GapClosedError, SimulationError
+from .controller import LinearController
+from .errors import ConfigError, GapClosedError, SimulationError
 from .results import RunResult
 from .scenario import Scenario
 from .vehicle import CarModel
@@ -37,7 +37,11 @@ class ReferenceSystem:
         self.sc = sc
         self.car = car = CarModel.of(sc.train.car)
         if controller is None:
-            controller = lqg_as_linear(design_lqg(sc.train.car, sc.weights))
+            controller = sc.controller_law()
+            if controller is None:
+                raise ConfigError("the monolithic reference needs the control law: a foreign "
+                                  "controller FMU (controller.kind = path) has none; pass it as "
+                                  "a LinearController")
         self.ctrl = ctrl = controller
         self.nc = nc = sc.train.n_cars
         self.nq = nq = sc.line.n_q
@@ -172,7 +176,8 @@ def solve_reference(sc: Scenario, controller: LinearController | None = None, *,
     ----------
     sc : Scenario
     controller : LinearController, optional
-        Default: the LQG of the scenario's weights, designed for its car.
+        Default: the scenario's law (:meth:`~maglev.scenario.Scenario.controller_law`): the LQG
+        of its weights or the PID of its gains, designed for its car.
     rtol, atol : float
         Tolerances. The defaults put the integration error far below the co-simulation
         errors it is used to measure: the gap histories agree with DOP853 at rtol 1e-11 to

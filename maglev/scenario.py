@@ -18,11 +18,12 @@ from pathlib import Path
 
 import numpy as np
 
-from .controller import LQGWeights
-from .errors import ParameterError
+from .controller import LinearController, LQGWeights, design_lqg, lqg_as_linear
+from .errors import ConfigError, ParameterError
 from .guideway import GuidewayLine
 from .modes import ModeSet, girder_modes, read_modes_file
 from .parameters import GirderParams, OperatingPoint, TrainParams, VehicleParams
+from .pid import GAIN_NAMES, PIDGains
 from .roughness import make_profile
 
 LEAD_IN_TIME_S = 4.0
@@ -42,6 +43,19 @@ class Scenario:
     lead_out_m: float
     offsets: np.ndarray = field(repr=False)   # magnet offsets behind the front magnet [m]
     op: OperatingPoint = field(repr=False, default=None)
+    controller_kind: str = "lqg"              # "lqg" | "pid" | "fmu" (maglev.config.controller_kind)
+    pid_gains: PIDGains | None = None         # the PID's gains when controller_kind == "pid"
+
+    def controller_law(self) -> LinearController | None:
+        """The control law of every car as a linear system (for the monolithic reference and
+        the stability margins): the LQG of ``weights`` or the PID of ``pid_gains``, designed
+        for the run's car; None for a foreign controller FMU (its law is unknown)."""
+        if self.controller_kind == "lqg":
+            return lqg_as_linear(design_lqg(self.train.car, self.weights))
+        if self.controller_kind == "pid":
+            from .pid import pid_law
+            return pid_law(self.pid_gains, self.train.car)
+        return None
 
     @property
     def V(self) -> float:
@@ -126,8 +140,22 @@ def build(cfg: dict) -> Scenario:
     profile = _ZeroBefore(profile, x0)
     softness = c["softness"]
     weights = (LQGWeights.preset(c["preset"]) if softness < 0 else LQGWeights.from_softness(softness))
+    from .config import controller_kind
+    kind = controller_kind(cfg)
+    params = c["parameters"]
+    gains = None
+    if kind == "pid":
+        unknown = sorted(set(params) - set(GAIN_NAMES))
+        if unknown:
+            raise ConfigError(f"controller.parameters.{unknown[0]}: the PID has no such gain; "
+                              f"its gains: {', '.join(GAIN_NAMES)}")
+        gains = PIDGains(**params)
+    elif kind == "lqg" and params:
+        raise ConfigError("[controller.parameters] are for controller.kind = \"pid\" or a "
+                          "controller FMU; the LQG takes controller.preset and softness")
     sc = Scenario(config=cfg, train=train, girder=girder, line=line, roughness=profile,
-                  weights=weights, lead_in_m=lead_in, lead_out_m=lead_out, offsets=off)
+                  weights=weights, lead_in_m=lead_in, lead_out_m=lead_out, offsets=off,
+                  controller_kind=kind, pid_gains=gains)
     sc.op = OperatingPoint.of(car)
     return sc
 

@@ -1,7 +1,7 @@
-"""Build the three FMUs (pythonfmu 0.7) with the ``maglev`` package in their resources.
+"""Build the four FMUs (pythonfmu 0.7) with the ``maglev`` package in their resources.
 
-``build_fmus(out_dir)`` writes ``MaglevVehicle.fmu``, ``MaglevGuideway.fmu`` and
-``MaglevLQGController.fmu``. Each FMU carries its slave script, pythonfmu's Python part and a
+``build_fmus(out_dir)`` writes ``MaglevVehicle.fmu``, ``MaglevGuideway.fmu``,
+``MaglevLQGController.fmu`` and ``MaglevPIDController.fmu``. Each FMU carries its slave script, pythonfmu's Python part and a
 copy of the ``maglev`` package in ``resources/``, so that a host needs only a Python with
 numpy, scipy and python-control (see ``docs/fmus.md``). The modelDescription gets units,
 feedthrough dependencies and InitialUnknowns from
@@ -23,6 +23,7 @@ FMUS = {
     "vehicle": (ROOT / "fmus" / "vehicle" / "vehicle_fmu.py", "MaglevVehicle"),
     "guideway": (ROOT / "fmus" / "guideway" / "guideway_fmu.py", "MaglevGuideway"),
     "controller": (ROOT / "fmus" / "controller" / "controller_fmu.py", "MaglevLQGController"),
+    "pid": (ROOT / "fmus" / "pid" / "pid_fmu.py", "MaglevPIDController"),
 }
 
 #: CoSimulation capability flags written into every modelDescription
@@ -44,7 +45,8 @@ def build_fmus(out_dir="build/fmus", names=None, **options) -> dict:
     out_dir : str or Path
         Destination folder (created if missing); existing FMUs are overwritten.
     names : iterable of str, optional
-        A subset of ``"vehicle"``, ``"guideway"``, ``"controller"`` (default: all three).
+        A subset of ``"vehicle"``, ``"guideway"``, ``"controller"`` (the LQG), ``"pid"``
+        (default: all four).
     **options
         Overrides of :data:`OPTIONS` (e.g. ``needsExecutionTool=True`` for a host that wants it).
 

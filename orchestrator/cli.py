@@ -4,8 +4,9 @@ Commands
 --------
 reference   monolithic reference solve of the configured run
 run         co-simulation of the FMUs (builds them first if they are missing)
-build       build the three FMUs into a folder
+build       build the four FMUs into a folder
 export-ssp  write the system as an SSP 1.0 file
+compare-controllers  LQG paper, LQG robust and PID side by side over speeds and deflection ratios
 
 Exit codes: 0 success, 1 the run failed midway (results so far are written), 2 bad input.
 """
@@ -35,7 +36,9 @@ def build_parser() -> argparse.ArgumentParser:
     _common(p, "results/reference")
     p = sub.add_parser("run", help="co-simulate the FMUs")
     _common(p, "results/run")
-    p.add_argument("--controller", help="controller FMU to use for every car instead of the LQG")
+    p.add_argument("--controller", metavar="lqg|pid|FMU",
+                   help="controller of every car: lqg (default), pid, or the path of a "
+                        "controller FMU (sets controller.kind)")
     p.add_argument("--method", help="master algorithm (see docs/orchestrator.md)")
     p.add_argument("--step", type=float, help="communication step [s]")
     p.add_argument("--fmus", default="build/fmus", help="folder of the built FMUs (default build/fmus)")
@@ -46,6 +49,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("config", nargs="?")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--out", default="build/system.ssp", help="output .ssp file (default build/system.ssp)")
+    p.add_argument("--fmus", default="build/fmus", help="folder of the built FMUs (built if missing)")
+    p = sub.add_parser("compare-controllers",
+                       help="LQG paper, LQG robust and PID over speeds and deflection ratios")
+    _common(p, "results/compare")
+    p.add_argument("--speeds", help="comma-separated speeds [km/h] (default 80,110,150)")
+    p.add_argument("--deflection-ratios", help="comma-separated deflection ratios "
+                   "(default 1000,1500)")
     p.add_argument("--fmus", default="build/fmus", help="folder of the built FMUs (built if missing)")
     return ap
 
@@ -110,8 +120,13 @@ def cmd_export_ssp(args) -> int:
     return export(args)
 
 
+def cmd_compare(args) -> int:
+    from .compare import cmd_compare as compare
+    return compare(args)
+
+
 COMMANDS = {"reference": cmd_reference, "run": cmd_run, "build": cmd_build,
-            "export-ssp": cmd_export_ssp}
+            "export-ssp": cmd_export_ssp, "compare-controllers": cmd_compare}
 
 
 def main(argv=None) -> int:

@@ -1,8 +1,8 @@
 """``python -m orchestrator run``: co-simulate the FMUs of a configured run and report.
 
 Builds the FMUs into ``--fmus`` (default ``build/fmus``) when they are missing, connects one
-guideway, and per car one vehicle and one controller (``--controller FMU`` swaps the
-controller of every car), steps them with the master of ``--method`` at ``--step``, and writes
+guideway, and per car one vehicle and one controller (``--controller lqg|pid|FMU`` swaps the
+controller of every car: ``lqg``, ``pid`` or a controller FMU's path; ``controller.kind``), steps them with the master of ``--method`` at ``--step``, and writes
 ``summary.json``, ``timeseries.csv`` and ``fig5.png`` like the reference command, with the
 method, step, number of steps and FMU calls in ``summary.json``.
 """
@@ -50,9 +50,6 @@ def cosimulate(sc, *, fmus=None, controller_fmu=None, method=None, step=None, pr
     if not (0 < h <= 0.1):
         raise ConfigError(f"--step / cosim.step_s = {h!r} s is out of range; allowed (0, 0.1] s")
     params = sc.config["controller"]["parameters"]
-    if params and controller_fmu is None:
-        raise ConfigError("[controller.parameters] are for a foreign controller FMU "
-                          "(--controller); the LQG takes controller.preset and softness")
     system = CosimSystem(sc, None if in_process else fmus, controller_fmu=controller_fmu,
                          controller_parameters=params)
     try:
@@ -66,6 +63,16 @@ def cosimulate(sc, *, fmus=None, controller_fmu=None, method=None, step=None, pr
     return res, m, system
 
 
+def controller_name(sc) -> str:
+    """The ``controller`` entry of ``summary.json``: the FMU that controlled the cars."""
+    kind = sc.controller_kind
+    if kind == "pid":
+        return "MaglevPIDController (PID)"
+    if kind == "lqg":
+        return f"MaglevLQGController (LQG, preset {sc.config['controller']['preset']})"
+    return sc.config["controller"]["kind"]
+
+
 def cmd_run(args) -> int:
     from maglev import config, scenario
     from maglev.metrics import summarize
@@ -75,17 +82,21 @@ def cmd_run(args) -> int:
         cfg["cosim"]["method"] = args.method
     if args.step is not None:
         cfg["cosim"]["step_s"] = args.step
+    if args.controller:
+        kind = args.controller
+        if kind not in config.CONTROLLER_KINDS:
+            p = Path(kind)
+            if p.suffix.lower() != ".fmu" or not p.is_file():
+                raise ConfigError(f"--controller {kind!r}: allowed lqg, pid or the path of an "
+                                  f"existing controller .fmu file")
+            kind = str(p.resolve())
+        cfg["controller"]["kind"] = kind
     paths = fmu_paths(args.fmus)          # a build, if needed, is not part of the run's time
     wall0 = time.perf_counter()
     sc = scenario.build(cfg)
-    ctrl = None
-    if args.controller:
-        ctrl = Path(args.controller)
-        if not ctrl.is_file():
-            raise ConfigError(f"--controller {args.controller!r}: no such FMU file")
     progress = (not args.no_progress) and sys.stderr.isatty()
     t0 = time.perf_counter()
-    res, m, system = cosimulate(sc, fmus=paths, controller_fmu=ctrl, progress=progress)
+    res, m, system = cosimulate(sc, fmus=paths, progress=progress)
     t_cosim = time.perf_counter() - t0      # loading the FMUs, initialising and stepping them
     for note in res.info.get("notes", []):
         print(f"note: {note}", file=sys.stderr)
@@ -93,7 +104,7 @@ def cmd_run(args) -> int:
     summary = summarize(sc, res, wall)
     summary.update(method=m.name, step_s=m.h, n_steps=m.n_steps, fmu_calls=res.info["fmu_calls"],
                    iterations=m.n_iterations, iteration_cap_hits=m.n_cap_hits,
-                   controller=str(ctrl) if ctrl else "MaglevLQGController (LQG)",
+                   controller=controller_name(sc),
                    cosim_wall_time_s=t_cosim,
                    stepping_wall_time_s=res.info["wall_time_s"],
                    realtime_factor=summary["simulated_time_s"] / res.info["wall_time_s"],

@@ -4,7 +4,7 @@
 
 * ``SystemStructure.ssd`` at its root: one ``ssd:System`` whose ``ssd:Elements`` are the
   components ``guideway``, ``car1..carN`` (the vehicle FMU) and ``ctrl1..ctrlN`` (the controller
-  FMU), each with ``source="resources/<FMU file>"``, all its variables as ``ssd:Connectors``
+  FMU of ``controller.kind``: the LQG or the PID), each with ``source="resources/<FMU file>"``, all its variables as ``ssd:Connectors``
   (kind ``parameter``/``input``/``output``, type ``ssc:Real``/``Integer``/``Boolean``/``String``,
   the SI unit of a Real where it has one, defined in ``ssd:Units``) and the parameter values of
   the run (:func:`maglev.components.component_parameters`) as one ``ssd:ParameterBinding`` with an
@@ -66,14 +66,25 @@ def _q(prefix: str, tag: str) -> str:
 def component_table(sc) -> list[tuple[str, str, dict]]:
     """``[(instance name, FMU kind, parameter dict), ...]`` of the run, guideway first.
 
-    FMU kind is ``"guideway"``, ``"vehicle"`` or ``"controller"`` (the keys of ``fmus``).
+    FMU kind is ``"guideway"``, ``"vehicle"``, ``"controller"`` (the LQG) or ``"pid"`` (the
+    keys of ``fmus``), the controllers' after the run's ``controller.kind``.
+
+    Raises
+    ------
+    ConfigError
+        For a foreign controller FMU (``controller.kind`` a path): the export carries the
+        project's own FMUs only.
     """
     from maglev.components import component_parameters
+    if sc.controller_kind == "fmu":
+        raise ConfigError("export-ssp: controller.kind must be \"lqg\" or \"pid\" (a foreign "
+                          "controller FMU is not exported)")
     p = component_parameters(sc)
     nc = sc.train.n_cars
+    ctrl = "pid" if sc.controller_kind == "pid" else "controller"
     return ([("guideway", "guideway", p["guideway"])]
             + [(f"car{k + 1}", "vehicle", p["vehicle"][k]) for k in range(nc)]
-            + [(f"ctrl{k + 1}", "controller", p["controller"][k]) for k in range(nc)])
+            + [(f"ctrl{k + 1}", ctrl, p["controller"][k]) for k in range(nc)])
 
 
 def connections(n_cars: int, controller_inputs=None, controller_voltage_rates: bool = True):
@@ -123,9 +134,10 @@ _CLASSES = None
 def _classes():
     global _CLASSES
     if _CLASSES is None:
-        from maglev.components import ControllerComponent, GuidewayComponent, VehicleComponent
+        from maglev.components import (ControllerComponent, GuidewayComponent,
+                                       PIDControllerComponent, VehicleComponent)
         _CLASSES = {"guideway": GuidewayComponent, "vehicle": VehicleComponent,
-                    "controller": ControllerComponent}
+                    "controller": ControllerComponent, "pid": PIDControllerComponent}
     return _CLASSES
 
 
@@ -220,7 +232,8 @@ def build_ssd(sc, fmu_files: dict, *, step_size: float | None = None,
         "version": SSP_VERSION, "name": name, "generationTool": "maglev-cosim",
         "description": (f"Maglev train of {sc.train.n_cars} car(s) at {sc.V * 3.6:g} km/h on "
                         f"{sc.line.n_girders} girder(s) of {sc.girder.n_spans} x "
-                        f"{sc.girder.span_m:g} m: guideway, vehicle and LQG controller FMUs")})
+                        f"{sc.girder.span_m:g} m: guideway, vehicle and "
+                        f"{'PID' if sc.controller_kind == 'pid' else 'LQG'} controller FMUs")})
     system = ET.SubElement(root, _q("ssd", "System"), name=name,
                            description="guideway, car1..carN (vehicle), ctrl1..ctrlN (controller)")
     elements = ET.SubElement(system, _q("ssd", "Elements"))
@@ -314,10 +327,14 @@ def export_ssp(sc, fmus: dict, out_path, *, step_size: float | None = None) -> P
     if out.suffix.lower() != ".ssp":
         raise ConfigError(f"--out {str(out)!r}: an SSP package must end in .ssp")
     files = {}
-    for kind in ("guideway", "vehicle", "controller"):
+    kinds = []
+    for _, kind, _ in component_table(sc):
+        if kind not in kinds:
+            kinds.append(kind)
+    for kind in kinds:
         if kind not in fmus:
             raise ConfigError(f"export_ssp: no {kind} FMU given (keys: vehicle, guideway, "
-                              f"controller)")
+                              f"controller, pid)")
         p = Path(fmus[kind])
         if not p.is_file():
             raise ConfigError(f"{kind} FMU {str(p)!r} not found")
@@ -325,7 +342,7 @@ def export_ssp(sc, fmus: dict, out_path, *, step_size: float | None = None) -> P
         files[kind] = p
     names = {k: p.name for k, p in files.items()}
     if len(set(names.values())) != len(names):
-        raise ConfigError(f"the three FMUs need distinct file names, got {names}")
+        raise ConfigError(f"the FMUs need distinct file names, got {names}")
     tree = build_ssd(sc, names, step_size=step_size)
     data = ET.tostring(tree.getroot(), encoding="UTF-8", xml_declaration=True)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -355,7 +372,8 @@ def cmd_export_ssp(args) -> int:
     sc = scenario.build(cfg)
     folder = Path(getattr(args, "fmus", None) or "build/fmus")
     fmus = {k: folder / f"{ident}.fmu" for k, (_, ident) in FMUS.items()}
-    missing = [k for k, p in fmus.items() if not p.is_file()]
+    needed = {kind for _, kind, _ in component_table(sc)}
+    missing = [k for k, p in fmus.items() if k in needed and not p.is_file()]
     if missing:
         fmus.update(build_fmus(folder, names=missing))
     out = export_ssp(sc, fmus, getattr(args, "out", None) or "build/system.ssp")

@@ -41,10 +41,12 @@ class CosimSystem:
     ----------
     sc : maglev.scenario.Scenario
     fmus : dict or None
-        ``{"vehicle": path, "guideway": path, "controller": path}``; None runs the plain-Python
-        components in process (the same models without FMI, for direct tests).
+        ``{"vehicle": path, "guideway": path, "controller": path, "pid": path}`` (the LQG
+        and the PID controller FMUs); None runs the plain-Python components in process (the
+        same models without FMI, for direct tests).
     controller_fmu : path, optional
-        A foreign controller FMU for every car (interfaces.md contract).
+        A foreign controller FMU for every car (interfaces.md contract); default: the one of
+        the scenario's ``controller.kind`` (the LQG, the PID or a controller FMU's path).
     controller_parameters : dict, optional
         Its parameters by name (``[controller.parameters]`` of the configuration).
     """
@@ -58,30 +60,36 @@ class CosimSystem:
         self.ns = ns = sc.line.n_girders * sc.girder.n_spans
         params = component_parameters(sc)
         self.notes: list[str] = []
-        if fmus is None and controller_fmu is None:
-            from maglev.components import ControllerComponent, GuidewayComponent, VehicleComponent
+        kind = sc.controller_kind
+        if controller_fmu is not None:          # an explicit foreign FMU wins over the kind
+            kind = "fmu"
+            params["controller"] = [dict(controller_parameters or {}) for _ in range(nc)]
+        elif kind == "fmu":
+            controller_fmu = sc.config["controller"]["kind"]
+        self.controller_kind = kind
+        if fmus is None and kind != "fmu":
+            from maglev.components import (ControllerComponent, GuidewayComponent,
+                                           PIDControllerComponent, VehicleComponent)
             from .instances import ComponentInstance
+            ccls = PIDControllerComponent if kind == "pid" else ControllerComponent
             self.guideway = ComponentInstance(GuidewayComponent(params["guideway"]), "guideway")
             self.cars = [ComponentInstance(VehicleComponent(p), f"car{k+1}")
                          for k, p in enumerate(params["vehicle"])]
-            self.ctrls = [ComponentInstance(ControllerComponent(p), f"ctrl{k+1}")
+            self.ctrls = [ComponentInstance(ccls(p), f"ctrl{k+1}")
                           for k, p in enumerate(params["controller"])]
         else:
             from fmpy import extract
             from .instances import FMUInstance
-            unz = {k: extract(str(v)) for k, v in fmus.items()}
+            ctrl_path = controller_fmu if kind == "fmu" else fmus["pid" if kind == "pid"
+                                                                 else "controller"]
+            unz = {k: extract(str(fmus[k])) for k in ("guideway", "vehicle")}
             self.guideway = FMUInstance(fmus["guideway"], "guideway", params["guideway"],
                                         unzipdir=unz["guideway"])
             self.cars = [FMUInstance(fmus["vehicle"], f"car{k+1}", p, unzipdir=unz["vehicle"])
                          for k, p in enumerate(params["vehicle"])]
-            if controller_fmu is None:
-                self.ctrls = [FMUInstance(fmus["controller"], f"ctrl{k+1}", p,
-                                          unzipdir=unz["controller"])
-                              for k, p in enumerate(params["controller"])]
-            else:
-                cu = extract(str(controller_fmu))
-                self.ctrls = [FMUInstance(controller_fmu, f"ctrl{k+1}", controller_parameters or {},
-                                          unzipdir=cu) for k in range(nc)]
+            cu = extract(str(ctrl_path))
+            self.ctrls = [FMUInstance(ctrl_path, f"ctrl{k+1}", p, unzipdir=cu)
+                          for k, p in enumerate(params["controller"])]
         self._connect()
 
     @property

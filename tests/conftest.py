@@ -35,16 +35,17 @@ def pytest_unconfigure(config):
 
 @pytest.fixture(scope="session")
 def fmus(tmp_path_factory):
-    """The three FMUs, built once per test session into a temporary folder.
+    """The four FMUs, built once per test session into a temporary folder.
 
-    Returns ``{"vehicle": path, "guideway": path, "controller": path}`` (``pathlib.Path`` of the
-    ``.fmu`` files), built by :func:`orchestrator.build.build_fmus` from the working tree.
+    Returns ``{"vehicle": path, "guideway": path, "controller": path, "pid": path}``
+    (``pathlib.Path`` of the ``.fmu`` files; "controller" is the LQG), built by
+    :func:`orchestrator.build.build_fmus` from the working tree.
     """
     from orchestrator.build import build_fmus
 
     out = tmp_path_factory.mktemp("fmus")
     paths = build_fmus(out)
-    return {name: paths[name] for name in ("vehicle", "guideway", "controller")}
+    return {name: paths[name] for name in ("vehicle", "guideway", "controller", "pid")}
 
 
 @pytest.fixture(scope="session")

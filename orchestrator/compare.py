@@ -1,0 +1,198 @@
+"""``python -m orchestrator compare-controllers``: the shipped controllers side by side.
+
+Co-simulates every controller of :data:`CONTROLLERS` (LQG ``paper``, LQG ``robust``, PID)
+on every case of the grid (speeds x deflection ratios, :data:`SPEEDS_KMH` and
+:data:`DEFLECTION_RATIOS` by default, ``--speeds`` / ``--deflection-ratios`` to change
+them) at the configured method and step, on the configuration given (``CONFIG``,
+``--set``), and writes to ``--out`` (default ``results/compare``):
+
+* ``compare.csv``: one row per controller and case, the columns of :data:`COLUMNS`;
+* ``compare.md``: the same as a markdown table;
+* ``compare_airgap.png``, ``compare_peaks.png``: max gap, peak current and peak voltage
+  against speed, one line per controller and deflection ratio.
+
+The ride-comfort columns are those of ``summary.json`` when the run reports them
+(``ride_awk_rms_max_m_s2``, ``ride_vdv_max_m_s1_75``, ``ride_sperling_wz_max``) and empty
+otherwise. Exit code 0, or 1 if a run failed (its row says why; the others are written).
+"""
+
+from __future__ import annotations
+
+import csv
+import sys
+import time
+from pathlib import Path
+
+from maglev.errors import ConfigError
+
+#: the controllers compared: (label, configuration overrides)
+CONTROLLERS = (
+    ("LQG paper", ["controller.kind=\"lqg\"", "controller.preset=\"paper\""]),
+    ("LQG robust", ["controller.kind=\"lqg\"", "controller.preset=\"robust\""]),
+    ("PID", ["controller.kind=\"pid\""]),
+)
+#: the default grid: train speeds [km/h] and girder deflection ratios
+SPEEDS_KMH = (80.0, 110.0, 150.0)
+DEFLECTION_RATIOS = (1000.0, 1500.0)
+
+#: (column, summary.json key or None, markdown header)
+COLUMNS = (
+    ("controller", None, "controller"),
+    ("speed_kmh", None, "V [km/h]"),
+    ("deflection_ratio", None, "DR"),
+    ("status", "status", "status"),
+    ("airgap_max_mm", "airgap_max_mm", "max gap [mm]"),
+    ("current_peak_A", "current_peak_A", "peak current [A]"),
+    ("voltage_peak_V", "voltage_peak_V", "peak voltage [V]"),
+    ("dmf_max", "dmf_max", "DMF"),
+    ("heave_accel_peak_m_s2", "heave_accel_peak_m_s2", "peak cabin accel [m/s2]"),
+    ("gain_margin_db", "gain_margin_db", "GM [dB]"),
+    ("gain_reduction_margin_db", "gain_reduction_margin_db", "GRM [dB]"),
+    ("phase_margin_deg", "phase_margin_deg", "PM [deg]"),
+    ("ride_awk_rms_max_m_s2", "ride_awk_rms_max_m_s2", "a_wk rms [m/s2]"),
+    ("ride_vdv_max_m_s1_75", "ride_vdv_max_m_s1_75", "VDV [m/s1.75]"),
+    ("ride_sperling_wz_max", "ride_sperling_wz_max", "Wz"),
+)
+
+
+def _floats(text, name):
+    try:
+        vals = tuple(float(v) for v in text.split(",") if v.strip())
+    except ValueError:
+        raise ConfigError(f"{name} {text!r}: expected comma-separated numbers") from None
+    if not vals:
+        raise ConfigError(f"{name} {text!r}: give at least one value")
+    return vals
+
+
+def compare(cfg_path=None, sets=(), *, speeds=SPEEDS_KMH, deflection_ratios=DEFLECTION_RATIOS,
+            fmus=None, log=None) -> list[dict]:
+    """Run the grid; one row (dict of :data:`COLUMNS`) per controller and case.
+
+    Parameters
+    ----------
+    cfg_path : str, optional
+        TOML configuration the cases start from (default: the baseline).
+    sets : iterable of str
+        ``--set`` overrides, applied before the case's speed, deflection ratio and controller.
+    speeds, deflection_ratios : sequences of float
+        The grid [km/h], [-].
+    fmus : dict
+        The built FMUs (:func:`orchestrator.run.fmu_paths`).
+    """
+    from maglev import config, scenario
+    from maglev.metrics import summarize
+
+    from .run import cosimulate
+
+    rows = []
+    for dr in deflection_ratios:
+        for v in speeds:
+            for label, over in CONTROLLERS:
+                case = list(sets) + [f"train.speed_kmh={v!r}",
+                                     f"guideway.deflection_ratio={dr!r}"] + over
+                cfg = config.load(cfg_path, case)
+                wall0 = time.perf_counter()
+                sc = scenario.build(cfg)
+                res, m, _ = cosimulate(sc, fmus=fmus)
+                s = summarize(sc, res, time.perf_counter() - wall0)
+                flat = {**s, **(s.get("stability_margins") or {})}
+                row = {"controller": label, "speed_kmh": v, "deflection_ratio": dr}
+                for col, key, _ in COLUMNS[3:]:
+                    row[col] = flat.get(key)
+                if res.status != "ok":
+                    row["message"] = res.message
+                rows.append(row)
+                if log:
+                    log(f"{label:10s} V = {v:g} km/h, DR = {dr:g}: {res.status}, max gap "
+                        f"{row['airgap_max_mm']:.3f} mm")
+    return rows
+
+
+def _fmt(v):
+    if v is None:
+        return ""
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    return str(v)
+
+
+def write_table(rows, out: Path) -> list[Path]:
+    """``compare.csv`` and ``compare.md`` of the rows."""
+    out.mkdir(parents=True, exist_ok=True)
+    cols = [c for c, _, _ in COLUMNS]
+    p_csv, p_md = out / "compare.csv", out / "compare.md"
+    with p_csv.open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(cols)
+        for r in rows:
+            w.writerow([_fmt(r.get(c)) for c in cols])
+    lines = ["| " + " | ".join(h for _, _, h in COLUMNS) + " |",
+             "|" + "---|" * len(COLUMNS)]
+    lines += ["| " + " | ".join(_fmt(r.get(c)) for c in cols) + " |" for r in rows]
+    notes = [f"- {r['controller']}, {r['speed_kmh']:g} km/h, DR {r['deflection_ratio']:g}: "
+             f"{r['message']}" for r in rows if r.get("message")]
+    p_md.write_text("\n".join(lines + ([""] + notes if notes else [])) + "\n")
+    return [p_csv, p_md]
+
+
+def plot(rows, out: Path) -> list[Path]:
+    """Max gap, peak current and peak voltage against speed, per controller and DR."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    labels = [c for c, _ in CONTROLLERS]
+    drs = sorted({r["deflection_ratio"] for r in rows})
+    styles = ["-", "--", ":", "-."]
+    paths = []
+    for name, keys in (("compare_airgap.png", [("airgap_max_mm", "max air-gap fluctuation [mm]")]),
+                       ("compare_peaks.png", [("current_peak_A", "peak coil current [A]"),
+                                              ("voltage_peak_V", "peak coil voltage [V]")])):
+        fig, axes = plt.subplots(1, len(keys), figsize=(6 * len(keys), 4.2), squeeze=False)
+        for ax, (key, ylabel) in zip(axes[0], keys):
+            for i, lab in enumerate(labels):
+                for k, dr in enumerate(drs):
+                    pts = sorted((r["speed_kmh"], r[key]) for r in rows
+                                 if r["controller"] == lab and r["deflection_ratio"] == dr
+                                 and r[key] is not None and r["status"] == "ok")
+                    if pts:
+                        ax.plot(*zip(*pts), styles[k % len(styles)], color=f"C{i}", marker="o",
+                                label=f"{lab}, DR {dr:g}")
+            ax.set_xlabel("speed [km/h]")
+            ax.set_ylabel(ylabel)
+            ax.grid(alpha=0.3)
+        axes[0][0].legend(fontsize=8)
+        fig.tight_layout()
+        p = out / name
+        fig.savefig(p, dpi=100)
+        plt.close(fig)
+        paths.append(p)
+    return paths
+
+
+def cmd_compare(args) -> int:
+    """CLI hook of ``compare-controllers``; prints the table and the files written."""
+    from .run import fmu_paths
+
+    speeds = _floats(args.speeds, "--speeds") if args.speeds else SPEEDS_KMH
+    drs = (_floats(args.deflection_ratios, "--deflection-ratios") if args.deflection_ratios
+           else DEFLECTION_RATIOS)
+    from maglev import config
+    config.load(args.config, args.set)           # a bad file or key: exit 2 before any run
+    for v in speeds:
+        config.load(None, [f"train.speed_kmh={v!r}"])
+    for dr in drs:
+        config.load(None, [f"guideway.deflection_ratio={dr!r}"])
+    paths = fmu_paths(args.fmus)
+
+    def log(msg):
+        print(msg, file=sys.stderr)
+    rows = compare(args.config, args.set, speeds=speeds, deflection_ratios=drs, fmus=paths,
+                   log=log)
+    out = Path(args.out)
+    files = write_table(rows, out) + plot(rows, out)
+    print(files[1].read_text(), end="")
+    for p in files:
+        print(f"wrote {p}")
+    return 1 if any(r["status"] != "ok" for r in rows) else 0
