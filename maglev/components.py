@@ -946,7 +946,8 @@ class PIDControllerComponent(Component):
     MODEL_NAME = "MaglevPIDController"
     PARAMETERS = tuple(_car_ports() + [
         _par("kp", "Real", "A/m", PIDGains().kp,
-             "Gap gain: reference current per metre of gap opening", tunable=True),
+             "Gap gain: reference current per metre of gap opening; 0 = KP_RATIO i_0 / z_0 of "
+             "the car (scheduled on the load)", tunable=True),
         _par("kd", "Real", "A.s/m", PIDGains().kd, "Gap-rate gain", tunable=True),
         _par("ki", "Real", "A/(m.s)", PIDGains().ki,
              "Integral gain on the gap (0: a PD)", tunable=True),

@@ -15,17 +15,25 @@ a state of the controller: the law has no direct feedthrough of the current or o
 so the voltage rate ``dv' = (u - dv) / tau_a`` is computable from the state and the inputs,
 which keeps the co-simulation masters second order on the voltage link.
 
-Design of the defaults (normal load, rigid track; :func:`maglev.margins.stability_margins`
-gives the margins of every load case):
+Design of the defaults (rigid track; :func:`maglev.margins.stability_margins` gives the
+margins): the magnet's negative stiffness is ``k_z = k_i i_0 / z_0``, so the gap loop needs
+``kp > i_0 / z_0`` (1264, 1361, 1479 A/m empty, normal, full), and the closer kp is to it the
+softer and slower the loop. Slow is what the co-simulation needs: every coupling error of the
+fixed-step master grows with (w h)^2, and the inner current loop closes through the coupling
+(its current is measured by the vehicle), so a stiff loop with a fast current loop (poles near
+16 Hz) was 12 % off in max gap at the default 6 ms and a 2.9 ms current loop is unstable
+there. The defaults keep every closed-loop pole below 30 rad/s (4.8 Hz), damping ratio 0.26 and
+more for the magnet/bogie modes (the cabin's 0.22), for the three load cases:
 
-- current loop: ``(L_0 s + R)(tau_a s + 1) + kc = 0`` with L_0 = 8.76 H: ``tau_a = 10 ms``,
-  ``kc = 300 V/A`` give poles near 9.5 Hz, damping 0.85: slow enough for the fixed 6 ms
-  gauss-seidel coupling (a 2.9 ms current loop is unstable at 6 ms), fast enough to act on
-  the 2.7 Hz unstable magnet pole;
-- gap loop: the magnet's negative stiffness is ``k_z = k_i i_0 / z_0``, so the loop needs
-  ``kp > i_0 / z_0`` (1361 A/m at normal load, 1479 A/m at full load); ``kp = 2800 A/m``
-  gives bogie modes near 7 Hz; ``kd = 45 A s/m`` damps them, ``ki = 6000 A/(m s)`` removes a
-  steady gap offset in about half a second.
+- ``kp = 0``: scheduled on the load as ``KP_RATIO i_0 / z_0`` with ``KP_RATIO = 1.06`` (1340,
+  1443, 1568 A/m), as the LQG is designed for its car; a fixed kp cannot be soft for the empty
+  car and stable for the full one;
+- ``kd = 6.3 A s/m``, ``ki = 830 A/(m s)``, ``kc = 290 V/A`` (current loop (R + kc) / L_0 =
+  35 rad/s), ``tau_a = 17 ms``.
+
+Margins (the loop of one magnet broken at its voltage): gain reduction margin 3.7-4.2 dB,
+phase margin 15.7-25.3 deg (full to empty load), no upper gain limit (no phase crossover above the nominal gain) --
+about as soft as the LQG ``paper`` preset (2.2 dB, 12 deg, upper 5.2 dB).
 """
 
 from __future__ import annotations
@@ -55,7 +63,8 @@ class PIDGains:
     Attributes
     ----------
     kp : float
-        Gap gain [A/m]: reference current per metre of gap opening.
+        Gap gain [A/m]: reference current per metre of gap opening; 0 (the default):
+        ``KP_RATIO i_0 / z_0`` of the car (scheduled on the load, like the LQG's design).
     kd : float
         Gap-rate gain [A s/m].
     ki : float
@@ -66,11 +75,11 @@ class PIDGains:
         Time constant of the voltage amplifier [s].
     """
 
-    kp: float = 1700.0
-    kd: float = 12.0
-    ki: float = 3000.0
-    kc: float = 760.0
-    tau_a: float = 0.0063
+    kp: float = 0.0
+    kd: float = 6.3
+    ki: float = 830.0
+    kc: float = 290.0
+    tau_a: float = 0.017
 
     def __post_init__(self):
         for name, (lo, hi, unit) in _BOUNDS.items():
@@ -81,6 +90,17 @@ class PIDGains:
 
 
 GAIN_NAMES = tuple(PIDGains.__dataclass_fields__)
+
+#: default gap gain over the magnet's negative stiffness per ampere, i_0 / z_0 (kp = 0)
+KP_RATIO = 1.06
+
+
+def gap_gain(gains: PIDGains, car: VehicleParams) -> float:
+    """The gap gain kp [A/m] of ``gains`` for ``car`` (``KP_RATIO i_0 / z_0`` when kp = 0)."""
+    if gains.kp > 0.0:
+        return float(gains.kp)
+    op = OperatingPoint.of(car)
+    return float(KP_RATIO * op.i0[0] / op.z0)
 
 
 def pid_law(gains: PIDGains | None = None, car: VehicleParams | None = None) -> LinearController:
@@ -94,10 +114,11 @@ def pid_law(gains: PIDGains | None = None, car: VehicleParams | None = None) -> 
     g = gains or PIDGains()
     car = car or VehicleParams()
     R = OperatingPoint.of(car).R
+    kp = gap_gain(g, car)
     I, Z = np.eye(3), np.zeros((3, 3))
     a = 1.0 / g.tau_a
     rk = R + g.kc
     Ac = np.block([[Z, Z], [a * rk * g.ki * I, -a * I]])
-    Bc = np.block([[I, Z, Z], [a * rk * g.kp * I, a * rk * g.kd * I, -a * g.kc * I]])
+    Bc = np.block([[I, Z, Z], [a * rk * kp * I, a * rk * g.kd * I, -a * g.kc * I]])
     Cc = np.hstack([Z, I])
     return LinearController(Ac=Ac, Bc=Bc, Cc=Cc, Dc=np.zeros((3, 9)))

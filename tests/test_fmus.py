@@ -18,16 +18,16 @@ from fmpy.fmi2 import (FMU2Slave, calloc, fmi2CallbackAllocateMemoryTYPE,  # noq
 from fmpy.validation import validate_fmu  # noqa: E402
 
 from maglev.components import (ControllerComponent, GuidewayComponent,  # noqa: E402
-                               VehicleComponent)
+                               PIDControllerComponent, VehicleComponent)
 from maglev.modes import simple_span_modes  # noqa: E402
 from maglev.moving_force import modal_moving_forces  # noqa: E402
 from maglev.parameters import (GirderParams, OperatingPoint, VehicleParams)  # noqa: E402
 
-NAMES = ("vehicle", "guideway", "controller")
+NAMES = ("vehicle", "guideway", "controller", "pid")
 COMPONENT = {"vehicle": VehicleComponent, "guideway": GuidewayComponent,
-             "controller": ControllerComponent}
+             "controller": ControllerComponent, "pid": PIDControllerComponent}
 IDENT = {"vehicle": "MaglevVehicle", "guideway": "MaglevGuideway",
-         "controller": "MaglevLQGController"}
+         "controller": "MaglevLQGController", "pid": "MaglevPIDController"}
 
 
 # --------------------------------------------------------------------------------------------
@@ -139,7 +139,7 @@ def test_model_description_ports_units_and_flags(fmus, name):
         else:
             assert v.start is not None
     # the controller contract (interfaces.md): these names, causalities and units
-    if name == "controller":
+    if name in ("controller", "pid"):
         for j in (1, 2, 3):
             assert (by_name[f"airgap_{j}"].causality, by_name[f"airgap_{j}"].unit) == ("input", "m")
             assert by_name[f"airgap_rate_{j}"].unit == "m/s"
@@ -215,12 +215,17 @@ def test_vehicle_fmu_reacts_to_the_surface(fmus):
     assert np.abs(res["airgap_3"] - 0.010).max() > 0    # coupled through the cabin
 
 
-def test_controller_fmu_outputs_R_i0_at_nominal(fmus):
-    """Gap z0, rate 0 (the inputs' start values), any load: R i0 at every step."""
+@pytest.mark.parametrize("name", ["controller", "pid"])
+def test_controller_fmu_outputs_R_i0_at_nominal(fmus, name):
+    """Gap z0, rate 0, current i0 (the PID's current start value is the normal-load i0, so
+    it is set for the other loads), any load: R i0 at every step."""
     for load in ("empty", "full"):
         op = OperatingPoint.of(VehicleParams.for_load(load))
-        res = fmpy.simulate_fmu(str(fmus["controller"]), stop_time=0.5, step_size=1e-3,
-                                output_interval=1e-3, start_values={"load": load},
+        start = {"load": load}
+        if name == "pid":
+            start.update({f"current_{j}": float(op.i0[j - 1]) for j in (1, 2, 3)})
+        res = fmpy.simulate_fmu(str(fmus[name]), stop_time=0.5, step_size=1e-3,
+                                output_interval=1e-3, start_values=start,
                                 output=["voltage_1", "voltage_2", "voltage_3", "voltage_rate_1"])
         for j in (1, 2, 3):
             assert np.all(res[f"voltage_{j}"] == float(op.R * op.i0[j - 1]))
@@ -250,6 +255,33 @@ def test_controller_fmu_equals_component(unzipped):
     sl.close()
 
 
+def test_pid_fmu_equals_component(unzipped):
+    """Under prescribed gap and current signals the PID FMU gives bit for bit the component's
+    outputs, with gains set by name."""
+    h, n = 1e-3, 400
+    t = np.arange(n) * h
+    gap = 0.010 + 1e-3 * np.sin(2 * np.pi * 4 * t)
+    rate = 1e-3 * 2 * np.pi * 4 * np.cos(2 * np.pi * 4 * t)
+    cur = 13.6 + 0.5 * np.sin(2 * np.pi * 3 * t)
+    gains = {"kp": 1800.0, "ki": 1000.0}
+    sl = Slave(unzipped, "pid", params=gains).init()
+    c = PIDControllerComponent(gains)
+    got, want = [], []
+    for k in range(n):
+        u = {"airgap_1": gap[k], "airgap_rate_1": rate[k], "current_2": cur[k]}
+        sl.set_many(u)
+        for name, v in u.items():
+            c.set_input(name, v)
+        got.append(sl.get())
+        want.append(c.output_vector().copy())
+        sl.step(h)
+        c.do_step(t[k], h)
+    got, want = np.array(got), np.array(want)
+    assert np.array_equal(got, want)
+    assert np.abs(got[:, 0] - c.v0[0]).max() > 1.0 and np.abs(got[:, 1] - c.v0[1]).max() > 1.0
+    sl.close()
+
+
 # --------------------------------------------------------------------------------------------
 # state round trip, several instances, errors
 # --------------------------------------------------------------------------------------------
@@ -262,6 +294,9 @@ def _drive(slave, name, k):
     elif name == "controller":
         slave.set_many({"airgap_1": 0.01 + 1e-4 * rng.normal(),
                         "airgap_rate_2": 1e-3 * rng.normal()})
+    elif name == "pid":
+        slave.set_many({"airgap_1": 0.01 + 1e-4 * rng.normal(),
+                        "airgap_rate_2": 1e-3 * rng.normal(), "current_3": 13.6 + rng.normal()})
     else:
         x = 5.0 + 30.0 * slave.t
         slave.set_many({"force_1": 8e4 + 1e3 * rng.normal(), "position_1": x,

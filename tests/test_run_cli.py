@@ -105,3 +105,96 @@ def test_fmu_error_midway_names_instance_time_and_cause(fmus, failing_fmu, tmp_p
     assert s["status"] == "failed" and "ctrl1" in s["message"]
     rows = np.loadtxt(out / "timeseries.csv", delimiter=",", skiprows=1)
     assert rows[-1, 0] == pytest.approx(0.2, abs=1e-9)      # every step before the failure
+
+
+# --------------------------------------------------------------------------------------------
+# the PID controller FMU and the controller comparison
+# --------------------------------------------------------------------------------------------
+
+PID = ['controller.kind="pid"']
+
+
+def test_pid_cosimulation_converges_to_its_reference(fmus, reference_cache):
+    """The PID FMU at the default method and step (gauss-seidel, 6 ms) against the monolithic
+    reference of the same law, on the short run (one girder). Measured: max-gap error
+    0.44 %, DMF error 0.086 %, gap histories 1.8 % of the peak; the bounds are the baseline's
+    (max gap 0.5 %, DMF 0.2 %) and 1.7 times the measured history error. Second order: at
+    3 ms the history error falls by more than 3 (measured 3.95)."""
+    sc, ref = reference_cache(*PID, *SHORT)
+    errs = {}
+    for h in (0.006, 0.003):
+        res, m, system = cosimulate(sc, fmus=fmus, method="gauss-seidel", step=h)
+        assert res.status == "ok", res.message
+        errs[h] = errors(sc, res, ref)
+    assert system.controller_kind == "pid" and system.has_vrate and system.notes == []
+    e = errs[0.006]
+    assert e["max_gap"] < 0.005 and e["dmf"] < 0.002
+    assert e["gap"] < 0.03
+    assert errs[0.006]["gap"] / errs[0.003]["gap"] > 3.0
+
+
+@pytest.mark.slow
+def test_pid_cosimulation_converges_on_the_baseline(fmus, reference_cache):
+    """The issue's bound on the baseline: gauss-seidel at 6 ms with the PID, max-gap error
+    < 0.5 % and DMF error < 0.2 % against the reference of the same law (measured -0.x %,
+    -0.0x %; the reference alone takes about a minute)."""
+    sc, ref = reference_cache(*PID)
+    res, m, _ = cosimulate(sc, fmus=fmus)
+    assert m.name == "gauss-seidel" and m.h == 0.006
+    e = errors(sc, res, ref)
+    assert e["max_gap"] < 0.005 and e["dmf"] < 0.002
+
+
+def test_run_and_compare_controllers_cli(fmus, tmp_path):
+    """``run --controller pid`` and ``compare-controllers`` on a one-case grid of the short
+    run: the summary carries the margins of maglev.margins for the car and its law, the
+    comparison has one row per controller with the same figures as a run of it."""
+    from maglev.margins import stability_margins
+    from maglev.parameters import VehicleParams
+    from maglev.pid import PIDGains, pid_law
+
+    folder = str(fmus["vehicle"].parent)
+    sets = sum((["--set", s] for s in SHORT), [])
+    p = run_cli("run", *sets, "--controller", "pid", "--fmus", folder, "--out",
+                str(tmp_path / "pid"))
+    assert p.returncode == 0, p.stderr
+    s = json.loads((tmp_path / "pid" / "summary.json").read_text())
+    assert s["controller"].startswith("MaglevPIDController")
+    assert s["config"]["controller"]["kind"] == "pid"
+    want = stability_margins(VehicleParams(), pid_law(PIDGains(), VehicleParams()))
+    assert set(s["stability_margins"]) == {"gain_margin_db", "gain_reduction_margin_db",
+                                           "phase_margin_deg"}
+    for k, v in want.items():
+        assert s["stability_margins"][k] == (None if v is None else pytest.approx(v, rel=1e-9))
+
+    p = run_cli("compare-controllers", *sets, "--speeds", "110", "--deflection-ratios", "1500",
+                "--fmus", folder, "--out", str(tmp_path / "cmp"))
+    assert p.returncode == 0, p.stderr
+    import csv
+    rows = list(csv.DictReader((tmp_path / "cmp" / "compare.csv").open()))
+    assert [r["controller"] for r in rows] == ["LQG paper", "LQG robust", "PID"]
+    pid = rows[2]
+    assert float(pid["airgap_max_mm"]) == pytest.approx(s["airgap_max_mm"], rel=1e-3)
+    assert float(pid["current_peak_A"]) == pytest.approx(s["current_peak_A"], rel=1e-3)
+    assert float(pid["phase_margin_deg"]) == pytest.approx(want["phase_margin_deg"], rel=1e-3)
+    assert pid["gain_margin_db"] == "" and rows[0]["gain_margin_db"] != ""
+    assert all(r["status"] == "ok" for r in rows)
+    md = (tmp_path / "cmp" / "compare.md").read_text()
+    assert sum(line.startswith("| ") for line in md.splitlines()) == 4     # header + 3 rows
+    assert "| PID | 110 | 1500 | ok |" in md
+    for png in ("compare_airgap.png", "compare_peaks.png"):
+        assert (tmp_path / "cmp" / png).stat().st_size > 1000
+
+
+def test_controller_choice_is_checked(fmus, tmp_path):
+    """A bad --controller or comparison grid: one line naming it, exit 2, no traceback."""
+    folder = str(fmus["vehicle"].parent)
+    for args, word in ((["run", "--controller", "fuzzy"], "--controller"),
+                       (["run", "--set", "controller.kind=\"pid\"", "--set",
+                         "controller.parameters.kq=1"], "kq"),
+                       (["compare-controllers", "--speeds", "fast"], "--speeds"),
+                       (["compare-controllers", "--speeds", "900"], "train.speed_kmh")):
+        p = run_cli(*args, "--fmus", folder, "--out", str(tmp_path / "x"))
+        assert p.returncode == 2, (args, p.stderr)
+        assert "Traceback" not in p.stderr and word in p.stderr
+        assert len(p.stderr.strip().splitlines()) == 1

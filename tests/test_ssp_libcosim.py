@@ -494,3 +494,37 @@ def test_libcosim_runs_the_baseline(built, reference_cache, tmp_path):
     np.testing.assert_allclose(run["pos"][1:], sc_b.positions(ref.time[1:]), atol=1e-9)
     assert e["gap_max"] < 2.0 * C_GAP * h ** 2
     assert e["mid_max"] < 2.0 * C_MID * h ** 2
+
+
+def test_libcosim_runs_the_pid_system(built, reference_cache, tmp_path):
+    """With ``controller.kind = "pid"`` the export puts MaglevPIDController.fmu in the
+    controllers' place with its gains bound, and libcosim runs it: at 1 ms (its jacobi) the
+    gaps agree with the monolithic reference of the PID law as the orchestrator's own jacobi
+    does at that step (the same algorithm: their errors agree to 2 %; measured ...)."""
+    from orchestrator.convergence import errors as conv_errors
+    from orchestrator.run import cosimulate
+
+    Execution, _, _, err = _libcosim()
+    sets = ['controller.kind="pid"', "guideway.girders=1", "guideway.lead_in_m=20",
+            "guideway.lead_out_m=2"]
+    sc_p, ref = reference_cache(*sets)
+    path = ssp.export_ssp(sc_p, built, tmp_path / "pid.ssp")
+    with zipfile.ZipFile(path) as z:
+        root = ET.fromstring(z.read(ssp.SSD_NAME))
+        assert "resources/MaglevPIDController.fmu" in z.namelist()
+    comps = {c.get("name"): c for c in root.find(q("ssd", "System")).find(q("ssd", "Elements"))}
+    assert comps["ctrl1"].get("source") == "resources/MaglevPIDController.fmu"
+    bound = {p.get("name") for p in comps["ctrl1"].iter(q("ssv", "Parameter"))}
+    assert {"kp", "kd", "ki", "kc", "tau_a", "load"} <= bound
+    h = 1e-3
+    ex = Execution.from_ssp_file(str(path), step_size=_ns(h))
+    assert ex is not None, err()
+    run = _run(ex, sc_p, h, len(ref.time))
+    e = _errors(run, ref)
+    jac, _, _ = cosimulate(sc_p, method="jacobi", step=h, in_process=True)
+    ej = np.abs(jac.gap[1:] - ref.gap[1:]).max()
+    peak = np.abs(ref.gap).max()
+    print(f"\nlibcosim PID h = 1 ms: gap max error {e['gap_max'] * 1e3:.4f} mm "
+          f"({e['gap_max'] / peak:.2%} of peak), orchestrator jacobi {ej * 1e3:.4f} mm")
+    assert e["gap_max"] == pytest.approx(ej, rel=0.02)
+    assert e["gap_max"] < 0.02 * peak
