@@ -1,8 +1,9 @@
 """``python -m orchestrator run``: co-simulate the FMUs of a configured run and report.
 
 Builds the FMUs into ``--fmus`` (default ``build/fmus``) when they are missing, connects one
-guideway, and per car one vehicle and one controller (``--controller lqg|pid|FMU`` swaps the
-controller of every car: ``lqg``, ``pid`` or a controller FMU's path; ``controller.kind``), steps them with the master of ``--method`` at ``--step``, and writes
+guideway, and per car one vehicle and one controller (``--controller lqg|pid|FMU``, i.e.
+``controller.kind``: the LQG, the PID or a controller FMU's path), steps them with the master
+of ``--method`` at ``--step``, and writes
 ``summary.json``, ``timeseries.csv`` and ``fig5.png`` like the reference command, with the
 method, step, number of steps and FMU calls in ``summary.json``.
 """

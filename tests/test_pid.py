@@ -39,36 +39,47 @@ def test_law_is_the_written_pid():
 
 
 def test_component_integrates_the_law():
-    """The component under smooth inputs set every 0.1 ms against solve_ivp of the law
-    (rtol 1e-10). The component takes the gap along its rate and the current along the
-    coil equation's rate, which these inputs do not obey: a local input error O(h^2), so
-    O(h^2) = 1e-8 relative globally; 1e-6 of the peak voltage is the tolerance."""
+    """The component drives a coil (the vehicle's current equation) under a prescribed gap
+    motion, its inputs set every 0.1 ms from solve_ivp of law + coil (rtol 1e-10). It takes
+    the gap along its rate and the current along the coil equation's rate, which this
+    current obeys: the inputs over a step are then O(h^2) off, the state O(h^2) = 1e-8
+    relative after 10^4 steps; 1e-6 of the peak voltage is the tolerance (a held current,
+    or a current that does not obey the coil equation, is O(h): 2e-3 here)."""
     g = PIDGains()
     car = VehicleParams()
     op = OperatingPoint.of(car)
     law = pid_law(g, car)
     c = PIDControllerComponent()
     w = np.array([5.0, 7.0, 9.0])
+    gi = op.i0 / op.z0
 
-    def y(t):
-        return np.concatenate([1e-3 * np.sin(w * t), 1e-3 * w * np.cos(w * t),
-                               0.5 * np.sin(1.3 * w * t)])
-    sol = solve_ivp(lambda t, x: law.Ac @ x + law.Bc @ y(t), (0, 1), np.zeros(6), rtol=1e-10,
-                    atol=1e-12, dense_output=True)
+    def gap(t):
+        return 1e-3 * np.sin(w * t), 1e-3 * w * np.cos(w * t)
+
+    def rhs(t, x):
+        dz, dzd = gap(t)
+        xc, di = x[:6], x[6:]
+        return np.concatenate([law.Ac @ xc + law.Bc @ np.concatenate([dz, dzd, di]),
+                               (xc[3:] - op.R * di) / op.L0 + gi * dzd])
+    sol = solve_ivp(rhs, (0, 1), np.zeros(9), rtol=1e-10, atol=1e-13, dense_output=True)
+
+    def inputs(t):
+        dz, dzd = gap(t)
+        return np.concatenate([op.z0 + dz, dzd, op.i0 + sol.sol(t)[6:]])
     h = 1e-4
     for k in range(10000):
-        yk = y(k * h)
-        c.set_inputs(np.concatenate([op.z0 + yk[:3], yk[3:6], op.i0 + yk[6:]]))
+        c.set_inputs(inputs(k * h))
         c.do_step(k * h, h)
-    yk = y(1.0)
-    c.set_inputs(np.concatenate([op.z0 + yk[:3], yk[3:6], op.i0 + yk[6:]]))
+    c.set_inputs(inputs(1.0))
     x = sol.sol(1.0)
     v = c.output_vector()
-    peak = np.abs(x[3:]).max()
+    peak = np.abs(x[3:6]).max()
     assert peak > 10.0
-    np.testing.assert_allclose(v[:3] - op.v0, x[3:], atol=1e-6 * peak)
-    np.testing.assert_allclose(v[3:], (law.Ac @ x + law.Bc @ yk)[3:],
-                               atol=1e-6 * np.abs(v[3:]).max())
+    np.testing.assert_allclose(v[:3] - op.v0, x[3:6], atol=1e-6 * peak)
+    # the rate (u - dv) / tau_a is a difference of near-equal terms over tau_a: the state's
+    # error shows 10x larger in it (measured 6e-6 of its peak)
+    rate = rhs(1.0, x)[3:6]
+    np.testing.assert_allclose(v[3:], rate, atol=2e-5 * np.abs(rate).max())
 
 
 @pytest.mark.parametrize("load", list(LOAD_CASES))
