@@ -20,9 +20,9 @@ margins): the magnet's negative stiffness is ``k_z = k_i i_0 / z_0``, so the gap
 ``kp > i_0 / z_0`` (1264, 1361, 1479 A/m empty, normal, full), and the closer kp is to it the
 softer and slower the loop. Slow is what the co-simulation needs: every coupling error of the
 fixed-step master grows with (w h)^2, and the inner current loop closes through the coupling
-(its current is measured by the vehicle), so a stiff loop with a fast current loop (poles near
-16 Hz) was 12 % off in max gap at the default 6 ms and a 2.9 ms current loop is unstable
-there. The defaults keep every closed-loop pole below 30 rad/s (4.8 Hz), damping ratio 0.26 and
+(its current is measured by the vehicle), so a stiffer loop (closed-loop poles up to 13 Hz)
+was 5.2 % off in max gap on the baseline at the default 6 ms, and a 2.9 ms current loop is
+unstable there. The defaults keep every closed-loop pole below 30 rad/s (4.8 Hz), damping ratio 0.26 and
 more for the magnet/bogie modes (the cabin's 0.22), for the three load cases:
 
 - ``kp = 0``: scheduled on the load as ``KP_RATIO i_0 / z_0`` with ``KP_RATIO = 1.06`` (1340,

@@ -136,8 +136,8 @@ def test_pid_cosimulation_converges_to_its_reference(fmus, reference_cache):
 @pytest.mark.slow
 def test_pid_cosimulation_converges_on_the_baseline(fmus, reference_cache):
     """The issue's bound on the baseline: gauss-seidel at 6 ms with the PID, max-gap error
-    < 0.5 % and DMF error < 0.2 % against the reference of the same law (measured -0.x %,
-    -0.0x %; the reference alone takes about a minute)."""
+    < 0.5 % and DMF error < 0.2 % against the reference of the same law (measured 0.33 % and
+    0.082 %; the reference alone takes minutes)."""
     sc, ref = reference_cache(*PID)
     res, m, _ = cosimulate(sc, fmus=fmus)
     assert m.name == "gauss-seidel" and m.h == 0.006
