@@ -112,15 +112,19 @@ def test_fmu_error_midway_names_instance_time_and_cause(fmus, failing_fmu, tmp_p
 # --------------------------------------------------------------------------------------------
 
 PID = ['controller.kind="pid"']
+#: the short run with one car and the PID (shared with tests/test_ssp_libcosim.py, one
+#: reference per session)
+PID_SHORT = PID + SHORT + ["train.cars=1"]
 
 
 def test_pid_cosimulation_converges_to_its_reference(fmus, reference_cache):
     """The PID FMU at the default method and step (gauss-seidel, 6 ms) against the monolithic
-    reference of the same law, on the short run (one girder). Measured: max-gap error
-    0.44 %, DMF error 0.086 %, gap histories 1.8 % of the peak; the bounds are the baseline's
-    (max gap 0.5 %, DMF 0.2 %) and 1.7 times the measured history error. Second order: at
-    3 ms the history error falls by more than 3 (measured 3.95)."""
-    sc, ref = reference_cache(*PID, *SHORT)
+    reference of the same law, on the short run with one car (one girder; the reference of
+    the PID costs most of this test). Measured: max-gap error 0.41 %, DMF error 0.003 %, gap
+    histories 0.98 % of the peak; the bounds are the baseline's (max gap 0.5 %, DMF 0.2 %)
+    and twice the measured history error. Second order: at 3 ms the history error falls by
+    more than 3 (measured 3.96)."""
+    sc, ref = reference_cache(*PID_SHORT)
     errs = {}
     for h in (0.006, 0.003):
         res, m, system = cosimulate(sc, fmus=fmus, method="gauss-seidel", step=h)
@@ -129,7 +133,7 @@ def test_pid_cosimulation_converges_to_its_reference(fmus, reference_cache):
     assert system.controller_kind == "pid" and system.has_vrate and system.notes == []
     e = errs[0.006]
     assert e["max_gap"] < 0.005 and e["dmf"] < 0.002
-    assert e["gap"] < 0.03
+    assert e["gap"] < 0.02
     assert errs[0.006]["gap"] / errs[0.003]["gap"] > 3.0
 
 

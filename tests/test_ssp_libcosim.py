@@ -505,8 +505,9 @@ def test_libcosim_runs_the_pid_system(built, reference_cache, tmp_path):
     from orchestrator.run import cosimulate
 
     Execution, _, _, err = _libcosim()
+    # the PID run of tests/test_run_cli.py (one car, one girder): one reference per session
     sets = ['controller.kind="pid"', "guideway.girders=1", "guideway.lead_in_m=20",
-            "guideway.lead_out_m=2"]
+            "guideway.lead_out_m=2", "train.cars=1"]
     sc_p, ref = reference_cache(*sets)
     path = ssp.export_ssp(sc_p, built, tmp_path / "pid.ssp")
     with zipfile.ZipFile(path) as z:
