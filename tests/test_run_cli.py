@@ -151,14 +151,14 @@ def test_pid_cosimulation_converges_on_the_baseline(fmus, reference_cache):
 
 def test_run_and_compare_controllers_cli(fmus, tmp_path):
     """``run --controller pid`` and ``compare-controllers`` on a one-case grid of the short
-    run: the summary carries the margins of maglev.margins for the car and its law, the
+    run with one car: the summary carries the margins of maglev.margins for the car and its law, the
     comparison has one row per controller with the same figures as a run of it."""
     from maglev.margins import stability_margins
     from maglev.parameters import VehicleParams
     from maglev.pid import PIDGains, pid_law
 
     folder = str(fmus["vehicle"].parent)
-    sets = sum((["--set", s] for s in SHORT), [])
+    sets = sum((["--set", s] for s in SHORT + ["train.cars=1"]), [])
     p = run_cli("run", *sets, "--controller", "pid", "--fmus", folder, "--out",
                 str(tmp_path / "pid"))
     assert p.returncode == 0, p.stderr
