@@ -64,17 +64,19 @@ def pd_fmu(tmp_path_factory):
 
 @pytest.fixture(scope="session")
 def reference_cache():
-    """Monolithic reference solutions shared by the tests of a session, by configuration."""
+    """Monolithic reference solutions shared by the tests of a session, by configuration
+    (and ``rtol``, default solve_reference's)."""
     from maglev import config, scenario
     from maglev.reference import solve_reference
 
     cache = {}
 
-    def get(*sets, controller=None, key=None):
-        k = (tuple(sets), key)
+    def get(*sets, controller=None, key=None, rtol=None):
+        k = (tuple(sets), key, rtol)
         if k not in cache:
             sc = scenario.build(config.load(None, list(sets)))
-            cache[k] = (sc, solve_reference(sc, controller))
+            kw = {} if rtol is None else {"rtol": rtol}
+            cache[k] = (sc, solve_reference(sc, controller, **kw))
         return cache[k]
     return get
 

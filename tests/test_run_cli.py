@@ -115,6 +115,10 @@ PID = ['controller.kind="pid"']
 #: the short run with one car and the PID (shared with tests/test_ssp_libcosim.py, one
 #: reference per session)
 PID_SHORT = PID + SHORT + ["train.cars=1"]
+#: its reference's tolerance: at rtol 1e-7 the gap histories agree with the default 1e-8 to
+#: 5e-5 of their peak (measured), 80 times below the smallest error checked against it (the
+#: 0.41 % max-gap error, the same to 3 digits with either), at 0.8 of the cost
+PID_RTOL = 1e-7
 
 
 def test_pid_cosimulation_converges_to_its_reference(fmus, reference_cache):
@@ -124,7 +128,7 @@ def test_pid_cosimulation_converges_to_its_reference(fmus, reference_cache):
     histories 0.98 % of the peak; the bounds are the baseline's (max gap 0.5 %, DMF 0.2 %)
     and twice the measured history error. Second order: at 3 ms the history error falls by
     more than 3 (measured 3.96)."""
-    sc, ref = reference_cache(*PID_SHORT)
+    sc, ref = reference_cache(*PID_SHORT, rtol=PID_RTOL)
     errs = {}
     for h in (0.006, 0.003):
         res, m, system = cosimulate(sc, fmus=fmus, method="gauss-seidel", step=h)

@@ -500,7 +500,8 @@ def test_libcosim_runs_the_pid_system(built, reference_cache, tmp_path):
     """With ``controller.kind = "pid"`` the export puts MaglevPIDController.fmu in the
     controllers' place with its gains bound, and libcosim runs it: at 1 ms (its jacobi) the
     gaps agree with the monolithic reference of the PID law as the orchestrator's own jacobi
-    does at that step (the same algorithm: their errors agree to 2 %; measured ...)."""
+    does at that step (the same algorithm: their errors agree to 2 %; measured 0.0474 mm
+    both, 0.97 % of the peak gap; bound 2 % of the peak)."""
     from orchestrator.convergence import errors as conv_errors
     from orchestrator.run import cosimulate
 
@@ -508,7 +509,7 @@ def test_libcosim_runs_the_pid_system(built, reference_cache, tmp_path):
     # the PID run of tests/test_run_cli.py (one car, one girder): one reference per session
     sets = ['controller.kind="pid"', "guideway.girders=1", "guideway.lead_in_m=20",
             "guideway.lead_out_m=2", "train.cars=1"]
-    sc_p, ref = reference_cache(*sets)
+    sc_p, ref = reference_cache(*sets, rtol=1e-7)      # the tolerance of that test
     path = ssp.export_ssp(sc_p, built, tmp_path / "pid.ssp")
     with zipfile.ZipFile(path) as z:
         root = ET.fromstring(z.read(ssp.SSD_NAME))
