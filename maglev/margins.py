@@ -34,6 +34,7 @@ import math
 import numpy as np
 
 from .controller import LinearController
+from .parameters import VehicleParams
 from .vehicle import CarModel
 
 #: frequency grid of the loop response [rad/s]: 1e-3 .. 1e4 rad/s, far beyond the loops'
