@@ -1,8 +1,9 @@
 """``python -m orchestrator run``: co-simulate the FMUs of a configured run and report.
 
 Builds the FMUs into ``--fmus`` (default ``build/fmus``) when they are missing, connects one
-guideway, and per car one vehicle and one controller (``--controller FMU`` swaps the
-controller of every car), steps them with the master of ``--method`` at ``--step``, and writes
+guideway, and per car one vehicle and one controller (``--controller lqg|pid|FMU``, i.e.
+``controller.kind``: the LQG, the PID or a controller FMU's path), steps them with the master
+of ``--method`` at ``--step``, and writes
 ``summary.json``, ``timeseries.csv`` and ``fig5.png`` like the reference command, with the
 method, step, number of steps and FMU calls in ``summary.json``.
 """
@@ -98,9 +99,6 @@ def cosimulate(sc, *, fmus=None, controller_fmu=None, method=None, step=None, pr
     h = step if step is not None else (cs["step_s"] or DEFAULT_STEP[method])
     check_step(sc, method, h, cs["controller_period_s"])
     params = sc.config["controller"]["parameters"]
-    if params and controller_fmu is None:
-        raise ConfigError("[controller.parameters] are for a foreign controller FMU "
-                          "(--controller); the LQG takes controller.preset and softness")
     system = CosimSystem(sc, None if in_process else fmus, controller_fmu=controller_fmu,
                          controller_parameters=params)
     try:
@@ -112,6 +110,16 @@ def cosimulate(sc, *, fmus=None, controller_fmu=None, method=None, step=None, pr
         system.terminate()
     res.info["notes"] = list(system.notes)
     return res, m, system
+
+
+def controller_name(sc) -> str:
+    """The ``controller`` entry of ``summary.json``: the FMU that controlled the cars."""
+    kind = sc.controller_kind
+    if kind == "pid":
+        return "MaglevPIDController (PID)"
+    if kind == "lqg":
+        return f"MaglevLQGController (LQG, preset {sc.config['controller']['preset']})"
+    return sc.config["controller"]["kind"]
 
 
 def cmd_run(args) -> int:
@@ -134,12 +142,15 @@ def cmd_run(args) -> int:
         cfg["cosim"]["step_s"] = args.step
     # every location and file is checked before any computing (a build included)
     out = check_output_dir(args.out)
-    ctrl = None
     if args.controller is not None:
-        if not args.controller.strip():
-            raise ConfigError("--controller is empty; give the path of a controller FMU")
-        ctrl = Path(args.controller)
-        check_fmu_file(ctrl, what="--controller FMU")
+        kind = args.controller
+        if not kind.strip():
+            raise ConfigError("--controller is empty; give lqg, pid or the path of a "
+                              "controller FMU")
+        if kind not in config.CONTROLLER_KINDS:
+            check_fmu_file(Path(kind), what="--controller FMU")
+            kind = str(Path(kind).resolve())
+        cfg["controller"]["kind"] = kind
     if not str(args.fmus).strip():
         raise ConfigError("--fmus is empty; give the folder of the built FMUs")
     if any(not (Path(args.fmus) / f"{ident}.fmu").is_file() for _, ident in FMUS.values()):
@@ -153,7 +164,7 @@ def cmd_run(args) -> int:
     progress = (not args.no_progress) and sys.stderr.isatty()
     with interrupt.deferred():     # signals act between steps, never inside an FMU's call
         t0 = time.perf_counter()
-        res, m, system = cosimulate(sc, fmus=paths, controller_fmu=ctrl, progress=progress)
+        res, m, system = cosimulate(sc, fmus=paths, progress=progress)
         t_cosim = time.perf_counter() - t0  # loading the FMUs, initialising and stepping them
         for note in res.info.get("notes", []):
             print(f"note: {note}", file=sys.stderr)
@@ -163,7 +174,7 @@ def cmd_run(args) -> int:
         summary.update(method=m.name, step_s=m.h, n_steps=m.n_steps,
                        fmu_calls=res.info["fmu_calls"],
                        iterations=m.n_iterations, iteration_cap_hits=m.n_cap_hits,
-                       controller=str(ctrl) if ctrl else "MaglevLQGController (LQG)",
+                       controller=controller_name(sc),
                        cosim_wall_time_s=t_cosim,
                        stepping_wall_time_s=stepping,
                        realtime_factor=summary["simulated_time_s"] / stepping if stepping else None,

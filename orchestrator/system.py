@@ -41,10 +41,12 @@ class CosimSystem:
     ----------
     sc : maglev.scenario.Scenario
     fmus : dict or None
-        ``{"vehicle": path, "guideway": path, "controller": path}``; None runs the plain-Python
-        components in process (the same models without FMI, for direct tests).
+        ``{"vehicle": path, "guideway": path, "controller": path, "pid": path}`` (the LQG
+        and the PID controller FMUs); None runs the plain-Python components in process (the
+        same models without FMI, for direct tests).
     controller_fmu : path, optional
-        A foreign controller FMU for every car (interfaces.md contract).
+        A foreign controller FMU for every car (interfaces.md contract); default: the one of
+        the scenario's ``controller.kind`` (the LQG, the PID or a controller FMU's path).
     controller_parameters : dict, optional
         Its parameters by name (``[controller.parameters]`` of the configuration).
     """
@@ -58,22 +60,31 @@ class CosimSystem:
         self.ns = ns = sc.line.n_girders * sc.girder.n_spans
         params = component_parameters(sc)
         self.notes: list[str] = []
-        if fmus is None and controller_fmu is None:
-            from maglev.components import ControllerComponent, GuidewayComponent, VehicleComponent
+        kind = sc.controller_kind
+        if controller_fmu is not None:          # an explicit foreign FMU wins over the kind
+            kind = "fmu"
+            params["controller"] = [dict(controller_parameters or {}) for _ in range(nc)]
+        elif kind == "fmu":
+            controller_fmu = sc.config["controller"]["kind"]
+        self.controller_kind = kind
+        if fmus is None and kind != "fmu":
+            from maglev.components import (ControllerComponent, GuidewayComponent,
+                                           PIDControllerComponent, VehicleComponent)
             from .instances import ComponentInstance
+            ccls = PIDControllerComponent if kind == "pid" else ControllerComponent
             self.guideway = ComponentInstance(GuidewayComponent(params["guideway"]), "guideway")
             self.cars = [ComponentInstance(VehicleComponent(p), f"car{k+1}")
                          for k, p in enumerate(params["vehicle"])]
-            self.ctrls = [ComponentInstance(ControllerComponent(p), f"ctrl{k+1}")
+            self.ctrls = [ComponentInstance(ccls(p), f"ctrl{k+1}")
                           for k, p in enumerate(params["controller"])]
         else:
             from maglev import interrupt
             from .instances import FMUInstance, check_fmu_file, extracted
-            files = dict(fmus or {})
-            if controller_fmu is not None:
-                files["controller"] = controller_fmu
+            ctrl_key = "pid" if kind == "pid" else "controller"
+            files = {k: fmus[k] for k in ("guideway", "vehicle")}
+            files["controller"] = controller_fmu if kind == "fmu" else fmus[ctrl_key]
             what = {k: f"{k} FMU" for k in files}
-            if controller_fmu is not None:
+            if kind == "fmu":
                 what["controller"] = "--controller FMU"
             md = {k: check_fmu_file(v, what=what[k]) for k, v in files.items()}
             unz = {k: extracted(v) for k, v in files.items()}
@@ -87,12 +98,11 @@ class CosimSystem:
                 loaded.append(inst)
                 return inst
 
-            ctrl_params = (params["controller"] if controller_fmu is None
-                           else [controller_parameters or {}] * nc)
             try:
                 self.guideway = load("guideway", "guideway", params["guideway"])
                 self.cars = [load("vehicle", f"car{k+1}", p) for k, p in enumerate(params["vehicle"])]
-                self.ctrls = [load("controller", f"ctrl{k+1}", p) for k, p in enumerate(ctrl_params)]
+                self.ctrls = [load("controller", f"ctrl{k+1}", p)
+                              for k, p in enumerate(params["controller"])]
                 interrupt.check()
             except BaseException:
                 for inst in loaded:

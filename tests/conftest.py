@@ -38,16 +38,17 @@ def pytest_unconfigure(config):
 
 @pytest.fixture(scope="session")
 def fmus(tmp_path_factory):
-    """The three FMUs, built once per test session into a temporary folder.
+    """The four FMUs, built once per test session into a temporary folder.
 
-    Returns ``{"vehicle": path, "guideway": path, "controller": path}`` (``pathlib.Path`` of the
-    ``.fmu`` files), built by :func:`orchestrator.build.build_fmus` from the working tree.
+    Returns ``{"vehicle": path, "guideway": path, "controller": path, "pid": path}``
+    (``pathlib.Path`` of the ``.fmu`` files; "controller" is the LQG), built by
+    :func:`orchestrator.build.build_fmus` from the working tree.
     """
     from orchestrator.build import build_fmus
 
     out = tmp_path_factory.mktemp("fmus")
     paths = build_fmus(out)
-    return {name: paths[name] for name in ("vehicle", "guideway", "controller")}
+    return {name: paths[name] for name in ("vehicle", "guideway", "controller", "pid")}
 
 
 @pytest.fixture(scope="session")
@@ -66,17 +67,19 @@ def pd_fmu(tmp_path_factory):
 
 @pytest.fixture(scope="session")
 def reference_cache():
-    """Monolithic reference solutions shared by the tests of a session, by configuration."""
+    """Monolithic reference solutions shared by the tests of a session, by configuration
+    (and ``rtol``, default solve_reference's)."""
     from maglev import config, scenario
     from maglev.reference import solve_reference
 
     cache = {}
 
-    def get(*sets, controller=None, key=None):
-        k = (tuple(sets), key)
+    def get(*sets, controller=None, key=None, rtol=None):
+        k = (tuple(sets), key, rtol)
         if k not in cache:
             sc = scenario.build(config.load(None, list(sets)))
-            cache[k] = (sc, solve_reference(sc, controller))
+            kw = {} if rtol is None else {"rtol": rtol}
+            cache[k] = (sc, solve_reference(sc, controller, **kw))
         return cache[k]
     return get
 
