@@ -6,6 +6,8 @@ reference   monolithic reference solve of the configured run
 run         co-simulation of the FMUs (builds them first if they are missing)
 build       build the three FMUs into a folder
 export-ssp  write the system as an SSP 1.0 file
+study       run a parametric study of the paper on Dask (``orchestrator.study``)
+criterion   smallest deflection ratio for a max-gap limit (``orchestrator.criterion``)
 
 Exit codes: 0 success, 1 the run failed midway (results so far are written), 2 bad input.
 """
@@ -47,6 +49,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--out", default="build/system.ssp", help="output .ssp file (default build/system.ssp)")
     p.add_argument("--fmus", default="build/fmus", help="folder of the built FMUs (built if missing)")
+    from . import criterion, study
+    study.add_parser(sub)
+    criterion.add_parser(sub)
     return ap
 
 
@@ -110,8 +115,18 @@ def cmd_export_ssp(args) -> int:
     return export(args)
 
 
+def cmd_study(args) -> int:
+    from .study import cmd_study as study
+    return study(args)
+
+
+def cmd_criterion(args) -> int:
+    from .criterion import cmd_criterion as criterion
+    return criterion(args)
+
+
 COMMANDS = {"reference": cmd_reference, "run": cmd_run, "build": cmd_build,
-            "export-ssp": cmd_export_ssp}
+            "export-ssp": cmd_export_ssp, "study": cmd_study, "criterion": cmd_criterion}
 
 
 def main(argv=None) -> int:

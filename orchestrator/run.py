@@ -66,9 +66,27 @@ def cosimulate(sc, *, fmus=None, controller_fmu=None, method=None, step=None, pr
     return res, m, system
 
 
+def cosim_summary(sc, res, m, wall_time_s: float, cosim_wall_time_s: float,
+                  controller_fmu=None) -> dict:
+    """The ``summary.json`` content of a co-simulation: :func:`maglev.metrics.summarize` plus
+    the master's figures (method, step, steps, FMU calls, iterations, wall and real-time
+    figures [s]); what ``run`` writes and what ``study`` records per case."""
+    from maglev.metrics import summarize
+
+    summary = summarize(sc, res, wall_time_s)
+    summary.update(method=m.name, step_s=m.h, n_steps=m.n_steps, fmu_calls=res.info["fmu_calls"],
+                   iterations=m.n_iterations, iteration_cap_hits=m.n_cap_hits,
+                   controller=str(controller_fmu) if controller_fmu else "MaglevLQGController (LQG)",
+                   cosim_wall_time_s=cosim_wall_time_s,
+                   stepping_wall_time_s=res.info["wall_time_s"],
+                   realtime_factor=summary["simulated_time_s"] / res.info["wall_time_s"],
+                   realtime_factor_with_loading=summary["simulated_time_s"] / cosim_wall_time_s,
+                   notes=res.info.get("notes", []))
+    return summary
+
+
 def cmd_run(args) -> int:
     from maglev import config, scenario
-    from maglev.metrics import summarize
 
     cfg = config.load(args.config, args.set)
     if args.method:
@@ -90,15 +108,7 @@ def cmd_run(args) -> int:
     for note in res.info.get("notes", []):
         print(f"note: {note}", file=sys.stderr)
     wall = time.perf_counter() - wall0
-    summary = summarize(sc, res, wall)
-    summary.update(method=m.name, step_s=m.h, n_steps=m.n_steps, fmu_calls=res.info["fmu_calls"],
-                   iterations=m.n_iterations, iteration_cap_hits=m.n_cap_hits,
-                   controller=str(ctrl) if ctrl else "MaglevLQGController (LQG)",
-                   cosim_wall_time_s=t_cosim,
-                   stepping_wall_time_s=res.info["wall_time_s"],
-                   realtime_factor=summary["simulated_time_s"] / res.info["wall_time_s"],
-                   realtime_factor_with_loading=summary["simulated_time_s"] / t_cosim,
-                   notes=res.info.get("notes", []))
+    summary = cosim_summary(sc, res, m, wall, t_cosim, ctrl)
     if m.n_cap_hits:
         print(f"note: the iteration cap ({m.max_iterations}) was hit in {m.n_cap_hits} of "
               f"{m.n_steps} steps", file=sys.stderr)

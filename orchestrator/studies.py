@@ -1,0 +1,223 @@
+"""The paper's parametric studies (section 4, Figs. 6-12) as data: one table per study.
+
+A study is a set of *series* (one line in its figure) run over the values of one *x* key
+(the figure's abscissa, speed for every figure but Fig. 12). Every case is the resolved
+configuration: the defaults (or the CONFIG file and ``--set``), then the study's ``set``, then
+the series' ``set``, then the x value, then the roughness seed. Nothing here is code: each
+table can be overridden from the configuration file by a ``[study.NAME]`` table with the same
+keys (``x_key``, ``x_values``, ``set``, ``series``, ``engine``), e.g.::
+
+    [study.speed]
+    x_values = [40, 80, 120]
+    set = { "guideway.girders" = 3 }
+    series = [{ label = "both", set = {} }]
+
+Keys of a study table
+---------------------
+title : str
+    The figure's title.
+figure : str
+    File stem of its PNG (``fig6`` ...).
+x_key, x_label : str
+    The configuration key on the abscissa (``TABLE.KEY``) and its axis label.
+x_values : list of numbers
+    Its values.
+set : table
+    ``{"TABLE.KEY": value}`` applied to every case of the study.
+series : list of tables
+    ``{label, set}``: one line of the figure each, with its own overrides.
+metrics : list of str
+    The summary.json keys plotted (``airgap_max_mm``, ``dmf_max``).
+engine : str
+    ``"cosim"`` (the default: :func:`orchestrator.run.cosimulate` at its defaults) or
+    ``"reference"`` (the monolithic solve; the energy study needs it, since a co-simulation
+    does not integrate the bogie energies).
+timeseries : list of str
+    Time series kept per case (only ``"energy"``: Fig. 12).
+needs : str
+    What the study needs that the project may not have yet; a study with ``needs`` is not
+    part of ``all``.
+"""
+
+from __future__ import annotations
+
+import copy
+
+from maglev.errors import ConfigError
+
+#: The speeds of Figs. 6 and 7 [km/h]: the paper's 20-120 km/h range.
+SPEEDS_KMH = [20, 40, 60, 80, 100, 120]
+#: Fig. 8: 110 km/h (the design speed of the DR criterion) added; 20 km/h left out (roughness
+#: dominates there, Fig. 6) since a case costs about 1 / speed: `all` stays near 100 cases.
+SPEEDS_DR_KMH = [40, 60, 80, 100, 110, 120]
+#: Figs. 9-11 (the paper's finding: these barely change anything), 20 km/h left out as in Fig. 8.
+SPEEDS_OTHER_KMH = [40, 60, 80, 100, 120]
+
+STUDIES: dict[str, dict] = {
+    "speed": {
+        "title": "Fig. 6: deflection only, roughness only and both against speed",
+        "figure": "fig6",
+        "x_key": "train.speed_kmh", "x_label": "speed [km/h]", "x_values": SPEEDS_KMH,
+        "set": {},
+        "series": [
+            {"label": "deflection only", "set": {"roughness.level": "none"}},
+            {"label": "roughness only", "set": {"guideway.rigid": True}},
+            {"label": "deflection and roughness", "set": {}},
+        ],
+        "metrics": ["airgap_max_mm"],
+    },
+    "roughness": {
+        "title": "Fig. 7: roughness level against speed",
+        "figure": "fig7",
+        "x_key": "train.speed_kmh", "x_label": "speed [km/h]", "x_values": SPEEDS_KMH,
+        "set": {},
+        "series": [
+            {"label": "fair (2.1 mm)", "set": {"roughness.level": "fair"}},
+            {"label": "normal (4.1 mm)", "set": {"roughness.level": "normal"}},
+            {"label": "poor (6.1 mm)", "set": {"roughness.level": "poor"}},
+        ],
+        "metrics": ["airgap_max_mm", "dmf_max"],
+    },
+    "deflection-ratio": {
+        "title": "Fig. 8: deflection ratio against speed",
+        "figure": "fig8",
+        "x_key": "train.speed_kmh", "x_label": "speed [km/h]", "x_values": SPEEDS_DR_KMH,
+        "set": {},
+        "series": [{"label": f"DR {dr}", "set": {"guideway.deflection_ratio": float(dr)}}
+                   for dr in (500, 1000, 1500, 2000, 2500, 3000)],
+        "metrics": ["airgap_max_mm", "dmf_max"],
+    },
+    "span-length": {
+        "title": "Fig. 9: span length (DR 1500) against speed",
+        "figure": "fig9",
+        "x_key": "train.speed_kmh", "x_label": "speed [km/h]", "x_values": SPEEDS_OTHER_KMH,
+        "set": {},
+        "series": [{"label": f"L = {L} m", "set": {"guideway.span_m": float(L)}}
+                   for L in (20, 25, 30, 35, 40)],
+        "metrics": ["airgap_max_mm", "dmf_max"],
+    },
+    "continuity": {
+        "title": "Fig. 10: simple and continuous girders against speed",
+        "figure": "fig10",
+        "x_key": "train.speed_kmh", "x_label": "speed [km/h]", "x_values": SPEEDS_OTHER_KMH,
+        "set": {},
+        # the same number of spans (six 25 m spans) in each series: 6 simple, 3 x 2, 2 x 3
+        "series": [
+            {"label": "simple", "set": {"guideway.spans_per_girder": 1, "guideway.girders": 6}},
+            {"label": "2-span continuous", "set": {"guideway.spans_per_girder": 2,
+                                                   "guideway.girders": 3}},
+            {"label": "3-span continuous", "set": {"guideway.spans_per_girder": 3,
+                                                   "guideway.girders": 2}},
+        ],
+        "metrics": ["airgap_max_mm", "dmf_max"],
+    },
+    "damping": {
+        "title": "Fig. 11: girder damping against speed",
+        "figure": "fig11",
+        "x_key": "train.speed_kmh", "x_label": "speed [km/h]", "x_values": SPEEDS_OTHER_KMH,
+        "set": {},
+        "series": [{"label": f"{100 * z:g} %", "set": {"guideway.damping_ratio": z}}
+                   for z in (0.005, 0.01, 0.02, 0.05, 0.10)],
+        "metrics": ["airgap_max_mm", "dmf_max"],
+    },
+    "energy": {
+        "title": "Fig. 12: bogie energy balance, DR 1500, 100 km/h",
+        "figure": "fig12",
+        "x_key": "train.speed_kmh", "x_label": "speed [km/h]", "x_values": [100],
+        "set": {"guideway.deflection_ratio": 1500.0},
+        "series": [{"label": "DR 1500", "set": {}}],
+        "metrics": ["energy_balance_residual"],
+        "engine": "reference",
+        "timeseries": ["energy"],
+    },
+    "controllers": {
+        "title": "Controllers: controller.kind x preset against speed and DR",
+        "figure": "fig_controllers",
+        "x_key": "train.speed_kmh", "x_label": "speed [km/h]", "x_values": [40, 80, 110],
+        "set": {},
+        "series": [{"label": f"{kind} {preset} DR {dr}",
+                    "set": {"controller.kind": kind, "controller.preset": preset,
+                            "guideway.deflection_ratio": float(dr)}}
+                   for kind in ("lqg", "pid") for preset in ("paper", "robust")
+                   for dr in (1000, 2000)],
+        "metrics": ["airgap_max_mm", "dmf_max", "ride_awk_rms_max_m_s2"],
+        "needs": "the configuration key controller.kind and the PID controller FMU",
+    },
+}
+
+#: ``all``: every study that the project can run as it is
+ALL = [n for n, s in STUDIES.items() if "needs" not in s]
+
+OVERRIDABLE = ("title", "x_key", "x_label", "x_values", "set", "series", "metrics", "engine")
+ENGINES = ("cosim", "reference")
+
+
+def names() -> list[str]:
+    """The study names the command accepts (``all`` included)."""
+    return [*STUDIES, "all"]
+
+
+def resolve(name: str, overrides: dict | None = None) -> list[tuple[str, dict]]:
+    """The tables of study ``name`` (``all``: every study in :data:`ALL`), with the
+    configuration's ``[study.NAME]`` overrides applied; a list of ``(name, table)``.
+
+    Raises
+    ------
+    ConfigError
+        An unknown study, an unknown key of a ``[study.NAME]`` table or a malformed value.
+    """
+    overrides = overrides or {}
+    for n in overrides:
+        if n not in STUDIES:
+            raise ConfigError(f"unknown study [study.{n}] in the configuration; valid studies: "
+                              f"{', '.join(STUDIES)}")
+    if name == "all":
+        chosen = ALL
+    elif name in STUDIES:
+        chosen = [name]
+    else:
+        raise ConfigError(f"study NAME = {name!r} is unknown; choose one of {', '.join(names())}")
+    out = []
+    for n in chosen:
+        table = copy.deepcopy(STUDIES[n])
+        for key, value in (overrides.get(n) or {}).items():
+            if key not in OVERRIDABLE:
+                raise ConfigError(f"unknown key study.{n}.{key}; valid keys: {', '.join(OVERRIDABLE)}")
+            table[key] = copy.deepcopy(value)
+        _check(n, table)
+        out.append((n, table))
+    return out
+
+
+def _check(name: str, t: dict) -> None:
+    where = f"study.{name}"
+    if not isinstance(t["x_values"], list) or not t["x_values"] or not all(
+            isinstance(v, (int, float, str)) and not isinstance(v, bool) for v in t["x_values"]):
+        raise ConfigError(f"{where}.x_values must be a non-empty list of numbers")
+    if not isinstance(t["x_key"], str) or t["x_key"].count(".") != 1:
+        raise ConfigError(f"{where}.x_key must be TABLE.KEY, e.g. train.speed_kmh")
+    if not isinstance(t["set"], dict):
+        raise ConfigError(f"{where}.set must be a table of TABLE.KEY = value")
+    if not isinstance(t["series"], list) or not t["series"]:
+        raise ConfigError(f"{where}.series must be a non-empty list of {{label, set}} tables")
+    for s in t["series"]:
+        if not isinstance(s, dict) or not isinstance(s.get("label"), str) or \
+                not isinstance(s.get("set", {}), dict):
+            raise ConfigError(f"{where}.series: every entry must be {{label = \"...\", set = {{...}}}}")
+    if t.get("engine", "cosim") not in ENGINES:
+        raise ConfigError(f"{where}.engine = {t['engine']!r} is not allowed; choose one of "
+                          f"{', '.join(repr(e) for e in ENGINES)}")
+
+
+def nested(flat: dict) -> dict:
+    """``{"train.speed_kmh": 80}`` to ``{"train": {"speed_kmh": 80}}`` (for :func:`maglev.config.merge`)."""
+    out: dict = {}
+    for key, value in flat.items():
+        parts = key.split(".")
+        if len(parts) < 2:
+            raise ConfigError(f"study key {key!r} must be TABLE.KEY, e.g. train.speed_kmh")
+        d = out
+        for p in parts[:-1]:
+            d = d.setdefault(p, {})
+        d[parts[-1]] = value
+    return out

@@ -1,0 +1,591 @@
+"""``python -m orchestrator study NAME``: run a parametric study's cases on Dask, per case on disk.
+
+The cases of a study (:mod:`orchestrator.studies`) run on a dask.distributed cluster: by
+default a LocalCluster of worker processes (one thread each, as many as cores, ``--workers``)
+that the command starts and stops; ``--scheduler tcp://HOST:PORT`` submits to a running one.
+Each case is one run of :func:`orchestrator.run.cosimulate` at its defaults (``--engine
+reference``: the monolithic reference). The FMUs are built once by the command; a LocalCluster's
+workers read them where they are, a remote cluster's workers get their bytes once each
+(:class:`ShipFMUs`, a worker plugin that writes them into the worker's local directory).
+
+Results (``--out DIR``)
+-----------------------
+``cases/KEY/summary.json``
+    One per case, written (to a temporary name, then renamed) as soon as the case finishes.
+    KEY is a hash of the resolved configuration, the engine and the project's version
+    (:func:`project_version`), so that a rerun skips every case already on disk: an
+    interrupted study resumes where it stopped.
+``results.csv``
+    One row per case of the study: its key, study, series, x value, seed, engine, status,
+    message, the metrics and the resolved configuration (``config.TABLE.KEY`` columns);
+    rewritten (atomically) after every case.
+``aggregate.csv``
+    Per study, series, x value and metric: the number of seeds, the mean and the 95 % band
+    (2.5 and 97.5 percentiles over the roughness realisations).
+``figN.png``, ``report.md``
+    :mod:`orchestrator.studyreport`.
+
+A case that fails (a magnet touches the rail, an FMU error) is recorded with status
+``failed`` (``error`` for an unexpected exception) and its message; the study goes on. A
+failed case is not rerun on resume unless ``--retry-failed``.
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import io
+import json
+import os
+import signal
+import sys
+import time
+import tomllib
+from pathlib import Path
+
+import numpy as np
+
+from maglev import config as mconfig
+from maglev.errors import ConfigError, MaglevError
+
+from . import studies as S
+
+ROOT = Path(__file__).resolve().parents[1]
+
+#: the summary.json keys tabulated in results.csv when a case has them
+METRICS = ("airgap_max_mm", "airgap_max_run_mm", "dmf_max", "midspan_deflection_max_mm",
+           "energy_balance_residual", "voltage_peak_V", "current_peak_A",
+           "heave_accel_peak_m_s2", "ride_awk_rms_max_m_s2", "ride_vdv_max_m_s1_75",
+           "ride_sperling_wz_max", "stability_margins", "simulated_time_s", "wall_time_s")
+
+
+# ----------------------------------------------------------------------------------- cases
+def project_version() -> str:
+    """The project's version as the case keys see it: the package version and a digest of
+    the sources that decide a case's numbers (the physics, the slave scripts, the masters)."""
+    try:
+        from importlib.metadata import version
+        v = version("maglev-cosim")
+    except Exception:                    # not installed (a source checkout on the path)
+        v = "0"
+    h = hashlib.sha256()
+    files = sorted((ROOT / "maglev").rglob("*.py")) + sorted((ROOT / "fmus").rglob("*.py")) + [
+        ROOT / "orchestrator" / n for n in ("master.py", "system.py", "instances.py", "run.py")]
+    for f in files:
+        if f.is_file():
+            h.update(f.relative_to(ROOT).as_posix().encode())
+            h.update(f.read_bytes())
+    return f"{v}+{h.hexdigest()[:12]}"
+
+
+def case_key(cfg: dict, engine: str, version: str) -> str:
+    """The hash of a case: resolved configuration, engine and project version (16 hex digits)."""
+    blob = json.dumps({"config": cfg, "engine": engine, "version": version}, sort_keys=True,
+                      default=str)
+    return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+def load_config(path, sets) -> tuple[dict, dict]:
+    """The base configuration (defaults, CONFIG file, ``--set``) and the ``[study.NAME]``
+    override tables of the file, as :func:`maglev.config.load` resolves it but for the
+    ``[study]`` table, which is this command's."""
+    if path is None:
+        return mconfig.load(None, sets), {}
+    p = Path(path)
+    if not p.is_file():
+        raise ConfigError(f"configuration file {str(p)!r} not found")
+    try:
+        data = tomllib.loads(p.read_text())
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
+        raise ConfigError(f"configuration file {str(p)!r} is not valid TOML: {e}") from None
+    over = data.pop("study", {})
+    if not isinstance(over, dict):
+        raise ConfigError(f"[study] in {p.name} must be a table of [study.NAME] tables")
+    cfg = mconfig.merge(mconfig.defaults(), data, where=f" in {p.name}")
+    for table, key in (("guideway", "modes_file"), ("roughness", "file")):
+        f = cfg[table][key]
+        if f and not Path(f).is_absolute():
+            cfg[table][key] = str((p.parent / f).resolve())
+    cfg = mconfig.merge(cfg, mconfig.parse_set(sets), where=" (--set)")
+    return cfg, over
+
+
+def plan(name: str, base: dict, overrides: dict | None = None, seeds: int | None = None,
+         engine: str | None = None, version: str | None = None) -> list[dict]:
+    """The cases of study ``name`` on the base configuration ``base``.
+
+    Returns a list of dicts ``{key, study, series, x, seed, engine, config, timeseries}``, one
+    per study, series, x value and seed (``seeds`` N: roughness seeds 1..N; None: the base
+    configuration's seed). The same configuration in two studies has the same key and runs
+    once.
+    """
+    version = version or project_version()
+    out = []
+    for sname, t in S.resolve(name, overrides):
+        eng = engine or t.get("engine", "cosim")
+        seed_list = [base["roughness"]["seed"]] if seeds is None else list(range(1, seeds + 1))
+        try:
+            scfg = mconfig.merge(base, S.nested(t["set"]), where=f" (study {sname})")
+            for s in t["series"]:
+                c1 = mconfig.merge(scfg, S.nested(s.get("set", {})),
+                                   where=f" (study {sname}, series {s['label']!r})")
+                for x in t["x_values"]:
+                    c2 = mconfig.merge(c1, S.nested({t["x_key"]: x}), where=f" (study.{sname}.x_values)")
+                    for seed in seed_list:
+                        cfg = mconfig.merge(c2, {"roughness": {"seed": seed}})
+                        out.append({"key": case_key(cfg, eng, version), "study": sname,
+                                    "series": s["label"], "x": x, "seed": seed, "engine": eng,
+                                    "config": cfg, "timeseries": list(t.get("timeseries", []))})
+        except ConfigError as e:
+            if "needs" in t:
+                raise ConfigError(f"study {sname} needs {t['needs']}: {e}") from None
+            raise
+    return out
+
+
+def _cost(case: dict) -> float:
+    """A rough cost of a case (its simulated time) [s], to start the longest first."""
+    c = case["config"]
+    V = c["train"]["speed_kmh"] / 3.6
+    g = c["guideway"]
+    length = g["girders"] * g["spans_per_girder"] * g["span_m"]
+    lead = g["lead_in_m"] or max(40.0, 4.0 * V)
+    cost = (lead + length + g["lead_out_m"] + 25.0 * c["train"]["cars"]) / V
+    return cost * (20.0 if case["engine"] == "reference" else 1.0)
+
+
+# ---------------------------------------------------------------------------- the store
+def _atomic_write(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+class Store:
+    """The results folder: one ``cases/KEY/summary.json`` per finished case."""
+
+    def __init__(self, out):
+        self.out = Path(out)
+        self.cases = self.out / "cases"
+        self.cases.mkdir(parents=True, exist_ok=True)
+
+    def get(self, key: str) -> dict | None:
+        p = self.cases / key / "summary.json"
+        if not p.is_file():
+            return None
+        try:
+            return json.loads(p.read_text())
+        except (OSError, json.JSONDecodeError):       # unreadable: compute it again
+            return None
+
+    def put(self, case: dict, result: dict, version: str) -> dict:
+        from maglev.report import _finite, _json_default
+        summary = dict(result["summary"])
+        summary.update(key=case["key"], engine=case["engine"], project_version=version)
+        d = self.cases / case["key"]
+        d.mkdir(exist_ok=True)
+        if result.get("energy") is not None:
+            buf = io.StringIO()
+            np.savetxt(buf, result["energy"], delimiter=",", fmt="%.9g", comments="",
+                       header="time_s,E_K_J,E_S_J,E_C_J,E_M_J,E_D_J")
+            _atomic_write(d / "energy.csv", buf.getvalue())
+        _atomic_write(d / "summary.json", json.dumps(_finite(summary), indent=2,
+                                                     default=_json_default, allow_nan=False) + "\n")
+        return summary
+
+    def energy(self, key: str):
+        p = self.cases / key / "energy.csv"
+        return np.loadtxt(p, delimiter=",", skiprows=1, ndmin=2) if p.is_file() else None
+
+
+def _flat(d: dict, prefix: str) -> dict:
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, dict) and k != "parameters":
+            out.update(_flat(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = json.dumps(v) if isinstance(v, (dict, list)) else v
+    return out
+
+
+def rows_of(cases: list[dict], store: Store) -> list[dict]:
+    """The results.csv rows of the finished ``cases`` (those on disk)."""
+    rows = []
+    for c in cases:
+        s = store.get(c["key"])
+        if s is None:
+            continue
+        row = {"key": c["key"], "study": c["study"], "series": c["series"], "x": c["x"],
+               "seed": c["seed"], "engine": c["engine"], "status": s.get("status"),
+               "message": s.get("message", "")}
+        for m in METRICS:
+            if m in s:
+                v = s[m]
+                row[m] = json.dumps(v) if isinstance(v, (dict, list)) else v
+        row.update(_flat(c["config"], "config."))
+        rows.append(row)
+    return rows
+
+
+def write_csv(path: Path, rows: list[dict]) -> None:
+    """Rows to CSV, atomically; the columns in first-seen order."""
+    cols: list[str] = []
+    for r in rows:
+        cols += [k for k in r if k not in cols]
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=cols, lineterminator="\n")
+    w.writeheader()
+    w.writerows(rows)
+    _atomic_write(path, buf.getvalue())
+
+
+def aggregate(rows: list[dict], metrics=("airgap_max_mm", "dmf_max", "energy_balance_residual",
+                                        "ride_awk_rms_max_m_s2", "ride_vdv_max_m_s1_75",
+                                        "ride_sperling_wz_max")) -> list[dict]:
+    """Per (study, series, x, metric): seeds run, ok, the mean and the 95 % band (2.5 and
+    97.5 percentiles, linear interpolation) over the ok cases' values."""
+    groups: dict = {}
+    for r in rows:
+        groups.setdefault((r["study"], r["series"], r["x"]), []).append(r)
+    out = []
+    for (study, series, x), rs in groups.items():
+        for m in metrics:
+            vals = [float(r[m]) for r in rs if r.get("status") == "ok" and r.get(m) not in (None, "")]
+            if not vals and not any(m in r for r in rs):
+                continue
+            a = np.array(vals)
+            out.append({"study": study, "series": series, "x": x, "metric": m, "n": len(rs),
+                        "n_ok": len(vals),
+                        "mean": float(a.mean()) if len(a) else None,
+                        "band_lo": float(np.percentile(a, 2.5)) if len(a) else None,
+                        "band_hi": float(np.percentile(a, 97.5)) if len(a) else None})
+    return out
+
+
+# ------------------------------------------------------------------------------ progress
+class Progress:
+    """A one-line progress bar with the time left on stderr (only on a terminal)."""
+
+    def __init__(self, total: int, enabled: bool):
+        self.total, self.enabled = total, enabled and total > 0
+        self.done = self.failed = 0
+        self.t0 = time.perf_counter()
+
+    def update(self, failed: bool):
+        self.done += 1
+        self.failed += bool(failed)
+        if not self.enabled:
+            return
+        el = time.perf_counter() - self.t0
+        left = el / self.done * (self.total - self.done)
+        n = 30
+        k = int(n * self.done / self.total)
+        sys.stderr.write(f"\r[{'#' * k}{'.' * (n - k)}] {self.done}/{self.total} cases"
+                         f"{f', {self.failed} failed' if self.failed else ''}, "
+                         f"{_hms(el)} elapsed, {_hms(left)} left ")
+        sys.stderr.flush()
+
+    def close(self):
+        if self.enabled:
+            sys.stderr.write("\n")
+            sys.stderr.flush()
+
+
+def _hms(s: float) -> str:
+    s = int(round(s))
+    return f"{s // 60}m{s % 60:02d}s" if s >= 60 else f"{s}s"
+
+
+# ------------------------------------------------------------------------------- session
+class Session:
+    """A Dask client on a LocalCluster it starts (``workers`` processes, one thread each) or
+    on the scheduler at ``scheduler``, the FMUs known to its workers, and the result store.
+
+    Use as a context manager; :meth:`run` computes the cases not yet on disk.
+    """
+
+    def __init__(self, out, *, workers: int | None = None, scheduler: str | None = None,
+                 fmus_dir="build/fmus", need_fmus: bool = True, progress: bool = False,
+                 retry_failed: bool = False, quiet: bool = False):
+        self.store = Store(out)
+        self.workers, self.scheduler = workers, scheduler
+        self.fmus_dir, self.need_fmus = Path(fmus_dir), need_fmus
+        self.progress, self.retry_failed, self.quiet = progress, retry_failed, quiet
+        self.version = project_version()
+        self.client = self.cluster = None
+        self.fmus_ref = None
+
+    def say(self, msg: str):
+        if not self.quiet:
+            print(msg, flush=True)
+
+    def __enter__(self):
+        import logging
+
+        from distributed import Client, LocalCluster
+
+        from .workers import HardExit, ShipFMUs
+
+        if self.workers is not None and not (1 <= self.workers <= 256):
+            raise ConfigError(f"--workers = {self.workers} is out of range; allowed [1, 256]")
+        paths = None
+        if self.need_fmus:
+            from .run import fmu_paths
+            paths = fmu_paths(self.fmus_dir)        # built once, here, if missing
+        if self.scheduler:
+            try:
+                self.client = Client(self.scheduler, timeout=10)
+            except (OSError, TimeoutError, ValueError) as e:
+                raise ConfigError(f"--scheduler {self.scheduler}: no Dask scheduler answers "
+                                  f"({type(e).__name__}: {e})") from None
+            where = f"scheduler {self.scheduler}"
+        else:
+            n = self.workers or os.cpu_count() or 1
+            self.cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                                        host="127.0.0.1", dashboard_address="127.0.0.1:0",
+                                        silence_logs=logging.ERROR)
+            self.client = Client(self.cluster)
+            where = f"LocalCluster of {n} worker process{'es' if n > 1 else ''}"
+        self.client.register_plugin(HardExit(), name=HardExit.name)
+        if paths is not None:
+            if self.cluster is not None:       # same disk: the workers open the files in place
+                self.fmus_ref = {"paths": {k: str(Path(v).resolve()) for k, v in paths.items()}}
+            else:                              # maybe elsewhere: the bytes, once per worker
+                plugin = ShipFMUs({k: (Path(v).name, Path(v).read_bytes()) for k, v in paths.items()})
+                self.client.register_plugin(plugin, name=plugin.name)
+                self.fmus_ref = {"digest": plugin.digest}
+        try:
+            services = self.client.scheduler_info().get("services", {})
+            link = self.client.dashboard_link if "dashboard" in services else None
+        except Exception:
+            link = None
+        self.say(f"dask: {where}, dashboard {link or 'n/a (the scheduler serves none)'}")
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+        return False
+
+    def close(self):
+        for obj in (self.client, self.cluster):
+            if obj is not None:
+                try:
+                    obj.close(timeout=20) if obj is self.client else obj.close(timeout=20)
+                except Exception:        # closing after an interrupt: nothing left to save
+                    pass
+        self.client = self.cluster = None
+
+    def done(self, case: dict) -> dict | None:
+        s = self.store.get(case["key"])
+        if s is None or (self.retry_failed and s.get("status") != "ok"):
+            return None
+        return s
+
+    def run(self, cases: list[dict], on_case=None) -> dict:
+        """Compute the cases not on disk yet (each key once); returns ``{key: summary}`` of
+        all ``cases``. ``on_case(summary)`` is called after each case is written."""
+        from distributed import as_completed
+
+        from .workers import run_case
+
+        results, todo = {}, {}
+        for c in cases:
+            s = self.done(c)
+            if s is not None:
+                results[c["key"]] = s
+            elif c["key"] not in todo:
+                todo[c["key"]] = c
+        n_keys = len({c["key"] for c in cases})
+        self.say(f"{n_keys} cases: {n_keys - len(todo)} on disk, {len(todo)} to compute")
+        if not todo:
+            return results
+        order = sorted(todo.values(), key=_cost, reverse=True)
+        futs = {}
+        for i, c in enumerate(order):
+            # the longest first (priority), so that no long case is left for the end alone
+            f = self.client.submit(run_case, c, self.fmus_ref, key=f"case-{c['key']}",
+                                   pure=False, priority=len(order) - i, retries=0)
+            futs[f] = c
+        bar = Progress(len(todo), self.progress)
+        try:
+            for f in as_completed(futs):
+                c = futs[f]
+                try:
+                    r = f.result()
+                except Exception as e:   # the worker died (KilledWorker) or the task could not run
+                    r = {"summary": {"status": "error", "message": f"{type(e).__name__}: {e}",
+                                     "config": c["config"]}, "energy": None}
+                s = self.store.put(c, r, self.version)
+                results[c["key"]] = s
+                bar.update(s.get("status") != "ok")
+                if on_case:
+                    on_case(s)
+        finally:
+            bar.close()
+            for f in futs:
+                if not f.done():
+                    f.cancel()
+        return results
+
+
+def _quiet_logs():
+    import logging
+    for name in ("distributed", "tornado", "asyncio"):
+        logging.getLogger(name).setLevel(logging.CRITICAL + 1)
+
+
+def _on_sigterm(signum, frame):
+    """SIGTERM and SIGINT: silence the cluster's loggers, then stop like Ctrl-C. The
+    interrupt may leave the client's calls half done, and what distributed logs about them
+    (tracebacks of cancelled callbacks in its event-loop thread) is noise beside the one line
+    the user gets; a second signal while closing is ignored."""
+    _quiet_logs()
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    raise KeyboardInterrupt
+
+
+def install_handlers():
+    """:func:`_on_sigterm` for SIGTERM and SIGINT; returns the previous handlers."""
+    return {s: signal.signal(s, _on_sigterm) for s in (signal.SIGTERM, signal.SIGINT)}
+
+
+def restore_handlers(old: dict) -> None:
+    for s, h in old.items():
+        signal.signal(s, h)
+
+
+def quiet_close(session: Session) -> None:
+    """Close the session after an interrupt without the cluster's log lines."""
+    _quiet_logs()
+    session.close()
+
+
+# --------------------------------------------------------------------------------- check
+def check(session: Session, cases: list[dict], results: dict, k: int) -> list[dict]:
+    """Rerun ``k`` ok co-simulation cases (evenly spread) with the monolithic reference and
+    return, per case, the relative errors of the max gap and the DMF."""
+    ok = [c for c in dict((c["key"], c) for c in cases).values()
+          if c["engine"] == "cosim" and results.get(c["key"], {}).get("status") == "ok"]
+    if not ok or k <= 0:
+        return []
+    idx = sorted({int(round(i)) for i in np.linspace(0, len(ok) - 1, min(k, len(ok)))})
+    picks = [ok[i] for i in idx]
+    refs = []
+    for c in picks:
+        r = dict(c, engine="reference", timeseries=[])
+        r["key"] = case_key(c["config"], "reference", session.version)
+        refs.append(r)
+    ref_results = session.run(refs)
+    out = []
+    for c, r in zip(picks, refs):
+        s, q = results[c["key"]], ref_results[r["key"]]
+        row = {"key": c["key"], "reference_key": r["key"], "study": c["study"],
+               "series": c["series"], "x": c["x"], "seed": c["seed"],
+               "reference_status": q.get("status")}
+        for m in ("airgap_max_mm", "dmf_max"):
+            a, b = s.get(m), q.get(m)
+            row[f"{m}_cosim"], row[f"{m}_reference"] = a, b
+            row[f"{m}_rel_error"] = (abs(a - b) / abs(b) if a is not None and b not in (None, 0)
+                                     and q.get("status") == "ok" else None)
+        out.append(row)
+    return out
+
+
+# ----------------------------------------------------------------------------------- CLI
+def _check_args(args):
+    if args.seeds is not None and not (1 <= args.seeds <= 1000):
+        raise ConfigError(f"--seeds = {args.seeds} is out of range; allowed [1, 1000]")
+    if getattr(args, "check", None) is not None and not (0 <= args.check <= 1000):
+        raise ConfigError(f"--check = {args.check} is out of range; allowed [0, 1000]")
+
+
+def cmd_study(args) -> int:
+    """CLI hook of ``python -m orchestrator study NAME``; exit 0, 1 if a case failed, 2 bad
+    input, 130 interrupted (every finished case stays on disk)."""
+    from .studyreport import write_outputs
+
+    old = install_handlers()
+    try:
+        _check_args(args)
+        base, over = load_config(args.config, args.set)
+        cases = plan(args.name, base, over, seeds=args.seeds, engine=args.engine)
+    except KeyboardInterrupt:
+        print("interrupted before any case started", file=sys.stderr)
+        restore_handlers(old)
+        return 130
+    except BaseException:
+        restore_handlers(old)
+        raise
+    out = Path(args.out or f"results/study/{args.name}")
+    progress = (not args.no_progress) and sys.stderr.isatty()
+    session = Session(out, workers=args.workers, scheduler=args.scheduler, fmus_dir=args.fmus,
+                      need_fmus=any(c["engine"] == "cosim" for c in cases) or bool(args.check),
+                      progress=progress, retry_failed=args.retry_failed)
+    t0 = time.perf_counter()
+    try:
+        with session:
+            session.say(f"study {args.name}: {len(cases)} cases "
+                        f"({len({c['study'] for c in cases})} studies), results in {out}")
+            rows_path = out / "results.csv"
+
+            def on_case(_s):
+                write_csv(rows_path, rows_of(cases, session.store))
+
+            results = session.run(cases, on_case=on_case)
+            checks = check(session, cases, results, args.check) if args.check else []
+    except KeyboardInterrupt:
+        quiet_close(session)
+        n = sum(session.store.get(c["key"]) is not None for c in {c["key"]: c for c in cases}.values())
+        print(f"interrupted: {n} of {len({c['key'] for c in cases})} cases are on disk in {out}; "
+              f"rerun the same command to compute the rest", file=sys.stderr)
+        return 130
+    finally:
+        restore_handlers(old)
+    wall = time.perf_counter() - t0
+    rows = rows_of(cases, session.store)
+    write_csv(out / "results.csv", rows)
+    agg = aggregate(rows)
+    write_csv(out / "aggregate.csv", agg)
+    if checks:
+        write_csv(out / "check.csv", checks)
+        for r in checks:
+            e1, e2 = r["airgap_max_mm_rel_error"], r["dmf_max_rel_error"]
+            print(f"check {r['study']} / {r['series']} / x = {r['x']} / seed {r['seed']}: "
+                  f"max gap error {'n/a' if e1 is None else f'{100 * e1:.2f} %'}, "
+                  f"DMF error {'n/a' if e2 is None else f'{100 * e2:.3f} %'}")
+    paths = write_outputs(out, args.name, cases, rows, agg, session.store, checks=checks,
+                          seeds=args.seeds)
+    bad = [r for r in rows if r["status"] != "ok"]
+    n_keys = len({c["key"] for c in cases})
+    print(f"{len(rows)} rows ({n_keys} distinct cases), {len(bad)} failed, in {wall:.1f} s")
+    for r in bad[:10]:
+        print(f"  {r['status']}: {r['study']} / {r['series']} / x = {r['x']} / seed {r['seed']}: "
+              f"{r['message']}")
+    for p in [out / "results.csv", out / "aggregate.csv", *paths]:
+        print(f"wrote {p}")
+    return 1 if bad else 0
+
+
+def add_parser(sub) -> None:
+    """The ``study`` sub-command's arguments."""
+    p = sub.add_parser("study", help="run a parametric study of the paper on Dask")
+    p.add_argument("name", metavar="NAME", help=f"one of {', '.join(S.names())}")
+    p.add_argument("config", nargs="?", help="TOML configuration (default: the paper's baseline)")
+    add_cluster_args(p)
+    p.add_argument("--seeds", type=int, help="run every case over the roughness seeds 1..N")
+    p.add_argument("--engine", choices=S.ENGINES, help="cosim (default) or reference")
+    p.add_argument("--check", type=int, default=0, metavar="K",
+                   help="rerun K cases with the reference and report their co-simulation error")
+    p.add_argument("--retry-failed", action="store_true", help="recompute the failed cases")
+    p.add_argument("--out", help="output folder (default results/study/NAME)")
+
+
+def add_cluster_args(p) -> None:
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override one configuration key (repeatable)")
+    p.add_argument("--workers", type=int, help="LocalCluster worker processes (default: cores)")
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="submit to a running Dask scheduler (tcp://HOST:PORT) instead")
+    p.add_argument("--fmus", default="build/fmus", help="folder of the built FMUs (built if missing)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")

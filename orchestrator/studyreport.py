@@ -1,0 +1,366 @@
+"""A study's figures (one PNG per figure of the paper) and ``report.md``: the findings of the
+paper (section 4) beside the numbers measured, and whether each one is reproduced.
+
+Figures: Figs. 6-11 plot the max air-gap fluctuation on the girders (and, where the paper has
+it, the DMF in a second panel) against speed, one line per series, the +-4 mm gap allowance
+dashed; with ``--seeds N`` each line is the mean over the roughness realisations and the band
+their 2.5-97.5 percentiles. Fig. 12 plots the bogie energy terms of paper Eq. 15 against time.
+
+Each finding is judged on measured numbers only; a finding whose study was not run is "not
+measured". The thresholds that decide "reproduced" are stated beside each finding (they are
+the targets of the calibration in issue 10 where it gives one).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from . import studies as S
+
+GAP_LIMIT_MM = 4.0
+DESIGN_SPEED_KMH = 110.0
+
+#: why an absolute figure differs from the paper's (spec section 8)
+WHY = ("the absolute gaps depend on the LQG weights, which the paper does not give (the "
+       "`paper` preset is not calibrated to its figures yet), and on the roughness: the paper's "
+       "was measured and had short waves that the smooth FRA spectrum lacks")
+
+METRIC_LABEL = {"airgap_max_mm": "max air-gap fluctuation [mm]", "dmf_max": "DMF",
+                "energy_balance_residual": "energy balance residual",
+                "ride_awk_rms_max_m_s2": "a_wk rms [m/s^2]"}
+
+
+def _series(agg: list[dict], study: str, metric: str) -> dict:
+    """{series label: (x array, mean, lo, hi)} of one study and metric, x sorted."""
+    out: dict = {}
+    for r in agg:
+        if r["study"] == study and r["metric"] == metric and r["mean"] is not None:
+            out.setdefault(r["series"], []).append((float(r["x"]), r["mean"], r["band_lo"], r["band_hi"]))
+    return {k: tuple(np.array(c) for c in zip(*sorted(v))) for k, v in out.items()}
+
+
+def plot_study(path: Path, study: str, table: dict, agg: list[dict], seeds) -> bool:
+    """One figure of the paper's layout; False if nothing to plot."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    metrics = [m for m in table["metrics"] if _series(agg, study, m)]
+    if not metrics:
+        return False
+    fig, axes = plt.subplots(1, len(metrics), figsize=(5.2 * len(metrics), 4.2), squeeze=False)
+    order = [s["label"] for s in table["series"]]
+    for ax, m in zip(axes[0], metrics):
+        data = _series(agg, study, m)
+        for i, label in enumerate([o for o in order if o in data]):
+            x, mean, lo, hi = data[label]
+            ax.plot(x, mean, marker="os^vDP*x"[i % 8], color=f"C{i}", label=label)
+            if seeds and seeds > 1:
+                ax.fill_between(x, lo, hi, color=f"C{i}", alpha=0.18, lw=0)
+        if m == "airgap_max_mm":
+            ax.axhline(GAP_LIMIT_MM, color="k", ls="--", lw=0.8, label="+-4 mm allowance")
+        ax.set_xlabel(table.get("x_label", table["x_key"]))
+        ax.set_ylabel(METRIC_LABEL.get(m, m))
+        ax.grid(alpha=0.3)
+        ax.set_title(f"({'ab'[list(metrics).index(m)] if len(metrics) > 1 else 'a'}) "
+                     f"{METRIC_LABEL.get(m, m).split(' [')[0]}")
+    axes[0][0].legend(fontsize=8, loc="best")
+    band = f" (mean of {seeds} seeds, 95 % band)" if seeds and seeds > 1 else ""
+    fig.suptitle(table["title"] + band, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return True
+
+
+def plot_energy(path: Path, energy: np.ndarray, title: str) -> None:
+    """Fig. 12: E_K, E_S, E_C, E_M, E_D of all bogies against time, and the balance."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    t = energy[:, 0]
+    EK, ES, EC, EM, ED = energy[:, 1:6].T
+    fig, ax = plt.subplots(2, 1, figsize=(7.5, 6.5), sharex=True)
+    for v, lab in ((EK, "E_K kinetic"), (ES, "E_S spring"), (EC, "E_C from the cabin"),
+                   (EM, "E_M from the magnets"), (ED, "E_D dissipated")):
+        ax[0].plot(t, v, label=lab)
+    ax[0].set_ylabel("energy [J]")
+    ax[0].legend(fontsize=8)
+    ax[0].set_title("(a) bogie energy terms (paper Eq. 15)")
+    ax[1].plot(t, EK + ES - (EC + EM - ED), color="k")
+    ax[1].set_ylabel("E_K + E_S - (E_C + E_M - E_D) [J]")
+    ax[1].set_xlabel("time [s]")
+    ax[1].set_title("(b) balance")
+    for a in ax:
+        a.grid(alpha=0.3)
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+# ------------------------------------------------------------------------------ findings
+def _mean(agg, study, series, metric):
+    d = _series(agg, study, metric)
+    return d.get(series)
+
+
+def _fmt(v, f="{:.2f}"):
+    return "n/a" if v is None else f.format(v)
+
+
+def _crossing(x, a, b):
+    """First x where a - b changes sign from < 0 to >= 0 (linear interpolation), or None."""
+    d = a - b
+    for i in range(len(x) - 1):
+        if d[i] < 0 <= d[i + 1]:
+            return float(x[i] - d[i] * (x[i + 1] - x[i]) / (d[i + 1] - d[i]))
+    return None
+
+
+def dr_for_limit(agg, speed=DESIGN_SPEED_KMH, limit=GAP_LIMIT_MM):
+    """The smallest DR of the deflection-ratio study whose mean max gap at ``speed`` is within
+    ``limit``, interpolated in log DR between the two DRs around the limit; (DR or None, text)."""
+    pts = []
+    for r in agg:
+        if r["study"] == "deflection-ratio" and r["metric"] == "airgap_max_mm" and \
+                r["mean"] is not None and abs(float(r["x"]) - speed) < 1e-9:
+            pts.append((float(r["series"].split()[-1]), r["mean"]))
+    if not pts:
+        return None, f"no case at {speed:g} km/h"
+    pts.sort()
+    text = ", ".join(f"DR {dr:g}: {g:.2f} mm" for dr, g in pts)
+    for (d0, g0), (d1, g1) in zip(pts, pts[1:]):
+        if g0 > limit >= g1:
+            u = (g0 - limit) / (g0 - g1)
+            return float(np.exp(np.log(d0) + u * (np.log(d1) - np.log(d0)))), text
+    if pts[0][1] <= limit:
+        return pts[0][0], text + f" (already within at the smallest DR)"
+    return None, text + f" (above {limit:g} mm at every DR)"
+
+
+def findings(agg: list[dict], rows: list[dict], energy: np.ndarray | None) -> list[dict]:
+    """The findings of the paper (spec section 8), each with the measured numbers and
+    ``status`` "reproduced", "not reproduced" or "not measured", and the reason."""
+    out = []
+
+    def add(statement, paper, measured, ok, criterion, reason=WHY):
+        status = "not measured" if ok is None else ("reproduced" if ok else "not reproduced")
+        out.append({"finding": statement, "paper": paper, "measured": measured,
+                    "criterion": criterion, "status": status,
+                    "why": "" if ok or ok is None else reason})
+
+    sp = "speed"
+    rough = _mean(agg, sp, "roughness only", "airgap_max_mm")
+    defl = _mean(agg, sp, "deflection only", "airgap_max_mm")
+    both = _mean(agg, sp, "deflection and roughness", "airgap_max_mm")
+    # 1a rigid rough track: flat
+    if rough is not None:
+        x, g = rough[0], rough[1]
+        ratio = float(g.max() / g.min())
+        add("On rigid rough track the gap does not depend on speed (Fig. 6)", "flat",
+            f"{g.min():.2f}-{g.max():.2f} mm over {x.min():g}-{x.max():g} km/h, max/min {ratio:.2f}",
+            ratio <= 1.5, "max / min <= 1.5")
+    else:
+        add("On rigid rough track the gap does not depend on speed (Fig. 6)", "flat", "study speed not run",
+            None, "max / min <= 1.5")
+    # 1b crossover
+    if rough is not None and defl is not None:
+        x = rough[0]
+        xc = _crossing(x, defl[1], rough[1])
+        add("Roughness dominates below about 60 km/h, girder deflection above (Figs. 6, 7a)",
+            "crossover ~60 km/h",
+            "deflection only overtakes roughness only at "
+            + (f"{xc:.0f} km/h" if xc is not None else "no speed of the study")
+            + " (" + ", ".join(f"{v:g}: {a:.2f}/{b:.2f}" for v, a, b in zip(x, defl[1], rough[1]))
+            + " mm deflection/roughness)",
+            xc is not None and 50 <= xc <= 70, "crossover in 50-70 km/h")
+    else:
+        add("Roughness dominates below about 60 km/h, girder deflection above (Figs. 6, 7a)",
+            "crossover ~60 km/h", "study speed not run", None, "crossover in 50-70 km/h")
+    # 1c linear growth
+    if both is not None and len(both[0]) >= 3:
+        x, g = both[0], both[1]
+        p = np.polyfit(x, g, 1)
+        r2 = 1 - np.sum((g - np.polyval(p, x)) ** 2) / np.sum((g - g.mean()) ** 2)
+        add("Gap fluctuation grows about linearly with speed (Fig. 6)", "yes",
+            f"{g[0]:.2f} mm ({x[0]:g} km/h) to {g[-1]:.2f} mm ({x[-1]:g} km/h); linear fit "
+            f"slope {1e3 * p[0]:.1f} um per km/h, R^2 {r2:.3f}",
+            bool(p[0] > 0 and r2 >= 0.9), "slope > 0 and R^2 >= 0.9")
+    else:
+        add("Gap fluctuation grows about linearly with speed (Fig. 6)", "yes",
+            "study speed not run" if both is None else "fewer than 3 speeds",
+            None, "slope > 0 and R^2 >= 0.9")
+    # 2 roughness amplitude
+    lv = [_mean(agg, "roughness", f, "airgap_max_mm") for f in
+          ("fair (2.1 mm)", "normal (4.1 mm)", "poor (6.1 mm)")]
+    if all(v is not None for v in lv):
+        x = lv[0][0]
+        mono = bool(np.all(lv[0][1] < lv[1][1]) and np.all(lv[1][1] < lv[2][1]))
+        ratio = lv[2][1] / lv[0][1]
+        add("Gap fluctuation scales with roughness amplitude (Fig. 7a)",
+            "grows with the level", f"fair < normal < poor at every speed: {'yes' if mono else 'no'};"
+            f" poor / fair {ratio.min():.2f}-{ratio.max():.2f} (amplitudes 6.1 / 2.1 = 2.90)",
+            mono, "fair < normal < poor at every speed")
+    else:
+        add("Gap fluctuation scales with roughness amplitude (Fig. 7a)", "grows with the level",
+            "study roughness not run", None, "fair < normal < poor at every speed")
+    # 3 DR criterion
+    has_dr = any(r["study"] == "deflection-ratio" for r in agg)
+    if has_dr:
+        dr, text = dr_for_limit(agg)
+        add("With the +-4 mm limit at 110 km/h, DR >= 2000 (Fig. 8)", "DR 2000",
+            (f"DR {dr:.0f} " if dr is not None else "no DR ") + f"({text})",
+            dr is not None and 1800 <= dr <= 2200, "smallest DR in 1800-2200 "
+            "(`criterion` solves it to 1 %)")
+    else:
+        add("With the +-4 mm limit at 110 km/h, DR >= 2000 (Fig. 8)", "DR 2000",
+            "study deflection-ratio not run", None, "smallest DR in 1800-2200")
+    # 4, 6: span length and damping barely change gap and DMF
+    for study, fig, lim, paper in (("span-length", "Fig. 9", 0.2, "barely changes; DMF < 1.1"),
+                                   ("damping", "Fig. 11", 0.1, "changes neither")):
+        g = _series(agg, study, "airgap_max_mm")
+        d = _series(agg, study, "dmf_max")
+        name = {"span-length": "Span length (20-40 m at DR 1500) barely changes gap or DMF",
+                "damping": "Girder damping 0.5-10 % changes neither gap nor DMF"}[study]
+        if g:
+            G = np.array([v[1] for v in g.values()])
+            spread_g = float(np.max((G.max(0) - G.min(0)) / G.mean(0)))
+            D = np.array([v[1] for v in d.values()]) if d else None
+            spread_d = float(np.max((D.max(0) - D.min(0)) / D.mean(0))) if d else None
+            dmax = float(D.max()) if d else None
+            ok = spread_g <= lim and (spread_d is None or spread_d <= lim) and \
+                (study != "span-length" or (dmax is not None and dmax < 1.1))
+            add(f"{name} ({fig})", paper,
+                f"largest spread over the series at one speed: gap {100 * spread_g:.1f} %, "
+                f"DMF {_fmt(None if spread_d is None else 100 * spread_d, '{:.1f}')} %; DMF max "
+                f"{_fmt(dmax, '{:.3f}')}", ok,
+                f"spread (max - min) / mean <= {100 * lim:g} % at every speed"
+                + (", DMF < 1.1" if study == "span-length" else ""))
+        else:
+            add(f"{name} ({fig})", paper, f"study {study} not run", None,
+                f"spread <= {100 * lim:g} %")
+    # 5 continuity
+    c = {k: v for k, v in _series(agg, "continuity", "airgap_max_mm").items()}
+    if len(c) == 3:
+        s1, s2, s3 = (c[k] for k in ("simple", "2-span continuous", "3-span continuous"))
+        i = int(np.argmax(s1[0]))
+        ok = bool(s3[1][i] < s2[1][i] < s1[1][i])
+        add("Continuous girders lower the gap at high speed, 3 spans lowest (Fig. 10)",
+            "simple > 2-span > 3-span",
+            f"at {s1[0][i]:g} km/h: simple {s1[1][i]:.2f}, 2-span {s2[1][i]:.2f}, "
+            f"3-span {s3[1][i]:.2f} mm", ok, "simple > 2-span > 3-span at the highest speed")
+    else:
+        add("Continuous girders lower the gap at high speed, 3 spans lowest (Fig. 10)",
+            "simple > 2-span > 3-span", "study continuity not run", None,
+            "simple > 2-span > 3-span at the highest speed")
+    # 7 energy
+    if energy is not None and len(energy):
+        EK, ES, EC, EM, ED = energy[-1, 1:6]
+        scale = np.abs(energy[:, 1:6]).max()
+        resid = float(np.abs(energy[:, 1] + energy[:, 2] - (energy[:, 3] + energy[:, 4]
+                                                             - energy[:, 5])).max() / scale)
+        add("Bogie energy balances; the cabin input is absorbed by the secondary suspension "
+            "(Fig. 12)", "balances",
+            f"residual {resid:.1e} of the largest term; at the end E_C {EC:.1f} J, E_M "
+            f"{EM:.1f} J, E_D {ED:.1f} J dissipated, E_K + E_S {EK + ES:.2f} J",
+            resid < 1e-6, "residual < 1e-6 (the absorption is shown, not judged)")
+    else:
+        add("Bogie energy balances; the cabin input is absorbed by the secondary suspension "
+            "(Fig. 12)", "balances", "study energy not run", None, "residual < 1e-6")
+    # 8 DMF everywhere
+    dm = [float(r["dmf_max"]) for r in rows if r.get("status") == "ok" and
+          r.get("dmf_max") not in (None, "")]
+    if dm:
+        hump = ""
+        if both is not None:
+            dd = _mean(agg, sp, "deflection and roughness", "dmf_max")
+            if dd is not None:
+                hump = "; baseline DMF against speed " + ", ".join(
+                    f"{x:g}: {v:.3f}" for x, v in zip(dd[0], dd[1]))
+        add("DMF stays below 1.1 in every case, with a small hump near 51 km/h",
+            "< 1.1", f"DMF max over {len(dm)} cases {max(dm):.3f}{hump}", max(dm) < 1.1,
+            "DMF < 1.1 in every ok case (the hump is shown, not judged: the speed grid is coarse)")
+    else:
+        add("DMF stays below 1.1 in every case, with a small hump near 51 km/h", "< 1.1",
+            "no case with a DMF", None, "DMF < 1.1")
+    return out
+
+
+def write_report(path: Path, name: str, rows, agg, found, figures, checks, seeds) -> None:
+    n_ok = sum(r["status"] == "ok" for r in rows)
+    lines = [f"# Study `{name}`", "",
+             f"{len(rows)} cases ({n_ok} ok, {len(rows) - n_ok} failed)"
+             + (f", {seeds} roughness seeds each (mean and 95 % band)" if seeds else "")
+             + ". Each case is one co-simulation at the defaults of `python -m orchestrator run`"
+             " (or the monolithic reference where the study says so); every number below is "
+             "measured from `results.csv` / `aggregate.csv` in this folder.", "",
+             "## Findings of the paper (section 4)", "",
+             "| finding | paper | measured | criterion | status |", "|---|---|---|---|---|"]
+    for f in found:
+        lines.append(f"| {f['finding']} | {f['paper']} | {f['measured']} | {f['criterion']} | "
+                     f"**{f['status']}** |")
+    why = [f for f in found if f["why"]]
+    if why:
+        lines += ["", "Where a finding is not reproduced:", ""]
+        for f in why:
+            lines.append(f"- {f['finding']}: {f['why']}.")
+    failed = [r for r in rows if r["status"] != "ok"]
+    if failed:
+        lines += ["", "## Failed cases", ""]
+        for r in failed:
+            lines.append(f"- {r['study']} / {r['series']} / x = {r['x']} / seed {r['seed']} "
+                         f"(`{r['key']}`): {r['message']}")
+    if checks:
+        lines += ["", "## Co-simulation error against the monolithic reference", "",
+                  "| study | series | x | seed | max gap cosim / ref [mm] | error | DMF error |",
+                  "|---|---|---|---|---|---|---|"]
+        for c in checks:
+            e1, e2 = c["airgap_max_mm_rel_error"], c["dmf_max_rel_error"]
+            lines.append(f"| {c['study']} | {c['series']} | {c['x']} | {c['seed']} | "
+                         f"{_fmt(c['airgap_max_mm_cosim'], '{:.3f}')} / "
+                         f"{_fmt(c['airgap_max_mm_reference'], '{:.3f}')} | "
+                         f"{_fmt(None if e1 is None else 100 * e1, '{:.2f}')} % | "
+                         f"{_fmt(None if e2 is None else 100 * e2, '{:.3f}')} % |")
+    if figures:
+        lines += ["", "## Figures", ""] + [f"![{p.stem}]({p.name})" for p in figures]
+    lines += ["", "## Tables", ""]
+    for study in dict.fromkeys(r["study"] for r in agg):
+        lines += [f"### {study}", "", "| series | x | metric | seeds ok | mean | 95 % band |",
+                  "|---|---|---|---|---|---|"]
+        for r in agg:
+            if r["study"] == study:
+                lines.append(f"| {r['series']} | {r['x']} | {r['metric']} | {r['n_ok']}/{r['n']} | "
+                             f"{_fmt(r['mean'], '{:.4g}')} | {_fmt(r['band_lo'], '{:.4g}')}-"
+                             f"{_fmt(r['band_hi'], '{:.4g}')} |")
+        lines.append("")
+    path.write_text("\n".join(lines) + "\n")
+
+
+def write_outputs(out: Path, name: str, cases, rows, agg, store, checks=(), seeds=None) -> list[Path]:
+    """The figures of the studies in ``cases`` and ``report.md``; returns their paths."""
+    paths = []
+    energy = None
+    for study in dict.fromkeys(c["study"] for c in cases):
+        table = S.STUDIES[study]
+        # the table as the cases were planned (overrides included): series labels from the rows
+        labels = list(dict.fromkeys(c["series"] for c in cases if c["study"] == study))
+        table = dict(table, series=[{"label": l} for l in labels])
+        if "energy" in table.get("timeseries", []):
+            key = next(c["key"] for c in cases if c["study"] == study)
+            energy = store.energy(key)
+            if energy is not None:
+                p = out / f"{table['figure']}.png"
+                plot_energy(p, energy, table["title"])
+                paths.append(p)
+            continue
+        p = out / f"{table['figure']}.png"
+        if plot_study(p, study, table, agg, seeds):
+            paths.append(p)
+    found = findings(agg, rows, energy)
+    rp = out / "report.md"
+    write_report(rp, name, rows, agg, found, paths, list(checks), seeds)
+    return [*paths, rp]

@@ -1,0 +1,207 @@
+"""``study`` and ``criterion`` on real Dask clusters with the real FMUs: a small study on the
+command's own 2-worker LocalCluster with a failing case, an interrupted study that resumes,
+``--scheduler`` against a cluster this module starts, the criterion solver on a short case.
+
+The cases are short (one car, one girder, two modes, 20 m lead-in: 1.8 s simulated at
+110 km/h, about 0.3-1 s each on a warm worker) so that the module stays within its time
+budget; the full studies are benchmarks, not tests.
+"""
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from maglev import config
+from orchestrator import studies
+from orchestrator.criterion import solve
+from orchestrator.study import case_key, plan, project_version
+
+SHORT = """
+[train]
+cars = 1
+[guideway]
+girders = 1
+lead_in_m = 20
+lead_out_m = 2
+modes_per_span = 2
+"""
+
+
+def run_cli(*args, timeout=300):
+    return subprocess.run([sys.executable, "-m", "orchestrator", *args], capture_output=True,
+                          text=True, timeout=timeout)
+
+
+def rows(folder: Path) -> list[dict]:
+    with open(folder / "results.csv") as f:
+        return list(csv.DictReader(f))
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    """A 2-worker LocalCluster of processes on 127.0.0.1 that this module starts and stops;
+    the tests submit to it with ``--scheduler``."""
+    from distributed import LocalCluster
+    c = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
+                     dashboard_address=None)
+    yield c
+    c.close()
+
+
+def test_plan_is_data_keys_dedupe_and_seeds():
+    """The tables resolve to one case per series, x value and seed; a configuration that two
+    studies share has one key; the key changes with any configuration value."""
+    base = config.load(None, [])
+    v = project_version()
+    speed = plan("speed", base, version=v)
+    t = studies.STUDIES["speed"]
+    assert len(speed) == len(t["series"]) * len(t["x_values"])
+    rough = plan("roughness", base, version=v)
+    # "deflection and roughness" of Fig. 6 is "normal" of Fig. 7: the same cases, once
+    assert len({c["key"] for c in speed} & {c["key"] for c in rough}) == len(t["x_values"])
+    mc = plan("speed", base, {"speed": {"x_values": [110]}}, seeds=3, version=v)
+    assert [c["seed"] for c in mc] == [1, 2, 3] * 3 and len({c["key"] for c in mc}) == 9
+    c0 = mc[0]["config"]
+    assert case_key(c0, "cosim", v) != case_key(c0, "reference", v) != case_key(c0, "cosim", v + "x")
+    assert {n for n, _ in studies.resolve("all")} == set(studies.ALL) and "controllers" not in studies.ALL
+
+
+def test_bad_study_input_is_one_line_exit_2(tmp_path):
+    cfg = tmp_path / "c.toml"
+    cfg.write_text("[study.speed]\nx_values = [60]\nspeed = 3\n")
+    for args in (["study", "nope"], ["study", "speed", str(cfg)], ["study", "speed", "--seeds", "0"],
+                 ["study", "speed", "--set", "train.speed_kmh=900"],
+                 ["criterion", "--max-gap-mm", "-1", "--speed-kmh", "110"]):
+        p = run_cli(*args, "--out", str(tmp_path / "o"))
+        assert p.returncode == 2, (args, p.stderr)
+        assert "Traceback" not in p.stderr and len(p.stderr.strip().splitlines()) == 1, p.stderr
+    assert "study.speed.speed" in run_cli("study", "speed", str(cfg)).stderr
+
+
+def test_small_study_on_a_two_worker_local_cluster_records_a_failure(fmus, tmp_path):
+    """The command starts a LocalCluster of 2 worker processes, runs three short cases of
+    which one fails (a girder far too soft at 300 km/h: a magnet touches the rail), records
+    the failure with its message and finishes the others, writes one row and one summary.json
+    per case, the figure and the report, and exits 1 (a case failed), with no traceback from
+    the workers' exit."""
+    cfg = tmp_path / "small.toml"
+    cfg.write_text(SHORT + """
+[study.speed]
+x_values = [110]
+series = [{ label = "both", set = {} },
+          { label = "rigid", set = { "guideway.rigid" = true } },
+          { label = "too soft", set = { "guideway.deflection_ratio" = 150, "train.speed_kmh" = 300 } }]
+""")
+    out = tmp_path / "out"
+    p = run_cli("study", "speed", str(cfg), "--workers", "2", "--fmus", str(fmus["vehicle"].parent),
+                "--out", str(out))
+    assert p.returncode == 1, p.stdout + p.stderr
+    assert "LocalCluster of 2 worker processes" in p.stdout and "dashboard" in p.stdout
+    assert "Traceback" not in p.stderr, p.stderr
+    r = {x["series"]: x for x in rows(out)}
+    assert r["both"]["status"] == "ok" and r["rigid"]["status"] == "ok"
+    assert r["too soft"]["status"] == "failed" and "touched the rail" in r["too soft"]["message"]
+    # a flexible girder adds to the rigid track's gap at 110 km/h (3.69 mm against 2.24 mm)
+    assert float(r["both"]["airgap_max_mm"]) > float(r["rigid"]["airgap_max_mm"]) > 0.5
+    assert r["rigid"]["dmf_max"] == ""                            # no DMF on rigid ground
+    for x in r.values():
+        s = json.loads((out / "cases" / x["key"] / "summary.json").read_text())
+        assert s["key"] == x["key"] and s["status"] == x["status"]
+        assert float(x["config.train.speed_kmh"]) == s["config"]["train"]["speed_kmh"]
+    assert (out / "fig6.png").stat().st_size > 10_000
+    assert "Failed cases" in (out / "report.md").read_text()
+
+
+def _on_disk(out: Path) -> dict:
+    return {p.parent.name: p.stat().st_mtime_ns for p in (out / "cases").glob("*/summary.json")}
+
+
+def test_interrupted_study_resumes_with_only_the_missing_cases(fmus, cluster, tmp_path):
+    """``--scheduler`` against this module's cluster: the FMU bytes are shipped to each worker
+    once; the study's process is sent SIGTERM once two of its six cases are on disk: it exits
+    130 with one line and the finished cases stay; the rerun computes only the missing ones
+    and leaves the finished files untouched."""
+    cfg = tmp_path / "six.toml"
+    cfg.write_text(SHORT + """
+[study.damping]
+x_values = [80, 110]
+series = [{ label = "0.5 %", set = { "guideway.damping_ratio" = 0.005 } },
+          { label = "2 %", set = { "guideway.damping_ratio" = 0.02 } },
+          { label = "5 %", set = { "guideway.damping_ratio" = 0.05 } }]
+""")
+    out = tmp_path / "out"
+    args = [sys.executable, "-m", "orchestrator", "study", "damping", str(cfg), "--scheduler",
+            cluster.scheduler_address, "--fmus", str(fmus["vehicle"].parent), "--out", str(out)]
+    proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    t0 = time.monotonic()
+    while len(_on_disk(out) if (out / "cases").is_dir() else {}) < 2:
+        assert proc.poll() is None, proc.communicate()
+        assert time.monotonic() - t0 < 120
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGTERM)
+    stdout, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == 130, stdout + stderr
+    assert stderr.strip().splitlines()[-1].startswith("interrupted: ") and "Traceback" not in stderr
+    before = _on_disk(out)
+    assert 2 <= len(before) < 6, "the study finished before the interrupt: nothing to resume"
+    p = run_cli(*args[3:])
+    assert p.returncode == 0, p.stdout + p.stderr
+    assert f"6 cases: {len(before)} on disk, {6 - len(before)} to compute" in p.stdout
+    after = _on_disk(out)
+    assert len(after) == 6 and all(after[k] == t for k, t in before.items())
+    assert [x["status"] for x in rows(out)] == ["ok"] * 6
+    # the workers got the FMUs once each, into their own folder, not the test's
+    from distributed import Client
+    with Client(cluster) as client:
+        shipped = client.run(lambda dask_worker: sorted(
+            p.name for p in Path(dask_worker.local_directory).glob("maglev-fmus-*/*.fmu")))
+    assert all(v == sorted(f.name for f in fmus.values()) for v in shipped.values()), shipped
+
+
+def test_solve_closed_form():
+    """g(DR) = 4 mm x 2000 / DR: the root of g = 4 mm is DR 2000; the answer is within the
+    limit, its lower end beyond it, within 1 % of each other."""
+    sol = solve(lambda dr: 4.0 * 2000.0 / dr, 4.0, 1000.0, 3000.0)
+    assert 2000.0 <= sol["dr"] <= 2000.0 * 1.01 and sol["dr_lo"] < 2000.0
+    assert sol["dr"] / sol["dr_lo"] <= 1.01 and len(sol["probes"]) <= 12
+    # the bracket widens when the limit lies outside it
+    sol = solve(lambda dr: 4.0 * 6000.0 / dr, 4.0, 1000.0, 3000.0)
+    assert 6000.0 <= sol["dr"] <= 6060.0
+
+
+def test_criterion_on_a_short_real_case(fmus, cluster, tmp_path):
+    """The criterion on the short case at 110 km/h (--scheduler): the DR it prints keeps the
+    max gap within the limit, 1 % less does not (both measured by its probes), and an
+    independent co-simulation in this process at that DR gives the probe's gap (the same
+    deterministic run: 1e-9)."""
+    cfg = tmp_path / "short.toml"
+    cfg.write_text(SHORT)
+    out = tmp_path / "crit"
+    limit = 3.4
+    p = run_cli("criterion", str(cfg), "--max-gap-mm", str(limit), "--speed-kmh", "110",
+                "--scheduler", cluster.scheduler_address, "--fmus", str(fmus["vehicle"].parent),
+                "--out", str(out))
+    assert p.returncode == 0, p.stdout + p.stderr
+    r = json.loads((out / "criterion.json").read_text())
+    dr, lo = r["deflection_ratio"], r["deflection_ratio_lower"]
+    assert "smallest deflection ratio" in p.stdout and f"DR {dr:.0f}" in p.stdout
+    assert dr / lo <= 1.01
+    gaps = {q["deflection_ratio"]: q["airgap_max_mm"] for q in r["probes"]}
+    assert gaps[dr] <= limit < gaps[lo]
+    # EI = P L^2 DR / 48 with P = 359 kN, L = 25 m
+    assert r["EI_N_m2"] == pytest.approx(359e3 * 25.0 ** 2 * dr / 48.0, rel=1e-12)
+    from maglev import scenario
+    from orchestrator.run import cosimulate
+    from maglev.metrics import max_gap
+    c = config.load(cfg, [f"guideway.deflection_ratio={dr!r}", "train.speed_kmh=110.0"])
+    sc = scenario.build(c)
+    res, _, _ = cosimulate(sc, fmus=fmus)
+    assert 1e3 * max_gap(sc, res) == pytest.approx(gaps[dr], rel=1e-9)
+    assert r["first_frequency_hz"] == pytest.approx(sc.line.modes.frequencies_hz[0], rel=1e-12)
