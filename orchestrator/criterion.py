@@ -60,6 +60,9 @@ def solve(gap_of, limit: float, lo: float, hi: float, rtol: float = 0.01,
     memo: dict[float, float] = {}
 
     def f(dr):
+        # 9 digits: Brent evaluates its bracket's ends again, through exp(log(DR)), and must
+        # find the same DR (and its probe) again
+        dr = float(f"{dr:.9g}")
         if dr not in memo:
             g = float(gap_of(dr))
             probes.append((dr, g))
@@ -88,7 +91,7 @@ def solve(gap_of, limit: float, lo: float, hi: float, rtol: float = 0.01,
     state = {"lo": lo, "hi": hi}
 
     def g(u):
-        dr = math.exp(u)
+        dr = float(f"{math.exp(u):.9g}")
         v = f(dr)
         if v > 0:
             state["lo"] = max(state["lo"], dr)

@@ -121,10 +121,12 @@ STUDIES: dict[str, dict] = {
         "metrics": ["airgap_max_mm", "dmf_max"],
     },
     "energy": {
-        "title": "Fig. 12: bogie energy balance, DR 1500, 100 km/h",
+        "title": "Fig. 12: bogie energy balance, DR 1500, 100 km/h (1 car, 2 girders)",
         "figure": "fig12",
         "x_key": "train.speed_kmh", "x_label": "speed [km/h]", "x_values": [100],
-        "set": {"guideway.deflection_ratio": 1500.0},
+        # one car on two girders: the balance is the same identity as for the whole train, at
+        # about a quarter of the monolithic solve's cost (the baseline's takes minutes)
+        "set": {"guideway.deflection_ratio": 1500.0, "train.cars": 1, "guideway.girders": 2},
         "series": [{"label": "DR 1500", "set": {}}],
         "metrics": ["energy_balance_residual"],
         "engine": "reference",

@@ -314,6 +314,8 @@ class Session:
         self.version = project_version()
         self.client = self.cluster = None
         self.fmus_ref = None
+        self.n_computed = 0              # cases computed by run(), and the time it took [s]
+        self.compute_wall_s = 0.0
 
     def say(self, msg: str):
         if not self.quiet:
@@ -399,6 +401,7 @@ class Session:
         self.say(f"{n_keys} cases: {n_keys - len(todo)} on disk, {len(todo)} to compute")
         if not todo:
             return results
+        t0 = time.perf_counter()
         order = sorted(todo.values(), key=_cost, reverse=True)
         futs = {}
         for i, c in enumerate(order):
@@ -425,6 +428,8 @@ class Session:
             for f in futs:
                 if not f.done():
                     f.cancel()
+        self.n_computed += len(todo)
+        self.compute_wall_s += time.perf_counter() - t0
         return results
 
 
@@ -525,8 +530,8 @@ def cmd_study(args) -> int:
     t0 = time.perf_counter()
     try:
         with session:
-            session.say(f"study {args.name}: {len(cases)} cases "
-                        f"({len({c['study'] for c in cases})} studies), results in {out}")
+            session.say(f"study {args.name}: {len(cases)} rows in {len({c['study'] for c in cases})} "
+                        f"stud{'ies' if len({c['study'] for c in cases}) > 1 else 'y'}, results in {out}")
             rows_path = out / "results.csv"
 
             def on_case(_s):
@@ -558,7 +563,10 @@ def cmd_study(args) -> int:
                           seeds=args.seeds)
     bad = [r for r in rows if r["status"] != "ok"]
     n_keys = len({c["key"] for c in cases})
-    print(f"{len(rows)} rows ({n_keys} distinct cases), {len(bad)} failed, in {wall:.1f} s")
+    rate = (f"; {session.n_computed} computed in {session.compute_wall_s:.1f} s, "
+            f"{60 * session.n_computed / session.compute_wall_s:.1f} cases per minute"
+            if session.compute_wall_s > 0 else "")
+    print(f"{len(rows)} rows ({n_keys} distinct cases), {len(bad)} failed, in {wall:.1f} s{rate}")
     for r in bad[:10]:
         print(f"  {r['status']}: {r['study']} / {r['series']} / x = {r['x']} / seed {r['seed']}: "
               f"{r['message']}")

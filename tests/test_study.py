@@ -50,7 +50,7 @@ def cluster():
     the tests submit to it with ``--scheduler``."""
     from distributed import LocalCluster
     c = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
-                     dashboard_address=None)
+                     dashboard_address="127.0.0.1:0")
     yield c
     c.close()
 
@@ -73,73 +73,53 @@ def test_plan_is_data_keys_dedupe_and_seeds():
     assert {n for n, _ in studies.resolve("all")} == set(studies.ALL) and "controllers" not in studies.ALL
 
 
-def test_bad_study_input_is_one_line_exit_2(tmp_path):
+def test_bad_study_input_is_one_line_exit_2(tmp_path, capsys):
+    from orchestrator.cli import main
     cfg = tmp_path / "c.toml"
     cfg.write_text("[study.speed]\nx_values = [60]\nspeed = 3\n")
-    for args in (["study", "nope"], ["study", "speed", str(cfg)], ["study", "speed", "--seeds", "0"],
-                 ["study", "speed", "--set", "train.speed_kmh=900"],
-                 ["criterion", "--max-gap-mm", "-1", "--speed-kmh", "110"]):
-        p = run_cli(*args, "--out", str(tmp_path / "o"))
-        assert p.returncode == 2, (args, p.stderr)
-        assert "Traceback" not in p.stderr and len(p.stderr.strip().splitlines()) == 1, p.stderr
-    assert "study.speed.speed" in run_cli("study", "speed", str(cfg)).stderr
+    for args, name in ((["study", "nope"], "NAME"), (["study", "speed", str(cfg)], "study.speed.speed"),
+                       (["study", "speed", "--seeds", "0"], "--seeds"),
+                       (["study", "speed", "--set", "train.speed_kmh=900"], "train.speed_kmh"),
+                       (["criterion", "--max-gap-mm", "-1", "--speed-kmh", "110"], "--max-gap-mm")):
+        assert main([*args, "--out", str(tmp_path / "o")]) == 2, args
+        err = capsys.readouterr().err
+        assert len(err.strip().splitlines()) == 1 and name in err, err
 
 
-def test_small_study_on_a_two_worker_local_cluster_records_a_failure(fmus, tmp_path):
-    """The command starts a LocalCluster of 2 worker processes, runs three short cases of
-    which one fails (a girder far too soft at 300 km/h: a magnet touches the rail), records
-    the failure with its message and finishes the others, writes one row and one summary.json
-    per case, the figure and the report, and exits 1 (a case failed), with no traceback from
-    the workers' exit."""
-    cfg = tmp_path / "small.toml"
-    cfg.write_text(SHORT + """
+SIX = SHORT + """
 [study.speed]
 x_values = [110]
 series = [{ label = "both", set = {} },
           { label = "rigid", set = { "guideway.rigid" = true } },
+          { label = "0.5 %", set = { "guideway.damping_ratio" = 0.005 } },
+          { label = "5 %", set = { "guideway.damping_ratio" = 0.05 } },
+          { label = "DR 3000", set = { "guideway.deflection_ratio" = 3000 } },
           { label = "too soft", set = { "guideway.deflection_ratio" = 150, "train.speed_kmh" = 300 } }]
-""")
-    out = tmp_path / "out"
-    p = run_cli("study", "speed", str(cfg), "--workers", "2", "--fmus", str(fmus["vehicle"].parent),
-                "--out", str(out))
-    assert p.returncode == 1, p.stdout + p.stderr
-    assert "LocalCluster of 2 worker processes" in p.stdout and "dashboard" in p.stdout
-    assert "Traceback" not in p.stderr, p.stderr
-    r = {x["series"]: x for x in rows(out)}
-    assert r["both"]["status"] == "ok" and r["rigid"]["status"] == "ok"
-    assert r["too soft"]["status"] == "failed" and "touched the rail" in r["too soft"]["message"]
-    # a flexible girder adds to the rigid track's gap at 110 km/h (3.69 mm against 2.24 mm)
-    assert float(r["both"]["airgap_max_mm"]) > float(r["rigid"]["airgap_max_mm"]) > 0.5
-    assert r["rigid"]["dmf_max"] == ""                            # no DMF on rigid ground
-    for x in r.values():
-        s = json.loads((out / "cases" / x["key"] / "summary.json").read_text())
-        assert s["key"] == x["key"] and s["status"] == x["status"]
-        assert float(x["config.train.speed_kmh"]) == s["config"]["train"]["speed_kmh"]
-    assert (out / "fig6.png").stat().st_size > 10_000
-    assert "Failed cases" in (out / "report.md").read_text()
+"""
 
 
 def _on_disk(out: Path) -> dict:
     return {p.parent.name: p.stat().st_mtime_ns for p in (out / "cases").glob("*/summary.json")}
 
 
-def test_interrupted_study_resumes_with_only_the_missing_cases(fmus, cluster, tmp_path):
-    """``--scheduler`` against this module's cluster: the FMU bytes are shipped to each worker
-    once; the study's process is sent SIGTERM once two of its six cases are on disk: it exits
-    130 with one line and the finished cases stay; the rerun computes only the missing ones
-    and leaves the finished files untouched."""
+def test_study_interrupted_resumes_on_a_two_worker_local_cluster(fmus, cluster, tmp_path):
+    """Six short cases, one of which fails (a girder far too soft at 300 km/h: a magnet
+    touches the rail).
+
+    First with ``--scheduler`` on this module's cluster (the FMU bytes shipped to each worker
+    once): its process gets SIGTERM once two cases are on disk; it exits 130 with one line and
+    the finished cases stay. Then the same command on its own LocalCluster of 2 worker
+    processes: it computes only the missing cases and leaves the finished files untouched,
+    records the failure with its message and finishes the others, writes one row and one
+    summary.json per case, the figure and the report, and exits 1 (a case failed), with no
+    traceback from the workers' exit."""
     cfg = tmp_path / "six.toml"
-    cfg.write_text(SHORT + """
-[study.damping]
-x_values = [80, 110]
-series = [{ label = "0.5 %", set = { "guideway.damping_ratio" = 0.005 } },
-          { label = "2 %", set = { "guideway.damping_ratio" = 0.02 } },
-          { label = "5 %", set = { "guideway.damping_ratio" = 0.05 } }]
-""")
+    cfg.write_text(SIX)
     out = tmp_path / "out"
-    args = [sys.executable, "-m", "orchestrator", "study", "damping", str(cfg), "--scheduler",
-            cluster.scheduler_address, "--fmus", str(fmus["vehicle"].parent), "--out", str(out)]
-    proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    args = ["study", "speed", str(cfg), "--fmus", str(fmus["vehicle"].parent), "--out", str(out)]
+    proc = subprocess.Popen([sys.executable, "-m", "orchestrator", *args, "--scheduler",
+                             cluster.scheduler_address], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
     t0 = time.monotonic()
     while len(_on_disk(out) if (out / "cases").is_dir() else {}) < 2:
         assert proc.poll() is None, proc.communicate()
@@ -148,21 +128,38 @@ series = [{ label = "0.5 %", set = { "guideway.damping_ratio" = 0.005 } },
     proc.send_signal(signal.SIGTERM)
     stdout, stderr = proc.communicate(timeout=60)
     assert proc.returncode == 130, stdout + stderr
-    assert stderr.strip().splitlines()[-1].startswith("interrupted: ") and "Traceback" not in stderr
+    assert len(stderr.strip().splitlines()) == 1 and stderr.startswith("interrupted: "), stderr
     before = _on_disk(out)
     assert 2 <= len(before) < 6, "the study finished before the interrupt: nothing to resume"
-    p = run_cli(*args[3:])
-    assert p.returncode == 0, p.stdout + p.stderr
-    assert f"6 cases: {len(before)} on disk, {6 - len(before)} to compute" in p.stdout
-    after = _on_disk(out)
-    assert len(after) == 6 and all(after[k] == t for k, t in before.items())
-    assert [x["status"] for x in rows(out)] == ["ok"] * 6
     # the workers got the FMUs once each, into their own folder, not the test's
     from distributed import Client
     with Client(cluster) as client:
         shipped = client.run(lambda dask_worker: sorted(
             p.name for p in Path(dask_worker.local_directory).glob("maglev-fmus-*/*.fmu")))
-    assert all(v == sorted(f.name for f in fmus.values()) for v in shipped.values()), shipped
+    assert len(shipped) == 2 and all(v == sorted(f.name for f in fmus.values())
+                                     for v in shipped.values()), shipped
+
+    p = run_cli(*args, "--workers", "2")
+    assert p.returncode == 1, p.stdout + p.stderr
+    assert "LocalCluster of 2 worker processes" in p.stdout and "dashboard http" in p.stdout
+    assert f"6 cases: {len(before)} on disk, {6 - len(before)} to compute" in p.stdout
+    assert "Traceback" not in p.stderr, p.stderr
+    after = _on_disk(out)
+    assert len(after) == 6 and all(after[k] == t for k, t in before.items())
+    r = {x["series"]: x for x in rows(out)}
+    assert [r[k]["status"] for k in ("both", "rigid", "0.5 %", "5 %", "DR 3000")] == ["ok"] * 5
+    assert r["too soft"]["status"] == "failed" and "touched the rail" in r["too soft"]["message"]
+    # a flexible girder adds to the rigid track's gap at 110 km/h (3.69 mm against 2.24 mm
+    # measured), a stiffer one less
+    g = {k: float(v["airgap_max_mm"]) for k, v in r.items() if v["status"] == "ok"}
+    assert g["both"] > g["DR 3000"] > g["rigid"] > 0.5
+    assert r["rigid"]["dmf_max"] == ""                            # no DMF on rigid ground
+    for x in r.values():
+        s = json.loads((out / "cases" / x["key"] / "summary.json").read_text())
+        assert s["key"] == x["key"] and s["status"] == x["status"]
+        assert float(x["config.train.speed_kmh"]) == s["config"]["train"]["speed_kmh"]
+    assert (out / "fig6.png").stat().st_size > 10_000
+    assert "Failed cases" in (out / "report.md").read_text()
 
 
 def test_solve_closed_form():
@@ -176,6 +173,7 @@ def test_solve_closed_form():
     assert 6000.0 <= sol["dr"] <= 6060.0
 
 
+@pytest.mark.slow          # about 6 probes in sequence: 12 s alone, 29 s on the shared machine
 def test_criterion_on_a_short_real_case(fmus, cluster, tmp_path):
     """The criterion on the short case at 110 km/h (--scheduler): the DR it prints keeps the
     max gap within the limit, 1 % less does not (both measured by its probes), and an
