@@ -158,7 +158,7 @@ def cmd_criterion(args) -> int:
             cases.append({"key": case_key(cfg, "cosim", session.version), "study": "criterion",
                           "series": f"DR {dr:.6g}", "x": args.speed_kmh, "seed": s,
                           "engine": "cosim", "config": cfg, "timeseries": []})
-        res = session.run(cases)
+        res = session.run(cases, announce=False)
         gaps = []
         for c in cases:
             s = res[c["key"]]

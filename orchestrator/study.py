@@ -383,9 +383,10 @@ class Session:
             return None
         return s
 
-    def run(self, cases: list[dict], on_case=None) -> dict:
+    def run(self, cases: list[dict], on_case=None, announce: bool = True) -> dict:
         """Compute the cases not on disk yet (each key once); returns ``{key: summary}`` of
-        all ``cases``. ``on_case(summary)`` is called after each case is written."""
+        all ``cases``. ``on_case(summary)`` is called after each case is written;
+        ``announce`` prints how many are on disk and how many to compute."""
         from distributed import as_completed
 
         from .workers import run_case
@@ -398,7 +399,8 @@ class Session:
             elif c["key"] not in todo:
                 todo[c["key"]] = c
         n_keys = len({c["key"] for c in cases})
-        self.say(f"{n_keys} cases: {n_keys - len(todo)} on disk, {len(todo)} to compute")
+        if announce:
+            self.say(f"{n_keys} cases: {n_keys - len(todo)} on disk, {len(todo)} to compute")
         if not todo:
             return results
         t0 = time.perf_counter()

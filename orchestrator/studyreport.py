@@ -27,6 +27,12 @@ WHY = ("the absolute gaps depend on the LQG weights, which the paper does not gi
        "`paper` preset is not calibrated to its figures yet), and on the roughness: the paper's "
        "was measured and had short waves that the smooth FRA spectrum lacks")
 
+#: where a finding that does not hang on the absolute gap level is not reproduced
+UNEXPLAINED = ("the cause is not established here: the `paper` preset and the roughness "
+               "change the absolute gaps (see above), and whether they also explain this "
+               "spread is for the calibration (issue 10, item 5) to show; the numbers are as "
+               "measured")
+
 METRIC_LABEL = {"airgap_max_mm": "max air-gap fluctuation [mm]", "dmf_max": "DMF",
                 "energy_balance_residual": "energy balance residual",
                 "ride_awk_rms_max_m_s2": "a_wk rms [m/s^2]"}
@@ -103,6 +109,17 @@ def plot_energy(path: Path, energy: np.ndarray, title: str) -> None:
 
 
 # ------------------------------------------------------------------------------ findings
+def _spread(data: dict) -> tuple[float, str]:
+    """Largest (max - min) / mean over the series at one x, and where: "at X, A .. B"."""
+    labels = list(data)
+    x = data[labels[0]][0]
+    V = np.array([data[k][1] for k in labels])
+    sp = (V.max(0) - V.min(0)) / V.mean(0)
+    i = int(np.argmax(sp))
+    lo, hi = labels[int(np.argmin(V[:, i]))], labels[int(np.argmax(V[:, i]))]
+    return float(sp[i]), f"at {x[i]:g} km/h: {lo} {V[:, i].min():.3g} to {hi} {V[:, i].max():.3g}"
+
+
 def _mean(agg, study, series, metric):
     d = _series(agg, study, metric)
     return d.get(series)
@@ -226,20 +243,18 @@ def findings(agg: list[dict], rows: list[dict], energy: np.ndarray | None) -> li
         d = _series(agg, study, "dmf_max")
         name = {"span-length": "Span length (20-40 m at DR 1500) barely changes gap or DMF",
                 "damping": "Girder damping 0.5-10 % changes neither gap nor DMF"}[study]
-        if g:
-            G = np.array([v[1] for v in g.values()])
-            spread_g = float(np.max((G.max(0) - G.min(0)) / G.mean(0)))
-            D = np.array([v[1] for v in d.values()]) if d else None
-            spread_d = float(np.max((D.max(0) - D.min(0)) / D.mean(0))) if d else None
-            dmax = float(D.max()) if d else None
+        if g and len({len(v[0]) for v in g.values()}) == 1:
+            spread_g, where_g = _spread(g)
+            spread_d, where_d = _spread(d) if d else (None, "")
+            dmax = max(float(v[1].max()) for v in d.values()) if d else None
             ok = spread_g <= lim and (spread_d is None or spread_d <= lim) and \
                 (study != "span-length" or (dmax is not None and dmax < 1.1))
             add(f"{name} ({fig})", paper,
-                f"largest spread over the series at one speed: gap {100 * spread_g:.1f} %, "
-                f"DMF {_fmt(None if spread_d is None else 100 * spread_d, '{:.1f}')} %; DMF max "
-                f"{_fmt(dmax, '{:.3f}')}", ok,
+                f"largest spread over the series at one speed: gap {100 * spread_g:.1f} % "
+                f"({where_g}), DMF {_fmt(None if spread_d is None else 100 * spread_d, '{:.1f}')} % "
+                f"({where_d}); DMF max {_fmt(dmax, '{:.3f}')}", ok,
                 f"spread (max - min) / mean <= {100 * lim:g} % at every speed"
-                + (", DMF < 1.1" if study == "span-length" else ""))
+                + (", DMF < 1.1" if study == "span-length" else ""), reason=UNEXPLAINED)
         else:
             add(f"{name} ({fig})", paper, f"study {study} not run", None,
                 f"spread <= {100 * lim:g} %")
@@ -272,9 +287,16 @@ def findings(agg: list[dict], rows: list[dict], energy: np.ndarray | None) -> li
         add("Bogie energy balances; the cabin input is absorbed by the secondary suspension "
             "(Fig. 12)", "balances", "study energy not run", None, "residual < 1e-6")
     # 8 DMF everywhere
-    dm = [float(r["dmf_max"]) for r in rows if r.get("status") == "ok" and
-          r.get("dmf_max") not in (None, "")]
+    dmr = list({r["key"]: r for r in rows if r.get("status") == "ok" and
+                r.get("dmf_max") not in (None, "")}.values())
+    dm = [float(r["dmf_max"]) for r in dmr]
     if dm:
+        top = sorted(dmr, key=lambda r: -float(r["dmf_max"]))
+        above = [r for r in top if float(r["dmf_max"]) >= 1.1]
+        where = "; >= 1.1 in " + ", ".join(
+            f"{r['study']} / {r['series']} / {r['x']} km/h ({float(r['dmf_max']):.3f})"
+            for r in above[:6]) + (f" and {len(above) - 6} more" if len(above) > 6 else "") \
+            if above else ""
         hump = ""
         if both is not None:
             dd = _mean(agg, sp, "deflection and roughness", "dmf_max")
@@ -282,8 +304,9 @@ def findings(agg: list[dict], rows: list[dict], energy: np.ndarray | None) -> li
                 hump = "; baseline DMF against speed " + ", ".join(
                     f"{x:g}: {v:.3f}" for x, v in zip(dd[0], dd[1]))
         add("DMF stays below 1.1 in every case, with a small hump near 51 km/h",
-            "< 1.1", f"DMF max over {len(dm)} cases {max(dm):.3f}{hump}", max(dm) < 1.1,
-            "DMF < 1.1 in every ok case (the hump is shown, not judged: the speed grid is coarse)")
+            "< 1.1", f"DMF max over {len(dm)} cases {max(dm):.3f}{where}{hump}", max(dm) < 1.1,
+            "DMF < 1.1 in every ok case (the hump is shown, not judged: the speed grid is coarse)",
+            reason=UNEXPLAINED)
     else:
         add("DMF stays below 1.1 in every case, with a small hump near 51 km/h", "< 1.1",
             "no case with a DMF", None, "DMF < 1.1")

@@ -203,3 +203,18 @@ def test_criterion_on_a_short_real_case(fmus, cluster, tmp_path):
     res, _, _ = cosimulate(sc, fmus=fmus)
     assert 1e3 * max_gap(sc, res) == pytest.approx(gaps[dr], rel=1e-9)
     assert r["first_frequency_hz"] == pytest.approx(sc.line.modes.frequencies_hz[0], rel=1e-12)
+
+
+def test_monte_carlo_aggregate_mean_and_band():
+    """Four seeds with max gaps 1, 2, 3, 4 mm (one failed seed left out of the statistics): the
+    mean is 2.5 mm and the 95 % band the 2.5 / 97.5 percentiles by linear interpolation
+    between order statistics, 1 + 0.025 x 3 = 1.075 and 4 - 0.075 = 3.925 mm."""
+    from orchestrator.study import aggregate
+    rows = [{"study": "s", "series": "a", "x": 110, "seed": i + 1, "status": "ok",
+             "airgap_max_mm": g, "dmf_max": 1.0} for i, g in enumerate([3.0, 1.0, 4.0, 2.0])]
+    rows.append({"study": "s", "series": "a", "x": 110, "seed": 5, "status": "failed",
+                 "airgap_max_mm": 99.0})
+    a = {r["metric"]: r for r in aggregate(rows)}["airgap_max_mm"]
+    assert (a["n"], a["n_ok"]) == (5, 4)
+    assert a["mean"] == pytest.approx(2.5, abs=1e-12)
+    assert (a["band_lo"], a["band_hi"]) == (pytest.approx(1.075, abs=1e-12), pytest.approx(3.925, abs=1e-12))
