@@ -251,8 +251,8 @@ def aggregate(rows: list[dict], metrics=("airgap_max_mm", "dmf_max", "energy_bal
     for (study, series, x), rs in groups.items():
         for m in metrics:
             vals = [float(r[m]) for r in rs if r.get("status") == "ok" and r.get(m) not in (None, "")]
-            if not vals and not any(m in r for r in rs):
-                continue
+            if not vals and all(r.get(m) in (None, "") for r in rs):
+                continue            # a metric these cases do not have (no DMF on rigid track)
             a = np.array(vals)
             out.append({"study": study, "series": series, "x": x, "metric": m, "n": len(rs),
                         "n_ok": len(vals),

@@ -56,7 +56,8 @@ def plot_study(path: Path, study: str, table: dict, agg: list[dict], seeds) -> b
     metrics = [m for m in table["metrics"] if _series(agg, study, m)]
     if not metrics:
         return False
-    fig, axes = plt.subplots(1, len(metrics), figsize=(5.2 * len(metrics), 4.2), squeeze=False)
+    fig, axes = plt.subplots(1, len(metrics), figsize=(max(6.4, 5.2 * len(metrics)), 4.4),
+                             squeeze=False)
     order = [s["label"] for s in table["series"]]
     for ax, m in zip(axes[0], metrics):
         data = _series(agg, study, m)
@@ -73,7 +74,7 @@ def plot_study(path: Path, study: str, table: dict, agg: list[dict], seeds) -> b
         ax.set_title(f"({'ab'[list(metrics).index(m)] if len(metrics) > 1 else 'a'}) "
                      f"{METRIC_LABEL.get(m, m).split(' [')[0]}")
     axes[0][0].legend(fontsize=8, loc="best")
-    band = f" (mean of {seeds} seeds, 95 % band)" if seeds and seeds > 1 else ""
+    band = f"\nmean of {seeds} roughness seeds, 95 % band" if seeds and seeds > 1 else ""
     fig.suptitle(table["title"] + band, fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
