@@ -343,9 +343,16 @@ class Session:
             where = f"scheduler {self.scheduler}"
         else:
             n = self.workers or os.cpu_count() or 1
-            self.cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                                        host="127.0.0.1", dashboard_address="127.0.0.1:0",
-                                        silence_logs=logging.ERROR)
+            # Ctrl-C reaches every process of the terminal's group: the workers are spawned
+            # with SIGINT ignored (a disposition a new interpreter keeps), so that this
+            # process alone handles it and closes them, without a traceback from each
+            old_int = signal.signal(signal.SIGINT, signal.SIG_IGN)
+            try:
+                self.cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                                            host="127.0.0.1", dashboard_address="127.0.0.1:0",
+                                            silence_logs=logging.ERROR)
+            finally:
+                signal.signal(signal.SIGINT, old_int)
             self.client = Client(self.cluster)
             where = f"LocalCluster of {n} worker process{'es' if n > 1 else ''}"
         self.client.register_plugin(HardExit(), name=HardExit.name)
