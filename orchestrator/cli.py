@@ -7,6 +7,8 @@ run         co-simulation of the FMUs (builds them first if they are missing)
 build       build the four FMUs into a folder
 export-ssp  write the system as an SSP 1.0 file
 compare-controllers  LQG paper, LQG robust and PID side by side over speeds and deflection ratios
+study       run a parametric study of the paper on Dask (``orchestrator.study``)
+criterion   smallest deflection ratio for a max-gap limit (``orchestrator.criterion``)
 
 Exit codes: 0 success, 1 the run failed midway (results so far are written), 2 bad input
 (one line naming the parameter, file or FMU and the cause), 130 interrupted (SIGINT or SIGTERM;
@@ -70,6 +72,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--deflection-ratios", help="comma-separated deflection ratios "
                    "(default 1000,1500)")
     p.add_argument("--fmus", default="build/fmus", help="folder of the built FMUs (built if missing)")
+    from . import criterion, study
+    study.add_parser(sub)
+    criterion.add_parser(sub)
     return ap
 
 
@@ -161,8 +166,19 @@ def cmd_compare(args) -> int:
     return compare(args)
 
 
+def cmd_study(args) -> int:
+    from .study import cmd_study as study
+    return study(args)
+
+
+def cmd_criterion(args) -> int:
+    from .criterion import cmd_criterion as criterion
+    return criterion(args)
+
+
 COMMANDS = {"reference": cmd_reference, "run": cmd_run, "build": cmd_build,
-            "export-ssp": cmd_export_ssp, "compare-controllers": cmd_compare}
+            "export-ssp": cmd_export_ssp, "compare-controllers": cmd_compare,
+            "study": cmd_study, "criterion": cmd_criterion}
 
 
 def main(argv=None) -> int:
