@@ -40,7 +40,69 @@ OPTIONS = dict(
 )
 
 
-def build_fmus(out_dir="build/fmus", names=None, **options) -> dict:
+#: the folder ``run``, ``study`` and ``export-ssp`` build into and load from by default
+DEFAULT_DIR = "build/fmus"
+
+#: a build's stamp beside the FMUs: the digest of the sources each FMU was built from
+STAMP = ".maglev-build.json"
+
+
+def source_digest() -> str:
+    """SHA-256 (16 hex digits) of what goes into the FMUs: the ``maglev`` package, the slave
+    scripts and the pythonfmu version. A folder of FMUs whose stamp differs was built from
+    other sources (an older checkout) and is rebuilt by :func:`fmu_folder_paths`."""
+    import hashlib
+
+    import pythonfmu
+
+    h = hashlib.sha256(pythonfmu.__version__.encode())
+    files = sorted(MAGLEV_DIR.rglob("*.py")) + sorted(s for s, _ in FMUS.values())
+    for f in files:
+        h.update(str(f.relative_to(ROOT)).encode())
+        h.update(f.read_bytes())
+    return h.hexdigest()[:16]
+
+
+def _read_stamp(folder: Path) -> dict:
+    import json
+    try:
+        return json.loads((folder / STAMP).read_text())
+    except (OSError, ValueError):
+        return {}
+
+
+def _write_stamp(folder: Path, built: dict) -> None:
+    import json
+
+    from maglev.report import atomic_write
+
+    stamp = _read_stamp(folder)
+    stamp.update({FMUS[n][1]: source_digest() for n in built})
+    atomic_write(folder / STAMP, lambda f: json.dump(stamp, f, indent=1, sort_keys=True))
+
+
+def stale_fmus(folder, names=None) -> list[str]:
+    """Names of the FMUs in ``folder`` that must be (re)built: missing, or stamped with other
+    sources. An FMU without a stamp counts as current, except in :data:`DEFAULT_DIR` (which
+    only the project writes, so no stamp there means an older version built it)."""
+    folder = Path(folder)
+    stamp = _read_stamp(folder)
+    default = folder.resolve() == Path(DEFAULT_DIR).resolve()
+    digest = None
+    out = []
+    for name in (FMUS if names is None else names):
+        ident = FMUS[name][1]
+        if not (folder / f"{ident}.fmu").is_file():
+            out.append(name)
+            continue
+        if ident in stamp or default:
+            digest = digest or source_digest()
+            if stamp.get(ident) != digest:
+                out.append(name)
+    return out
+
+
+def build_fmus(out_dir=DEFAULT_DIR, names=None, **options) -> dict:
     """Build the FMUs into ``out_dir``.
 
     Parameters
@@ -95,6 +157,7 @@ def build_fmus(out_dir="build/fmus", names=None, **options) -> dict:
             for p in set(sys.path) - before:
                 sys.path.remove(p)
         paths[name] = out / f"{ident}.fmu"
+        _write_stamp(out, [name])
     return paths
 
 

@@ -22,16 +22,21 @@ from .master import ALGORITHMS, DEFAULT_STEP, make_master
 
 
 def fmu_paths(folder, build_if_missing: bool = True) -> dict:
-    """Paths of the three FMUs in ``folder``, built there first if any is missing."""
+    """Paths of the FMUs in ``folder``, (re)built there first if any is missing or was built
+    from other sources than this checkout's (:func:`orchestrator.build.stale_fmus`)."""
+    from .build import stale_fmus
+
     folder = Path(folder)
     paths = {name: folder / f"{ident}.fmu" for name, (_, ident) in FMUS.items()}
-    missing = [n for n, p in paths.items() if not p.is_file()]
-    if missing:
+    stale = stale_fmus(folder)
+    if stale:
         if not build_if_missing:
-            raise ConfigError(f"FMU(s) {', '.join(missing)} missing in {folder}; "
+            raise ConfigError(f"FMU(s) {', '.join(stale)} missing or out of date in {folder}; "
                               f"run: python -m orchestrator build --out {folder}")
-        print(f"building the FMUs into {folder} ...", file=sys.stderr)
-        paths = build_fmus(folder)
+        missing = [n for n in stale if not paths[n].is_file()]
+        why = "missing" if len(missing) == len(stale) else "out of date with the sources"
+        print(f"building the FMUs ({', '.join(stale)}: {why}) into {folder} ...", file=sys.stderr)
+        paths.update(build_fmus(folder, names=stale))
     return paths
 
 
@@ -146,6 +151,7 @@ def cmd_run(args) -> int:
     from maglev import config, interrupt, scenario
     from maglev.report import check_output_dir
 
+    from .build import stale_fmus
     from .instances import check_fmu_file
 
     cfg = config.load(args.config, args.set)
@@ -172,7 +178,7 @@ def cmd_run(args) -> int:
         cfg["controller"]["kind"] = kind
     if not str(args.fmus).strip():
         raise ConfigError("--fmus is empty; give the folder of the built FMUs")
-    if any(not (Path(args.fmus) / f"{ident}.fmu").is_file() for _, ident in FMUS.values()):
+    if stale_fmus(args.fmus):
         check_output_dir(args.fmus, option="--fmus")
     paths = fmu_paths(args.fmus)          # a build, if needed, is not part of the run's time
     wall0 = time.perf_counter()

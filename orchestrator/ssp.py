@@ -370,7 +370,7 @@ def cmd_export_ssp(args) -> int:
     package (default ``build/system.ssp``) and prints its path. Exit code 0.
     """
     from maglev import config, scenario
-    from .build import FMUS, build_fmus
+    from .build import FMUS, build_fmus, stale_fmus
 
     from maglev.report import check_output_dir, check_output_file
 
@@ -384,7 +384,7 @@ def cmd_export_ssp(args) -> int:
     fmus = {k: folder / f"{ident}.fmu" for k, (_, ident) in FMUS.items()}
     sc = scenario.build(cfg)                 # light: which FMUs the system needs
     needed = {kind for _, kind, _ in component_table(sc)}
-    missing = [k for k, p in fmus.items() if k in needed and not p.is_file()]
+    missing = stale_fmus(folder, [k for k in fmus if k in needed])
     if missing:
         check_output_dir(folder, option="--fmus")
     if missing:
