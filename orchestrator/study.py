@@ -46,7 +46,7 @@ from pathlib import Path
 import numpy as np
 
 from maglev import config as mconfig
-from maglev.errors import ConfigError, MaglevError
+from maglev.errors import ConfigError
 
 from . import studies as S
 

@@ -156,7 +156,7 @@ def dr_for_limit(agg, speed=DESIGN_SPEED_KMH, limit=GAP_LIMIT_MM):
             u = (g0 - limit) / (g0 - g1)
             return float(np.exp(np.log(d0) + u * (np.log(d1) - np.log(d0)))), text
     if pts[0][1] <= limit:
-        return pts[0][0], text + f" (already within at the smallest DR)"
+        return pts[0][0], text + " (already within at the smallest DR)"
     return None, text + f" (above {limit:g} mm at every DR)"
 
 

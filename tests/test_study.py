@@ -9,7 +9,6 @@ budget; the full studies are benchmarks, not tests.
 
 import csv
 import json
-import os
 import signal
 import subprocess
 import sys
