@@ -20,11 +20,10 @@ counter-clockwise per unstable pole), and there are two gain margins:
     the smallest phase lag at a gain crossover (|L_j(j w)| = 1) that makes the loop
     marginally stable.
 
-Each is the worst of the three magnets'. The crossings come from python-control
-(``control.stability_margins`` on the loop's frequency response over a dense grid, plus the
-crossing at w = 0 of a loop that diverges when its gain drops), the
-closed loop at k = 1 is checked stable first (margins of an unstable loop are meaningless:
-all null then).
+Each is the worst of the three magnets'. The crossings are bracketed on the loop's
+frequency response over a dense grid and refined by bisection on the exact response (plus the
+crossing at w = 0 of a loop that diverges when its gain drops); the closed loop at k = 1 is
+checked stable first (margins of an unstable loop are meaningless: all null then).
 """
 
 from __future__ import annotations
@@ -38,8 +37,8 @@ from .parameters import VehicleParams
 from .vehicle import CarModel
 
 #: frequency grid of the loop response [rad/s]: 1e-3 .. 1e4 rad/s, far beyond the loops'
-#: crossovers (0.1-100 rad/s); python-control interpolates the crossings between the points
-#: (500 and 5000 points give the same margins to 4 digits)
+#: crossovers (0.1-100 rad/s); a crossing is bracketed between two points and then refined on
+#: the exact response
 OMEGA = np.logspace(-3, 4, 1000)
 
 
@@ -76,25 +75,62 @@ def is_stable(car, ctrl: LinearController, gains=(1.0, 1.0, 1.0)) -> bool:
 
 def loop_margins(car, ctrl: LinearController, j: int) -> dict:
     """Margins of the loop of magnet ``j`` (0-based): ``{"k_lo", "k_hi", "phase_margin_deg",
-    "gain_crossover_rad_s"}``; ``k_hi`` is inf when no phase crossover limits the gain."""
-    import control as ct   # imported here, like the LQG design: python-control is slow to import
+    "gain_crossover_rad_s"}``; ``k_hi`` is inf when no phase crossover limits the gain.
 
+    The crossings are bracketed on the grid :data:`OMEGA` and refined by bisection in log w on
+    the exact response (one eigendecomposition of the loop), to 1e-10 in log w: the same
+    crossings as python-control's ``stability_margins`` on the sampled response, without its
+    spline evaluations (0.2 s a loop, which every run's summary would pay).
+    """
     A, B, C = open_loop(car, ctrl, j)
-    resp = ct.frd(frequency_response(A, B, C, OMEGA), OMEGA)
-    gm, pm, _, wpc, wgc, _ = ct.stability_margins(resp, returnall=True)
-    gm, pm, wgc = (np.atleast_1d(np.asarray(v, dtype=float)) for v in (gm, pm, wgc))
-    gm = gm[np.isfinite(gm)]
+    L = _response(A, B, C)
+    w = OMEGA
+    Lw = L(w)
+    # phase crossovers (L real and negative) and gain crossovers (|L| = 1)
+    gm = [1.0 / abs(L(x).real) for x in _roots(lambda x: L(x).imag, w, Lw.imag)
+          if L(x).real < 0.0]
+    wgc = _roots(lambda x: np.abs(L(x)) - 1.0, w, np.abs(Lw) - 1.0)
+    pm = [(math.degrees(np.angle(L(x))) + 180.0 + 180.0) % 360.0 - 180.0 for x in wgc]
+    gm = np.asarray(gm, dtype=float)
     # a divergence (a real pole through s = 0) is a phase crossover at w = 0, below the grid
     L0 = complex(-(C @ np.linalg.solve(-A, B))[0, 0]) if _regular(A) else None
     if L0 is not None and abs(L0.imag) <= 1e-9 * abs(L0) and L0.real < 0.0:
         gm = np.append(gm, 1.0 / abs(L0))
     up, down = gm[gm > 1.0], gm[gm < 1.0]
-    pm = pm[np.isfinite(pm)]
-    k = int(np.argmin(np.abs(pm))) if pm.size else None
+    k = int(np.argmin(np.abs(pm))) if pm else None
     return {"k_lo": float(down.max()) if down.size else 0.0,
             "k_hi": float(up.min()) if up.size else math.inf,
             "phase_margin_deg": float(abs(pm[k])) if k is not None else math.inf,
             "gain_crossover_rad_s": float(wgc[k]) if k is not None else math.nan}
+
+
+def _response(A, B, C):
+    """``w -> L(j w)`` (scalar or array) through one eigendecomposition of A."""
+    lam, V = np.linalg.eig(A)
+    cvwb = (C @ V)[0] * np.linalg.solve(V, B)[:, 0]
+
+    def L(w):
+        w = np.asarray(w, dtype=float)
+        return -(cvwb[:, None] / (1j * np.atleast_1d(w)[None, :] - lam[:, None])).sum(axis=0) \
+            if w.ndim else complex(-(cvwb / (1j * w - lam)).sum())
+    return L
+
+
+def _roots(f, w, fw, tol=1e-10) -> list:
+    """Zeros of the real function ``f`` of w [rad/s] between the grid points ``w`` where its
+    samples ``fw`` change sign, by bisection in log w."""
+    out = []
+    for i in np.flatnonzero(np.sign(fw[:-1]) * np.sign(fw[1:]) < 0):
+        a, b, fa = math.log(w[i]), math.log(w[i + 1]), fw[i]
+        while b - a > tol:
+            m = 0.5 * (a + b)
+            fm = f(math.exp(m))
+            if np.sign(fm) == np.sign(fa):
+                a, fa = m, fm
+            else:
+                b = m
+        out.append(math.exp(0.5 * (a + b)))
+    return out
 
 
 def frequency_response(A, B, C, omega) -> np.ndarray:
