@@ -95,6 +95,8 @@ def compare(cfg_path=None, sets=(), *, speeds=SPEEDS_KMH, deflection_ratios=DEFL
                 wall0 = time.perf_counter()
                 sc = scenario.build(cfg)
                 res, m, _ = cosimulate(sc, fmus=fmus)
+                if res.status == "interrupted":      # the rows so far stay; the caller says so
+                    return rows
                 s = summarize(sc, res, time.perf_counter() - wall0)
                 flat = {**s, **(s.get("stability_margins") or {})}
                 row = {"controller": label, "speed_kmh": v, "deflection_ratio": dr}
@@ -104,8 +106,9 @@ def compare(cfg_path=None, sets=(), *, speeds=SPEEDS_KMH, deflection_ratios=DEFL
                     row["message"] = res.message
                 rows.append(row)
                 if log:
+                    g = row["airgap_max_mm"]
                     log(f"{label:10s} V = {v:g} km/h, DR = {dr:g}: {res.status}, max gap "
-                        f"{row['airgap_max_mm']:.3f} mm")
+                        + ("n/a" if g is None else f"{g:.3f} mm"))
     return rows
 
 
@@ -119,20 +122,24 @@ def _fmt(v):
 
 def write_table(rows, out: Path) -> list[Path]:
     """``compare.csv`` and ``compare.md`` of the rows."""
+    from maglev.report import atomic_write
+
     out.mkdir(parents=True, exist_ok=True)
     cols = [c for c, _, _ in COLUMNS]
     p_csv, p_md = out / "compare.csv", out / "compare.md"
-    with p_csv.open("w", newline="") as f:
+
+    def write_csv(f):
         w = csv.writer(f)
         w.writerow(cols)
         for r in rows:
             w.writerow([_fmt(r.get(c)) for c in cols])
+    atomic_write(p_csv, write_csv)
     lines = ["| " + " | ".join(h for _, _, h in COLUMNS) + " |",
              "|" + "---|" * len(COLUMNS)]
     lines += ["| " + " | ".join(_fmt(r.get(c)) for c in cols) + " |" for r in rows]
     notes = [f"- {r['controller']}, {r['speed_kmh']:g} km/h, DR {r['deflection_ratio']:g}: "
              f"{r['message']}" for r in rows if r.get("message")]
-    p_md.write_text("\n".join(lines + ([""] + notes if notes else [])) + "\n")
+    atomic_write(p_md, lambda f: f.write("\n".join(lines + ([""] + notes if notes else [])) + "\n"))
     return [p_csv, p_md]
 
 
@@ -165,7 +172,7 @@ def plot(rows, out: Path) -> list[Path]:
         axes[0][0].legend(fontsize=8)
         fig.tight_layout()
         p = out / name
-        fig.savefig(p, dpi=100)
+        atomic_write(p, lambda tmp: fig.savefig(tmp, dpi=100, format="png"), mode="path")
         plt.close(fig)
         paths.append(p)
     return paths
@@ -173,6 +180,10 @@ def plot(rows, out: Path) -> list[Path]:
 
 def cmd_compare(args) -> int:
     """CLI hook of ``compare-controllers``; prints the table and the files written."""
+    from maglev import interrupt
+    from maglev.errors import Interrupted
+    from maglev.report import check_output_dir
+
     from .run import fmu_paths
 
     speeds = _floats(args.speeds, "--speeds") if args.speeds else SPEEDS_KMH
@@ -184,14 +195,21 @@ def cmd_compare(args) -> int:
         config.load(None, [f"train.speed_kmh={v!r}"])
     for dr in drs:
         config.load(None, [f"guideway.deflection_ratio={dr!r}"])
+    out = check_output_dir(args.out)             # before any building or computing
     paths = fmu_paths(args.fmus)
 
     def log(msg):
         print(msg, file=sys.stderr)
-    rows = compare(args.config, args.set, speeds=speeds, deflection_ratios=drs, fmus=paths,
-                   log=log)
-    out = Path(args.out)
-    files = write_table(rows, out) + plot(rows, out)
+    with interrupt.deferred():       # a signal stops the grid between two steps of a run
+        rows = compare(args.config, args.set, speeds=speeds, deflection_ratios=drs, fmus=paths,
+                       log=log)
+        if interrupt.pending():
+            files = write_table(rows, out) if rows else []
+            e = Interrupted(interrupt.pending())
+            e.written = (f"the {len(rows)} finished runs written to {files[0]}" if files
+                         else "nothing written")
+            raise e
+        files = write_table(rows, out) + plot(rows, out)
     print(files[1].read_text(), end="")
     for p in files:
         print(f"wrote {p}")
