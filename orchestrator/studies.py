@@ -137,13 +137,16 @@ STUDIES: dict[str, dict] = {
         "figure": "fig_controllers",
         "x_key": "train.speed_kmh", "x_label": "speed [km/h]", "x_values": [40, 80, 110],
         "set": {},
-        "series": [{"label": f"{kind} {preset} DR {dr}",
-                    "set": {"controller.kind": kind, "controller.preset": preset,
-                            "guideway.deflection_ratio": float(dr)}}
-                   for kind in ("lqg", "pid") for preset in ("paper", "robust")
+        # the PID takes no preset: LQG paper, LQG robust and PID, each on two girders
+        "series": [{"label": f"{label} DR {dr}",
+                    "set": {**over, "guideway.deflection_ratio": float(dr)}}
+                   for label, over in (("LQG paper", {"controller.kind": "lqg",
+                                                      "controller.preset": "paper"}),
+                                       ("LQG robust", {"controller.kind": "lqg",
+                                                       "controller.preset": "robust"}),
+                                       ("PID", {"controller.kind": "pid"}))
                    for dr in (1000, 2000)],
         "metrics": ["airgap_max_mm", "dmf_max", "ride_awk_rms_max_m_s2"],
-        "needs": "the configuration key controller.kind and the PID controller FMU",
     },
 }
 
