@@ -133,7 +133,7 @@ STUDIES: dict[str, dict] = {
         "timeseries": ["energy"],
     },
     "controllers": {
-        "title": "Controllers: controller.kind x preset against speed and DR",
+        "title": "Controllers: LQG paper, LQG robust and PID against speed and DR",
         "figure": "fig_controllers",
         "x_key": "train.speed_kmh", "x_label": "speed [km/h]", "x_values": [40, 80, 110],
         "set": {},

@@ -71,7 +71,7 @@ def plot_study(path: Path, study: str, table: dict, agg: list[dict], seeds) -> b
         ax.set_xlabel(table.get("x_label", table["x_key"]))
         ax.set_ylabel(METRIC_LABEL.get(m, m))
         ax.grid(alpha=0.3)
-        ax.set_title(f"({'ab'[list(metrics).index(m)] if len(metrics) > 1 else 'a'}) "
+        ax.set_title(f"({'abcdefgh'[list(metrics).index(m)] if len(metrics) > 1 else 'a'}) "
                      f"{METRIC_LABEL.get(m, m).split(' [')[0]}")
     axes[0][0].legend(fontsize=8, loc="best")
     band = f"\nmean of {seeds} roughness seeds, 95 % band" if seeds and seeds > 1 else ""
