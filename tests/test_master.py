@@ -17,7 +17,9 @@ from orchestrator.run import cosimulate
 TWO_SPAN = ("guideway.girders=2", "guideway.spans_per_girder=2")
 
 
-@pytest.mark.parametrize("method", ["gauss-seidel", "iterative"])
+# CI runs the default method; the others are slow cases (-m slow), minutes each on 2 cores
+@pytest.mark.parametrize("method", ["gauss-seidel",
+                                    pytest.param("iterative", marks=pytest.mark.slow)])
 def test_second_order_on_the_baseline(method, reference_cache):
     """Errors of the gap histories and midspan deflections at h, h/2, h/4 (8, 4, 2 ms) fall
     at order 2: every coupled input is a straight line over the step (the surface as the
@@ -48,9 +50,10 @@ def test_jacobi_converges_at_first_order_at_least(reference_cache):
     assert rows[-1]["gap"] < 0.02
 
 
-@pytest.mark.parametrize("method,steps", [("jacobi", [0.004, 0.002]),
-                                          ("gauss-seidel", [0.008, 0.004]),
-                                          ("iterative", [0.008, 0.004])])
+@pytest.mark.parametrize("method,steps", [
+    pytest.param("jacobi", [0.004, 0.002], marks=pytest.mark.slow),
+    ("gauss-seidel", [0.008, 0.004]),
+    pytest.param("iterative", [0.008, 0.004], marks=pytest.mark.slow)])
 def test_second_order_on_a_two_span_girder(method, steps, reference_cache):
     """The same on two continuous two-span girders (FE modes): one halving (measured 2.0-2.2)."""
     sc, ref = reference_cache(*TWO_SPAN)

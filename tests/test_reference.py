@@ -113,6 +113,7 @@ def test_baseline_findings(baseline):
     assert max_gap(sc, res, on_girders=False) < sc.train.car.z0
 
 
+@pytest.mark.slow         # minutes of reference solves on 2 cores (-m slow)
 def test_dmf_tends_to_one_at_crawling_speed():
     """V -> 0: the dynamic midspan deflection tends to the static envelope computed with the
     same modes. At 3.6 km/h the speed parameter is alpha = V/(2 f1 L) = 0.005; the dynamic
@@ -124,6 +125,7 @@ def test_dmf_tends_to_one_at_crawling_speed():
     assert dmf(sc, res)[0] == pytest.approx(1.0, abs=0.01)
 
 
+@pytest.mark.slow         # minutes of reference solves on 2 cores (-m slow)
 def test_mode_count_convergence(baseline):
     """Doubling the modes per span changes the baseline's max gap and DMF by less than 1 %."""
     sc, res = baseline
