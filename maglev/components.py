@@ -857,7 +857,43 @@ class VehicleComponent(Component):
 # controller
 # --------------------------------------------------------------------------------------------
 
-class ControllerComponent(Component):
+class _LinearController(Component):
+    """What the LQG and the PID components share: a linear law stepped exactly.
+
+    A subclass's ``_design`` sets the step matrices (``_make_step``), the output map ``_C``,
+    ``_c0`` and the state ``xi``; ``_z`` gathers ``[xi, inputs]``. Changing a tunable
+    parameter re-designs the law and keeps the state (a failed re-design restores the old
+    parameters), and the tuned values travel with the FMU state.
+    """
+
+    def _advance(self, t, h):
+        self.xi = self._cache.get_or_make(h, self._make_step) @ self._z()
+
+    def _outputs(self):
+        return self._C @ self._z() + self._c0
+
+    def _tune(self, name, value):
+        old = dict(self.params)
+        self.params[name] = value
+        try:
+            self._design()
+        except Exception:
+            self.params = old
+            self._design()
+            raise
+
+    def _state(self):
+        return {"xi": self.xi.copy(), "tuned": {k: self.params[k] for k in self.TUNABLE}}
+
+    def _restore(self, s):
+        tuned = s["tuned"]
+        if any(self.params[k] != tuned[k] for k in self.TUNABLE):
+            self.params.update(tuned)
+            self._design()
+        self.xi = np.array(s["xi"], dtype=float)
+
+
+class ControllerComponent(_LinearController):
     """The LQG levitation controller of one car (paper section 3.1, spec section 6).
 
     Designed at construction with :func:`~maglev.controller.design_lqg` for the car of its own
@@ -987,34 +1023,8 @@ class ControllerComponent(Component):
         z[n + 3:] = u[3:6]
         return z
 
-    def _advance(self, t, h):
-        self.xi = self._cache.get_or_make(h, self._make_step) @ self._z()
 
-    def _outputs(self):
-        return self._C @ self._z() + self._c0
-
-    def _tune(self, name, value):
-        old = dict(self.params)
-        self.params[name] = value
-        try:
-            self._design()
-        except Exception:
-            self.params = old
-            self._design()
-            raise
-
-    def _state(self):
-        return {"xi": self.xi.copy(), "weights": {k: self.params[k] for k in self.TUNABLE}}
-
-    def _restore(self, s):
-        w = s["weights"]
-        if any(self.params[k] != w[k] for k in self.TUNABLE):
-            self.params.update(w)
-            self._design()
-        self.xi = np.array(s["xi"], dtype=float)
-
-
-class PIDControllerComponent(Component):
+class PIDControllerComponent(_LinearController):
     """The PID levitation controller of one car (:mod:`maglev.pid`): decentralised, per
     magnet an outer gap loop (PID on the gap and gap rate), an inner current loop, a voltage
     amplifier lag and the feed-forward of the nominal voltage R i_0.
@@ -1130,32 +1140,6 @@ class PIDControllerComponent(Component):
         z[9:12] = u[3:6]
         np.subtract(u[6:9], self.i0, out=z[12:15])
         return z
-
-    def _advance(self, t, h):
-        self.xi = self._cache.get_or_make(h, self._make_step) @ self._z()
-
-    def _outputs(self):
-        return self._C @ self._z() + self._c0
-
-    def _tune(self, name, value):
-        old = dict(self.params)
-        self.params[name] = value
-        try:
-            self._design()
-        except Exception:
-            self.params = old
-            self._design()
-            raise
-
-    def _state(self):
-        return {"xi": self.xi.copy(), "gains": {k: self.params[k] for k in self.TUNABLE}}
-
-    def _restore(self, s):
-        g = s["gains"]
-        if any(self.params[k] != g[k] for k in self.TUNABLE):
-            self.params.update(g)
-            self._design()
-        self.xi = np.array(s["xi"], dtype=float)
 
 
 # --------------------------------------------------------------------------------------------
