@@ -187,8 +187,21 @@ def parse_set(items) -> dict:
     return over
 
 
-def load(path: str | Path | None = None, sets=None) -> dict:
+def read_toml(path) -> dict:
+    """The tables of a TOML file; :class:`ConfigError` (one line) if it is missing or invalid."""
+    p = Path(path)
+    if not p.is_file():
+        raise ConfigError(f"configuration file {str(p)!r} not found")
+    try:
+        return tomllib.loads(p.read_text())
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
+        raise ConfigError(f"configuration file {str(p)!r} is not valid TOML: {e}") from None
+
+
+def load(path: str | Path | None = None, sets=None, *, own_tables=()) -> dict:
     """Resolved configuration: defaults, then the TOML file, then the ``--set`` overrides.
+
+    ``own_tables``: tables of the file that belong to a command (``study``), left out here.
 
     Relative file paths in the configuration (``modes_file``, ``roughness.file``) are resolved
     against the directory of the TOML file.
@@ -196,12 +209,7 @@ def load(path: str | Path | None = None, sets=None) -> dict:
     cfg = defaults()
     if path is not None:
         p = Path(path)
-        if not p.is_file():
-            raise ConfigError(f"configuration file {str(p)!r} not found")
-        try:
-            data = tomllib.loads(p.read_text())
-        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
-            raise ConfigError(f"configuration file {str(p)!r} is not valid TOML: {e}") from None
+        data = {k: v for k, v in read_toml(p).items() if k not in own_tables}
         cfg = merge(cfg, data, where=f" in {p.name}")
         for table, key in (("guideway", "modes_file"), ("roughness", "file")):
             f = cfg[table][key]

@@ -150,8 +150,9 @@ STUDIES: dict[str, dict] = {
     },
 }
 
-#: ``all``: every study that the project can run as it is
-ALL = [n for n, s in STUDIES.items() if "needs" not in s]
+#: ``all``: every study of the paper
+#: (the paper's Figs. 6-12; ``controllers`` is the project's own comparison)
+ALL = [n for n in STUDIES if n != "controllers"]
 
 OVERRIDABLE = ("title", "x_key", "x_label", "x_values", "set", "series", "metrics", "engine")
 ENGINES = ("cosim", "reference")

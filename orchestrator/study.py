@@ -40,7 +40,6 @@ import os
 import signal
 import sys
 import time
-import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -92,21 +91,10 @@ def load_config(path, sets) -> tuple[dict, dict]:
     if path is None:
         return mconfig.load(None, sets), {}
     p = Path(path)
-    if not p.is_file():
-        raise ConfigError(f"configuration file {str(p)!r} not found")
-    try:
-        data = tomllib.loads(p.read_text())
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
-        raise ConfigError(f"configuration file {str(p)!r} is not valid TOML: {e}") from None
-    over = data.pop("study", {})
+    over = mconfig.read_toml(p).get("study", {})
     if not isinstance(over, dict):
         raise ConfigError(f"[study] in {p.name} must be a table of [study.NAME] tables")
-    cfg = mconfig.merge(mconfig.defaults(), data, where=f" in {p.name}")
-    for table, key in (("guideway", "modes_file"), ("roughness", "file")):
-        f = cfg[table][key]
-        if f and not Path(f).is_absolute():
-            cfg[table][key] = str((p.parent / f).resolve())
-    cfg = mconfig.merge(cfg, mconfig.parse_set(sets), where=" (--set)")
+    cfg = mconfig.load(p, sets, own_tables=("study",))
     return cfg, over
 
 
