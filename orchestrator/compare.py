@@ -24,6 +24,7 @@ import time
 from pathlib import Path
 
 from maglev.errors import ConfigError
+from maglev.report import atomic_write
 
 #: the controllers compared: (label, configuration overrides)
 CONTROLLERS = (
@@ -122,8 +123,6 @@ def _fmt(v):
 
 def write_table(rows, out: Path) -> list[Path]:
     """``compare.csv`` and ``compare.md`` of the rows."""
-    from maglev.report import atomic_write
-
     out.mkdir(parents=True, exist_ok=True)
     cols = [c for c, _, _ in COLUMNS]
     p_csv, p_md = out / "compare.csv", out / "compare.md"

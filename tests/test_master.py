@@ -35,6 +35,7 @@ def test_second_order_on_the_baseline(method, reference_cache):
     assert rows[-1]["gap"] < 0.01 and rows[-1]["midspan"] < 0.001
 
 
+@pytest.mark.slow  # minutes on 2 cores; CI runs a representative subset (-m slow runs it)
 def test_jacobi_converges_at_first_order_at_least(reference_cache):
     """Jacobi reads every output right after the step, computed with the inputs extrapolated
     along their rates at t_k: second order while the surface is smooth, but in a step that
@@ -63,6 +64,7 @@ def test_second_order_on_a_two_span_girder(method, steps, reference_cache):
         assert 1.6 < p < 2.5, (key, p, rows)
 
 
+@pytest.mark.slow  # minutes on 2 cores; CI runs a representative subset (-m slow runs it)
 def test_multirate_controller_is_first_order(reference_cache):
     """A digital controller holds its voltage over its sample period (here 2 steps): the
     zero-order hold makes the method first order (observed order in [0.7, 1.4])."""
@@ -93,7 +95,8 @@ def test_default_step_is_the_largest_meeting_the_bounds(reference_cache):
     assert above.get("failed") or above["max_gap"] >= 0.01 or above["dmf"] >= 0.005, above
 
 
-@pytest.mark.parametrize("method", ["jacobi", "iterative", "multirate"])
+@pytest.mark.parametrize("method", ["jacobi", pytest.param("iterative", marks=pytest.mark.slow),
+                                    pytest.param("multirate", marks=pytest.mark.slow)])
 def test_every_method_meets_the_bounds_at_its_default_step(method, reference_cache):
     """The other methods at their default steps (docs/orchestrator.md): max-gap error below
     1 % and DMF error below 0.5 % (measured: jacobi 1 ms 0.50 % / 0.02 %, iterative 10 ms
@@ -104,6 +107,7 @@ def test_every_method_meets_the_bounds_at_its_default_step(method, reference_cac
     assert r["max_gap"] < 0.01 and r["dmf"] < 0.005, r
 
 
+@pytest.mark.slow  # minutes on 2 cores; CI runs a representative subset (-m slow runs it)
 def test_iterative_meets_its_tolerance_and_beats_gauss_seidel(reference_cache):
     sc, ref = reference_cache()
     h = 0.004

@@ -60,6 +60,7 @@ def independent_rhs(sc, ctrl):
     return rhs, 2 * nq + (13 + ncs) * nc
 
 
+@pytest.mark.slow  # minutes on 2 cores; CI runs a representative subset (-m slow runs it)
 def test_reference_matches_an_independent_assembly():
     """Two cars on one girder with roughness: the reference against the naive assembly above,
     both integrated tightly (RK45, rtol 1e-9 for the naive one). Agreement to 1e-4 of the

@@ -353,6 +353,7 @@ def _errors(run, ref):
             "mid_max": np.abs(em).max()}
 
 
+@pytest.mark.slow  # minutes on 2 cores; CI runs a representative subset (-m slow runs it)
 def test_libcosim_runs_the_ssp_second_order_in_the_step(sc, reference, ssp_runs):
     """libcosim's fixed-step master on these FMUs is second order: halving the step divides
     the error by four.
@@ -408,6 +409,7 @@ def test_libcosim_takes_the_step_from_the_osp_annotation(ssp_file):
     assert ex.status().current_time == 3 * _ns(ssp.DEFAULT_STEP)
 
 
+@pytest.mark.slow  # minutes on 2 cores; CI runs a representative subset (-m slow runs it)
 def test_libcosim_applies_the_parameter_bindings(sc, ssp_runs, reference):
     """Every bound parameter reached its instance (libcosim only warns about a failed one)."""
     run = ssp_runs[STEPS[0]]
@@ -455,6 +457,7 @@ def _add_system_by_api(ex, sc, built):
         assert rc == 0, f"{a}.{ca} -> {b}.{cb}: {err()}"
 
 
+@pytest.mark.slow  # minutes on 2 cores; CI runs a representative subset (-m slow runs it)
 def test_libcosimpy_api_system_matches_the_ssp_run(sc, built, reference, ssp_runs):
     Execution, _, _, err = _libcosim()
     h = STEPS[0]
