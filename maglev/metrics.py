@@ -24,7 +24,7 @@ from __future__ import annotations
 import numpy as np
 
 from .comfort import ride_comfort
-from .components import hermite_derivatives
+from .components.discretisation import hermite_derivatives
 from .results import RunResult
 from .scenario import Scenario
 

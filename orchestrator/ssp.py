@@ -75,7 +75,7 @@ def component_table(sc) -> list[tuple[str, str, dict]]:
         For a foreign controller FMU (``controller.kind`` a path): the export carries the
         project's own FMUs only.
     """
-    from maglev.components import component_parameters
+    from maglev.components.mapping import component_parameters
     if sc.controller_kind == "fmu":
         raise ConfigError("export-ssp: controller.kind must be \"lqg\" or \"pid\" (a foreign "
                           "controller FMU is not exported)")
@@ -134,8 +134,9 @@ _CLASSES = None
 def _classes():
     global _CLASSES
     if _CLASSES is None:
-        from maglev.components import (ControllerComponent, GuidewayComponent,
-                                       PIDControllerComponent, VehicleComponent)
+        from maglev.components.controller import ControllerComponent, PIDControllerComponent
+        from maglev.components.guideway import GuidewayComponent
+        from maglev.components.vehicle import VehicleComponent
         _CLASSES = {"guideway": GuidewayComponent, "vehicle": VehicleComponent,
                     "controller": ControllerComponent, "pid": PIDControllerComponent}
     return _CLASSES
@@ -196,7 +197,7 @@ def _parameter_element(parent, instance: str, port, value):
 
 
 def _units_element(tag_prefix: str, parent, units) -> None:
-    from maglev.components import UNITS
+    from maglev.components.fmi import UNITS
     el = ET.SubElement(parent, _q(tag_prefix, "Units"))
     for u in units:
         unit = ET.SubElement(el, _q("ssc", "Unit"), name=u)
