@@ -1,11 +1,12 @@
 """Build the four FMUs (pythonfmu 0.7) with the ``maglev`` package in their resources.
 
 ``build_fmus(out_dir)`` writes ``MaglevVehicle.fmu``, ``MaglevGuideway.fmu``,
-``MaglevLQGController.fmu`` and ``MaglevPIDController.fmu``. Each FMU carries its slave script, pythonfmu's Python part and a
-copy of the ``maglev`` package in ``resources/``, so that a host needs only a Python with
-numpy, scipy and python-control (see ``docs/fmus.md``). The modelDescription gets units,
-feedthrough dependencies and InitialUnknowns from
-:func:`maglev.components.annotate_model_description` while pythonfmu writes it.
+``MaglevLQGController.fmu`` and ``MaglevPIDController.fmu``. Each FMU carries its slave script,
+the shared slave module ``fmus/maglev_fmu_slave.py``, pythonfmu's Python part and a copy of the
+``maglev`` package in ``resources/``, so that a host needs only a Python with numpy, scipy and
+python-control (see ``docs/fmus.md``). The modelDescription gets units, feedthrough
+dependencies and InitialUnknowns from :func:`maglev.components.fmi.annotate_model_description`
+while pythonfmu writes it.
 
 Command line: ``python -m orchestrator build [--out DIR]`` (:func:`cmd_build`).
 """
@@ -20,6 +21,8 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 MAGLEV_DIR = ROOT / "maglev"
+#: the shared slave factory every script uses (``fmus/maglev_fmu_slave.py``), shipped beside it
+SLAVE_MODULE = ROOT / "fmus" / "maglev_fmu_slave.py"
 
 #: name -> (slave script, model identifier)
 FMUS = {
@@ -49,14 +52,15 @@ STAMP = ".maglev-build.json"
 
 def source_digest() -> str:
     """SHA-256 (16 hex digits) of what goes into the FMUs: the ``maglev`` package, the slave
-    scripts and the pythonfmu version. A folder of FMUs whose stamp differs was built from
+    scripts, their shared slave module and the pythonfmu version. A folder of FMUs whose stamp differs was built from
     other sources (an older checkout) and is rebuilt by :func:`fmu_folder_paths`."""
     import hashlib
 
     import pythonfmu
 
     h = hashlib.sha256(pythonfmu.__version__.encode())
-    files = sorted(MAGLEV_DIR.rglob("*.py")) + sorted(s for s, _ in FMUS.values())
+    files = (sorted(MAGLEV_DIR.rglob("*.py")) + sorted(s for s, _ in FMUS.values())
+             + [SLAVE_MODULE])
     for f in files:
         h.update(str(f.relative_to(ROOT)).encode())
         h.update(f.read_bytes())
@@ -144,7 +148,7 @@ def build_fmus(out_dir=DEFAULT_DIR, names=None, **options) -> dict:
         tmp = Path(tempfile.mkdtemp(prefix=f".{ident}.", suffix=".part", dir=out))
         try:
             built = FmuBuilder.build_FMU(script, dest=tmp / f"{ident}.fmu",
-                                         project_files=[MAGLEV_DIR], **opts)
+                                         project_files=[MAGLEV_DIR, SLAVE_MODULE], **opts)
             os.replace(built, out / f"{ident}.fmu")
         except OSError as e:
             raise OutputError(f"cannot write {out / (ident + '.fmu')}: {e.strerror or e}") from None
@@ -154,10 +158,37 @@ def build_fmus(out_dir=DEFAULT_DIR, names=None, **options) -> dict:
             # sys.modules); drop both so that a later load of the FMU in this process imports
             # the slave from the FMU's own resources
             sys.modules.pop(script.stem, None)
+            sys.modules.pop(SLAVE_MODULE.stem, None)
             for p in set(sys.path) - before:
                 sys.path.remove(p)
         paths[name] = out / f"{ident}.fmu"
         _write_stamp(out, [name])
+    return paths
+
+
+def fmu_paths(folder, build_if_missing: bool = True, names=None) -> dict:
+    """Paths of the FMUs in ``folder`` by name (``"vehicle"``, ``"guideway"``,
+    ``"controller"``, ``"pid"``), those of ``names`` (default: all four) (re)built there first
+    if missing or built from other sources than this checkout's (:func:`stale_fmus`).
+
+    Raises
+    ------
+    ConfigError
+        With ``build_if_missing=False``, for a missing or out-of-date FMU.
+    """
+    from maglev.errors import ConfigError
+
+    folder = Path(folder)
+    paths = {name: folder / f"{ident}.fmu" for name, (_, ident) in FMUS.items()}
+    stale = stale_fmus(folder, names)
+    if stale:
+        if not build_if_missing:
+            raise ConfigError(f"FMU(s) {', '.join(stale)} missing or out of date in {folder}; "
+                              f"run: python -m orchestrator build --out {folder}")
+        missing = [n for n in stale if not paths[n].is_file()]
+        why = "missing" if len(missing) == len(stale) else "out of date with the sources"
+        print(f"building the FMUs ({', '.join(stale)}: {why}) into {folder} ...", file=sys.stderr)
+        paths.update(build_fmus(folder, names=stale))
     return paths
 
 

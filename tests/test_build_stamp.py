@@ -57,6 +57,12 @@ def test_the_digest_follows_the_sources(monkeypatch, tmp_path):
         shutil.copy(script, dst)
         scripts[name] = (dst, ident)
     monkeypatch.setattr(b, "FMUS", scripts)
+    slave = tmp_path / "fmus" / b.SLAVE_MODULE.name
+    shutil.copy(b.SLAVE_MODULE, slave)
+    monkeypatch.setattr(b, "SLAVE_MODULE", slave)
     assert source_digest() == d0                     # same files, same relative paths
     (fake / "vehicle.py").write_text((fake / "vehicle.py").read_text() + "\n# changed\n")
     assert source_digest() != d0
+    d1 = source_digest()
+    slave.write_text(slave.read_text() + "\n# changed\n")      # the shared slave module too
+    assert source_digest() != d1
