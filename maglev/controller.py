@@ -1,4 +1,4 @@
-"""LQG levitation controller of one car (paper section 3.1, spec section 6).
+"""LQG levitation controller of one car (paper section 3.1, docs/model.md §6).
 
 Design model: the car of :mod:`maglev.vehicle` on a rigid smooth guideway, 13 states, inputs
 the three control voltages dv, measurements y = [dz_1, dz_1', dz_2, dz_2', dz_3, dz_3']::
@@ -16,7 +16,7 @@ L the Kalman gain for the guideway surface under the magnets as process noise (i
 model exactly as r and r' do, through B_r and B_rd) with intensity ``process_noise`` and the
 gap/gap-rate sensors with intensity ``sensor_noise``.
 
-Tuning (spec section 6). The voltage-driven magnet is unstable at about +17 rad/s (2.7 Hz); no
+Tuning (docs/model.md §6). The voltage-driven magnet is unstable at about +17 rad/s (2.7 Hz); no
 LQR is slower than the mirror image of that pole. Two named presets and a ``softness`` between
 them (log-linear in voltage_ref and in the noise ratio):
 

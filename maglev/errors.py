@@ -31,8 +31,48 @@ class SimulationError(MaglevError):
     """A run failed midway; results up to the failure are kept by the caller."""
 
 
-class GapClosedError(SimulationError):
+class GapError(SimulationError):
+    """A magnet's gap left the model's range (:func:`gap_error` builds it); a co-simulation
+    that is unstable at its step ends the same way."""
+
+
+class GapClosedError(GapError):
     """A magnet touched the rail: z_0 + dz_j <= 0."""
+
+
+class GapOpenedError(GapError):
+    """A magnet's gap opened beyond twice the nominal gap (dz_j >= z_0): the linearised model
+    is not valid there."""
+
+
+def gap_error(magnet: int, t: float, x: float, dz: float, car: int | None = None) -> GapError:
+    """The failure of a magnet whose gap fluctuation reached the nominal gap, with its message
+    (the one place that builds it).
+
+    Parameters
+    ----------
+    magnet : int
+        The magnet, 1-based (front first).
+    t : float
+        Time of the failure [s].
+    x : float
+        Track position of the magnet [m].
+    dz : float
+        Gap fluctuation [m]: <= -z_0 the gap closed, >= z_0 it opened.
+    car : int, optional
+        The car, 1-based (a lone vehicle component does not know its car).
+
+    Returns
+    -------
+    GapClosedError or GapOpenedError
+        ``"car 1 magnet 2 touched the rail at t = 1.2340 s, x = 102.00 m (gap fluctuation
+        -10.00 mm)"``, or ``"... opened beyond twice the nominal gap at ..."``.
+    """
+    who = f"magnet {magnet}" if car is None else f"car {car} magnet {magnet}"
+    where = f"at t = {t:.4f} s, x = {x:.2f} m (gap fluctuation {1e3 * dz:.2f} mm)"
+    if dz < 0:
+        return GapClosedError(f"{who} touched the rail {where}")
+    return GapOpenedError(f"{who} opened beyond twice the nominal gap {where}")
 
 
 class FMUError(MaglevError):

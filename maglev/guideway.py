@@ -10,7 +10,7 @@ magnets at positions ``x_j``::
     r_j'      = Phi q' + V (dPhi q + z_r'(x_j))
     q''       = -Omega^2 q - 2 xi Omega q' + Phi^T F     (F: downward magnet forces)
 
-(spec section 4, paper Eq. 6). ``Phi`` is (n_magnets, n_girders * n) and rebuilt at each
+(docs/model.md §4, paper Eq. 6). ``Phi`` is (n_magnets, n_girders * n) and rebuilt at each
 evaluation from the vectorised mode-shape evaluation of the one girder's :class:`ModeSet`.
 """
 

@@ -1,4 +1,4 @@
-"""What a run reports (spec section 7): gap fluctuation, DMF, energy balance, peaks.
+"""What a run reports (docs/model.md §7): gap fluctuation, DMF, energy balance, peaks.
 
 Definitions
 -----------

@@ -1,4 +1,4 @@
-"""Mass-normalised bending modes of one guideway girder (spec section 4).
+"""Mass-normalised bending modes of one guideway girder (docs/model.md §4).
 
 A girder is ``n_spans`` (1, 2 or 3) equal spans of length ``span_m``, Euler-Bernoulli with
 uniform bending stiffness ``EI`` [N m^2] and mass per length ``m`` [kg/m], simply supported at

@@ -11,7 +11,7 @@ constant speed ``V`` and no vehicle dynamics:
   with the magnet forces; this is what a guideway FMU driven by prescribed constant forces must
   reproduce.
 
-Displacements and forces are positive downward (spec section 1).
+Displacements and forces are positive downward (docs/model.md §1).
 """
 
 from __future__ import annotations

@@ -3,7 +3,7 @@
 Every value is SI inside. Each dataclass checks its fields on construction and raises
 :class:`~maglev.errors.ParameterError` naming the field and its allowed range.
 
-Magnet operating point (spec section 3)
+Magnet operating point (docs/model.md §3)
 ---------------------------------------
 Table 1's i_0 = 20 A with N, A, z_0 gives F_m0 = 175 kN per magnet, twice the static load of a
 bogie. As in a real levitation controller the static load decides::
@@ -29,7 +29,7 @@ from .errors import ParameterError, check_choice, check_int, check_range
 #: cabin mass per load case [kg] (Table 1)
 LOAD_CASES = {"empty": 12.1e3, "normal": 15.5e3, "full": 20.0e3}
 
-#: point load [N] at midspan of one simple span that defines the deflection ratio (spec sec. 4)
+#: point load [N] at midspan of one simple span that defines the deflection ratio (docs/model.md §4)
 DR_POINT_LOAD_N = 359.0e3
 
 #: Table 2: (span L [m], deflection ratio DR, mass per length [kg/m], f_1 [Hz])
@@ -111,7 +111,7 @@ class VehicleParams:
 
 @dataclass(frozen=True)
 class OperatingPoint:
-    """Linearised magnet at its static equilibrium (spec section 3), one per magnet.
+    """Linearised magnet at its static equilibrium (docs/model.md §3), one per magnet.
 
     ``F0`` [N], ``i0`` [A], ``k_i`` [N/A], ``k_z`` [N/m], ``L0`` [H] are arrays of 3 (one per
     magnet; equal for the symmetric car).
@@ -143,7 +143,7 @@ def girder_EI(span_m: float, deflection_ratio: float, point_load_n: float = DR_P
     """Bending stiffness EI [N m^2] from the deflection ratio DR = L / delta.
 
     delta = P L^3 / (48 EI) under the point load P at midspan of one simple span, hence
-    EI = P L^2 DR / 48 (spec section 4).
+    EI = P L^2 DR / 48 (docs/model.md §4).
     """
     return point_load_n * span_m ** 2 * deflection_ratio / 48.0
 

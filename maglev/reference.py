@@ -24,7 +24,7 @@ from scipy.integrate import solve_ivp
 
 from . import interrupt
 from .controller import LinearController
-from .errors import ConfigError, GapClosedError, Interrupted, SimulationError, check_choice
+from .errors import ConfigError, Interrupted, SimulationError, check_choice, gap_error
 from .results import RunResult
 from .scenario import Scenario
 from .vehicle import CarModel
@@ -311,8 +311,4 @@ def _gap_failure(sysm, te, Ye) -> SimulationError:
     dz = X[2:5].T.ravel() - r
     m = int(np.argmax(np.abs(dz)))
     car, mag = divmod(m, 3)
-    if dz[m] < 0:
-        return GapClosedError(f"car {car+1} magnet {mag+1} touched the rail at t = {te:.4f} s, "
-                              f"x = {x[m]:.2f} m (gap fluctuation {1e3*dz[m]:.2f} mm)")
-    return SimulationError(f"car {car+1} magnet {mag+1}: gap fluctuation {1e3*dz[m]:.2f} mm beyond the "
-                           f"nominal gap at t = {te:.4f} s, x = {x[m]:.2f} m: the linear model is not valid")
+    return gap_error(mag + 1, te, x[m], dz[m], car=car + 1)

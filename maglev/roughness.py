@@ -5,7 +5,7 @@ function of the track coordinate ``x`` [m] only (x = 0 where the first girder be
 rigid lead-in lies at x < 0). A magnet at ``x_j`` moving at speed ``V`` sees the surface
 ``z_r(x_j)`` and the surface rate ``V z_r'(x_j)``.
 
-Two sources of a profile (model.md section 5):
+Two sources of a profile (docs/model.md §5):
 
 * a synthetic profile drawn from a guideway irregularity PSD by the spectral representation
   method (:func:`synthetic_profile`), default: the FRA shape held white above 0.12 cycles/m,
@@ -69,7 +69,7 @@ def _fra(W: np.ndarray) -> np.ndarray:
 
 
 def _fra_white(W: np.ndarray) -> np.ndarray:
-    # Short waves carry the speed-independent part of the gap on rigid track (model.md 5):
+    # Short waves carry the speed-independent part of the gap on rigid track (docs/model.md §5):
     # the plain FRA shape falls as W^-2 there and would starve it.
     return _fra(np.minimum(W, FRA_WHITE_ABOVE))
 

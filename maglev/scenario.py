@@ -1,6 +1,6 @@
 """One run's set-up, resolved from a configuration: train, guideway line, roughness, timing.
 
-Geometry (spec section 1): at t = 0 the first car's front magnet is at x = -lead_in; every
+Geometry (docs/model.md §1): at t = 0 the first car's front magnet is at x = -lead_in; every
 magnet moves at x_j(t) = x_front(0) + off_j + V t with ``off_j`` <= 0 its offset behind the
 front magnet. The roughness is zero up to x = -lead_in and fades in (C2 ramp) over the first
 quarter of the lead-in, so every magnet starts in equilibrium on flat rigid track and sees the

@@ -4,7 +4,7 @@ State (13), deviations from static equilibrium on rigid track, SI, positive down
 
     x = [z_c, theta_c, z_b1, z_b2, z_b3,  z_c', theta_c', z_b1', z_b2', z_b3',  di_1, di_2, di_3]
 
-Equations (spec section 2, paper Eqs. 4, 7-9), j = 1..3, x_j = x_c + a_j::
+Equations (docs/model.md §2, paper Eqs. 4, 7-9), j = 1..3, x_j = x_c + a_j::
 
     s_j  = z_c - a_j theta_c - z_bj              secondary suspension stretch
     f_j  = k_s s_j + c_s s_j'                    suspension force

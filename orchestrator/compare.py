@@ -79,7 +79,7 @@ def compare(cfg_path=None, sets=(), *, speeds=SPEEDS_KMH, deflection_ratios=DEFL
     speeds, deflection_ratios : sequences of float
         The grid [km/h], [-].
     fmus : dict
-        The built FMUs (:func:`orchestrator.run.fmu_paths`).
+        The built FMUs (:func:`orchestrator.build.fmu_paths`).
     """
     from maglev import config, scenario
     from maglev.metrics import summarize
@@ -183,7 +183,7 @@ def cmd_compare(args) -> int:
     from maglev.errors import Interrupted
     from maglev.report import check_output_dir
 
-    from .run import fmu_paths
+    from .build import fmu_paths
 
     speeds = _floats(args.speeds, "--speeds") if args.speeds else SPEEDS_KMH
     drs = (_floats(args.deflection_ratios, "--deflection-ratios") if args.deflection_ratios

@@ -517,7 +517,12 @@ def _declared(var, attr):
 
 # --------------------------------------------------------------------------------------------
 class ComponentInstance:
-    """A :mod:`maglev.components` component driven through the same interface as an FMU."""
+    """A :mod:`maglev.components` component driven through the same interface as an FMU.
+
+    It behaves as the component's FMU does: a component that raises fails the step
+    (:class:`StepError`, the FMU's fmi2Error), a status other than ``"ok"`` (the vehicle's
+    ``"gap_closed"``, the FMU's logged warning) does not.
+    """
 
     def __init__(self, component, name: str):
         self.comp = component
@@ -541,8 +546,8 @@ class ComponentInstance:
     def port_group(self, names) -> PortGroup:
         names = list(names)
         c = self.comp
-        ins = [c._in_index.get(n) for n in names]
-        outs = [c._out_index.get(n) for n in names]
+        ins = [c.input_index.get(n) for n in names]
+        outs = [c.output_index.get(n) for n in names]
         if any(i is None and o is None for i, o in zip(ins, outs)):
             bad = [n for n, i, o in zip(names, ins, outs) if i is None and o is None]
             raise ConfigError(f"{self.name} has no variable {bad[0]!r}")
@@ -568,8 +573,9 @@ class ComponentInstance:
             self.comp.do_step(t, h)
         except Exception as e:              # a component error is an instance failure
             raise StepError(self.name, t, str(e)) from None
-        if self.comp.status != "ok":
-            raise StepError(self.name, t, self.comp.message or self.comp.status)
+        # a status other than "ok" (the vehicle's "gap_closed") is what the FMU reports as a
+        # warning while its step succeeds: the model keeps going and the master decides, so
+        # the in-process run fails where the FMU run does, on the master's own gap check
         self.t = t + h
 
     can_get_and_set_state = True

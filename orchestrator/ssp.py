@@ -371,9 +371,9 @@ def cmd_export_ssp(args) -> int:
     package (default ``build/system.ssp``) and prints its path. Exit code 0.
     """
     from maglev import config, scenario
-    from .build import FMUS, build_fmus, stale_fmus
-
     from maglev.report import check_output_dir, check_output_file
+
+    from .build import FMUS, fmu_paths, stale_fmus
 
     cfg = config.load(getattr(args, "config", None), getattr(args, "set", None) or [])
     out_arg = args.out if getattr(args, "out", None) is not None else "build/system.ssp"
@@ -382,14 +382,12 @@ def cmd_export_ssp(args) -> int:
     if not str(fmus_arg).strip():
         raise ConfigError("--fmus is empty; give the folder of the built FMUs")
     folder = Path(fmus_arg)
-    fmus = {k: folder / f"{ident}.fmu" for k, (_, ident) in FMUS.items()}
     sc = scenario.build(cfg)                 # light: which FMUs the system needs
-    needed = {kind for _, kind, _ in component_table(sc)}
-    missing = stale_fmus(folder, [k for k in fmus if k in needed])
-    if missing:
+    kinds = {kind for _, kind, _ in component_table(sc)}
+    needed = [k for k in FMUS if k in kinds]           # (a foreign controller is no build's)
+    if stale_fmus(folder, needed):
         check_output_dir(folder, option="--fmus")
-    if missing:
-        fmus.update(build_fmus(folder, names=missing))
+    fmus = fmu_paths(folder, names=needed)
     out = export_ssp(sc, fmus, out_arg)
     for key in (("guideway", "modes_file"), ("roughness", "file")):
         f = cfg[key[0]][key[1]]

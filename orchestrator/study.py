@@ -320,7 +320,7 @@ class Session:
             raise ConfigError(f"--workers = {self.workers} is out of range; allowed [1, 256]")
         paths = None
         if self.need_fmus:
-            from .run import fmu_paths
+            from .build import fmu_paths
             paths = fmu_paths(self.fmus_dir)        # built once, here, if missing
         if self.scheduler:
             try:

@@ -22,7 +22,7 @@ from . import studies as S
 GAP_LIMIT_MM = 4.0
 DESIGN_SPEED_KMH = 110.0
 
-#: why an absolute figure differs from the paper's (spec section 8)
+#: why an absolute figure differs from the paper's (docs/model.md §8)
 WHY = ("the absolute gaps depend on the LQG weights, which the paper does not give (the "
        "`paper` preset is not calibrated to its figures yet), and on the roughness: the paper's "
        "was measured and had short waves that the smooth FRA spectrum lacks")
@@ -161,7 +161,7 @@ def dr_for_limit(agg, speed=DESIGN_SPEED_KMH, limit=GAP_LIMIT_MM):
 
 
 def findings(agg: list[dict], rows: list[dict], energy: np.ndarray | None) -> list[dict]:
-    """The findings of the paper (spec section 8), each with the measured numbers and
+    """The findings of the paper (docs/model.md §8), each with the measured numbers and
     ``status`` "reproduced", "not reproduced" or "not measured", and the reason."""
     out = []
 

@@ -1,4 +1,4 @@
-"""LQG design (spec section 6): stability for every load, presets, optimality of the gains."""
+"""LQG design (docs/model.md §6): stability for every load, presets, optimality of the gains."""
 
 import numpy as np
 import pytest

@@ -138,7 +138,7 @@ def test_model_description_ports_units_and_flags(fmus, name):
             assert v.start is None
         else:
             assert v.start is not None
-    # the controller contract (interfaces.md): these names, causalities and units
+    # the controller contract (docs/fmus.md §8): these names, causalities and units
     if name in ("controller", "pid"):
         for j in (1, 2, 3):
             assert (by_name[f"airgap_{j}"].causality, by_name[f"airgap_{j}"].unit) == ("input", "m")

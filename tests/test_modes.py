@@ -16,7 +16,7 @@ M25 = 2840.0          # 25 m, DR 1500 [kg/m]
 
 
 def ei_from_dr(L, dr):
-    """EI = P L^2 DR / 48 (spec section 4)."""
+    """EI = P L^2 DR / 48 (docs/model.md §4)."""
     return P_DR * L ** 2 * dr / 48.0
 
 
@@ -43,7 +43,7 @@ def gauss_nodes(length, n_sub, order=6):
 def test_table2_first_frequency(L, dr, m_t, f1_table):
     modes = simple_span_modes(L, ei_from_dr(L, dr), m_t * 1000.0, 3)
     f1 = modes.frequencies_hz[0]
-    # the spec promises Table 2 within 1 % (the table is printed to 3 digits)
+    # docs/model.md §4: Table 2 within 1 % (the table is printed to 3 digits)
     assert abs(f1 / f1_table - 1.0) < 0.01
     # and the ModeSet's frequency is exactly the closed form pi/(2 L^2) sqrt(EI/m)
     closed = math.pi / (2 * L ** 2) * math.sqrt(ei_from_dr(L, dr) / (m_t * 1000.0))

@@ -1,4 +1,4 @@
-"""Table 1 parameters, the magnet operating point (spec section 3) and Table 2 presets."""
+"""Table 1 parameters, the magnet operating point (docs/model.md §3) and Table 2 presets."""
 
 import math
 
@@ -35,15 +35,15 @@ def test_operating_point_balances_the_static_load(load):
     assert op.L0 == pytest.approx(MU0 * car.N ** 2 * car.A / (2 * car.z0), rel=1e-12)
 
 
-def test_normal_load_figures_of_the_spec():
+def test_normal_load_figures_of_the_model_page():
     op = OperatingPoint.of(VehicleParams.for_load("normal"))
-    assert op.i0[0] == pytest.approx(13.6, abs=0.05)      # spec section 3: 13.6 A
+    assert op.i0[0] == pytest.approx(13.6, abs=0.05)      # docs/model.md §3: 13.6 A
     assert op.L0 == pytest.approx(8.76, abs=0.005)        # 8.76 H
     assert op.F0[0] == pytest.approx(81.1e3, rel=1e-3)    # 81.1 kN
 
 
 def test_table1_literal_current_would_not_balance():
-    """The inconsistency the spec resolves: i0 = 20 A gives 175.2 kN, not the static load."""
+    """The inconsistency docs/model.md §3 resolves: i0 = 20 A gives 175.2 kN, not the static load."""
     car = VehicleParams.for_load("normal")
     assert magnet_force(20.0, car.z0, car) == pytest.approx(175.2e3, rel=1e-3)
 

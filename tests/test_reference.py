@@ -22,7 +22,7 @@ def baseline(reference_cache):
 
 
 def independent_rhs(sc, ctrl):
-    """The coupled equations of spec sections 2, 4 and 6, assembled magnet by magnet and mode
+    """The coupled equations of docs/model.md §2, §4 and §6, assembled magnet by magnet and mode
     by mode with explicit loops: a second, deliberately naive implementation of the coupling."""
     car = CarModel.of(sc.train.car)
     op = car.op

@@ -1,4 +1,4 @@
-"""The car model (spec section 2) against the component equations written out independently."""
+"""The car model (docs/model.md §2) against the component equations written out independently."""
 
 import numpy as np
 import pytest
@@ -13,7 +13,7 @@ def car():
 
 
 def spec_rhs(p, op, x, dv, r, rd):
-    """Spec section 2, equation by equation, without matrices."""
+    """docs/model.md §2, equation by equation, without matrices."""
     zc, th, zb = x[0], x[1], x[2:5]
     zcd, thd, zbd = x[5], x[6], x[7:10]
     di = x[10:13]
@@ -62,7 +62,7 @@ def test_open_loop_magnet_is_unstable_near_17_rad_s(car):
     ev = np.linalg.eigvals(car.A)
     unstable = ev[ev.real > 0]
     assert len(unstable) == 3                        # one per magnet
-    # spec section 6: "unstable open loop at about +17 rad/s (2.7 Hz)"
+    # docs/model.md §6: "unstable open loop at about +17 rad/s (2.7 Hz)"
     assert np.all(np.abs(unstable.imag) < 1e-9)
     assert 15.0 < unstable.real.min() and unstable.real.max() < 19.0
 

@@ -114,6 +114,16 @@ class Component:
     def output_names(cls):
         return tuple(p.name for p in cls.OUTPUTS)
 
+    @property
+    def input_index(self) -> dict:
+        """Input name -> its index in ``INPUTS`` (do not modify)."""
+        return self._in_index
+
+    @property
+    def output_index(self) -> dict:
+        """Output name -> its index in ``OUTPUTS`` (do not modify)."""
+        return self._out_index
+
     @classmethod
     def defaults(cls) -> dict:
         return {p.name: p.start for p in cls.PARAMETERS}

@@ -49,13 +49,13 @@ class _LinearController(Component):
 
 
 class ControllerComponent(_LinearController):
-    """The LQG levitation controller of one car (paper section 3.1, spec section 6).
+    """The LQG levitation controller of one car (paper section 3.1, docs/model.md §6).
 
     Designed at construction with :func:`~maglev.controller.design_lqg` for the car of its own
     parameters (the same names as the vehicle's, so it is designed for the same operating
     point) and the weights of ``preset``/``softness``/``gap_ref``/``accel_ref``.
 
-    Inputs per the controller contract (``interfaces.md``): ``airgap_j`` [m],
+    Inputs per the controller contract (``docs/fmus.md §8``): ``airgap_j`` [m],
     ``airgap_rate_j`` [m/s], ``current_j`` [A] (declared, unused by the LQG). Over a step the gap
     is taken as ``airgap + airgap_rate tau`` (from where and when it was set, until set again)
     and the rate held. Observer::
@@ -188,7 +188,7 @@ class PIDControllerComponent(_LinearController):
     and the gains ``kp`` [A/m], ``kd`` [A s/m], ``ki`` [A/(m s)], ``kc`` [V/A], ``tau_a`` [s]
     (:class:`~maglev.pid.PIDGains`), all gains tunable between steps (the state is kept).
 
-    Inputs per the controller contract (``interfaces.md``): ``airgap_j`` [m],
+    Inputs per the controller contract (``docs/fmus.md §8``): ``airgap_j`` [m],
     ``airgap_rate_j`` [m/s], ``current_j`` [A]. Over a step the gap is taken as
     ``airgap + airgap_rate tau`` and the current held (the contract has no current rate).
     Outputs: ``voltage_j = R i_0 + dv_j`` and ``voltage_rate_j = dv_j'`` (exact, with the

@@ -2,7 +2,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..errors import check_choice, check_range
+from ..errors import check_choice, check_range, gap_error
 from ..vehicle import CarModel
 from .base import Component
 from .discretisation import hold_matrices
@@ -265,9 +265,7 @@ class VehicleComponent(Component):
                 j = dz.index(min(dz))
                 te = t + h
                 self.status = "gap_closed"
-                self.message = (f"magnet {j + 1} touched the rail at t = {te:.4f} s, x = "
-                                f"{self._xc(te) + self.a[j]:.2f} m (gap fluctuation "
-                                f"{dz[j] * 1e3:.3f} mm)")
+                self.message = str(gap_error(j + 1, te, self._xc(te) + self.a[j], dz[j]))
 
     def _xc(self, t):
         return self.x_ref + self.V * (t - self.t_ref)

@@ -1,6 +1,6 @@
 """A foreign levitation controller for the tests: a PD law on the gap with a current loop.
 
-Written against the controller contract (shared/spec/interfaces.md) only, without any of the
+Written against the controller contract (docs/fmus.md §8) only, without any of the
 project's code, to show that any FMU honouring it can replace the LQG::
 
     i_ref_j = i0 + kp (airgap_j - z0) + kd airgap_rate_j        (gap opens -> more current)

@@ -1,0 +1,160 @@
+"""The layering rules of docs/architecture.md, read from the sources (static: no build, no run).
+
+The physics (``maglev/``) imports neither fmpy, pythonfmu nor ``orchestrator``; a slave script
+(``fmus/``) never imports ``orchestrator``; the monolithic reference never reaches the
+co-simulation's coupling code; no tracked file names a path outside the repository; the
+project's modules import each other without cycles.
+"""
+
+import ast
+import re
+import subprocess
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+PROJECT = ("maglev", "orchestrator")
+
+
+def _module_name(path: Path) -> str:
+    parts = path.relative_to(ROOT).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+MODULES = {_module_name(f): f for top in PROJECT for f in (ROOT / top).rglob("*.py")}
+
+
+def _imports(path: Path, package: str | None = None) -> set[str]:
+    """Every module ``path`` imports, anywhere in the file (inside functions too): absolute
+    names; ``from package import name`` gives ``package.name`` where that is a module."""
+    if package is None:
+        name = _module_name(path)
+        package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+    out = set()
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.Import):
+            out.update(a.name for a in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = package.split(".")[:len(package.split(".")) - (node.level - 1)]
+                mod = ".".join(base + ([node.module] if node.module else []))
+            else:
+                mod = node.module
+            for a in node.names:
+                sub = f"{mod}.{a.name}"
+                out.add(sub if sub in MODULES else mod)
+    return out
+
+
+def _top(names):
+    return {n.split(".")[0] for n in names}
+
+
+def test_the_module_table_is_read():
+    # the checks below would pass vacuously on an empty table
+    assert {"maglev.reference", "maglev.components.vehicle", "orchestrator.cli"} <= set(MODULES)
+    assert "orchestrator.master" in _imports(MODULES["orchestrator.run"])
+
+
+@pytest.mark.parametrize("name", sorted(n for n in MODULES if n.startswith("maglev")))
+def test_the_physics_imports_no_fmi_library_nor_the_orchestrator(name):
+    bad = _top(_imports(MODULES[name])) & {"fmpy", "pythonfmu", "orchestrator"}
+    assert not bad, f"{name} imports {sorted(bad)}"
+
+
+def test_slave_scripts_import_no_orchestrator():
+    scripts = sorted((ROOT / "fmus").rglob("*.py"))
+    assert len(scripts) >= 5                      # the four scripts and their slave module
+    for f in scripts:
+        bad = _top(_imports(f, package="")) & {"orchestrator"}
+        assert not bad, f"{f.relative_to(ROOT)} imports the orchestrator"
+
+
+def _closure(start: str) -> set[str]:
+    seen, todo = set(), [start]
+    while todo:
+        m = todo.pop()
+        if m in seen or m not in MODULES:
+            continue
+        seen.add(m)
+        todo.extend(_imports(MODULES[m]))
+    return seen
+
+
+def test_the_reference_does_not_use_the_coupling_code():
+    """The monolithic reference checks the co-simulation, so it shares none of its coupling:
+    not the masters and their instances (``orchestrator``), nor the co-simulation components
+    with their input model over a step (``maglev.components``), directly or through another
+    module."""
+    reached = _closure("maglev.reference")
+    assert "maglev.scenario" in reached and "maglev.vehicle" in reached
+    bad = sorted(m for m in reached if m.startswith(("orchestrator", "maglev.components")))
+    assert not bad, f"maglev.reference reaches {bad}"
+
+
+#: pieces of paths outside the repository (written split, so that this file does not hold them)
+_OUTSIDE = re.compile("|".join([r"\.\./" + "shared", "/" + "work/", "shared/" + "spec",
+                                "/" + "home/", "/" + "Users/", "/" + "tmp/" + "pytest"]))
+
+
+def test_no_tracked_file_names_a_path_outside_the_repository():
+    files = subprocess.run(["git", "ls-files"], cwd=ROOT, capture_output=True, text=True,
+                           check=True).stdout.split()
+    assert "README.md" in files
+    hits = []
+    for name in files:
+        try:
+            text = (ROOT / name).read_text()
+        except (UnicodeDecodeError, FileNotFoundError):       # figures; a file being deleted
+            continue
+        for k, line in enumerate(text.splitlines(), 1):
+            if _OUTSIDE.search(line):
+                hits.append(f"{name}:{k}: {line.strip()}")
+    assert not hits, "\n".join(hits)
+
+
+#: the one cycle left: orchestrator.run imports ``finish`` from the command line; it goes when
+#: run.py imports it from orchestrator.outcome (where it lives now)
+KNOWN_CYCLE_EDGES = {("orchestrator.run", "orchestrator.cli")}
+
+
+def _cycles(graph) -> list[list[str]]:
+    """Strongly connected components with more than one module (Tarjan)."""
+    index, low, stack, on, out = {}, {}, [], set(), []
+
+    def visit(v):
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on.add(v)
+        for w in graph[v]:
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = []
+            while True:
+                w = stack.pop()
+                on.discard(w)
+                comp.append(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                out.append(sorted(comp))
+
+    for v in graph:
+        if v not in index:
+            visit(v)
+    return out
+
+
+def test_no_import_cycles():
+    """No two project modules import each other, directly or around a loop (imports inside
+    functions count: they only hide a cycle)."""
+    graph = {m: {i for i in _imports(f) if i in MODULES and i != m} for m, f in MODULES.items()}
+    assert _cycles({"a": {"b"}, "b": {"a"}, "c": set()}) == [["a", "b"]]    # the detector
+    for a, b in KNOWN_CYCLE_EDGES:
+        graph[a].discard(b)
+    assert _cycles(graph) == []
