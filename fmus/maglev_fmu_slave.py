@@ -1,7 +1,8 @@
 """The one pythonfmu slave of the maglev FMUs: the class decorator :func:`slave` makes a
 script's class the FMI 2.0 co-simulation slave of a component of :mod:`maglev.components`.
 
-Each script under ``fmus/`` is a few lines naming its component and its modelDescription text;
+Each script under ``fmus/`` is a few lines naming its component, with its modelDescription's
+description as the class docstring;
 this module declares the component's ports as FMI variables (value reference = port index of
 :class:`~maglev.components.fmi.FmuAdapter`), routes the FMI calls to the adapter, serialises the
 FMU state and completes the modelDescription (units, feedthrough dependencies,
@@ -15,7 +16,9 @@ declares ``class Name(Fmi2Slave)`` literally, and :func:`slave` adds the methods
 class (nothing between it and ``Fmi2Slave``).
 
 :func:`orchestrator.build.build_fmus` ships this file in every FMU's ``resources/`` beside the
-script and the ``maglev`` package; in a checkout the scripts find it in ``fmus/``.
+script and the ``maglev`` package, where pythonfmu's binary puts ``resources/`` first on the
+path before it imports the script; the build puts ``fmus/`` there (``Fmi2Slave`` is re-exported
+here, so that a script needs two imports).
 """
 
 import abc
@@ -27,6 +30,8 @@ from pythonfmu import (Boolean, DefaultExperiment, Fmi2Causality, Fmi2Slave, Fmi
 from pythonfmu.enums import Fmi2Status
 
 from maglev.components.fmi import FmuAdapter, annotate_model_description
+
+__all__ = ["Fmi2Slave", "slave", "register_ports"]
 
 _TYPES = {"Real": Real, "Integer": Integer, "Boolean": Boolean, "String": String}
 _CAUSALITY = {"parameter": Fmi2Causality.parameter, "input": Fmi2Causality.input,
@@ -56,17 +61,16 @@ def register_ports(slave, adapter) -> None:
         slave.register_variable(_TYPES[p.type](p.name, **kw))
 
 
-def slave(component, description: str):
+def slave(component):
     """Class decorator: make the decorated ``class Name(Fmi2Slave)`` the FMI slave of
-    ``component``.
+    ``component``; the class's docstring (its whitespace joined) is the modelDescription's
+    ``description``.
 
     Parameters
     ----------
     component : type
-        A :class:`maglev.components.base.Component` subclass; the class should be named
+        A :class:`maglev.components.base.Component` subclass; the class must be named
         ``component.MODEL_NAME`` (the FMU's model identifier).
-    description : str
-        The modelDescription's ``description``.
 
     Returns
     -------
@@ -123,7 +127,7 @@ def slave(component, description: str):
 
     members = dict(
         __init__=__init__, author=AUTHOR, version=VERSION, license=LICENSE,
-        description=description, default_experiment=DefaultExperiment(**DEFAULT_EXPERIMENT),
+        default_experiment=DefaultExperiment(**DEFAULT_EXPERIMENT),
         setup_experiment=setup_experiment, exit_initialization_mode=exit_initialization_mode,
         do_step=do_step, get_real=get_real, set_real=set_real, _get_fmu_state=_get_fmu_state,
         _set_fmu_state=_set_fmu_state, _fmu_state_to_bytes=staticmethod(_fmu_state_to_bytes),
@@ -135,6 +139,7 @@ def slave(component, description: str):
                             f"class {component.MODEL_NAME}(Fmi2Slave)")
         for name, value in members.items():
             setattr(cls, name, value)
+        cls.description = " ".join((cls.__doc__ or "").split())
         abc.update_abstractmethods(cls)         # do_step is now defined
         # pythonfmu 0.7's binary, at every fmi2Instantiate, executes the script once more in
         # the module's globals (so runs this decorator) and then releases a reference to those

@@ -81,7 +81,7 @@ class GuidewayLine:
         # outside [0, length], where the mode shapes are zero: no mask needed.
         g = np.floor(x * self._inv_length).astype(np.intp)
         np.clip(g, 0, self.n_girders - 1, out=g)
-        p, dp = self.modes._shapes(x - g * self.girder_length)
+        p, dp = self.modes.phi_dphi(x - g * self.girder_length)
         Phi = np.zeros((k, self.n_girders, self.n_modes))
         dPhi = np.zeros((k, self.n_girders, self.n_modes))
         ar = self._arange[:k] if k <= len(self._arange) else np.arange(k)

@@ -141,9 +141,14 @@ def write_timeseries(res: RunResult, path: Path) -> None:
                                              fmt="%.9g"))
 
 
+def summary_json(summary: dict) -> str:
+    """The text of a ``summary.json``: strict JSON (a value that is not finite is written as
+    null, numpy numbers and arrays as numbers and lists), indented, with a final newline."""
+    return json.dumps(_finite(summary), indent=2, default=_json_default, allow_nan=False) + "\n"
+
+
 def write_summary(summary: dict, path: Path) -> None:
-    # strict JSON: a value that is not finite is written as null
-    text = json.dumps(_finite(summary), indent=2, default=_json_default, allow_nan=False) + "\n"
+    text = summary_json(summary)
     atomic_write(path, lambda fh: fh.write(text))
 
 

@@ -139,7 +139,7 @@ def build(cfg: dict) -> Scenario:
     profile = make_profile(level=r["level"], seed=r["seed"], file=r["file"] or None,
                            x_start=x0, x_end=x1, fade_in_m=FADE_FRACTION * lead_in,
                            psd_shape=r["psd"])
-    profile = _ZeroBefore(profile, x0)
+    profile = ZeroBefore(profile, x0)
     softness = c["softness"]
     weights = (LQGWeights.preset(c["preset"]) if softness < 0 else LQGWeights.from_softness(softness))
     from .config import controller_kind
@@ -162,7 +162,7 @@ def build(cfg: dict) -> Scenario:
     return sc
 
 
-class _ZeroBefore:
+class ZeroBefore:
     """Roughness that is exactly zero before ``x0`` (where the profile itself fades in from 0)."""
 
     def __init__(self, profile, x0):

@@ -143,6 +143,10 @@ def build_fmus(out_dir=DEFAULT_DIR, names=None, **options) -> dict:
     for name in names:
         script, ident = FMUS[name]
         before = set(sys.path)
+        # the script imports the shared slave module, which sits in fmus/ in the checkout (in
+        # the FMU beside the script, in resources/, which pythonfmu's binary puts on the path)
+        if str(SLAVE_MODULE.parent) not in sys.path:
+            sys.path.insert(0, str(SLAVE_MODULE.parent))
         # built in a temporary folder beside the destination and renamed into place, so that
         # an interrupt or a failure never leaves a half-written .fmu (an older one stays)
         tmp = Path(tempfile.mkdtemp(prefix=f".{ident}.", suffix=".part", dir=out))

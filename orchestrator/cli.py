@@ -25,6 +25,7 @@ write through :func:`maglev.report.atomic_write`.
 from __future__ import annotations
 
 import argparse
+import importlib
 import sys
 import time
 
@@ -96,39 +97,21 @@ def cmd_reference(args) -> int:
         return finish(sc, res, summary, out, f"reference, V = {sc.V*3.6:.0f} km/h")
 
 
-def cmd_run(args) -> int:
-    from .run import cmd_run as run
-    return run(args)
+def _deferred(module: str, function: str):
+    """The command ``function`` of ``orchestrator.<module>``, imported when it runs (so that
+    the parser and ``--help`` do not load fmpy, Dask or matplotlib)."""
+    def command(args) -> int:
+        return getattr(importlib.import_module(f"orchestrator.{module}"), function)(args)
+    command.__name__ = function
+    return command
 
 
-def cmd_build(args) -> int:
-    from .build import cmd_build as build
-    return build(args)
-
-
-def cmd_export_ssp(args) -> int:
-    from .ssp import cmd_export_ssp as export
-    return export(args)
-
-
-def cmd_compare(args) -> int:
-    from .compare import cmd_compare as compare
-    return compare(args)
-
-
-def cmd_study(args) -> int:
-    from .study import cmd_study as study
-    return study(args)
-
-
-def cmd_criterion(args) -> int:
-    from .criterion import cmd_criterion as criterion
-    return criterion(args)
-
-
-COMMANDS = {"reference": cmd_reference, "run": cmd_run, "build": cmd_build,
-            "export-ssp": cmd_export_ssp, "compare-controllers": cmd_compare,
-            "study": cmd_study, "criterion": cmd_criterion}
+COMMANDS = {"reference": cmd_reference, "run": _deferred("run", "cmd_run"),
+            "build": _deferred("build", "cmd_build"),
+            "export-ssp": _deferred("ssp", "cmd_export_ssp"),
+            "compare-controllers": _deferred("compare", "cmd_compare"),
+            "study": _deferred("study", "cmd_study"),
+            "criterion": _deferred("criterion", "cmd_criterion")}
 
 
 def main(argv=None) -> int:

@@ -167,7 +167,7 @@ class Store:
             return None
 
     def put(self, case: dict, result: dict, version: str) -> dict:
-        from maglev.report import _finite, _json_default
+        from maglev.report import summary_json
         summary = dict(result["summary"])
         summary.update(key=case["key"], engine=case["engine"], project_version=version)
         d = self.cases / case["key"]
@@ -177,8 +177,7 @@ class Store:
             np.savetxt(buf, result["energy"], delimiter=",", fmt="%.9g", comments="",
                        header="time_s,E_K_J,E_S_J,E_C_J,E_M_J,E_D_J")
             _atomic_write(d / "energy.csv", buf.getvalue())
-        _atomic_write(d / "summary.json", json.dumps(_finite(summary), indent=2,
-                                                     default=_json_default, allow_nan=False) + "\n")
+        _atomic_write(d / "summary.json", summary_json(summary))
         return summary
 
     def energy(self, key: str):

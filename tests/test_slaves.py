@@ -31,6 +31,7 @@ def scripts():
     later in this process imports its own copy); sys.path and the shared slave module are put
     back afterwards."""
     path, mods = list(sys.path), {}
+    sys.path.insert(0, str(SLAVE_MODULE.parent))      # as the build does (docs/fmus.md)
     for name, (script, _) in FMUS.items():
         spec = importlib.util.spec_from_file_location(f"_checkout_{script.stem}", script)
         mods[name] = importlib.util.module_from_spec(spec)
@@ -48,7 +49,8 @@ def test_each_script_declares_its_class_for_the_binary(scripts, name):
     assert cls.__bases__ == (Fmi2Slave,)                 # nothing in between (module docstring)
     assert cls.__name__ == COMPONENTS[name].MODEL_NAME == ident
     assert not getattr(cls, "__abstractmethods__", None)
-    assert len(script.read_text().splitlines()) <= 40     # a few lines naming the component
+    assert len(script.read_text().splitlines()) <= 30     # a few lines naming the component
+    assert cls.description == " ".join(cls.__doc__.split())     # the modelDescription's
 
 
 def test_the_decorator_refuses_a_base_class_in_between():
@@ -59,7 +61,7 @@ def test_the_decorator_refuses_a_base_class_in_between():
             return True
 
     with pytest.raises(TypeError, match=r"class MaglevVehicle\(Fmi2Slave\)"):
-        @maglev_fmu_slave.slave(VehicleComponent, description="")
+        @maglev_fmu_slave.slave(VehicleComponent)
         class MaglevVehicle(Base):
             pass
 

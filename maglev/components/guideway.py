@@ -99,7 +99,7 @@ class GuidewayComponent(Component):
         from ..modes import girder_modes, read_modes_file
         from ..parameters import GirderParams
         from ..roughness import make_profile
-        from ..scenario import _ZeroBefore
+        from ..scenario import ZeroBefore
 
         p, name = self.params, self.MODEL_NAME
         ng = check_int(f"{name}.girders", p["girders"], 1, None)
@@ -135,7 +135,7 @@ class GuidewayComponent(Component):
         profile = make_profile(level=level, seed=p["roughness_seed"],
                                file=p["roughness_file"] or None, x_start=x0, x_end=x1,
                                fade_in_m=p["fade_in_length"], psd_shape=p["roughness_psd"])
-        self.roughness = _ZeroBefore(profile, x0)
+        self.roughness = ZeroBefore(profile, x0)
         z0, s0 = profile.z_slope(np.array([float(x0)]))
         self._rough_within = None
         if not (z0[0] == 0.0 and s0[0] == 0.0):
