@@ -30,7 +30,8 @@ from maglev.reference import solve_reference
 from maglev.results import RunResult
 from orchestrator import instances
 from orchestrator.master import ALGORITHMS, DEFAULT_METHOD, DEFAULT_STEP
-from orchestrator.run import cosimulate, fmu_paths
+from orchestrator.build import fmu_paths
+from orchestrator.run import cosimulate
 
 
 def timed_fmu_calls():
