@@ -1,14 +1,22 @@
 """Monolithic reference: the whole train-controller-guideway system as one ODE.
 
-All cars, their controllers and all girders are integrated together with scipy's solve_ivp
-(RK45) at tight tolerance. The coupling is written here directly (surface under each magnet, magnet
-forces on the girders), independently of how the FMUs exchange signals, so that the
-co-simulation can be verified against it. The state is::
+All cars, their controllers and all girders are integrated together. The coupling is written
+here directly (surface under each magnet, magnet forces on the girders), independently of how
+the FMUs exchange signals, so that the co-simulation can be verified against it. The state is::
 
     Y = [q, q', X (13 per car), Xc (controller states per car), E_C, E_M, E_D (per car)]
 
-Integration is split at every time a magnet crosses a support, where the surface slope (and
-so r_j') jumps, so that the integrator never steps across a discontinuity.
+The default integrator (``method="pieces"``, :func:`solve_reference`) is the Dormand-Prince
+5(4) Runge-Kutta at fixed steps on the pieces between the instants at which some magnet
+crosses a break of the roughness spline or of the mode shapes (supports among them): inside a
+piece the right-hand side is smooth (polynomial roughness, smooth mode shapes), so a
+fifth-order step keeps its order there, while an adaptive solver stepping across the breaks
+(the spline's third derivative jumps every 0.05 m) is held to steps of a fraction of a
+millisecond. With the linear magnet the right-hand side is affine in the state with a
+coupling of rank 3 n_m (:meth:`ReferenceSystem.stage_matrices`), assembled for many stages at
+once, so that a stage costs three matrix-vector products. scipy's adaptive solvers stay
+available (``method="RK45"``, the former default, at rtol 1e-8), split at every support
+crossing where the surface slope (and so r_j') jumps.
 
 With ``vehicle.magnet = "nonlinear"`` the magnets' force and current equations are the exact
 ones (:meth:`ReferenceSystem.magnet_remainder`, in the physical current and gap; the vehicle
@@ -105,6 +113,9 @@ class ReferenceSystem:
         self.i0, self.ki = np.tile(op.i0, nc), np.tile(op.k_i, nc)
         self.c_mag = 2.0 * op.L0 * op.z0               # mu0 N^2 A
         self.z0, self.L0, self.R, self.m_b = op.z0, op.L0, op.R, p.m_b
+        # for rhs_stage: the surface and its rate enter Z' through one matrix
+        self.Bzrr = np.hstack([self.Bzr, self.Bzrd])
+        self.line_k, self.line_c = sc.line.stiffness, sc.line.damping
 
     def magnet_remainder(self, Z, r, rd):
         """What the nonlinear magnet adds to the linear block (``Z`` (nz,) or (nz, N)).
@@ -167,6 +178,102 @@ class ReferenceSystem:
         Ed = np.stack([f * w, -dF * zbd, self.cs * sd * sd]).reshape(3, self.nc, 3).sum(axis=2)
         return np.concatenate([qd, qdd, Zd, Ed.T.ravel()])
 
+    def rhs_stage(self, Y, M, w, Phi):
+        """:meth:`rhs` with the time functions already evaluated (the fixed-step hot path).
+
+        ``M`` (2 n_m, 2 n_q) and ``w`` (2 n_m,) give the surface and its rate under the magnets
+        as ``[r, r'] = M [q, q'] + w``: ``M = [[Phi, 0], [V dPhi, Phi]]``, ``w = [z_r, V z_r']``;
+        ``Phi`` (n_m, n_q) are the mode shapes under the magnets.
+        """
+        nq2, nm = 2 * self.nq, 3 * self.nc
+        Z = Y[self.sl_z]
+        rr = M @ Y[:nq2] + w
+        r, rd = rr[:nm], rr[nm:]
+        Zd = self.Azz @ Z + self.Bzrr @ rr
+        if self.nonlinear:
+            dZd, dF = self.magnet_remainder(Z, r, rd)
+            Zd += dZd
+        else:
+            dF = self.CF @ Z + self.kz * r
+        q, qd = Y[self.sl_q], Y[self.sl_qd]
+        qdd = Phi.T @ (self.F0 + dF) - self.line_k * q - self.line_c * qd
+        s, sd, wv, zbd = (self.Tenergy @ Z).reshape(4, -1)
+        f = self.ks * s + self.cs * sd
+        Ed = np.stack([f * wv, -dF * zbd, self.cs * sd * sd]).reshape(3, self.nc, 3).sum(axis=2)
+        return np.concatenate([qd, qdd, Zd, Ed.T.ravel()])
+
+    def constant_matrix(self):
+        """The time-invariant part ``A0`` of ``y' = A0 y + L_k R_k y + b_k`` (see
+        :meth:`stage_matrices`), ``y = [q, q', Z]``: the free girder modes and the
+        vehicle-controller block."""
+        nq = self.nq
+        nz = self.Azz.shape[0]
+        ny = 2 * nq + nz
+        ar = np.arange(nq)
+        A0 = np.zeros((ny, ny))
+        A0[ar, nq + ar] = 1.0
+        A0[nq + ar, ar] = -self.line_k
+        A0[nq + ar, nq + ar] = -self.line_c
+        A0[2 * nq:, 2 * nq:] = self.Azz
+        return A0
+
+    def stage_matrices(self, Phi, dPhi, zr, zs, out=None):
+        """The linear system at k instants as ``y' = A0 y + L_k (R_k y) + b_k``, ``y = [q, q', Z]``.
+
+        ``Phi``, ``dPhi`` (k, n_m, n_q): mode shapes and slopes under the magnets; ``zr``,
+        ``zs`` (k, n_m): roughness and its slope there. With the linear magnet the whole
+        right-hand side but the energies (quadratic, :meth:`energy_rates`) is this affine
+        map; the coupling passes through the 3 n_m signals ``R_k y`` = (force increment
+        without the roughness's share ``kz Phi q + CF Z``, surface ``Phi q`` and its rate
+        ``Phi q' + V dPhi q`` under the magnets), so that assembling ``R_k`` and ``L_k`` for
+        many instants at once is cheap and leaves three matrix-vector products per stage.
+
+        Parameters
+        ----------
+        out : tuple, optional
+            ``(R, L, b)`` of a previous call with at least k instants, reused (their constant
+            blocks are already in place; only the time-varying ones are written).
+
+        Returns
+        -------
+        R : numpy.ndarray, shape (k, 3 n_m, n_y)
+        L : numpy.ndarray, shape (k, n_y, 3 n_m)
+        b : numpy.ndarray, shape (k, n_y)
+        """
+        k, nm, nq = Phi.shape
+        V = self.sc.V
+        nz = self.Azz.shape[0]
+        ny = 2 * nq + nz
+        if out is None or out[0].shape[0] < k:
+            R = np.zeros((k, 3 * nm, ny))
+            R[:, :nm, 2 * nq:] = self.CF
+            L = np.zeros((k, ny, 3 * nm))
+            L[:, 2 * nq:, nm:2 * nm] = self.Bzr                 # Z' += Bzr r + Bzrd r'
+            L[:, 2 * nq:, 2 * nm:] = self.Bzrd
+            b = np.zeros((k, ny))
+        else:
+            R, L, b = (a[:k] for a in out)
+        np.multiply(self.kz[:, None], Phi, out=R[:, :nm, :nq])
+        R[:, nm:2 * nm, :nq] = Phi
+        np.multiply(V, dPhi, out=R[:, 2 * nm:, :nq])
+        R[:, 2 * nm:, nq:2 * nq] = Phi
+        L[:, nq:2 * nq, :nm] = Phi.transpose(0, 2, 1)          # q'' += Phi^T dF
+        b[:, nq:2 * nq] = np.einsum("kmn,km->kn", Phi, self.F0 + self.kz * zr)
+        b[:, 2 * nq:] = zr @ self.Bzr.T + V * (zs @ self.Bzrd.T)
+        return R, L, b
+
+    def energy_rates(self, y, Phi, zr):
+        """E_C', E_M', E_D' of every car (k, 3 n_c) at k instants of ``y = [q, q', Z]`` (k, n_y)
+        with the linear magnet (paper Eq. 15, as in :meth:`rhs`)."""
+        nq = self.nq
+        Z = y[:, 2 * nq:]
+        r = np.einsum("kmn,kn->km", Phi, y[:, :nq]) + zr
+        dF = Z @ self.CF.T + self.kz * r
+        s, sd, w, zbd = (Z @ self.Tenergy.T).reshape(len(y), 4, -1).transpose(1, 0, 2)
+        f = self.ks * s + self.cs * sd
+        Ed = np.stack([f * w, -dF * zbd, self.cs * sd * sd], axis=1)      # (k, 3, n_m)
+        return Ed.reshape(len(y), 3, self.nc, 3).sum(axis=3).transpose(0, 2, 1).reshape(len(y), -1)
+
     def gap_margin(self, t, Y):
         """z_0 - max_j |dz_j|: crosses zero when a gap closes or opens beyond the nominal gap."""
         q, qd, X, _ = self.unpack(Y)
@@ -217,9 +324,237 @@ class ReferenceSystem:
                          energy=energy, info={"spans_per_girder": sc.girder.n_spans})
 
 
+def _dp5():
+    """Dormand-Prince 5(4) (scipy's RK45): A (7, 7) with the FSAL row, b (6,), c (7,) and
+    the 4th-order dense output P (7, 4)."""
+    from scipy.integrate import RK45 as m
+    A = np.zeros((7, 7))
+    A[:6, :5] = m.A
+    A[6, :6] = m.B
+    return A, np.array(m.B), np.append(m.C, 1.0), np.array(m.P)
+
+
+#: The fixed-step method of :func:`solve_reference`.
+PIECES = "pieces"
+#: Its largest step [s], and the largest ``h omega_max`` of a step (omega_max the fastest
+#: eigenvalue of the girders and of the vehicle-controller block [rad/s]). At h omega = 1.5
+#: the Dormand-Prince 5 step is well inside its stability region (|h lambda| < 3.3 on the
+#: imaginary axis) and its local error on the fastest mode is about (h omega)^6/720 = 2 %
+#: of that mode's small share: on the baseline the gap histories move by 2.5e-6 of their
+#: peak against steps of 1/omega_max (docs/model.md, "Monolithic reference").
+MAX_STEP_S = 2e-3
+STEP_OMEGA = 1.5
+
+
+def _roughness_breaks(rough):
+    """Break points [m] of the roughness's piecewise polynomial, or None if it has none known
+    (a roughness object that is not a :class:`~maglev.roughness.RoughnessProfile`)."""
+    for _ in range(4):
+        b = getattr(rough, "breaks", None)
+        if b is not None:
+            return np.asarray(b, dtype=float)
+        inner = getattr(rough, "profile", None)
+        if inner is None:
+            return None
+        rough = inner
+    return None
+
+
+def _mode_breaks(sc):
+    """Break points [m] of the mode shapes along the line (the elements of piecewise cubic
+    modes; the supports for the analytic ones)."""
+    span = sc.girder.span_m
+    sup = np.arange(sc.line.n_girders * sc.girder.n_spans + 1) * span
+    modes = sc.line.modes
+    if modes is None:
+        return np.zeros(0)
+    x = getattr(modes._shapes, "x", None)
+    if x is None:
+        return sup
+    L = sc.line.girder_length
+    return np.concatenate([sup, (np.arange(sc.line.n_girders)[:, None] * L + x[None, :]).ravel()])
+
+
+def piece_grid(sc, t_end, h_max):
+    """Steps of the fixed-step method: the pieces between the times at which some magnet
+    crosses a break of the roughness or of the mode shapes (the supports among them), cut into
+    equal steps of at most ``h_max`` [s].
+
+    Returns
+    -------
+    start, h : numpy.ndarray
+        Start time and length of every step [s].
+    jump : numpy.ndarray of bool
+        Steps that start where the right-hand side may jump (a support crossing: the slope of
+        the mode shapes jumps there), so that their first stage is evaluated afresh.
+    """
+    rb = _roughness_breaks(sc.roughness)
+    X = np.concatenate([rb, _mode_breaks(sc)])
+    V, x0 = sc.V, sc.x_front0
+    lo, hi = x0 + sc.offsets.min(), x0 + sc.offsets.max() + V * t_end
+    X = np.unique(X[(X > lo) & (X < hi)])
+    tk = ((X[None, :] - x0 - sc.offsets[:, None]) / V).ravel()
+    tb = np.unique(np.concatenate([[0.0, t_end], tk[(tk > 0.0) & (tk < t_end)]]))
+    # breaks closer than 1e-9 s are one (a sliver step would be harmless but wasted)
+    tb = tb[np.concatenate([[True], np.diff(tb) > 1e-9])]
+    tb[-1] = t_end
+    L = np.diff(tb)
+    n = np.maximum(1, np.ceil(L / h_max - 1e-9).astype(np.intp))
+    h = np.repeat(L / n, n)
+    first = np.cumsum(n) - n
+    start = np.repeat(tb[:-1], n) + (np.arange(n.sum()) - np.repeat(first, n)) * h
+    ct = sc.crossing_times()
+    jump = np.zeros(start.size, dtype=bool)
+    if ct.size:
+        k = np.clip(np.searchsorted(ct, start), 0, ct.size - 1)
+        k2 = np.clip(k - 1, 0, ct.size - 1)
+        jump = np.minimum(np.abs(ct[k] - start), np.abs(ct[k2] - start)) < 2e-9
+    jump[0] = True
+    return start, h, jump
+
+
+def _solve_pieces(sysm, sc, t_out, t_end, h_max, chunk=64):
+    """Dormand-Prince 5(4) at fixed steps on the pieces of :func:`piece_grid`, the samples
+    from its dense output (see :func:`solve_reference`).
+
+    Returns (t, Y at the samples, failure or None, right-hand side evaluations, steps done).
+    """
+    A, b, c, P = _dp5()
+    ns = 7                                  # six stages and the FSAL one (the next first)
+    bE = np.append(b, 0.0)
+    start, h, jump = piece_grid(sc, t_end, h_max)
+    nstep = start.size
+    nm, nq = 3 * sysm.nc, sysm.nq
+    V = sc.V
+    # stage times pulled 1e-9 of a step inside it, so that a stage at a step end evaluates
+    # the surface and the mode shapes on the piece's own side of a break (the slope of the
+    # shapes jumps at a support); the shift changes the result by ~1e-9 h |Y''|
+    ce = 1e-9 + c * (1.0 - 2e-9)
+    ny = sysm.sl_e.start
+    linear = not sysm.nonlinear
+    A0 = sysm.constant_matrix() if linear else None
+    bufs = None
+    Y = np.zeros(sysm.n)
+    Yend = np.empty((sysm.n, nstep + 1))
+    Yend[:, 0] = Y
+    nk = ny if linear else sysm.n
+    # samples: sample m lies in step sample_step[m] at the fraction theta[m] of it
+    end = start + h
+    sample_step = np.minimum(np.searchsorted(end, t_out - 1e-12), nstep - 1)
+    theta = np.clip((t_out - start[sample_step]) / h[sample_step], 0.0, 1.0)
+    Ys = np.empty((sysm.n, t_out.size))
+    failed = None
+    done = 0
+    n_rhs = 0
+    K_last = None
+    for s0 in range(0, nstep, chunk):
+        try:
+            interrupt.check()         # a safe point: the samples reached so far are kept
+        except Interrupted as e:
+            failed = e
+            break
+        s1 = min(nstep, s0 + chunk)
+        m = s1 - s0
+        tt = start[s0:s1, None] + ce[None, :] * h[s0:s1, None]        # (m, ns)
+        x = sc.positions(tt.ravel())                                 # (m ns, nm)
+        Phi, dPhi = sc.line.Phi_dPhi(x.ravel())
+        zr, zs = sc.roughness.z_slope(x)
+        kk = tt.size
+        Phi = Phi.reshape(kk, nm, nq)
+        dPhi = dPhi.reshape(kk, nm, nq)
+        Kc = np.empty((m, ns, nk))
+        ysc = np.empty((m, ns, nk))
+        if linear:
+            Rs, Ls, bs = bufs = sysm.stage_matrices(Phi, dPhi, zr, zs, bufs)
+        else:
+            M = np.zeros((kk, 2 * nm, 2 * nq))
+            M[:, :nm, :nq] = Phi
+            M[:, nm:, :nq] = V * dPhi
+            M[:, nm:, nq:] = Phi
+            w = np.concatenate([zr, V * zs], axis=1)
+        y = Y[:nk]
+        for st in range(s0, s1):
+            hs = h[st]
+            K = Kc[st - s0]
+            yv = ysc[st - s0]
+            i = (st - s0) * ns
+            for j in range(ns):
+                yj = yv[j]
+                if j == 0:
+                    yj[:] = y
+                    if K_last is not None and not jump[st]:
+                        K[0] = K_last             # FSAL: the last stage of the step before
+                        continue
+                elif j == 1:
+                    np.multiply(K[0], hs * A[1, 0], out=yj)
+                    yj += y
+                else:
+                    np.dot(A[j, :j], K[:j], out=yj)
+                    yj *= hs
+                    yj += y
+                Kj = K[j]
+                n_rhs += 1
+                if linear:
+                    np.dot(A0, yj, out=Kj)
+                    Kj += Ls[i + j] @ (Rs[i + j] @ yj)
+                    Kj += bs[i + j]
+                else:
+                    Kj[:] = sysm.rhs_stage(yj, M[i + j], w[i + j], Phi[i + j])
+            y = yv[6]                             # y_(n+1): the FSAL stage's argument
+            K_last = K[6]
+            Yend[:nk, st + 1] = y
+        if linear:
+            # the energies are quadratures of the stage values with the same weights
+            Ed = sysm.energy_rates(ysc.reshape(kk, ny), Phi, zr).reshape(m, ns, -1)
+            dE = np.einsum("j,kje->ke", bE, Ed) * h[s0:s1, None]
+            Yend[ny:, s0 + 1:s1 + 1] = (Y[ny:] + np.cumsum(dE, axis=0)).T
+            KE = np.concatenate([Kc, Ed], axis=2)
+        else:
+            KE = Kc
+        # the gap margin at the step ends of the chunk; a crossing is located by the
+        # adaptive solver over the step in which it happens
+        with np.errstate(invalid="ignore", over="ignore"):
+            te = end[s0:s1]
+            xe = sc.positions(te)
+            Pe, _ = sc.line.Phi_dPhi(xe.ravel())
+            re = np.einsum("kmn,nk->km", Pe.reshape(m, nm, nq), Yend[:nq, s0 + 1:s1 + 1])
+            re = re + sc.roughness.z(xe)
+            Xe = Yend[sysm.sl_x, s0 + 1:s1 + 1].reshape(sysm.nc, 13, -1)[:, 2:5].reshape(nm, -1)
+            margin = sysm.car.op.z0 - np.abs(Xe.T - re).max(axis=1)
+        bad = np.flatnonzero(~(margin >= 0.0))
+        s_ok = s1 if not bad.size else s0 + int(bad[0])
+        # dense output of the samples in the steps completed: y_n + h K^T P [th, th^2, ..]
+        sel = np.flatnonzero((sample_step >= s0) & (sample_step < s_ok))
+        if sel.size:
+            k = sample_step[sel] - s0
+            th = theta[sel]
+            pw = th[:, None] ** np.arange(1, P.shape[1] + 1)
+            wts = (pw @ P.T) * h[sample_step[sel]][:, None]            # (n_s, ns)
+            Ys[:, sel] = Yend[:, sample_step[sel]] + np.einsum("sj,sjn->ns", wts, KE[k])
+        if bad.size:
+            failed = _locate_failure(sysm, start[s_ok], end[s_ok], Yend[:, s_ok])
+            done = s_ok
+            break
+        Y = Yend[:, s1].copy()
+        done = s1
+    ok = sample_step < done
+    return t_out[ok], Ys[:, ok], failed, n_rhs, done
+
+
+def _locate_failure(sysm, t0, t1, Y0):
+    """Where in [t0, t1] the gap margin crosses zero (RK45 with its event), as the error."""
+    ev = lambda t, Y: sysm.gap_margin(t, Y)     # noqa: E731
+    ev.terminal, ev.direction = True, -1
+    sol = solve_ivp(sysm.rhs, (t0, t1), Y0, method="RK45", rtol=1e-8, atol=1e-11, events=ev)
+    if sol.status == 1:
+        return _gap_failure(sysm, sol.t_events[0][0], sol.y_events[0][0])
+    return _gap_failure(sysm, t1, sol.y[:, -1])
+
+
 def solve_reference(sc: Scenario, controller: LinearController | None = None, *,
-                    rtol: float = 1e-8, atol: float = 1e-11, method: str = "RK45", sample_step: float | None = None,
-                    t_end: float | None = None, magnet: str | None = None) -> RunResult:
+                    rtol: float = 1e-8, atol: float = 1e-11, method: str = "pieces",
+                    sample_step: float | None = None, t_end: float | None = None,
+                    magnet: str | None = None, max_step: float | None = None) -> RunResult:
     """Integrate the coupled system of ``sc`` from static equilibrium to ``t_end``.
 
     Parameters
@@ -229,13 +564,18 @@ def solve_reference(sc: Scenario, controller: LinearController | None = None, *,
         Default: the scenario's law (:meth:`~maglev.scenario.Scenario.controller_law`): the LQG
         of its weights or the PID of its gains, designed for its car.
     rtol, atol : float
-        Tolerances. The defaults put the integration error far below the co-simulation
-        errors it is used to measure: the gap histories agree with DOP853 at rtol 1e-11 to
-        about 1e-5 of their peak (1e-4 at rtol 1e-7).
+        Tolerances of an adaptive ``method`` (scipy's). The defaults put the integration error
+        far below the co-simulation errors it is used to measure: the gap histories agree with
+        DOP853 at rtol 1e-11 to about 1e-5 of their peak (1e-4 at rtol 1e-7).
     method : str
-        scipy.integrate.solve_ivp method. RK45 is the default: the roughness spline is C2, so
-        the forcing has limited smoothness and DOP853's higher order buys nothing but rejected
-        steps.
+        ``"pieces"`` (default): the Dormand-Prince 5(4) Runge-Kutta at fixed steps of at
+        most ``max_step``, on the pieces between the times where some magnet crosses a break
+        of the roughness spline or of the mode shapes (a support among them), where the
+        right-hand side is smooth; samples from its 4th-order dense output. A roughness
+        without known breaks (not a spline profile) falls back to ``"RK45"``. Any other name
+        is a scipy.integrate.solve_ivp method, adaptive with ``rtol``/``atol`` on the
+        segments between support crossings; ``"RK45"`` at rtol 1e-8 is the former default
+        and the check of ``"pieces"`` (docs/model.md, "Monolithic reference").
     sample_step : float, optional
         Output sample period [s]; default ``output.sample_step_s`` of the configuration.
         Samples are at ``k * sample_step`` (integer k).
@@ -244,14 +584,19 @@ def solve_reference(sc: Scenario, controller: LinearController | None = None, *,
     magnet : str, optional
         "linear" or "nonlinear" (:meth:`ReferenceSystem.magnet_remainder`); default
         ``vehicle.magnet`` of the configuration.
+    max_step : float, optional
+        Largest step of ``"pieces"`` [s]; default ``1.5 / omega_max`` (omega_max the
+        largest |eigenvalue| of the girders' modes and of the vehicle-controller block
+        [rad/s]), at most 2 ms.
 
     Returns
     -------
     RunResult
         With ``status == "failed"`` and the samples up to the failure if a gap closes (or
         opens beyond the nominal gap); the message names car, magnet, time and x. With
-        ``status == "interrupted"`` and the samples of the segments completed before an
-        interrupt (:mod:`maglev.interrupt`).
+        ``status == "interrupted"`` and the samples reached before an interrupt
+        (:mod:`maglev.interrupt`). ``info`` holds ``method``, ``nfev`` (right-hand side
+        evaluations), ``steps`` (of a ``"pieces"`` method) and ``wall_time_s``.
     """
     wall0 = _time.perf_counter()
     sysm = ReferenceSystem(sc, controller, magnet)
@@ -259,6 +604,33 @@ def solve_reference(sc: Scenario, controller: LinearController | None = None, *,
     t_end = sc.t_end if t_end is None else t_end
     n_samples = int(np.floor(t_end / dt + 1e-9)) + 1
     t_out = np.arange(n_samples) * dt
+    info = {}
+    if method == PIECES and _roughness_breaks(sc.roughness) is None:
+        method = "RK45"           # a roughness of unknown breaks: the adaptive solver
+    if method == PIECES:
+        if max_step is None:
+            w_max = max(float(np.max(sc.line.omega, initial=0.0)),
+                        float(np.abs(np.linalg.eigvals(sysm.Azz)).max(initial=0.0)))
+            max_step = min(MAX_STEP_S, STEP_OMEGA / w_max) if w_max > 0 else MAX_STEP_S
+        t_arr, Y_arr, failed, nfev, steps = _solve_pieces(sysm, sc, t_out, t_end, max_step)
+        info = dict(nfev=nfev, steps=steps, method=f"monolithic {method} (Dormand-Prince 5, "
+                    f"fixed steps <= {max_step:.3g} s)", max_step=max_step)
+    else:
+        t_arr, Y_arr, failed, nfev = _solve_adaptive(sysm, sc, t_out, t_end, method, rtol, atol)
+        info = dict(nfev=nfev, method=f"monolithic {method}", rtol=rtol, atol=atol)
+    res = sysm.outputs(t_arr, Y_arr)
+    res.info.update(info, wall_time_s=_time.perf_counter() - wall0, t_end=t_end)
+    if isinstance(failed, Interrupted):
+        res.status = "interrupted"
+        res.message = f"{failed} at t = {res.time[-1] if res.time.size else 0.0:.6g} s"
+    elif failed is not None:
+        res.status, res.message = "failed", str(failed)
+        res.info["error"] = failed
+    return res
+
+
+def _solve_adaptive(sysm, sc, t_out, t_end, method, rtol, atol):
+    """scipy's solve_ivp on the segments between support crossings (the former default)."""
     breaks = np.concatenate([[0.0], sc.crossing_times(), [t_end]])
     breaks = np.unique(breaks[(breaks >= 0) & (breaks <= t_end)])
     Y = np.zeros(sysm.n)
@@ -293,16 +665,7 @@ def solve_reference(sc: Scenario, controller: LinearController | None = None, *,
         Y = sol.y[:, -1]
     t_arr = np.concatenate(ts) if ts else np.zeros(0)
     Y_arr = np.hstack(Ys) if Ys else np.zeros((sysm.n, 0))
-    res = sysm.outputs(t_arr, Y_arr)
-    res.info.update(nfev=nfev, method=f"monolithic {method}", rtol=rtol, atol=atol,
-                    wall_time_s=_time.perf_counter() - wall0, t_end=t_end)
-    if isinstance(failed, Interrupted):
-        res.status = "interrupted"
-        res.message = f"{failed} at t = {res.time[-1] if res.time.size else 0.0:.6g} s"
-    elif failed is not None:
-        res.status, res.message = "failed", str(failed)
-        res.info["error"] = failed
-    return res
+    return t_arr, Y_arr, failed, nfev
 
 
 def _gap_failure(sysm, te, Ye) -> SimulationError:
