@@ -32,7 +32,11 @@ made for ``design_load``, normal by default).
 
 from __future__ import annotations
 
+import hashlib
+import json
+import os
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -170,18 +174,18 @@ class LQGController:
         return (edge(1.0, lo), edge(1.0, hi))
 
 
-def design_lqg(car: VehicleParams | None = None, weights: LQGWeights | None = None) -> LQGController:
-    """Design the LQG of one car with python-control (``lqr`` and ``lqe``).
+#: The stored designs: LQG gains designed with python-control by ``python -m orchestrator
+#: build`` (:func:`write_design_table`) for the FMU's default parameters, shipped with the
+#: package in every FMU's resources. A design whose inputs match one of them bit for bit
+#: takes its gains from here and needs no python-control (whose import is most of the start
+#: of a short run).
+DESIGN_TABLE = Path(__file__).with_name("lqg_designs.json")
 
-    Parameters
-    ----------
-    car : VehicleParams
-        Car the design model is built from (normal load by default).
-    weights : LQGWeights
-        Default: the ``"paper"`` preset.
-    """
-    import control as ct  # imported here: the rest of the physics core does not need it
+_designs: dict | None = None        # key -> (G, L), the table and this process's designs
 
+
+def _design_problem(car: VehicleParams | None, weights: LQGWeights | None):
+    """The matrices of the LQR and Kalman problems of :func:`design_lqg` and their key."""
     car = car or VehicleParams()
     weights = weights or LQGWeights.preset("paper")
     plant = CarModel.of(car)
@@ -192,15 +196,85 @@ def design_lqg(car: VehicleParams | None = None, weights: LQGWeights | None = No
     a_c = A[5:6, :]                       # cabin heave acceleration (no feedthrough from u)
     Q += a_c.T @ a_c / weights.accel_ref ** 2
     R = np.eye(3) / weights.voltage_ref ** 2
-    G, _, _ = ct.lqr(A, B, Q, R)
     Gw = np.hstack([plant.Br, plant.Brd])
     W = np.eye(6) * weights.process_noise
     V = np.eye(6) * weights.sensor_noise
+    h = hashlib.sha256()
+    for m in (A, B, C, Q, R, Gw, W, V):
+        m = np.ascontiguousarray(m, dtype=np.float64)
+        h.update(str(m.shape).encode())
+        h.update(m.tobytes())
+    return (car, weights, plant, A, B, C, Q, R, Gw, W, V), h.hexdigest()[:32]
+
+
+def _table() -> dict:
+    global _designs
+    if _designs is None:
+        _designs = {}
+        try:
+            with open(DESIGN_TABLE, encoding="utf-8") as f:
+                raw = json.load(f)
+            for k, d in raw.get("designs", {}).items():
+                _designs[k] = (np.array(d["G"], dtype=float), np.array(d["L"], dtype=float))
+        except (OSError, ValueError, KeyError, TypeError):
+            pass                      # no table (or a damaged one): python-control designs
+    return _designs
+
+
+def _solve_design(A, B, C, Q, R, Gw, W, V):
+    import control as ct  # imported here: the rest of the physics core does not need it
+
+    G, _, _ = ct.lqr(A, B, Q, R)
     L, _, _ = ct.lqe(A, Gw, C, W, V)
-    ctrl = LQGController(G=np.asarray(G), L=np.asarray(L), A=A, B=B, C=C, weights=weights, plant=plant)
+    return np.asarray(G), np.asarray(L)
+
+
+def design_lqg(car: VehicleParams | None = None, weights: LQGWeights | None = None) -> LQGController:
+    """Design the LQG of one car with python-control (``lqr`` and ``lqe``).
+
+    The gains of a design already made in this process, or stored in :data:`DESIGN_TABLE`
+    for exactly the same problem (the same matrices, bit for bit), are reused: the same
+    numbers, without importing python-control.
+
+    Parameters
+    ----------
+    car : VehicleParams
+        Car the design model is built from (normal load by default).
+    weights : LQGWeights
+        Default: the ``"paper"`` preset.
+    """
+    (car, weights, plant, A, B, C, Q, R, Gw, W, V), key = _design_problem(car, weights)
+    table = _table()
+    if key not in table:
+        table[key] = _solve_design(A, B, C, Q, R, Gw, W, V)
+    G, L = (m.copy() for m in table[key])
+    ctrl = LQGController(G=G, L=L, A=A, B=B, C=C, weights=weights, plant=plant)
     if not ctrl.is_stable():
         raise ParameterError("controller weights give an unstable closed loop; change controller.softness")
     return ctrl
+
+
+def write_design_table(path=DESIGN_TABLE, loads=("empty", "normal", "full"),
+                       presets=tuple(PRESETS)) -> Path:
+    """Design the LQG for every load and preset with python-control and store the gains in
+    ``path`` (JSON; floats written with 17 digits, read back bit for bit), for
+    :func:`design_lqg`. Called by ``python -m orchestrator build`` before it packs the
+    ``maglev`` package into the FMUs. Returns the path."""
+    designs = {}
+    for load in loads:
+        for preset in presets:
+            problem, key = _design_problem(VehicleParams.for_load(load), LQGWeights.preset(preset))
+            G, L = _solve_design(*problem[3:])
+            designs[key] = {"load": load, "preset": preset, "G": G.tolist(), "L": L.tolist()}
+    path = Path(path)
+    tmp = path.with_name(path.name + ".part")
+    with open(tmp, "w", encoding="utf-8") as f:
+        json.dump({"about": "LQG gains of maglev.controller.design_lqg by problem key "
+                            "(written by python -m orchestrator build)", "designs": designs}, f)
+    os.replace(tmp, path)
+    global _designs
+    _designs = None                   # read again (with the process's own designs dropped)
+    return path
 
 
 @dataclass

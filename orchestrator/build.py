@@ -3,7 +3,10 @@
 ``build_fmus(out_dir)`` writes ``MaglevVehicle.fmu``, ``MaglevGuideway.fmu``,
 ``MaglevLQGController.fmu`` and ``MaglevPIDController.fmu``. Each FMU carries its slave script, pythonfmu's Python part and a
 copy of the ``maglev`` package in ``resources/``, so that a host needs only a Python with
-numpy, scipy and python-control (see ``docs/fmus.md``). The modelDescription gets units,
+numpy, scipy and python-control (see ``docs/fmus.md``). Before packing, the LQG is designed
+for the default parameters (every load, both presets) into ``maglev/lqg_designs.json``
+(:func:`maglev.controller.write_design_table`), so that a controller instance with those
+parameters starts without importing python-control. The modelDescription gets units,
 feedthrough dependencies and InitialUnknowns from
 :func:`maglev.components.annotate_model_description` while pythonfmu writes it.
 
@@ -135,6 +138,15 @@ def build_fmus(out_dir=DEFAULT_DIR, names=None, **options) -> dict:
     unknown = [n for n in names if n not in FMUS]
     if unknown:
         raise ValueError(f"unknown FMU name(s) {unknown}; valid: {', '.join(FMUS)}")
+    if "controller" in names:
+        # the LQG designed once here for the FMU's defaults (every load, both presets) and
+        # packed with maglev: an FMU instance (and the run's own summary) then starts
+        # without importing python-control, unless its parameters differ
+        from maglev.controller import DESIGN_TABLE, write_design_table
+        try:
+            write_design_table(DESIGN_TABLE)
+        except OSError as e:
+            raise OutputError(f"cannot write {DESIGN_TABLE}: {e.strerror or e}") from None
     paths = {}
     for name in names:
         script, ident = FMUS[name]

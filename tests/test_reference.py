@@ -146,3 +146,96 @@ def test_gap_closing_stops_the_run_and_keeps_the_results():
     assert "car 1 magnet" in res.message and "t = " in res.message and "x = " in res.message
     assert 0 < len(res.time) < int(sc.t_end / 0.001)
     assert np.abs(res.gap).max() <= sc.train.car.z0
+
+
+# -- the fixed-step integrator ("pieces") against the adaptive one it replaced -----------------
+
+SHORT_ONE_CAR = ("guideway.girders=1", "guideway.lead_in_m=10", "guideway.modes_per_span=3",
+                 "guideway.lead_out_m=1", "train.cars=1", "roughness.level='fair'")
+
+
+def _agreement(sc, new, old):
+    """Relative max-gap and DMF differences, and the largest gap difference over the
+    samples relative to the peak gap."""
+    assert new.status == old.status == "ok"
+    np.testing.assert_array_equal(new.time, old.time)
+    d_gap = abs(max_gap(sc, new) / max_gap(sc, old) - 1.0)
+    d_dmf = abs(dmf(sc, new).max() / dmf(sc, old).max() - 1.0) if not sc.line.rigid else 0.0
+    d_series = np.abs(new.gap - old.gap).max() / np.abs(old.gap).max()
+    return d_gap, d_dmf, d_series
+
+
+def test_pieces_matches_rk45_on_a_short_run():
+    """The default fixed-step Dormand-Prince 5 on the pieces between roughness knots against
+    the former default (RK45, rtol 1e-8) on one car entering one girder (0.9 s: its
+    magnets are on the girder from 0.33 s). Bounds: max gap and DMF 1e-4 relative (the
+    accuracy asked of the new reference), gap histories 5e-5 of the peak (RK45 at rtol 1e-8
+    is itself accurate to about 1e-5 of it; measured here: max gap 1.2e-6, DMF 2e-7,
+    history 1.2e-5). It takes fewer right-hand side evaluations (measured 3.1x fewer)."""
+    sc = build(*SHORT_ONE_CAR)
+    new = solve_reference(sc, t_end=0.9)
+    old = solve_reference(sc, method="RK45", t_end=0.9)
+    d_gap, d_dmf, d_series = _agreement(sc, new, old)
+    assert d_gap < 1e-4 and d_dmf < 1e-4 and d_series < 5e-5
+    assert new.info["nfev"] < old.info["nfev"] / 2
+    assert new.info["method"].startswith("monolithic pieces")
+    assert energy_residual(new) < 1e-3
+
+
+def test_piece_grid_holds_every_knot_crossing():
+    """No step of the fixed-step method straddles a roughness knot or a support under any
+    magnet: every crossing time is a step boundary (to 1e-9 s, the merge tolerance), and no
+    step is longer than the largest step."""
+    from maglev.reference import _roughness_breaks, piece_grid
+    sc = build(*SHORT_ONE_CAR)
+    t_end = 1.0
+    start, h, jump = piece_grid(sc, t_end, 1.5e-3)
+    assert np.all(h > 0) and h.max() <= 1.5e-3 * (1 + 1e-12)
+    np.testing.assert_allclose(start[1:], (start + h)[:-1], rtol=0, atol=1e-12)
+    bounds = np.append(start, start[-1] + h[-1])
+    X = np.concatenate([_roughness_breaks(sc.roughness), np.arange(2) * sc.girder.span_m])
+    tk = ((X[None, :] - sc.x_front0 - sc.offsets[:, None]) / sc.V).ravel()
+    tk = tk[(tk > 0) & (tk < t_end)]
+    assert tk.size > 100
+    k = np.searchsorted(bounds, tk)
+    gap_to_bound = np.minimum(np.abs(bounds[np.clip(k, 0, bounds.size - 1)] - tk),
+                              np.abs(bounds[np.clip(k - 1, 0, bounds.size - 1)] - tk))
+    assert gap_to_bound.max() < 1e-9
+    # the supports (slope of the mode shapes jumps) start a step that evaluates afresh
+    ct = sc.crossing_times()
+    ct = ct[ct < t_end]
+    assert ct.size and np.all(jump[np.searchsorted(start, ct - 1e-12)])
+
+
+REFERENCE_CASES = {
+    "baseline": ((), None),
+    "2-span": (("guideway.girders=2", "guideway.spans_per_girder=2"), None),
+    "nonlinear": (("vehicle.magnet='nonlinear'",), None),
+    "pid": (('controller.kind="pid"', "guideway.girders=1", "guideway.lead_in_m=20",
+             "guideway.lead_out_m=2", "train.cars=1"), None),
+    "foreign-law": (("guideway.girders=1", "guideway.lead_in_m=20", "guideway.lead_out_m=2"),
+                    "pd"),
+}
+
+
+@pytest.mark.slow        # the RK45 references take minutes each on 2 cores (-m slow)
+@pytest.mark.parametrize("case", list(REFERENCE_CASES))
+def test_pieces_matches_rk45(case):
+    """The new default against the former (RK45, rtol 1e-8) on the cases the co-simulation is
+    checked on: baseline, 2-span continuous girders, the nonlinear magnet, the PID and a
+    foreign control law (the PD FMU's). Bounds as in the short run: max gap and DMF 1e-4
+    relative, gap histories 5e-5 of the peak. Measured (docs/model.md): max gap <= 5.2e-6,
+    DMF <= 9.2e-8, histories <= 1.5e-5."""
+    sets, law = REFERENCE_CASES[case]
+    sc = build(*sets)
+    ctrl = None
+    if law == "pd":
+        from maglev.controller import LinearController
+        I = np.eye(3)
+        kp, kd, kc, R = 3400.0, 32.0, 3000.0, 12.8
+        ctrl = LinearController(Ac=np.zeros((0, 0)), Bc=np.zeros((0, 9)), Cc=np.zeros((3, 0)),
+                                Dc=np.hstack([(R + kc) * kp * I, (R + kc) * kd * I, -kc * I]))
+    new = solve_reference(sc, ctrl)
+    old = solve_reference(sc, ctrl, method="RK45")
+    d_gap, d_dmf, d_series = _agreement(sc, new, old)
+    assert d_gap < 1e-4 and d_dmf < 1e-4 and d_series < 5e-5
