@@ -43,7 +43,16 @@ def _common(p: argparse.ArgumentParser, out_default: str):
     p.add_argument("--out", default=out_default, help=f"output folder (default {out_default})")
 
 
-def build_parser() -> argparse.ArgumentParser:
+#: commands whose parsers live in their own modules (imported only when they are the command,
+#: or for the full help: a short ``run`` then never pays for them)
+_MODULE_COMMANDS = {"study": "run a parametric study of the paper on Dask",
+                    "criterion": "smallest deflection ratio for a max-gap limit at a speed"}
+
+
+def build_parser(argv=None) -> argparse.ArgumentParser:
+    """The argument parser; ``argv`` (default ``sys.argv[1:]``) only decides whether the
+    ``study`` and ``criterion`` modules are imported for their full parsers (they are when
+    one of them is the command, or no command is given) or stand as one-line entries."""
     ap = argparse.ArgumentParser(prog="python -m orchestrator",
                                  description="Maglev train on flexible guideway girders: FMI co-simulation.")
     sub = ap.add_subparsers(dest="command", required=True)
@@ -72,9 +81,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--deflection-ratios", help="comma-separated deflection ratios "
                    "(default 1000,1500)")
     p.add_argument("--fmus", default="build/fmus", help="folder of the built FMUs (built if missing)")
-    from . import criterion, study
-    study.add_parser(sub)
-    criterion.add_parser(sub)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    command = next((a for a in argv if not a.startswith("-")), None)
+    if command is None or command in _MODULE_COMMANDS:
+        from . import criterion, study
+        study.add_parser(sub)
+        criterion.add_parser(sub)
+    else:
+        for name, text in _MODULE_COMMANDS.items():
+            sub.add_parser(name, help=text)
     return ap
 
 
@@ -186,7 +201,7 @@ def main(argv=None) -> int:
     mistake, a foreign FMU's fault or an interrupt."""
     interrupt.install()
     try:
-        args = build_parser().parse_args(argv)
+        args = build_parser(argv).parse_args(argv)
         code = COMMANDS[args.command](args)
         interrupt.settle()              # done: a signal from here on changes nothing
         return code
