@@ -9,6 +9,7 @@ export-ssp  write the system as an SSP 1.0 file
 compare-controllers  LQG paper, LQG robust and PID side by side over speeds and deflection ratios
 study       run a parametric study of the paper on Dask (``orchestrator.study``)
 criterion   smallest deflection ratio for a max-gap limit (``orchestrator.criterion``)
+stability   coupling stability of the fixed-step masters (``orchestrator.stability``)
 
 Exit codes: 0 success, 1 the run failed midway (results so far are written), 2 bad input
 (one line naming the parameter, file or FMU and the cause), 130 interrupted (SIGINT or SIGTERM;
@@ -58,6 +59,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--step", type=float, help="communication step [s]")
     p.add_argument("--fmus", default="build/fmus", help="folder of the built FMUs (default build/fmus)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--no-stability-check", action="store_true",
+                   help="with --step: skip the check that the step is stable (about 1 s)")
     p = sub.add_parser("build", help="build the FMUs")
     p.add_argument("--out", default="build/fmus", help="output folder (default build/fmus)")
     p = sub.add_parser("export-ssp", help="write the system as an SSP 1.0 file")
@@ -72,9 +75,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--deflection-ratios", help="comma-separated deflection ratios "
                    "(default 1000,1500)")
     p.add_argument("--fmus", default="build/fmus", help="folder of the built FMUs (built if missing)")
-    from . import criterion, study
+    from . import criterion, stability, study
     study.add_parser(sub)
     criterion.add_parser(sub)
+    stability.add_parser(sub)
     return ap
 
 
@@ -176,9 +180,14 @@ def cmd_criterion(args) -> int:
     return criterion(args)
 
 
+def cmd_stability(args) -> int:
+    from .stability import cmd_stability as stability
+    return stability(args)
+
+
 COMMANDS = {"reference": cmd_reference, "run": cmd_run, "build": cmd_build,
             "export-ssp": cmd_export_ssp, "compare-controllers": cmd_compare,
-            "study": cmd_study, "criterion": cmd_criterion}
+            "study": cmd_study, "criterion": cmd_criterion, "stability": cmd_stability}
 
 
 def main(argv=None) -> int:

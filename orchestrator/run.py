@@ -188,6 +188,13 @@ def cmd_run(args) -> int:
                cfg["cosim"]["controller_period_s"])
     progress = (not args.no_progress) and sys.stderr.isatty()
     with interrupt.deferred():     # signals act between steps, never inside an FMU's call
+        if args.step is not None and not getattr(args, "no_stability_check", False):
+            from .stability import check_step_stability    # (docs/stability.md: about 1 s)
+            tc = time.perf_counter()
+            warning = check_step_stability(cfg, cfg["cosim"]["method"], args.step, fmus=paths)
+            if warning:
+                print(warning, file=sys.stderr)
+            wall0 += time.perf_counter() - tc   # the check is not part of the run's time
         t0 = time.perf_counter()
         res, m, system = cosimulate(sc, fmus=paths, progress=progress)
         t_cosim = time.perf_counter() - t0  # loading the FMUs, initialising and stepping them

@@ -1,0 +1,734 @@
+"""Coupling stability of the fixed-step masters: the spectral radius of the one-step map.
+
+A fixed-step co-simulation of linear components is a linear recurrence ``X_k+1 = Phi(h) X_k
++ (exogenous terms)`` in the state ``X`` of the whole co-simulation: every component's state
+and held inputs and the master's signal store. It is stable when the spectral radius
+``rho(Phi(h)) < 1``; the largest stable step is where ``rho`` first reaches 1. Two ways to
+obtain ``Phi``, chosen per system:
+
+``matrix`` (the project's own components)
+    The columns of ``Phi`` are the responses of **one real master step** (:mod:`.master`,
+    the same code as a run) of the in-process components (:mod:`maglev.components`, the
+    FMUs' own code, exact discrete steps) to a perturbation of one coordinate of ``X``, from
+    saved states (``get_state`` / ``set_state``). The components are linear (the magnet
+    linearised at its operating point), so the differences are exact to round-off and the
+    map replicates the master's exchange pattern without a copy of it.
+``fmi`` (any FMU, e.g. a foreign controller)
+    FMI only: the state of an FMU is opaque, so ``Phi`` is identified from free responses of
+    the real co-simulation of the FMUs. From the saved FMU states (``fmi2GetFMUstate``) the
+    master's signal store (the inputs of the next step) is perturbed in a few random
+    directions and the master stepped; the responses minus the unperturbed one are the
+    Markov parameters ``C Phi^k B`` whose block-Hankel matrices give, by the eigensystem
+    realisation algorithm (ERA, Juang and Pappa 1985), the eigenvalues of ``Phi`` on its
+    excited and observed part, i.e. every mode a gap can show.
+
+Two loops, each a configuration of the same components:
+
+``car-controller``
+    One car and its controller on rigid smooth track (``guideway.rigid``, no roughness): the
+    levitation loop closed through the coupling.
+``car-guideway``
+    The configured train on the girders, frozen at a position (the map of the step that starts
+    there): by default the train's centre at the midspan of the line's middle girder, where
+    the girder's compliance under the magnets, and so the coupling through force and surface,
+    is largest (``positions`` gives others).
+
+See ``docs/stability.md``.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+
+import numpy as np
+
+from maglev.errors import ConfigError, ParameterError
+
+#: the fixed-step methods analysed by default
+METHODS = ("jacobi", "gauss-seidel", "multirate")
+LOOPS = ("car-controller", "car-guideway")
+
+#: the train speed of the frozen loops [km/h] (the configuration needs a speed > 0)
+FROZEN_SPEED_KMH = 1e-6
+
+#: relative size of a perturbation (an affine map: any size gives the same differences, this
+#: one keeps the round-off of the largest absolute signals, forces near 1e5 N, below 1e-9)
+_REL = 1e-6
+
+
+# --------------------------------------------------------------------------------------------
+# the state of a co-simulation: components (in process) and the master's signal store
+# --------------------------------------------------------------------------------------------
+
+def _store_arrays(master):
+    """The master's signal store: the names (``(attribute, index or None)``) of its float array
+    attributes and lists of arrays, each memory region once (a view of a collected array is
+    left out). Names, not arrays: a master may rebind an attribute to a new array in a step."""
+    found = []
+    for name, v in sorted(vars(master).items()):
+        if isinstance(v, np.ndarray):
+            items = [(None, v)]
+        elif isinstance(v, list) and v and all(isinstance(a, np.ndarray) for a in v):
+            items = list(enumerate(v))
+        else:
+            items = []
+        for i, a in items:
+            if a.dtype.kind == "f" and a.size:
+                found.append(((name, i), a))
+    # owners first, then views that share memory with none of them
+    found.sort(key=lambda na: na[1].base is not None)
+    out = []
+    for key, a in found:
+        if not any(np.shares_memory(a, b) for _, b in out):
+            out.append((key, a))
+    return [key for key, _ in out]
+
+
+def _get(master, key):
+    name, i = key
+    v = getattr(master, name)
+    return v if i is None else v[i]
+
+
+def _exclude_mask(arr, master):
+    """True where ``arr`` holds magnet positions (not a dynamic state: they move at the train
+    speed whatever the coupling, and the mode shapes are not linear in them)."""
+    pos = getattr(master, "pos", None)
+    mask = np.zeros(arr.size, dtype=bool)
+    if pos is not None and np.shares_memory(arr, pos) and arr.base is None:
+        start = (pos.__array_interface__["data"][0] - arr.__array_interface__["data"][0]) // 8
+        mask[start:start + pos.size] = True
+    elif pos is not None and arr is pos:
+        mask[:] = True
+    return mask
+
+
+class _Snapshot:
+    """Saves and restores the whole co-simulation state: the instances (get/set state) and the
+    master's signal store and step count; and maps the perturbable part of it to a vector."""
+
+    def __init__(self, master, *, components: bool):
+        self.m = master
+        self.insts = master.sys.instances
+        self.components = components
+        self.store = _store_arrays(master)
+        self.keep = [~_exclude_mask(_get(master, key), master) for key in self.store]
+
+    def save(self):
+        m = self.m
+        st = [inst.get_state() for inst in self.insts]
+        return (st, [_get(m, key).copy() for key in self.store], m.k, m.n_steps)
+
+    def restore(self, snap):
+        st, arrays, k, n = snap
+        for inst, s in zip(self.insts, st):
+            inst.set_state(s)
+        for key, b in zip(self.store, arrays):
+            _get(self.m, key)[...] = b
+        self.m.k, self.m.n_steps = k, n
+        self.m.status = "running"
+
+    def free(self, snap):
+        if not self.components:
+            for inst, s in zip(self.insts, snap[0]):
+                inst.free_state(s)
+
+    # -- the perturbable coordinates ----------------------------------------------------
+    def _comp_parts(self, st):
+        """(instance index, key, index array) of the float arrays of the components' states
+        that evolve: their states and held inputs (not the times they were set, not the
+        guideway's position inputs); the same at every step (cached)."""
+        if getattr(self, "_parts", None) is not None:
+            return self._parts
+        parts = []
+        for i, (inst, s) in enumerate(zip(self.insts, st)):
+            for key in sorted(s):
+                v = s[key]
+                if key == "t_set" or not isinstance(v, np.ndarray) or v.dtype.kind != "f":
+                    continue
+                idx = np.arange(v.size)
+                if key == "u_set":
+                    names = inst.comp.input_names()
+                    idx = np.array([j for j, n in enumerate(names)
+                                    if not n.startswith("position_")], dtype=int)
+                parts.append((i, key, idx))
+        self._parts = parts
+        return parts
+
+    def vector(self, snap=None):
+        """The perturbable coordinates of ``snap`` (default: the current state; of FMUs
+        only the master's store, which holds every output they gave)."""
+        if snap is None:
+            arrays = [_get(self.m, key) for key in self.store]
+            st = ([inst.get_state() for inst in self.insts] if self.components else None)
+        else:
+            st, arrays = snap[0], snap[1]
+        pieces = [a.ravel()[keep] for a, keep in zip(arrays, self.keep)]
+        if self.components:
+            pieces += [st[i][key].ravel()[idx] for i, key, idx in self._comp_parts(st)]
+        return np.concatenate(pieces)
+
+    def perturbed(self, snap, dx):
+        """A copy of ``snap`` with ``dx`` added to its perturbable coordinates."""
+        st, arrays, k, n = snap
+        arrays = [a.copy() for a in arrays]
+        o = 0
+        for a, keep in zip(arrays, self.keep):
+            c = int(keep.sum())
+            flat = a.reshape(-1)            # a view: the copies are contiguous
+            flat[keep] += dx[o:o + c]
+            o += c
+        if self.components:
+            st = [dict(s) for s in st]
+            for i, key, idx in self._comp_parts(snap[0]):
+                v = np.array(st[i][key], dtype=float, copy=True)
+                v.ravel()[idx] += dx[o:o + idx.size]
+                st[i] = {**st[i], key: v}
+                o += idx.size
+        return (st, arrays, k, n)
+
+
+def _scales(x):
+    return _REL * np.maximum(np.abs(x), 1.0)
+
+
+def one_step_matrix(master, n_sub: int = 1, live=None):
+    """The scaled one-step map ``D^-1 Phi D`` of an initialised master of in-process components
+    at its current state (``n_sub`` steps: the period of a multirate master), by one real
+    master step per coordinate of the state (:class:`_Snapshot`); the state is restored.
+    ``live`` (indices): only those rows and columns (the others known to be no dynamics)."""
+    snap = _Snapshot(master, components=True)
+    s0 = snap.save()
+    x0 = snap.vector(s0)
+    d = _scales(x0)
+
+    def step_from(s):
+        snap.restore(s)
+        for _ in range(n_sub):
+            master.step()
+        return snap.vector()
+
+    x1 = step_from(s0)
+    n = x0.size
+    cols = np.arange(n) if live is None else np.asarray(live)
+    J = np.empty((cols.size, cols.size))
+    e = np.zeros(n)
+    for c, i in enumerate(cols):
+        e[i] = d[i]
+        J[:, c] = ((step_from(snap.perturbed(s0, e)) - x1) / d)[cols]
+        e[i] = 0.0
+    snap.restore(s0)
+    return J
+
+
+def reduced(J, return_keep=False):
+    """``J`` without the coordinates that no step changes (a row ``e_i``: a parameter of the
+    store, eigenvalue exactly 1 that is no dynamics) and, repeatedly, those that nothing reads
+    or that are always written with zero (a zero column or row: eigenvalue 0); the other
+    eigenvalues are those of ``J``."""
+    n = J.shape[0]
+    eye = np.eye(n)
+    # (1e-9: the round-off of (x + d) - x over d for d = 1e-6 x)
+    const = np.all(np.abs(J - eye) < 1e-9, axis=1)
+    keep = ~const
+    while True:
+        Jk = J[np.ix_(keep, keep)]
+        dead = np.all(Jk == 0.0, axis=0) | np.all(Jk == 0.0, axis=1)
+        if not dead.any():
+            return (Jk, np.nonzero(keep)[0]) if return_keep else Jk
+        keep[np.nonzero(keep)[0][dead]] = False
+
+
+def spectral_radius(J) -> float:
+    """The spectral radius of a one-step map from :func:`one_step_matrix`."""
+    Jr = reduced(J)
+    return float(np.abs(np.linalg.eigvals(Jr)).max()) if Jr.size else 0.0
+
+
+# --------------------------------------------------------------------------------------------
+# growth of a perturbation of the real co-simulation (FMI only)
+# --------------------------------------------------------------------------------------------
+
+def perturbation_norms(master, n_steps: int, seed: int = 0, n_sub: int = 1):
+    """Norms of the difference between the co-simulation from its current state with its
+    signal store perturbed (random, relative size 1e-6) and without, after each of ``n_steps``
+    periods of ``n_sub`` steps. FMI only: the instances are saved and restored with
+    get/set state, the FMUs' own states are never touched. Stops early when an instance
+    fails (the norms measured so far are returned)."""
+    from .instances import StepError
+    from maglev.errors import SimulationError
+
+    snap = _Snapshot(master, components=False)
+    s0 = snap.save()
+    x0 = snap.vector(s0)
+    d = _scales(x0)
+    dx = d * np.random.default_rng(seed).standard_normal(x0.size)
+    runs = []
+    try:
+        for delta in (np.zeros_like(x0), dx):
+            snap.restore(snap.perturbed(s0, delta))
+            out = []
+            try:
+                for _ in range(n_steps):
+                    for _ in range(n_sub):
+                        master.step()
+                    out.append(snap.vector())
+            except (StepError, SimulationError, FloatingPointError):
+                pass
+            runs.append(out)
+    finally:
+        snap.restore(s0)
+        snap.free(s0)
+    n = min(len(runs[0]), len(runs[1]))
+    return np.array([np.linalg.norm((runs[1][k] - runs[0][k]) / d) for k in range(n)])
+
+
+def growth_rate(norms, first: int, last: int) -> float:
+    """Growth per step of ``norms`` over ``[first, last]``: the slope of a straight line fitted
+    to their logarithm (an oscillating mode's norm averages out); ``inf`` if the run stopped
+    before ``last`` (it failed: unstable)."""
+    if len(norms) <= last:
+        return math.inf
+    k = np.arange(first, last + 1)
+    y = np.log(np.maximum(norms[first:last + 1], 1e-300))
+    return float(np.exp(np.polyfit(k, y, 1)[0]))
+
+
+# --------------------------------------------------------------------------------------------
+# the loops
+# --------------------------------------------------------------------------------------------
+
+def loop_config(cfg: dict, loop: str) -> dict:
+    """The configuration of ``loop`` from a run's configuration.
+
+    Always: the magnet linearised at its operating point (the linearisation of the nonlinear
+    one) and no roughness (an exogenous term, no part of the map). ``car-controller``: one car
+    on rigid track, standing; ``car-guideway``: the train standing on the girders;
+    ``moving``: the train at its speed over ``ceil(train / girder) + 3`` girders after a
+    10 m lead-in (three girder lengths of travel with the whole train on the girders).
+    """
+    import copy
+    cfg = copy.deepcopy(cfg)
+    cfg["vehicle"]["magnet"] = "linear"
+    cfg["roughness"]["level"], cfg["roughness"]["file"] = "none", ""
+    g = cfg["guideway"]
+    if loop in ("car-controller", "car-guideway"):
+        # frozen: the map of a train standing at its position (the magnets move 1e-11 m in a
+        # step, below the guideway's position match, so the mode shapes under them are fixed)
+        cfg["train"]["speed_kmh"] = FROZEN_SPEED_KMH
+    if loop == "car-controller":
+        g["rigid"] = True
+        g["girders"] = 1
+        cfg["train"]["cars"] = 1
+    elif loop == "moving":
+        from maglev.parameters import TrainParams  # noqa: F401  (the train's length below)
+        from maglev import scenario
+        sc = scenario.build(cfg)
+        Lg = sc.line.girder_length
+        g["girders"] = int(min(20, math.ceil(sc.train.length_m / Lg) + 3))
+        g["lead_in_m"] = 10.0
+        g["lead_out_m"] = 1.0
+    return cfg
+
+
+def default_position(sc) -> float:
+    """Where the train stands for the car-guideway loop [m]: its centre over the midspan of
+    the line's middle span (the largest girder compliance under the magnets)."""
+    mids = sc.line.midspan_positions()
+    return float(mids[(len(mids) - 1) // 2])
+
+
+def _placed(sc, x_centre: float):
+    """``sc`` with the train's magnets centred on ``x_centre`` at t = 0 (the vehicles' and the
+    guideway's positions follow ``sc.x_front0``)."""
+    import copy
+    off = sc.offsets
+    x_front = float(x_centre - 0.5 * (off.min() + off.max()))
+    shifted = type("PlacedScenario", (type(sc),), {"x_front0": property(lambda self: x_front)})
+    out = copy.copy(sc)
+    out.__class__ = shifted
+    return out
+
+
+def _lenient(inst):
+    """An in-process instance whose steps go on past a closed gap (a linear model: the
+    absolute gap is no limit of the map; the master's own check is switched off too)."""
+    comp = inst.comp
+
+    def do_step(t, h):
+        inst.calls += 1
+        comp.do_step(t, h)
+        comp.status = "ok"
+        inst.t = t + h
+    inst.do_step = do_step
+
+
+class Loop:
+    """One loop of a configuration: the spectral radius (or the growth per step) of any
+    fixed-step method's one-step map at any step.
+
+    Parameters
+    ----------
+    cfg : dict
+        A resolved configuration (:func:`maglev.config.load`).
+    loop : str
+        ``"car-controller"``, ``"car-guideway"`` (standing) or ``"moving"``.
+    fmus : dict, optional
+        The built FMUs (:func:`orchestrator.run.fmu_paths`); needed for ``mode="fmi"``.
+    controller_fmu : path, optional
+        A foreign controller FMU (then ``mode`` is ``"fmi"``).
+    position : float, optional
+        Car-guideway loop: the train's centre [m] (default :func:`default_position`).
+    mode : str, optional
+        ``"matrix"`` (in-process components, the exact map) or ``"fmi"`` (the growth of a
+        perturbation of the FMUs' co-simulation); default ``"matrix"`` unless a foreign
+        controller is given. The moving loop is always a perturbation's growth.
+    """
+
+    def __init__(self, cfg, loop, *, fmus=None, controller_fmu=None, position=None, mode=None):
+        from maglev import scenario
+
+        from .system import CosimSystem
+
+        if loop not in LOOPS + ("moving",):
+            raise ParameterError(f"loop = {loop!r}; allowed {', '.join(LOOPS)}, moving")
+        self.loop = loop
+        self.cfg = loop_config(cfg, loop)
+        kind = self.cfg["controller"]["kind"]
+        if controller_fmu is None and kind not in ("lqg", "pid"):
+            controller_fmu = kind
+        self.mode = mode or ("fmi" if controller_fmu is not None else "matrix")
+        if self.mode == "matrix" and controller_fmu is not None:
+            raise ConfigError("a foreign controller FMU is analysed through FMI only")
+        if self.mode == "fmi" and fmus is None:
+            raise ConfigError("the FMI analysis needs the built FMUs (fmus=...)")
+        sc = scenario.build(self.cfg)
+        self.position = None
+        if loop == "car-guideway":
+            self.position = default_position(sc) if position is None else float(position)
+            sc = _placed(sc, self.position)
+        self.sc = sc
+        params = self.cfg["controller"]["parameters"]
+        self.system = CosimSystem(sc, None if self.mode == "matrix" else fmus,
+                                  controller_fmu=controller_fmu, controller_parameters=params)
+        if self.mode == "matrix":
+            for inst in self.system.instances:
+                _lenient(inst)
+        self._live = {}
+
+    def master(self, method, h):
+        from .master import make_master
+        cs = self.cfg["cosim"]
+        kw = dict(controller_period=cs["controller_period_s"], max_iterations=cs["max_iterations"],
+                  tolerance=0.0 if method == "iterative" else cs["tolerance"])
+        m = make_master(method, self.system, h, **kw)
+        m.initialize()
+        m._check_gaps = lambda t: None      # a linear model: the absolute gap is no limit
+        return m
+
+    def radius(self, method: str, h: float) -> float:
+        """Spectral radius of ``method``'s one-step map at step ``h`` [s] (``matrix``), or the
+        growth per step of a perturbation (``fmi`` and the moving loop); for multirate per
+        step over its period (``controller_period / h`` steps): the period's to ``1 / n``."""
+        m = self.master(method, h)
+        n_sub = getattr(m, "_ctrl_sample_every", 1)
+        if self.loop == "moving":
+            return self._moving_growth(m, h, n_sub)
+        if self.mode == "matrix":
+            # the coordinates that are no dynamics (parameters, values nothing reads) are
+            # the same at every step: found once per method, then left out
+            live = self._live.get(method)
+            J = one_step_matrix(m, n_sub, live)
+            Jr, keep = reduced(J, return_keep=True)
+            if live is None:
+                self._live[method] = keep
+            r = float(np.abs(np.linalg.eigvals(Jr)).max()) if Jr.size else 0.0
+            return r ** (1.0 / n_sub)
+        # a standing car: the slowest mode that matters decays within ~1 s
+        n = int(min(4000, max(300, math.ceil(1.5 / (h * n_sub)))))
+        norms = perturbation_norms(m, n, n_sub=n_sub)
+        return growth_rate(norms, n // 2, n - 1) ** (1.0 / n_sub)
+
+    def _moving_growth(self, m, h, n_sub):
+        sc = self.sc
+        # periods (of n_sub steps) from the whole train on the girders (after one girder of
+        # travel to settle) to the front magnet's leaving them
+        per = h * n_sub
+        t_on = (-sc.x_front0 - float(sc.offsets.min()) + sc.line.girder_length) / sc.V
+        t_off = (sc.line.total_length - sc.x_front0) / sc.V
+        first, last = int(math.ceil(t_on / per)), int(math.floor(t_off / per)) - 1
+        norms = perturbation_norms(m, last + 1, n_sub=n_sub)
+        return growth_rate(norms, first, last) ** (1.0 / n_sub)
+
+    def close(self):
+        self.system.terminate()
+
+
+# --------------------------------------------------------------------------------------------
+# the sweep and the largest stable step
+# --------------------------------------------------------------------------------------------
+
+#: the steps of the sweep [s]: 1 ms to 90.5 ms, a factor sqrt(2) apart
+GRID = tuple(0.001 * 2.0 ** (k / 2) for k in range(14))
+#: relative width to which the largest stable step is bisected
+BISECT_REL = 0.01
+
+
+def largest_stable(f, grid=GRID, *, full: bool = False, rel: float = BISECT_REL):
+    """The largest step below which ``f(h) < 1`` on the whole grid (the first crossing),
+    bisected (geometrically) to ``rel``; with the evaluated points.
+
+    Returns
+    -------
+    limit : float or None
+        [s]; 0.0 if ``f`` >= 1 at the grid's first step, None if < 1 on the whole grid.
+    points : list of (h, f(h))
+        In ascending ``h``; ``full`` evaluates the whole grid, else up to one point past the
+        crossing.
+    """
+    pts = []
+    limit = None
+    for i, h in enumerate(grid):
+        r = f(h)
+        pts.append((h, r))
+        if r >= 1.0 and limit is None:
+            if i == 0:
+                limit = 0.0
+            else:
+                lo, hi = grid[i - 1], h
+                while hi / lo > 1.0 + rel:
+                    mid = math.sqrt(lo * hi)
+                    rm = f(mid)
+                    pts.append((mid, rm))
+                    lo, hi = (mid, hi) if rm < 1.0 else (lo, mid)
+                limit = lo
+            if not full:
+                break
+    return limit, sorted(pts)
+
+
+def analyze(cfg, *, methods=METHODS, loops=LOOPS + ("moving",), fmus=None, controller_fmu=None,
+            grid=GRID, progress=None):
+    """The stability analysis of a configuration (``python -m orchestrator stability``).
+
+    Returns
+    -------
+    dict
+        ``loops``: per loop its ``mode``, ``position_m`` (car-guideway), and per method
+        ``limit_s`` (largest stable step) and ``points`` ([h, radius] pairs); ``limit_s``: per
+        method the largest stable step of a run (the smaller of the car-controller and the
+        moving loop's).
+    """
+    from maglev import interrupt
+
+    out = {"loops": {}, "limit_s": {}}
+    for loop in loops:
+        t0 = time.perf_counter()
+        L = Loop(cfg, loop, fmus=fmus, controller_fmu=controller_fmu)
+        entry = {"mode": "fmi" if loop == "moving" else L.mode, "methods": {}}
+        if L.position is not None:
+            entry["position_m"] = L.position
+        full = L.mode == "matrix" and loop != "moving"
+        try:
+            for method in methods:
+                def f(h, method=method):
+                    interrupt.check()
+                    return L.radius(method, h)
+                limit, pts = largest_stable(f, grid, full=full)
+                entry["methods"][method] = {"limit_s": limit,
+                                            "points": [[h, r] for h, r in pts]}
+                if progress:
+                    progress(loop, method, limit)
+        finally:
+            L.close()
+        entry["wall_time_s"] = time.perf_counter() - t0
+        out["loops"][loop] = entry
+    for method in methods:
+        lims = [out["loops"][lp]["methods"][method]["limit_s"] for lp in ("car-controller", "moving")
+                if lp in out["loops"]]
+        lims = [x for x in lims if x is not None]
+        out["limit_s"][method] = min(lims) if lims else None
+    return out
+
+
+def _fmt_limit(x):
+    if x is None:
+        return f"> {GRID[-1] * 1e3:.1f} ms"
+    if x == 0.0:
+        return f"< {GRID[0] * 1e3:.1f} ms"
+    return f"{x * 1e3:.2f} ms"
+
+
+def table(result) -> str:
+    """The printed table: the radius of every loop and method on the grid, then the limits."""
+    cols = [(lp, m) for lp, e in result["loops"].items() for m in e["methods"]]
+    lines = ["h [ms]   " + "  ".join(f"{(lp + ' ' + m)[:22]:>22}" for lp, m in cols)]
+    steps = sorted({h for lp, m in cols for h, _ in result["loops"][lp]["methods"][m]["points"]})
+    for h in steps:
+        row = []
+        for lp, m in cols:
+            d = dict((round(a, 12), b) for a, b in result["loops"][lp]["methods"][m]["points"])
+            r = d.get(round(h, 12))
+            row.append(f"{r:>22.5f}" if r is not None and math.isfinite(r) else
+                       f"{'inf' if r is not None else '':>22}")
+        lines.append(f"{h * 1e3:7.3f}  " + "  ".join(row))
+    lines.append("")
+    for lp, e in result["loops"].items():
+        where = f" (train centred at x = {e['position_m']:g} m)" if "position_m" in e else ""
+        lims = ", ".join(f"{m} {_fmt_limit(v['limit_s'])}" for m, v in e["methods"].items())
+        lines.append(f"largest stable step, {lp}{where} [{e['mode']}]: {lims}")
+    lines.append("largest stable step of a run: " + ", ".join(
+        f"{m} {_fmt_limit(v)}" for m, v in result["limit_s"].items()))
+    return "\n".join(lines)
+
+
+def plot(result, path, title=""):
+    """The radius against the step, one panel per loop, one curve per method."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from maglev.report import atomic_write
+
+    loops = list(result["loops"])
+    fig, axes = plt.subplots(1, len(loops), figsize=(4.5 * len(loops), 3.8), squeeze=False)
+    for ax, lp in zip(axes[0], loops):
+        e = result["loops"][lp]
+        for m, v in e["methods"].items():
+            pts = [(h, r) for h, r in v["points"] if math.isfinite(r)]
+            if pts:
+                h, r = zip(*pts)
+                line, = ax.semilogx(np.array(h) * 1e3, r, "o-", ms=3, label=m)
+                if v["limit_s"]:
+                    ax.axvline(v["limit_s"] * 1e3, color=line.get_color(), ls=":", lw=1)
+        ax.axhline(1.0, color="k", lw=0.8)
+        ax.set_xlabel("communication step h [ms]")
+        ax.set_ylabel("spectral radius / growth per step")
+        name = lp + (f" (x = {e['position_m']:g} m)" if "position_m" in e else "")
+        ax.set_title(name, fontsize=9)
+        ax.set_ylim(0.9, 1.2)
+        ax.legend(fontsize=8)
+    if title:
+        fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=100, format="png"), mode="path")
+    plt.close(fig)
+
+
+# --------------------------------------------------------------------------------------------
+# the command and the warning of run
+# --------------------------------------------------------------------------------------------
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("stability", help="coupling stability: spectral radius against the step "
+                                         "and the largest stable step of each fixed-step method")
+    p.add_argument("config", nargs="?", help="TOML configuration (default: the paper's baseline)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override one configuration key (repeatable)")
+    p.add_argument("--controller", metavar="lqg|pid|FMU",
+                   help="controller of every car: lqg (default), pid, or a controller FMU's path")
+    p.add_argument("--method", help=f"one master algorithm (default: {', '.join(METHODS)})")
+    p.add_argument("--fmus", default="build/fmus",
+                   help="folder of the built FMUs (a foreign controller is analysed with them; "
+                        "built if missing)")
+    p.add_argument("--out", default="results/stability",
+                   help="output folder (default results/stability)")
+
+
+def _resolve_controller(cfg, controller):
+    from pathlib import Path
+
+    from maglev import config
+
+    from .instances import check_fmu_file
+    if controller is None:
+        return
+    if not controller.strip():
+        raise ConfigError("--controller is empty; give lqg, pid or the path of a controller FMU")
+    if controller not in config.CONTROLLER_KINDS:
+        check_fmu_file(Path(controller), what="--controller FMU")
+        controller = str(Path(controller).resolve())
+    cfg["controller"]["kind"] = controller
+
+
+def cmd_stability(args) -> int:
+    """``python -m orchestrator stability``: print the table, write ``stability.json`` and
+    ``stability.png`` to ``--out``."""
+    import json
+
+    from maglev import config, interrupt
+    from maglev.report import atomic_write, check_output_dir
+
+    from .master import ALGORITHMS
+    from .run import fmu_paths
+
+    cfg = config.load(args.config, args.set)
+    methods = METHODS
+    if args.method is not None:
+        if args.method not in ALGORITHMS:
+            raise ConfigError(f"--method {args.method!r} is unknown; valid methods: "
+                              f"{', '.join(ALGORITHMS)}")
+        methods = (args.method,)
+    _resolve_controller(cfg, args.controller)
+    out = check_output_dir(args.out)
+    foreign = cfg["controller"]["kind"] not in config.CONTROLLER_KINDS
+    paths = fmu_paths(args.fmus) if foreign else None
+    t0 = time.perf_counter()
+
+    def progress(loop, method, limit):
+        print(f"{loop}, {method}: largest stable step {_fmt_limit(limit)} "
+              f"({time.perf_counter() - t0:.0f} s)", file=sys.stderr, flush=True)
+
+    with interrupt.deferred():
+        res = analyze(cfg, methods=methods, fmus=paths, progress=progress)
+        res["controller"] = cfg["controller"]["kind"] if foreign else (
+            f"{cfg['controller']['kind']}" + (f" ({cfg['controller']['preset']})"
+                                              if cfg["controller"]["kind"] == "lqg" else ""))
+        res["wall_time_s"] = time.perf_counter() - t0
+        res["config"] = cfg
+        print(table(res))
+        out.mkdir(parents=True, exist_ok=True)
+        pj = atomic_write(out / "stability.json",
+                          lambda fh: json.dump(res, fh, indent=1, default=_json_default))
+        pp = out / "stability.png"
+        plot(res, pp, title=f"coupling stability, controller {res['controller']}")
+        print(f"wrote {pj}\nwrote {pp}")
+    return 0
+
+
+def _json_default(o):
+    if isinstance(o, (np.floating, np.integer)):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    return str(o)
+
+
+def check_step_stability(cfg, method: str, h: float, *, fmus, controller_fmu=None) -> str | None:
+    """The warning of ``run --step H``: one line if the step ``h`` is unstable for ``method``
+    in the car-controller loop or for the moving train on the girders, else None.
+
+    Through FMI only (the run's FMUs, so a foreign controller is checked the same way and no
+    design is repeated in process): the growth per step of a perturbation in each loop at ``h``
+    (:meth:`Loop.radius`); about one second of stepping (``--no-stability-check`` skips it).
+    """
+    found = []
+    for loop in ("car-controller", "moving"):
+        c = cfg if loop == "car-controller" or not cfg["guideway"]["rigid"] else None
+        if c is None:
+            continue
+        L = Loop(c, loop, fmus=fmus, controller_fmu=controller_fmu, mode="fmi")
+        try:
+            g = L.radius(method, h)
+        finally:
+            L.close()
+        if not g < 1.0:
+            found.append(f"{'the car-controller loop' if loop == 'car-controller' else 'the train on the girders'}"
+                         f" (a perturbation grows {'without bound' if not math.isfinite(g) else f'by {g:.4f} per step'})")
+    if not found:
+        return None
+    return (f"warning: --step {h:g} s is beyond the largest stable step of {method} for "
+            f"{' and '.join(found)}: the co-simulation is unstable "
+            f"(python -m orchestrator stability gives the limit)")

@@ -1,0 +1,116 @@
+"""Coupling stability (``orchestrator.stability``): the predicted largest stable step against
+real co-simulations of the FMUs just below and just above it, and the spectral radius of the
+map against the growth of a perturbation in the real FMUs' co-simulation."""
+
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from maglev import config, scenario
+from orchestrator import stability as st
+from orchestrator.run import cosimulate
+
+#: one car on rigid track (the car-controller loop), one girder: a short run
+RIGID = ["guideway.rigid=true", "train.cars=1", "guideway.girders=1", "guideway.lead_in_m=20",
+         "guideway.lead_out_m=2"]
+
+
+def _max_gap_mm(res):
+    return 1e3 * float(np.abs(res.gap).max())
+
+
+def test_predicted_limit_separates_stable_from_unstable_runs(fmus):
+    """The robust LQG on rigid track, gauss-seidel: the limit from the exact one-step map of the
+    in-process components (bisected to 2 %) is where a run of the real FMUs turns unstable:
+    at 0.9 of it the run finishes with a max gap of a few mm (the roughness; measured
+    1.4 mm), at 1.1 of it a perturbation grows by the radius there (1.1 per step, measured)
+    and the magnet leaves the rail range within the run. The map is also checked against the
+    real master: the growth per step of a perturbation of the FMUs' co-simulation (FMI only,
+    get/set FMU state) equals the matrix's spectral radius at 1.1 of the limit to 2e-3 (the
+    power iteration over 300 steps converges to the dominant mode to about 1e-3, measured
+    3e-4)."""
+    cfg = config.load(None, ["controller.preset=robust"])
+    loop = st.Loop(cfg, "car-controller")
+    try:
+        limit, pts = st.largest_stable(lambda h: loop.radius("gauss-seidel", h),
+                                       (0.008, 0.016), rel=0.02)
+        rho_above = loop.radius("gauss-seidel", 1.1 * limit)
+    finally:
+        loop.close()
+    # the limit in docs/stability.md (11.44 ms at 1 % bisection)
+    assert 0.0110 < limit < 0.0118, limit
+    fmi = st.Loop(cfg, "car-controller", fmus=fmus, mode="fmi")
+    try:
+        growth = fmi.radius("gauss-seidel", 1.1 * limit)
+    finally:
+        fmi.close()
+    assert rho_above > 1.01
+    assert abs(growth - rho_above) < 2e-3, (growth, rho_above)
+    sc = scenario.build(config.load(None, RIGID + ["controller.preset=robust"]))
+    below, _, _ = cosimulate(sc, fmus=fmus, method="gauss-seidel", step=0.9 * limit)
+    above, _, _ = cosimulate(sc, fmus=fmus, method="gauss-seidel", step=1.1 * limit)
+    assert below.status == "ok", below.message
+    assert _max_gap_mm(below) < 3.0
+    assert above.status == "failed" and ("opened beyond" in above.message
+                                         or "touched the rail" in above.message), above.message
+
+
+def test_stability_command_refuses_bad_input(tmp_path):
+    """One line naming the option and the valid choices, exit 2, no traceback."""
+    p = subprocess.run([sys.executable, "-m", "orchestrator", "stability", "--method", "euler",
+                        "--out", str(tmp_path / "s")], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 2
+    assert "--method" in p.stderr and "gauss-seidel" in p.stderr
+    assert "Traceback" not in p.stderr and len(p.stderr.strip().splitlines()) == 1
+
+
+def test_run_warns_before_stepping_beyond_the_limit(fmus, tmp_path):
+    """``run --step`` beyond the limit (robust LQG, 13 ms: the car-controller loop's radius is
+    1.1) prints one warning line before stepping, and the run then fails as predicted; within
+    the limit (rigid track, 5 ms) nothing is printed."""
+    folder = str(fmus["vehicle"].parent)
+    sets = sum((["--set", s] for s in RIGID + ["controller.preset=robust"]), [])
+    bad = subprocess.run([sys.executable, "-m", "orchestrator", "run", *sets, "--fmus", folder,
+                          "--out", str(tmp_path / "bad"), "--step", "0.013", "--no-progress"],
+                         capture_output=True, text=True, timeout=300)
+    warnings = [ln for ln in bad.stderr.splitlines() if ln.startswith("warning:")]
+    assert len(warnings) == 1, bad.stderr
+    assert "0.013" in warnings[0] and "gauss-seidel" in warnings[0] and "unstable" in warnings[0]
+    assert bad.returncode == 1          # and it is: the magnet leaves the range
+    ok = subprocess.run([sys.executable, "-m", "orchestrator", "run", *sets, "--fmus", folder,
+                         "--out", str(tmp_path / "ok"), "--step", "0.005", "--no-progress"],
+                        capture_output=True, text=True, timeout=300)
+    assert ok.returncode == 0, ok.stderr
+    assert "warning:" not in ok.stderr
+
+
+# -- the limits of the paper's and the robust preset and the foreign PD (docs/stability.md) ------
+
+CASES = {
+    "paper": dict(sets=[], foreign=False),
+    "robust": dict(sets=["controller.preset=robust"], foreign=False),
+    "pd": dict(sets=[], foreign=True),
+}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("method", ["gauss-seidel", "jacobi"])
+@pytest.mark.parametrize("case", list(CASES))
+def test_limit_of_the_baseline_within_10_percent(case, method, fmus, pd_fmu):
+    """The largest stable step of a run (the smaller of the car-controller loop and the moving
+    train on the girders) predicted within 10 %: the real baseline run at 0.9 of it finishes,
+    the one at 1.1 of it fails (a magnet leaves the rail range)."""
+    c = CASES[case]
+    cfg = config.load(None, c["sets"])
+    ctrl = pd_fmu if c["foreign"] else None
+    res = st.analyze(cfg, methods=(method,), loops=("car-controller", "moving"), fmus=fmus,
+                     controller_fmu=ctrl)
+    limit = res["limit_s"][method]
+    assert limit and limit > 0.0
+    sc = scenario.build(cfg)
+    for f, ok in ((0.9, True), (1.1, False)):
+        run, _, _ = cosimulate(sc, fmus=fmus, controller_fmu=ctrl, method=method, step=f * limit)
+        assert (run.status == "ok") is ok, (f, limit, run.status, run.message)
