@@ -509,7 +509,31 @@ def largest_stable(f, grid=GRID, *, full: bool = False, rel: float = BISECT_REL)
     return limit, sorted(pts)
 
 
-def analyze(cfg, *, methods=METHODS, loops=LOOPS + ("moving",), fmus=None, controller_fmu=None,
+def largest_stable_below(f, h_top: float, grid=GRID, *, rel: float = BISECT_REL):
+    """The largest stable step not above ``h_top``: ``f(h_top) < 1`` gives None (the loop does
+    not lower ``h_top``), else the grid is searched downward to its first stable step and the
+    crossing above it bisected to ``rel``. The small steps, where a run is long, are only
+    evaluated when needed. Returns ``(limit, points)`` as :func:`largest_stable`."""
+    pts = [(h_top, f(h_top))]
+    if pts[0][1] < 1.0:
+        return None, pts
+    hi = h_top
+    for h in sorted((g for g in grid if g < h_top * (1 - 1e-9)), reverse=True):
+        r = f(h)
+        pts.append((h, r))
+        if r < 1.0:
+            lo = h
+            while hi / lo > 1.0 + rel:
+                mid = math.sqrt(lo * hi)
+                rm = f(mid)
+                pts.append((mid, rm))
+                lo, hi = (mid, hi) if rm < 1.0 else (lo, mid)
+            return lo, sorted(pts)
+        hi = h
+    return 0.0, sorted(pts)
+
+
+def analyze(cfg, *, methods=METHODS, loops=("car-controller", "moving", "car-guideway"), fmus=None, controller_fmu=None,
             grid=GRID, progress=None):
     """The stability analysis of a configuration (``python -m orchestrator stability``).
 
@@ -536,9 +560,17 @@ def analyze(cfg, *, methods=METHODS, loops=LOOPS + ("moving",), fmus=None, contr
                 def f(h, method=method):
                     interrupt.check()
                     return L.radius(method, h)
-                limit, pts = largest_stable(f, grid, full=full)
+                cc = out["loops"].get("car-controller", {}).get("methods", {}).get(method)
+                if loop == "moving" and cc is not None:
+                    # only whether the girders lower the car-controller loop's limit matters
+                    top = cc["limit_s"] or grid[-1]
+                    limit, pts = largest_stable_below(f, top, grid) if top else (0.0, [])
+                    extra = {"searched_below_s": top}
+                else:
+                    limit, pts = largest_stable(f, grid, full=full)
+                    extra = {}
                 entry["methods"][method] = {"limit_s": limit,
-                                            "points": [[h, r] for h, r in pts]}
+                                            "points": [[h, r] for h, r in pts], **extra}
                 if progress:
                     progress(loop, method, limit)
         finally:
@@ -550,6 +582,7 @@ def analyze(cfg, *, methods=METHODS, loops=LOOPS + ("moving",), fmus=None, contr
                 if lp in out["loops"]]
         lims = [x for x in lims if x is not None]
         out["limit_s"][method] = min(lims) if lims else None
+    return out
     return out
 
 
@@ -577,7 +610,10 @@ def table(result) -> str:
     lines.append("")
     for lp, e in result["loops"].items():
         where = f" (train centred at x = {e['position_m']:g} m)" if "position_m" in e else ""
-        lims = ", ".join(f"{m} {_fmt_limit(v['limit_s'])}" for m, v in e["methods"].items())
+        lims = ", ".join(f"{m} {_fmt_limit(v['limit_s'])}" if v["limit_s"] is not None
+                         or "searched_below_s" not in v else
+                         f"{m} >= {v['searched_below_s'] * 1e3:.2f} ms (not below the "
+                         f"car-controller loop's)" for m, v in e["methods"].items())
         lines.append(f"largest stable step, {lp}{where} [{e['mode']}]: {lims}")
     lines.append("largest stable step of a run: " + ", ".join(
         f"{m} {_fmt_limit(v)}" for m, v in result["limit_s"].items()))
@@ -678,7 +714,9 @@ def cmd_stability(args) -> int:
     t0 = time.perf_counter()
 
     def progress(loop, method, limit):
-        print(f"{loop}, {method}: largest stable step {_fmt_limit(limit)} "
+        what = ("not below the car-controller loop's" if loop == "moving" and limit is None
+                else _fmt_limit(limit))
+        print(f"{loop}, {method}: largest stable step {what} "
               f"({time.perf_counter() - t0:.0f} s)", file=sys.stderr, flush=True)
 
     with interrupt.deferred():
