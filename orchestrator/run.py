@@ -191,7 +191,8 @@ def cmd_run(args) -> int:
         if args.step is not None and not getattr(args, "no_stability_check", False):
             from .stability import check_step_stability    # (docs/stability.md: about 1 s)
             tc = time.perf_counter()
-            warning = check_step_stability(cfg, cfg["cosim"]["method"], args.step, fmus=paths)
+            warning = check_step_stability(cfg, cfg["cosim"]["method"], args.step, fmus=paths,
+                                           cache_dir=args.fmus)
             if warning:
                 print(warning, file=sys.stderr)
             wall0 += time.perf_counter() - tc   # the check is not part of the run's time

@@ -551,7 +551,9 @@ def analyze(cfg, *, methods=METHODS, loops=("car-controller", "moving", "car-gui
     for loop in loops:
         t0 = time.perf_counter()
         L = Loop(cfg, loop, fmus=fmus, controller_fmu=controller_fmu)
-        entry = {"mode": "fmi" if loop == "moving" else L.mode, "methods": {}}
+        # matrix: the exact radius of the map; growth: a perturbation's growth per step
+        entry = {"mode": "matrix" if L.mode == "matrix" and loop != "moving" else "growth",
+                 "methods": {}}
         if L.position is not None:
             entry["position_m"] = L.position
         full = L.mode == "matrix" and loop != "moving"
@@ -645,6 +647,7 @@ def plot(result, path, title=""):
         name = lp + (f" (x = {e['position_m']:g} m)" if "position_m" in e else "")
         ax.set_title(name, fontsize=9)
         ax.set_ylim(0.9, 1.2)
+        ax.set_xlim(0.8e3 * GRID[0], 1.25e3 * GRID[-1])
         ax.legend(fontsize=8)
     if title:
         fig.suptitle(title, fontsize=9)
@@ -744,27 +747,82 @@ def _json_default(o):
     return str(o)
 
 
-def check_step_stability(cfg, method: str, h: float, *, fmus, controller_fmu=None) -> str | None:
-    """The warning of ``run --step H``: one line if the step ``h`` is unstable for ``method``
+#: the cache of the checks of ``run --step`` (in the FMUs' folder): growth by loop, method, step
+CHECK_CACHE = "stability-check-cache.json"
+
+
+def _check_key(cfg, loop, method, h, fmus) -> str:
+    """What the growth of ``loop`` at ``h`` depends on: the loop's configuration (no
+    roughness, no output settings), the method, the step, and the FMU files' size and time."""
+    import hashlib
+    import json
+    from pathlib import Path
+
+    c = loop_config(cfg, loop)
+    c.pop("output", None)
+    files = [str(p) for p in sorted(map(str, fmus.values()))]
+    kind = c["controller"]["kind"]
+    if kind not in ("lqg", "pid"):
+        files.append(kind)
+    stamp = []
+    for f in files:
+        try:
+            st_ = Path(f).stat()
+            stamp.append([f, st_.st_size, st_.st_mtime_ns])
+        except OSError:
+            stamp.append([f, None, None])
+    blob = json.dumps([c, loop, method, repr(float(h)), stamp], sort_keys=True, default=str)
+    return hashlib.sha256(blob.encode()).hexdigest()
+
+
+def check_step_stability(cfg, method: str, h: float, *, fmus, controller_fmu=None,
+                         cache_dir=None) -> str | None:
+    """The warning of ``run --step``: one line if the step ``h`` is unstable for ``method``
     in the car-controller loop or for the moving train on the girders, else None.
 
     Through FMI only (the run's FMUs, so a foreign controller is checked the same way and no
     design is repeated in process): the growth per step of a perturbation in each loop at ``h``
-    (:meth:`Loop.radius`); about one second of stepping (``--no-stability-check`` skips it).
+    (:meth:`Loop.radius`), the moving train's only when the car-controller loop is stable:
+    about a second of stepping at 6 ms, more at smaller steps (``--no-stability-check`` skips
+    it). ``cache_dir``: a folder where the growths are kept (:data:`CHECK_CACHE`), so that
+    the same check is free the next time.
     """
-    found = []
-    for loop in ("car-controller", "moving"):
-        c = cfg if loop == "car-controller" or not cfg["guideway"]["rigid"] else None
-        if c is None:
-            continue
-        L = Loop(c, loop, fmus=fmus, controller_fmu=controller_fmu, mode="fmi")
+    import json
+    from pathlib import Path
+
+    cache, path = {}, None
+    if cache_dir is not None:
+        path = Path(cache_dir) / CHECK_CACHE
         try:
-            g = L.radius(method, h)
-        finally:
-            L.close()
+            cache = json.loads(path.read_text())
+        except (OSError, ValueError):
+            cache = {}
+    found = []
+    changed = False
+    for loop in ("car-controller", "moving"):
+        if loop == "moving" and (cfg["guideway"]["rigid"] or found):
+            continue
+        key = _check_key(cfg, loop, method, h, fmus)
+        g = cache.get(key)
+        if g is None:
+            L = Loop(cfg, loop, fmus=fmus, controller_fmu=controller_fmu, mode="fmi")
+            try:
+                g = L.radius(method, h)
+            finally:
+                L.close()
+            cache[key] = g if math.isfinite(g) else "inf"
+            changed = True
+        g = float(g)
         if not g < 1.0:
-            found.append(f"{'the car-controller loop' if loop == 'car-controller' else 'the train on the girders'}"
-                         f" (a perturbation grows {'without bound' if not math.isfinite(g) else f'by {g:.4f} per step'})")
+            what = "the car-controller loop" if loop == "car-controller" else "the train on the girders"
+            how = "without bound" if not math.isfinite(g) else f"by {g:.4f} per step"
+            found.append(f"{what} (a perturbation grows {how})")
+    if changed and path is not None:
+        try:
+            from maglev.report import atomic_write
+            atomic_write(path, lambda fh: json.dump(cache, fh))
+        except Exception:           # a cache that cannot be written only costs time
+            pass
     if not found:
         return None
     return (f"warning: --step {h:g} s is beyond the largest stable step of {method} for "

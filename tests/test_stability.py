@@ -105,8 +105,10 @@ CASES = {
 @pytest.mark.parametrize("case", list(CASES))
 def test_limit_of_the_baseline_within_10_percent(case, method, fmus, pd_fmu):
     """The largest stable step of a run (the smaller of the car-controller loop and the moving
-    train on the girders) predicted within 10 %: the real baseline run at 0.9 of it finishes,
-    the one at 1.1 of it fails (a magnet leaves the rail range)."""
+    train on the girders) predicted within 10 %: the real baseline run on smooth track at 0.9
+    of it finishes, the one at 1.1 of it fails (a magnet leaves the rail range). Smooth track:
+    with the roughness, the paper preset's run at 30 ms touches the rail by its error alone
+    (the roughness' shortest waves, 1.25 m, pass in 41 ms), stable or not."""
     c = CASES[case]
     cfg = config.load(None, c["sets"])
     ctrl = pd_fmu if c["foreign"] else None
@@ -114,7 +116,7 @@ def test_limit_of_the_baseline_within_10_percent(case, method, fmus, pd_fmu):
                      controller_fmu=ctrl)
     limit = res["limit_s"][method]
     assert limit and limit > 0.0
-    sc = scenario.build(cfg)
+    sc = scenario.build(config.load(None, c["sets"] + ["roughness.level=none"]))
     for f, ok in ((0.9, True), (1.1, False)):
         run, _, _ = cosimulate(sc, fmus=fmus, controller_fmu=ctrl, method=method, step=f * limit)
         assert (run.status == "ok") is ok, (f, limit, run.status, run.message)
