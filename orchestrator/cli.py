@@ -9,6 +9,7 @@ export-ssp  write the system as an SSP 1.0 file
 compare-controllers  LQG paper, LQG robust and PID side by side over speeds and deflection ratios
 study       run a parametric study of the paper on Dask (``orchestrator.study``)
 criterion   smallest deflection ratio for a max-gap limit (``orchestrator.criterion``)
+stability   coupling stability of the fixed-step masters (``orchestrator.stability``)
 
 Exit codes: 0 success, 1 the run failed midway (results so far are written), 2 bad input
 (one line naming the parameter, file or FMU and the cause), 130 interrupted (SIGINT or SIGTERM;
@@ -47,12 +48,13 @@ def _common(p: argparse.ArgumentParser, out_default: str):
 #: commands whose parsers live in their own modules (imported only when they are the command,
 #: or for the full help: a short ``run`` then never pays for them)
 _MODULE_COMMANDS = {"study": "run a parametric study of the paper on Dask",
-                    "criterion": "smallest deflection ratio for a max-gap limit at a speed"}
+                    "criterion": "smallest deflection ratio for a max-gap limit at a speed",
+                    "stability": "coupling stability: spectral radius against the step"}
 
 
 def build_parser(argv=None) -> argparse.ArgumentParser:
     """The argument parser; ``argv`` (default ``sys.argv[1:]``) only decides whether the
-    ``study`` and ``criterion`` modules are imported for their full parsers (they are when
+    ``study``, ``criterion`` and ``stability`` modules are imported for their full parsers (when
     one of them is the command, or no command is given) or stand as one-line entries."""
     ap = argparse.ArgumentParser(prog="python -m orchestrator",
                                  description="Maglev train on flexible guideway girders: FMI co-simulation.")
@@ -68,6 +70,8 @@ def build_parser(argv=None) -> argparse.ArgumentParser:
     p.add_argument("--step", type=float, help="communication step [s]")
     p.add_argument("--fmus", default="build/fmus", help="folder of the built FMUs (default build/fmus)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--no-stability-check", action="store_true",
+                   help="with --step: skip the check that the step is stable (about 1 s)")
     p = sub.add_parser("build", help="build the FMUs")
     p.add_argument("--out", default="build/fmus", help="output folder (default build/fmus)")
     p = sub.add_parser("export-ssp", help="write the system as an SSP 1.0 file")
@@ -84,12 +88,10 @@ def build_parser(argv=None) -> argparse.ArgumentParser:
     p.add_argument("--fmus", default="build/fmus", help="folder of the built FMUs (built if missing)")
     argv = sys.argv[1:] if argv is None else list(argv)
     command = next((a for a in argv if not a.startswith("-")), None)
-    if command is None or command in _MODULE_COMMANDS:
-        from . import criterion, study
-        study.add_parser(sub)
-        criterion.add_parser(sub)
-    else:
-        for name, text in _MODULE_COMMANDS.items():
+    for name, text in _MODULE_COMMANDS.items():
+        if command is None or command == name:
+            importlib.import_module(f"orchestrator.{name}").add_parser(sub)
+        else:
             sub.add_parser(name, help=text)
     return ap
 
@@ -126,7 +128,8 @@ COMMANDS = {"reference": cmd_reference, "run": _deferred("run", "cmd_run"),
             "export-ssp": _deferred("ssp", "cmd_export_ssp"),
             "compare-controllers": _deferred("compare", "cmd_compare"),
             "study": _deferred("study", "cmd_study"),
-            "criterion": _deferred("criterion", "cmd_criterion")}
+            "criterion": _deferred("criterion", "cmd_criterion"),
+            "stability": _deferred("stability", "cmd_stability")}
 
 
 def main(argv=None) -> int:
