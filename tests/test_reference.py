@@ -63,10 +63,11 @@ def independent_rhs(sc, ctrl):
 @pytest.mark.slow  # minutes on 2 cores; CI runs a representative subset (-m slow runs it)
 def test_reference_matches_an_independent_assembly():
     """Two cars on one girder with roughness: the reference against the naive assembly above,
-    both integrated tightly (RK45, rtol 1e-9 for the naive one). Agreement to 1e-4 of the
-    peak says the vectorised coupling (car ordering, mode indexing, feedthrough) is right: a
-    wrong index or sign gives errors of order 1. The reference's own rtol of 1e-8 leaves
-    about 1e-5 of the peak in the gap histories (measured against DOP853 at rtol 1e-11)."""
+    both integrated tightly (the reference with its default fixed-step method, the naive one
+    with RK45 at rtol 1e-9). Agreement to 1e-4 of the peak says the vectorised coupling (car
+    ordering, mode indexing, feedthrough; the affine stage matrices) is right: a wrong index
+    or sign gives errors of order 1. The reference agrees with RK45 at rtol 1e-8 to about
+    1e-5 of the peak in the gap histories (docs/model.md)."""
     sc = build("guideway.girders=1", "guideway.lead_in_m=10", "guideway.modes_per_span=3",
                "guideway.lead_out_m=1", "roughness.level='fair'")
     ctrl = lqg_as_linear(design_lqg(sc.train.car, sc.weights))
