@@ -145,8 +145,8 @@ def build_fmus(out_dir=DEFAULT_DIR, names=None, **options) -> dict:
         from maglev.controller import DESIGN_TABLE, write_design_table
         try:
             write_design_table(DESIGN_TABLE)
-        except OSError as e:
-            raise OutputError(f"cannot write {DESIGN_TABLE}: {e.strerror or e}") from None
+        except OSError:
+            pass        # a read-only package: the FMUs design at initialisation, as before
     paths = {}
     for name in names:
         script, ident = FMUS[name]
