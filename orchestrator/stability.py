@@ -3,37 +3,39 @@
 A fixed-step co-simulation of linear components is a linear recurrence ``X_k+1 = Phi(h) X_k
 + (exogenous terms)`` in the state ``X`` of the whole co-simulation: every component's state
 and held inputs and the master's signal store. It is stable when the spectral radius
-``rho(Phi(h)) < 1``; the largest stable step is where ``rho`` first reaches 1. Two ways to
-obtain ``Phi``, chosen per system:
+``rho(Phi(h)) < 1``; the largest stable step is where ``rho`` first reaches 1. Two ways:
 
-``matrix`` (the project's own components)
+``matrix`` (the project's own components; :func:`one_step_matrix`)
     The columns of ``Phi`` are the responses of **one real master step** (:mod:`.master`,
     the same code as a run) of the in-process components (:mod:`maglev.components`, the
     FMUs' own code, exact discrete steps) to a perturbation of one coordinate of ``X``, from
     saved states (``get_state`` / ``set_state``). The components are linear (the magnet
     linearised at its operating point), so the differences are exact to round-off and the
-    map replicates the master's exchange pattern without a copy of it.
-``fmi`` (any FMU, e.g. a foreign controller)
-    FMI only: the state of an FMU is opaque, so ``Phi`` is identified from free responses of
-    the real co-simulation of the FMUs. From the saved FMU states (``fmi2GetFMUstate``) the
-    master's signal store (the inputs of the next step) is perturbed in a few random
-    directions and the master stepped; the responses minus the unperturbed one are the
-    Markov parameters ``C Phi^k B`` whose block-Hankel matrices give, by the eigensystem
-    realisation algorithm (ERA, Juang and Pappa 1985), the eigenvalues of ``Phi`` on its
-    excited and observed part, i.e. every mode a gap can show.
+    map follows the master's exchange pattern without a copy of it.
+``growth`` (any FMU, e.g. a foreign controller, FMI only; :func:`perturbation_norms`)
+    The state of an FMU is opaque, so the radius is measured as the growth per step of a
+    perturbation: from the saved FMU states (``fmi2GetFMUstate``) the master's signal store
+    (the inputs of the next step) is perturbed and the real co-simulation stepped, and the
+    unperturbed run from the same states is subtracted (a power iteration).
 
-Two loops, each a configuration of the same components:
+Three loops (:func:`loop_config`), each a configuration of the same components:
 
 ``car-controller``
-    One car and its controller on rigid smooth track (``guideway.rigid``, no roughness): the
-    levitation loop closed through the coupling.
+    One car and its controller standing on rigid smooth track: the levitation loop closed
+    through the coupling.
 ``car-guideway``
-    The configured train on the girders, frozen at a position (the map of the step that starts
-    there): by default the train's centre at the midspan of the line's middle girder, where
-    the girder's compliance under the magnets, and so the coupling through force and surface,
-    is largest (``positions`` gives others).
+    The configured train standing on the girders, by default with its centre over the
+    midspan of the line's middle span, where the girder's compliance under the magnets, and
+    so the coupling through force and surface, is largest (:func:`default_position`).
+``moving``
+    The train at its speed crossing a short line of girders: a periodic map (one girder
+    length of travel), whose growth over the periods is the moving co-simulation's
+    criterion. A run's largest stable step is the smaller of the car-controller and the moving
+    loop's (:func:`analyze`); a standing train is far less stable than a moving one.
 
-See ``docs/stability.md``.
+``python -m orchestrator stability`` (:func:`cmd_stability`) prints and plots them;
+``run --step H`` warns before stepping when H is beyond the limit
+(:func:`check_step_stability`). See ``docs/stability.md``.
 """
 
 from __future__ import annotations
@@ -323,7 +325,6 @@ def loop_config(cfg: dict, loop: str) -> dict:
         g["girders"] = 1
         cfg["train"]["cars"] = 1
     elif loop == "moving":
-        from maglev.parameters import TrainParams  # noqa: F401  (the train's length below)
         from maglev import scenario
         sc = scenario.build(cfg)
         Lg = sc.line.girder_length

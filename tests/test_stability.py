@@ -71,13 +71,10 @@ def test_stability_command_refuses_bad_input(tmp_path, capsys):
 def test_run_warns_before_stepping_beyond_the_limit(fmus, tmp_path, capsys):
     """``run --step`` beyond the limit (robust LQG on rigid track, 13 ms: the car-controller
     loop's radius is 1.09) prints one warning line before stepping, and the run then fails as
-    predicted; within the limit (5 ms) the check finds nothing. In process (the command's own
-    entry point), to spare an interpreter start and the FMUs' loading per process."""
+    predicted (that a step within the limit gives no warning: the slow cases).
+    In process (the command's own entry point), to spare an interpreter start."""
     from orchestrator.cli import main
-    from orchestrator.stability import check_step_stability
 
-    cfg = config.load(None, RIGID + ["controller.preset=robust"])
-    assert check_step_stability(cfg, "gauss-seidel", 0.005, fmus=fmus) is None
     sets = sum((["--set", s] for s in RIGID + ["controller.preset=robust"]), [])
     code = main(["run", *sets, "--fmus", str(fmus["vehicle"].parent),
                  "--out", str(tmp_path / "bad"), "--step", "0.013", "--no-progress"])
@@ -117,6 +114,11 @@ def test_limit_of_the_baseline_within_10_percent(case, method, fmus, pd_fmu):
     limit = res["limit_s"][method]
     assert limit and limit > 0.0
     sc = scenario.build(config.load(None, c["sets"] + ["roughness.level=none"]))
+    if c["foreign"]:
+        cfg["controller"]["kind"] = str(pd_fmu)
     for f, ok in ((0.9, True), (1.1, False)):
         run, _, _ = cosimulate(sc, fmus=fmus, controller_fmu=ctrl, method=method, step=f * limit)
         assert (run.status == "ok") is ok, (f, limit, run.status, run.message)
+        # the warning of run --step agrees
+        warning = st.check_step_stability(cfg, method, f * limit, fmus=fmus)
+        assert (warning is None) is ok, (f, warning)
