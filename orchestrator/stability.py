@@ -546,8 +546,14 @@ def analyze(cfg, *, methods=METHODS, loops=("car-controller", "moving", "car-gui
         method the largest stable step of a run (the smaller of the car-controller and the
         moving loop's).
     """
+    import copy
+
     from maglev import interrupt
 
+    # multirate is swept with its controllers sampled every step (a configured period would
+    # not divide most steps of the sweep)
+    cfg = copy.deepcopy(cfg)
+    cfg["cosim"]["controller_period_s"] = 0.0
     out = {"loops": {}, "limit_s": {}}
     for loop in loops:
         t0 = time.perf_counter()
