@@ -257,10 +257,10 @@ def perturbation_norms(master, n_steps: int, seed: int = 0, n_sub: int = 1):
     """Norms of the difference between the co-simulation from its current state with its
     signal store perturbed (random, relative size 1e-6) and without, after each of ``n_steps``
     periods of ``n_sub`` steps. FMI only: the instances are saved and restored with
-    get/set state, the FMUs' own states are never touched. Stops early when an instance
-    fails (the norms measured so far are returned)."""
+    get/set state, the FMUs' own states are never touched. Stops early when a value is no
+    longer finite (the norms measured so far are returned: unstable); any other failure of an
+    instance is raised (it is no answer about the coupling)."""
     from .instances import StepError
-    from maglev.errors import SimulationError
 
     snap = _Snapshot(master, components=False)
     s0 = snap.save()
@@ -277,8 +277,9 @@ def perturbation_norms(master, n_steps: int, seed: int = 0, n_sub: int = 1):
                     for _ in range(n_sub):
                         master.step()
                     out.append(snap.vector())
-            except (StepError, SimulationError, FloatingPointError):
-                pass
+            except StepError as e:
+                if "is not finite" not in e.cause:
+                    raise
             runs.append(out)
     finally:
         snap.restore(s0)
@@ -812,11 +813,15 @@ def check_step_stability(cfg, method: str, h: float, *, fmus, controller_fmu=Non
         key = _check_key(cfg, loop, method, h, fmus)
         g = cache.get(key)
         if g is None:
-            L = Loop(cfg, loop, fmus=fmus, controller_fmu=controller_fmu, mode="fmi")
             try:
-                g = L.radius(method, h)
-            finally:
-                L.close()
+                L = Loop(cfg, loop, fmus=fmus, controller_fmu=controller_fmu, mode="fmi")
+                try:
+                    g = L.radius(method, h)
+                finally:
+                    L.close()
+            except Exception:
+                # an FMU that fails here fails the run too, which says why: no warning
+                continue
             cache[key] = g if math.isfinite(g) else "inf"
             changed = True
         g = float(g)
