@@ -46,7 +46,7 @@ import time
 
 import numpy as np
 
-from maglev.errors import ConfigError, ParameterError
+from maglev.errors import ConfigError, Interrupted, ParameterError
 
 #: the fixed-step methods analysed by default
 METHODS = ("jacobi", "gauss-seidel", "multirate")
@@ -217,7 +217,9 @@ def one_step_matrix(master, n_sub: int = 1, live=None):
     cols = np.arange(n) if live is None else np.asarray(live)
     J = np.empty((cols.size, cols.size))
     e = np.zeros(n)
+    from maglev import interrupt
     for c, i in enumerate(cols):
+        interrupt.check()                       # a safe point: between two steps
         e[i] = d[i]
         J[:, c] = ((step_from(snap.perturbed(s0, e)) - x1) / d)[cols]
         e[i] = 0.0
@@ -260,6 +262,8 @@ def perturbation_norms(master, n_steps: int, seed: int = 0, n_sub: int = 1):
     get/set state, the FMUs' own states are never touched. Stops early when a value is no
     longer finite (the norms measured so far are returned: unstable); any other failure of an
     instance is raised (it is no answer about the coupling)."""
+    from maglev import interrupt
+
     from .instances import StepError
 
     snap = _Snapshot(master, components=False)
@@ -274,6 +278,7 @@ def perturbation_norms(master, n_steps: int, seed: int = 0, n_sub: int = 1):
             out = []
             try:
                 for _ in range(n_steps):
+                    interrupt.check()           # a safe point: between two steps
                     for _ in range(n_sub):
                         master.step()
                     out.append(snap.vector())
@@ -819,6 +824,8 @@ def check_step_stability(cfg, method: str, h: float, *, fmus, controller_fmu=Non
                     g = L.radius(method, h)
                 finally:
                     L.close()
+            except Interrupted:
+                raise
             except Exception:
                 # an FMU that fails here fails the run too, which says why: no warning
                 continue
