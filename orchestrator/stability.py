@@ -561,6 +561,8 @@ def analyze(cfg, *, methods=METHODS, loops=("car-controller", "moving", "car-gui
     cfg = copy.deepcopy(cfg)
     cfg["cosim"]["controller_period_s"] = 0.0
     out = {"loops": {}, "limit_s": {}}
+    if cfg["guideway"]["rigid"]:        # no girders: the car-controller loop is all there is
+        loops = [lp for lp in loops if lp == "car-controller"]
     for loop in loops:
         t0 = time.perf_counter()
         L = Loop(cfg, loop, fmus=fmus, controller_fmu=controller_fmu)
