@@ -930,7 +930,8 @@ class ControllerComponent(_LinearController):
              "LQG tuning preset: 'paper' (soft loop, section 8 of the paper) or 'robust'",
              tunable=True),
         _par("softness", "Real", "", -1.0,
-             "Tuning between robust (0) and paper (1), log-linear; -1 = the preset's", tunable=True),
+             "Tuning between robust (0) and the softest (1; paper: 0.55), log-linear; "
+             "-1 = the preset's", tunable=True),
         _par("gap_ref", "Real", "m", LQGWeights().gap_ref,
              "LQR weight: gap fluctuation that costs as much as voltage_ref", tunable=True),
         _par("accel_ref", "Real", "m/s2", LQGWeights().accel_ref,

@@ -17,12 +17,14 @@ model exactly as r and r' do, through B_r and B_rd) with intensity ``process_noi
 gap/gap-rate sensors with intensity ``sensor_noise``.
 
 Tuning (spec section 6). The voltage-driven magnet is unstable at about +17 rad/s (2.7 Hz); no
-LQR is slower than the mirror image of that pole. Two named presets and a ``softness`` between
-them (log-linear in voltage_ref and in the noise ratio):
+LQR is slower than the mirror image of that pole. ``softness`` runs log-linearly in
+voltage_ref and in the noise ratio from 0 (voltage_ref = 3000 V, noise ratio 1e-3) to 1
+(10 V, 1e-6: regulated bogie poles 2.7-3.4 Hz, near the LQR's softest limit). Two named
+presets on that scale:
 
-- ``"paper"`` (softness = 1): voltage_ref = 10 V, noise ratio 1e-6: regulated bogie poles near
-  2.7-3.4 Hz and a slow Kalman filter (observer poles near 3 Hz): the soft loop that the
-  paper's millimetre gaps imply.
+- ``"paper"`` (softness = 0.55, calibrated to the paper's findings, docs/model.md
+  "Calibration"): voltage_ref = 130 V, noise ratio 2.2e-5: regulated bogie poles 3.8-4.2 Hz,
+  observer poles 2.9-3.8 Hz: the soft loop that the paper's millimetre gaps imply.
 - ``"robust"`` (softness = 0): voltage_ref = 3000 V, noise ratio 1e-3: bogie poles near 10 Hz;
   follows the guideway closely, gaps of tenths of a millimetre.
 
@@ -41,8 +43,10 @@ from .parameters import VehicleParams
 from .vehicle import CarModel
 
 PRESETS = {
-    # name: (softness)
-    "paper": 1.0,
+    # name: (softness). "paper" is calibrated (docs/model.md, "Calibration"): at 0.55 the
+    # defaults give the smallest DR for a 4 mm gap at 110 km/h near 2000 and the
+    # roughness/deflection crossover near 60 km/h (1.0, the softest, gave DR 3600 and 90 km/h)
+    "paper": 0.55,
     "robust": 0.0,
 }
 _VREF = (3000.0, 10.0)          # voltage_ref at softness 0 and 1 [V]
@@ -85,7 +89,7 @@ class LQGWeights:
 
     @classmethod
     def from_softness(cls, softness: float, **overrides) -> "LQGWeights":
-        """Weights between the ``robust`` (0) and ``paper`` (1) presets, log-linear."""
+        """Weights between ``robust`` (0) and the softest tuning (1), log-linear."""
         s = check_range("controller.softness", softness, 0.0, 1.0)
         vref = 10 ** ((1 - s) * np.log10(_VREF[0]) + s * np.log10(_VREF[1]))
         ratio = 10 ** ((1 - s) * np.log10(_NOISE_RATIO[0]) + s * np.log10(_NOISE_RATIO[1]))

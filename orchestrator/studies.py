@@ -25,7 +25,8 @@ x_values : list of numbers
 set : table
     ``{"TABLE.KEY": value}`` applied to every case of the study.
 series : list of tables
-    ``{label, set}``: one line of the figure each, with its own overrides.
+    ``{label, set}``: one line of the figure each, with its own overrides; optionally
+    ``x_values``, the series' own abscissae instead of the study's.
 metrics : list of str
     The summary.json keys plotted (``airgap_max_mm``, ``dmf_max``).
 engine : str
@@ -132,6 +133,30 @@ STUDIES: dict[str, dict] = {
         "engine": "reference",
         "timeseries": ["energy"],
     },
+    "calibrate": {
+        # the cases that decide the four calibration targets of issue 10 (item 5) at the
+        # defaults; orchestrator.calibration judges them (docs/studies.md, "Calibration")
+        "title": "Calibration: the cases behind the four targets (rigid flatness, crossover, "
+                 "DR for 4 mm at 110 km/h, DMF)",
+        "figure": "fig_calibrate",
+        "x_key": "train.speed_kmh", "x_label": "speed [km/h]", "x_values": SPEEDS_KMH,
+        "set": {},
+        "series": [
+            # the same cases as the speed study's series of these names (the same keys)
+            {"label": "roughness only", "set": {"guideway.rigid": True}},
+            {"label": "deflection only", "set": {"roughness.level": "none"},
+             "x_values": [40, 60, 80]},
+            # the smallest DR for 4 mm at 110 km/h is in 1800-2200 iff the gap is above 4 mm
+            # at DR 1800 and within it at DR 2200 (the gap falls as the girder stiffens)
+            *({"label": f"DR {dr}", "set": {"guideway.deflection_ratio": float(dr)},
+               "x_values": [110]} for dr in (1800, 2000, 2200)),
+            # the largest DMF of the paper's studies at the previous defaults (stiff girder,
+            # low speed: the roughness forces against a small static deflection)
+            {"label": "DR 3000", "set": {"guideway.deflection_ratio": 3000.0},
+             "x_values": [40, 60]},
+        ],
+        "metrics": ["airgap_max_mm", "dmf_max"],
+    },
     "controllers": {
         "title": "Controllers: LQG paper, LQG robust and PID against speed and DR",
         "figure": "fig_controllers",
@@ -151,8 +176,8 @@ STUDIES: dict[str, dict] = {
 }
 
 #: ``all``: every study of the paper
-#: (the paper's Figs. 6-12; ``controllers`` is the project's own comparison)
-ALL = [n for n in STUDIES if n != "controllers"]
+#: (the paper's Figs. 6-12; ``controllers`` and ``calibrate`` are the project's own)
+ALL = [n for n in STUDIES if n not in ("controllers", "calibrate")]
 
 OVERRIDABLE = ("title", "x_key", "x_label", "x_values", "set", "series", "metrics", "engine")
 ENGINES = ("cosim", "reference")
@@ -210,6 +235,11 @@ def _check(name: str, t: dict) -> None:
         if not isinstance(s, dict) or not isinstance(s.get("label"), str) or \
                 not isinstance(s.get("set", {}), dict):
             raise ConfigError(f"{where}.series: every entry must be {{label = \"...\", set = {{...}}}}")
+        xs = s.get("x_values", t["x_values"])
+        if not isinstance(xs, list) or not xs or not all(
+                isinstance(v, (int, float, str)) and not isinstance(v, bool) for v in xs):
+            raise ConfigError(f"{where}.series {s['label']!r}: x_values must be a non-empty list "
+                              f"of numbers")
     if t.get("engine", "cosim") not in ENGINES:
         raise ConfigError(f"{where}.engine = {t['engine']!r} is not allowed; choose one of "
                           f"{', '.join(repr(e) for e in ENGINES)}")

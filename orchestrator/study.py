@@ -117,7 +117,8 @@ def plan(name: str, base: dict, overrides: dict | None = None, seeds: int | None
             for s in t["series"]:
                 c1 = mconfig.merge(scfg, S.nested(s.get("set", {})),
                                    where=f" (study {sname}, series {s['label']!r})")
-                for x in t["x_values"]:
+                # a series may have its own x values (the calibrate study: few speeds per series)
+                for x in s.get("x_values", t["x_values"]):
                     c2 = mconfig.merge(c1, S.nested({t["x_key"]: x}), where=f" (study.{sname}.x_values)")
                     for seed in seed_list:
                         cfg = mconfig.merge(c2, {"roughness": {"seed": seed}})

@@ -387,4 +387,9 @@ def write_outputs(out: Path, name: str, cases, rows, agg, store, checks=(), seed
     found = findings(agg, rows, energy)
     rp = out / "report.md"
     write_report(rp, name, rows, agg, found, paths, list(checks), seeds)
+    if any(c["study"] == "calibrate" for c in cases):
+        from .calibration import evaluate, markdown
+        with rp.open("a") as fh:     # the calibration targets (issue 10, item 5), judged
+            fh.write("\n".join(["", "## Calibration targets (docs/studies.md)", "",
+                                 *markdown(evaluate(rows)), ""]) + "\n")
     return [*paths, rp]

@@ -90,19 +90,52 @@ def _worker_fmus(ref: dict) -> dict:
         raise RuntimeError("the FMUs were not shipped to this worker (plugin missing)") from None
 
 
+def _patched(patch: dict):
+    """Set module constants ``{"maglev.MODULE.NAME": value}`` in this process; returns the
+    undo function. A calibration candidate (:mod:`orchestrator.calibration`) is a set of
+    such constants, run in process (the FMUs carry their own copy of ``maglev``)."""
+    import importlib
+    old = []
+    try:
+        for dotted, value in patch.items():
+            mod_name, _, attr = dotted.rpartition(".")
+            if not mod_name.startswith("maglev."):
+                raise ValueError(f"patch {dotted!r}: only maglev.* constants can be set")
+            mod = importlib.import_module(mod_name)
+            if not hasattr(mod, attr):
+                raise ValueError(f"patch {dotted!r}: {mod_name} has no {attr}")
+            cur = getattr(mod, attr)
+            old.append((mod, attr, cur))
+            setattr(mod, attr, type(cur)(value) if isinstance(cur, tuple) else value)
+    except BaseException:
+        for mod, attr, v in reversed(old):
+            setattr(mod, attr, v)
+        raise
+
+    def undo():
+        for mod, attr, v in reversed(old):
+            setattr(mod, attr, v)
+    return undo
+
+
 def run_case(case: dict, fmus_ref: dict | None) -> dict:
     """Run one case (on a worker); returns ``{"summary": dict, "energy": array or None}``.
 
     Never raises for a case that fails: the summary then has ``status`` ``failed`` (a
     :class:`~maglev.errors.MaglevError`: the run stopped, or the case is invalid) or
-    ``error`` (anything else) and the ``message``.
+    ``error`` (anything else) and the ``message``. A case with ``patch`` (module constants,
+    see :func:`_patched`) runs with them set, in process (``in_process``: the plain-Python
+    components, which see the constants, instead of the FMUs, which do not), and restores
+    them afterwards.
     """
     from maglev import scenario
     from maglev.metrics import summarize
 
     wall0 = time.perf_counter()
     energy = None
+    undo = None
     try:
+        undo = _patched(case.get("patch") or {})
         sc = scenario.build(case["config"])
         if case["engine"] == "reference":
             from maglev.reference import solve_reference
@@ -112,7 +145,9 @@ def run_case(case: dict, fmus_ref: dict | None) -> dict:
         else:
             from .run import cosimulate, cosim_summary
             t0 = time.perf_counter()
-            res, m, _ = cosimulate(sc, fmus=_worker_fmus(fmus_ref))
+            in_process = bool(case.get("in_process"))
+            res, m, _ = cosimulate(sc, fmus=None if in_process else _worker_fmus(fmus_ref),
+                                   in_process=in_process)
             summary = cosim_summary(sc, res, m, time.perf_counter() - wall0,
                                     time.perf_counter() - t0)
         if "energy" in case.get("timeseries", ()) and res.energy is not None and len(res.time):
@@ -124,6 +159,11 @@ def run_case(case: dict, fmus_ref: dict | None) -> dict:
     except Exception as e:           # an unexpected error is recorded, not raised: the study goes on
         summary = {"status": "error", "message": f"{type(e).__name__}: {e}",
                    "config": case["config"]}
+    finally:
+        if undo is not None:
+            undo()
+    if case.get("patch"):
+        summary["patch"] = dict(case["patch"])
     if summary.get("status") != "ok" and not summary.get("message"):
         summary["message"] = "failed"
     summary["wall_time_s"] = time.perf_counter() - wall0

@@ -9,7 +9,7 @@ from scipy.integrate import quad
 from scipy.signal import welch
 
 from maglev.errors import DataFileError, ParameterError
-from maglev.roughness import (LEVELS_M, PSD_SHAPES, make_profile, profile_from_csv, psd,
+from maglev.roughness import (FRA_WHITE_ABOVE, LEVELS_M, PSD_SHAPES, make_profile, profile_from_csv, psd,
                               smootherstep, synthetic_profile, write_profile_csv, zero_profile)
 
 X0, X1 = -300.0, 400.0          # a short run stretch: lead-in, a few girders, lead-out
@@ -151,7 +151,7 @@ def test_spectrum_follows_psd_shape(shape):
     f, P = welch(z, fs=fs, nperseg=8192)    # 2 km segments: resolution 5e-4 cycles/m
     # The sum's amplitudes are sqrt(2 S dW) times one constant K: total variance / band
     # integral of S (independent of the binning used inside the module).
-    band_int = quad(lambda w: float(psd(w, shape)), 0.01, 0.8, points=[0.0233, 0.12, 0.131],
+    band_int = quad(lambda w: float(psd(w, shape)), 0.01, 0.8, points=[0.0233, FRA_WHITE_ABOVE, 0.131],
                     limit=200)[0]
     K = np.sum(p.spectral.amp ** 2 / 2) / band_int
     edges = np.geomspace(0.0125, 0.8, 13)   # 12 bands of 11 ... 480 Welch bins
@@ -170,12 +170,13 @@ def test_spectrum_follows_psd_shape(shape):
 
 
 def test_psd_shapes():
-    W = np.array([0.01, 0.05, 0.1, 0.12, 0.2, 0.5, 0.8])
+    W = np.array([0.01, 0.05, 0.1, 0.12, 0.2, 0.3, 0.5, 0.8])
     fra = psd(W, "fra")
     white = psd(W)
-    below = W <= 0.12
+    below = W <= FRA_WHITE_ABOVE
+    assert below.sum() >= 4 and (~below).sum() >= 3       # both sides of the knee tested
     np.testing.assert_array_equal(white[below], fra[below])
-    np.testing.assert_allclose(white[~below], psd(0.12, "fra"), rtol=1e-15)
+    np.testing.assert_allclose(white[~below], psd(FRA_WHITE_ABOVE, "fra"), rtol=1e-15)
     assert np.all(np.diff(fra) < 0)                  # decreasing over the band
     # Closed form at W = W2 = 0.131: S = (W2^2 + W1^2) / (2 W2^4).
     w1, w2 = 0.0233, 0.131
