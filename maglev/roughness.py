@@ -8,7 +8,7 @@ rigid lead-in lies at x < 0). A magnet at ``x_j`` moving at speed ``V`` sees the
 Two sources of a profile (model.md section 5):
 
 * a synthetic profile drawn from a guideway irregularity PSD by the spectral representation
-  method (:func:`synthetic_profile`), default: the FRA shape held white above 0.2 cycles/m,
+  method (:func:`synthetic_profile`), default: the FRA shape held white above 0.18 cycles/m,
   wavelengths 1.25 m to 100 m, 1000 log-spaced frequencies, seed 1;
 * a measured profile read from a CSV file of ``x_m,z_m`` (:func:`profile_from_csv`).
 
@@ -48,13 +48,13 @@ LEVEL_FILE = "file"
 FILE_PEAK_MAX_M = 0.1
 
 #: FRA PSD break frequencies [cycles/m] and the frequency above which "fra-white" is flat.
-#: FRA_WHITE_ABOVE is calibrated (docs/model.md, "Calibration"): 0.2 cycles/m (white below
-#: 5 m wavelength) makes the rigid-track gap flat over 20-120 km/h at a level that puts the
-#: roughness/deflection crossover near 60 km/h; 0.12 (the earlier default) gave too much
-#: short-wave content (crossover at 90 km/h), 0.25 too little (not flat).
+#: FRA_WHITE_ABOVE is calibrated (docs/model.md, "Calibration"): 0.18 cycles/m (white below
+#: 5.6 m wavelength) is the least short-wave content that keeps the rigid-track gap flat over
+#: 20-120 km/h (max / min 1.47; 0.2 gave 1.65), which brings the roughness/deflection
+#: crossover as low as flatness allows; 0.12 (the earlier default) had more (higher gaps).
 FRA_W1 = 0.0233
 FRA_W2 = 0.131
-FRA_WHITE_ABOVE = 0.2
+FRA_WHITE_ABOVE = 0.18
 
 #: Largest node spacing [m] of the spline through a synthetic profile. 0.05 m puts 25 nodes
 #: on the shortest default wavelength (1.25 m): the spline's relative error is then about
@@ -94,8 +94,8 @@ def psd(W, shape: str = "fra-white") -> np.ndarray:
         S_{FRA}(W) = \\frac{W_2^2 (W^2 + W_1^2)}{W^4 (W^2 + W_2^2)}, \\qquad
         W_1 = 0.0233,\\; W_2 = 0.131 \\text{ cycles/m}
 
-    ``"fra-white"`` (default) is :math:`S_{FRA}(\\min(W, 0.2))`: held flat (white) above
-    W = FRA_WHITE_ABOVE = 0.2 cycles/m; ``"fra"`` is the plain shape. Only the shape matters because a profile
+    ``"fra-white"`` (default) is :math:`S_{FRA}(\\min(W, 0.18))`: held flat (white) above
+    W = FRA_WHITE_ABOVE = 0.18 cycles/m; ``"fra"`` is the plain shape. Only the shape matters because a profile
     is rescaled to a peak level.
 
     Parameters

@@ -23,15 +23,15 @@ GAP_LIMIT_MM = 4.0
 DESIGN_SPEED_KMH = 110.0
 
 #: why an absolute figure differs from the paper's (spec section 8)
-WHY = ("the absolute gaps depend on the LQG weights, which the paper does not give (the "
-       "`paper` preset is not calibrated to its figures yet), and on the roughness: the paper's "
-       "was measured and had short waves that the smooth FRA spectrum lacks")
+WHY = ("the absolute gaps depend on the LQG weights, which the paper does not give, and on "
+       "the roughness, which the paper measured; the `paper` preset and the PSD's white knee "
+       "are calibrated to the paper's findings (docs/model.md, \"Calibration\"), which says "
+       "which targets this model meets with seed 1 and why the others are not met")
 
 #: where a finding that does not hang on the absolute gap level is not reproduced
 UNEXPLAINED = ("the cause is not established here: the `paper` preset and the roughness "
-               "change the absolute gaps (see above), and whether they also explain this "
-               "spread is for the calibration (issue 10, item 5) to show; the numbers are as "
-               "measured")
+               "set the absolute gaps (see above) and were calibrated against the paper's "
+               "other statements, not against this spread; the numbers are as measured")
 
 METRIC_LABEL = {"airgap_max_mm": "max air-gap fluctuation [mm]", "dmf_max": "DMF",
                 "energy_balance_residual": "energy balance residual",
