@@ -68,8 +68,10 @@ def test_same_seed_same_profile_other_seed_differs():
 
 
 def test_default_profile_is_pinned():
-    # Regression values of the documented default (FRA-white, 1.25-100 m, 1000 frequencies,
-    # seed 1): a change of the rng use or of the algorithm changes every run's roughness.
+    # Regression values of the documented default (FRA-white above 0.18 cycles/m, 1.25-100 m,
+    # 1000 frequencies, seed 1): a change of the rng use or of the algorithm changes every
+    # run's roughness. (The frequencies and phases do not depend on the PSD; the values do:
+    # with the knee at 0.12 they were -6.9708e-4, -2.4898e-3, 5.8206e-4, 1.3871e-3.)
     # rtol 1e-9 leaves room for BLAS summation order on other machines (~1e-14).
     p = synthetic_profile(-200.0, 300.0, "normal", seed=1)
     np.testing.assert_allclose(p.spectral.W[:2], [0.01002247737217032, 0.01008584068940663],
@@ -78,7 +80,8 @@ def test_default_profile_is_pinned():
                                rtol=1e-12)
     np.testing.assert_allclose(
         p.z(np.array([-150.0, 0.0, 12.5, 250.0])),
-        [-0.00069708092929344, -0.00248979769039496, 0.00058205787710161, 0.00138712264743731],
+        [-0.0010531777904330443, -0.002591460554502123, 0.0006594095152852289,
+         0.0014744609185366453],
         rtol=1e-9)
 
 
