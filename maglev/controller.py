@@ -44,8 +44,8 @@ from .vehicle import CarModel
 
 PRESETS = {
     # name: (softness). "paper" is calibrated (docs/model.md, "Calibration"): at 0.55 the
-    # defaults give the smallest DR for a 4 mm gap at 110 km/h near 2000 and the
-    # roughness/deflection crossover near 60 km/h (1.0, the softest, gave DR 3600 and 90 km/h)
+    # defaults give the paper's smallest DR for a 4 mm gap at 110 km/h (DR 2083 measured;
+    # 1.0, the softest, gave DR 3628)
     "paper": 0.55,
     "robust": 0.0,
 }

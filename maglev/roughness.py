@@ -95,8 +95,8 @@ def psd(W, shape: str = "fra-white") -> np.ndarray:
         W_1 = 0.0233,\\; W_2 = 0.131 \\text{ cycles/m}
 
     ``"fra-white"`` (default) is :math:`S_{FRA}(\\min(W, 0.18))`: held flat (white) above
-    W = FRA_WHITE_ABOVE = 0.18 cycles/m; ``"fra"`` is the plain shape. Only the shape matters because a profile
-    is rescaled to a peak level.
+    W = FRA_WHITE_ABOVE = 0.18 cycles/m; ``"fra"`` is the plain shape. Only the shape matters
+    because a profile is rescaled to a peak level.
 
     Parameters
     ----------
