@@ -250,12 +250,13 @@ def test_reference_agreement_order_and_cosim_convergence():
 
 @pytest.mark.slow
 def test_differences_on_the_baseline_and_softer_girders():
-    """The figures of docs/model.md ("Nonlinear magnet"), co-simulated (in process, the FMUs'
-    components, gauss-seidel 6 ms): max |dz_nl - dz_lin| 0.59 mm on the baseline (DR 1500) and
-    1.04 mm at DR 1000 (within 3 %: the figures are rounded to 2 digits, the co-simulation
-    reproduces them bit for bit); at DR 500 the paper-preset car touches the rail on the
-    second girder with either magnet, the nonlinear one 6 ms earlier."""
-    expected = {1500: 0.59, 1000: 1.04}
+    """The co-simulated figures of docs/model.md ("Nonlinear magnet", at the calibrated
+    defaults; in process, the FMUs' components, gauss-seidel 6 ms): max |dz_nl - dz_lin|
+    0.39 mm on the baseline (DR 1500) and 0.73 mm at DR 1000 (within 3 %: the figures are
+    rounded to 2 digits, the co-simulation reproduces them bit for bit); at DR 500 both
+    runs fail, the nonlinear one first (t = 5.244 s, a gap beyond twice the nominal; the
+    linear one touches the rail at 6.504 s)."""
+    expected = {1500: 0.39, 1000: 0.73}
     for dr, d_mm in expected.items():
         runs = {m: cosim_scaled([f"guideway.deflection_ratio={dr}"], 1.0, m)[1]
                 for m in ("linear", "nonlinear")}
@@ -264,6 +265,7 @@ def test_differences_on_the_baseline_and_softer_girders():
         assert d == pytest.approx(d_mm, rel=3e-2)
     runs = {m: cosim_scaled(["guideway.deflection_ratio=500"], 1.0, m)[1]
             for m in ("linear", "nonlinear")}
-    for r in runs.values():
-        assert r.status == "failed" and "touched the rail" in r.message
-    assert runs["nonlinear"].time[-1] < runs["linear"].time[-1] < runs["nonlinear"].time[-1] + 0.02
+    assert all(r.status == "failed" for r in runs.values())
+    assert "touched the rail" in runs["linear"].message
+    assert "beyond twice the nominal gap" in runs["nonlinear"].message
+    assert runs["nonlinear"].time[-1] < runs["linear"].time[-1] - 1.0
