@@ -716,7 +716,7 @@ def cmd_stability(args) -> int:
     from maglev.report import atomic_write, check_output_dir
 
     from .master import ALGORITHMS
-    from .run import fmu_paths
+    from .build import fmu_paths
 
     cfg = config.load(args.config, args.set)
     methods = METHODS
