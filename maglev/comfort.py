@@ -164,15 +164,21 @@ def ride_comfort(res, a_bogies) -> dict | None:
         ``{"ride_comfort": [per car {"front"|"centre"|"rear": {"awk_rms_m_s2", "vdv_m_s1_75",
         "sperling_wz"}}], "ride_awk_rms_max_m_s2", "ride_vdv_max_m_s1_75",
         "ride_sperling_wz_max"}``; None if the record has no pitch acceleration, fewer than
-        two samples or is not uniformly sampled.
+        two samples (a record that is not uniformly sampled is first interpolated onto
+        the grid of its median step).
     """
     t = np.asarray(res.time, dtype=float)
     if res.pitch_accel is None or t.size < 2 or res.heave_accel.size == 0:
         return None
     dt = float(t[1] - t[0])
-    if not np.allclose(np.diff(t), dt, rtol=1e-6, atol=1e-12):
-        return None                 # the filters need a uniform record (every run gives one)
     acc = floor_accelerations(res, a_bogies)
+    if not np.allclose(np.diff(t), dt, rtol=1e-6, atol=1e-12):
+        # the filters need a uniform record: a variable-step co-simulation's is interpolated
+        # (linearly) onto the grid of its median step
+        dt = float(np.median(np.diff(t)))
+        tu = np.arange(t[0], t[-1] + 0.5 * dt, dt)
+        acc = {k: np.column_stack([np.interp(tu, t, v[:, c]) for c in range(v.shape[1])])
+               for k, v in acc.items()}
     per = {name: (weighted_rms(v, dt), vdv(v, dt), sperling_wz(v, dt)) for name, v in acc.items()}
     cars = []
     for k in range(res.heave_accel.shape[1]):

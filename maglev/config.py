@@ -14,7 +14,8 @@ The same keys serve every command (``reference``, ``run``, ``export-ssp``)::
     [controller] kind ("lqg"|"pid"|path of a controller FMU), preset ("paper"|"robust"),
                  softness (-1 = the preset's), parameters (table: the PID's gains by name,
                  or a foreign controller FMU's parameters)
-    [cosim]      method, step_s, controller_period_s, tolerance, max_iterations
+    [cosim]      method, step_s, rtol, atol, min_step_s, max_step_s, controller_period_s,
+                 tolerance, max_iterations
     [output]     sample_step_s
 
 An unknown table or key, a value of the wrong type or out of range is refused with a
@@ -69,8 +70,12 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "parameters": ({}, dict, None),
     },
     "cosim": {
-        "method": ("gauss-seidel", str, None),       # checked against the orchestrator's registry
+        "method": ("controlled", str, None),         # checked against the orchestrator's registry
         "step_s": (0.0, float, (0.0, 0.1)),          # 0 = the method's default
+        "rtol": (0.1, float, (1e-8, 1.0)),           # controlled: relative tolerance
+        "atol": (0.01, float, (1e-10, 1.0)),         # controlled: absolute (of the nominal values)
+        "min_step_s": (1e-5, float, (1e-7, 0.1)),    # controlled: smallest step
+        "max_step_s": (0.05, float, (1e-4, 0.1)),    # controlled: largest step
         "controller_period_s": (0.0, float, (0.0, 0.1)),
         "tolerance": (1e-6, float, (1e-14, 1.0)),
         "max_iterations": (10, int, (1, 1000)),

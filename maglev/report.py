@@ -167,13 +167,15 @@ def _json_default(o):
 
 def plot_fig5(sc: Scenario, res: RunResult, path: Path, title: str = "") -> None:
     """Fig. 5 of the paper: (a) cabin heave and pitch, (b) gaps of the first car's bogies,
-    (c) midspan deflection of the girders, against time."""
+    (c) midspan deflection of the girders, against time; (d) the communication step of a
+    variable-step co-simulation (``res.info["variable_step"]``)."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     t = res.time
-    fig, ax = plt.subplots(3, 1, figsize=(8, 9), sharex=True)
+    steps = bool(res.info.get("variable_step")) and len(t) > 1
+    fig, ax = plt.subplots(4 if steps else 3, 1, figsize=(8, 11 if steps else 9), sharex=True)
     ax[0].plot(t, 1e3 * res.heave[:, 0], label="heave z_c [mm]")
     ax0b = ax[0].twinx()
     ax0b.plot(t, 1e3 * res.pitch[:, 0], color="C1", label="pitch [mrad]")
@@ -190,7 +192,12 @@ def plot_fig5(sc: Scenario, res: RunResult, path: Path, title: str = "") -> None
     ax[2].invert_yaxis()
     ax[2].set_ylabel("midspan deflection [mm] (down)")
     ax[2].set_title("(c) guideway displacement at the centre of every span")
-    ax[2].set_xlabel("time [s]")
+    ax[-1].set_xlabel("time [s]")
+    if steps:
+        # a variable-step co-simulation: each communication step at its end time
+        ax[3].semilogy(t[1:], 1e3 * np.diff(t), ".", ms=2)
+        ax[3].set_ylabel("step [ms]")
+        ax[3].set_title("(d) communication step (error-controlled)")
     for a in ax:
         a.grid(alpha=0.3)
         # shade the time the first car's front magnet is on the girders

@@ -48,6 +48,7 @@ iteration.
 from __future__ import annotations
 
 import math
+import warnings
 import sys
 import time as _time
 from pathlib import Path
@@ -60,6 +61,7 @@ from maglev.errors import GapClosedError, Interrupted, ParameterError, Simulatio
 from maglev.results import RunResult
 
 from .instances import StepError
+from .recorder import SignalStore
 
 
 class Master:
@@ -67,6 +69,12 @@ class Master:
 
     name = ""
     order = 1
+    #: the options this method takes (``make_master`` keyword -> default) and their config keys
+    options: dict = {}
+    #: default communication step [s] (the initial step of a variable-step method)
+    default_step = 0.006
+    #: whether the execution chooses the step (from the error estimate of ``try_step``)
+    variable_step = False
 
     def __init__(self, system, h: float, *, rates: bool = True, tolerance: float = 1e-6,
                  max_iterations: int = 10, controller_period: float = 0.0, progress: bool = False):
@@ -106,6 +114,10 @@ class Master:
         self.pacc = self._hpa[:, 3]
         self._car_u = [z(18) for _ in range(nc)]
         self._ctrl_y = [None] * nc         # each controller's inputs (from its car's outputs)
+        # what the observers read: the same arrays, written in place by the exchange
+        self.signals = SignalStore(pos=self.pos, gap=self.gap, gapd=self.gapd, cur=self.cur,
+                                   v=self.v, F=self.F, mid=self.mid, hpa=self._hpa, z0=self.z0,
+                                   i0=self.i0, v0=self.v0)
 
     # -- the exchange ---------------------------------------------------------------------
     def initialize(self):
@@ -189,9 +201,9 @@ class Master:
         self._advance(t, self.h)
         self.k += 1
         self.n_steps += 1
-        self._check_gaps(self.k * self.h)
+        self.check_gaps(self.k * self.h)
 
-    def _check_gaps(self, t):
+    def check_gaps(self, t):
         g = self.gap
         if g.min() > 0.0 and g.max() < 2.0 * self.z0:
             return
@@ -205,51 +217,30 @@ class Master:
                       f"(gap fluctuation {1e3*dz[m]:.2f} mm)")
 
     def run(self, t_end: float) -> RunResult:
-        """Step to ``t_end`` (rounded down to a whole number of steps), recording every step.
+        """Step to ``t_end`` with :class:`~orchestrator.execution.Execution` (which owns the
+        clock, the recorder and the failure handling); see there."""
+        from .execution import Execution
+        return Execution(self, t_end, progress=self.progress).run()
 
-        A failure (an FMU error, a gap that closes) stops the run; the result then has
-        ``status == "failed"``, the samples up to the failure and a message naming the
-        instance or magnet, the time and the cause. An interrupt (:mod:`maglev.interrupt`,
-        checked between two steps, never inside an FMU's call) stops it the same way with
-        ``status == "interrupted"``.
-        """
-        n = int(math.floor(t_end / self.h + 1e-9))
-        rec = _Recorder(self, n + 1)
-        wall0 = _time.perf_counter()
-        bar = _Progress(n) if self.progress else None
-        try:
-            self.initialize()
-            rec.record(0)
-            check = interrupt.check
-            for i in range(1, n + 1):
-                check()
-                self.step()
-                rec.record(i)
-                if bar is not None:
-                    bar.update(i)
-            self.status = "finished"
-        except (StepError, SimulationError) as e:
-            self.status, self.message = "failed", str(e)
-        except Interrupted as e:
-            self.status = "interrupted"
-            self.message = f"{e} at t = {(rec.n - 1) * self.h if rec.n else 0.0:.6g} s"
-        finally:
-            if bar is not None:
-                bar.close()
-        res = rec.result()
-        res.info.update(method=self.name, step_s=self.h, n_steps=self.n_steps,
-                        fmu_calls=sum(i.calls for i in self.sys.instances),
-                        iterations=self.n_iterations, iteration_cap_hits=self.n_cap_hits,
-                        max_final_change=getattr(self, "max_final_change", None),
-                        wall_time_s=_time.perf_counter() - wall0, rates=self.rates)
-        if self.status in ("failed", "interrupted"):
-            res.status, res.message = self.status, self.message
-        return res
+    # -- the algorithm's side of the execution ------------------------------------------
+    def try_step(self, t: float, h: float, **kw) -> "StepReport":
+        """One communication step from ``t`` [s] of size ``h`` [s]: a fixed-step method
+        always accepts it (it has no error estimate)."""
+        self._advance(t, h)
+        self.n_steps += 1
+        self.check_gaps(t + h)
+        return StepReport(True)
+
+    def next_event(self, t: float) -> float:
+        """Time [s] of the next known event after ``t`` (inf: none; fixed-step methods
+        ignore events)."""
+        return math.inf
 
 
 class Jacobi(Master):
     name = "jacobi"
     order = 1
+    default_step = 0.001
 
     def _advance(self, t, h):
         self._set_all()
@@ -260,6 +251,7 @@ class Jacobi(Master):
 class GaussSeidel(Master):
     name = "gauss-seidel"
     order = 2
+    default_step = 0.006
 
     def initialize(self):
         super().initialize()
@@ -306,6 +298,8 @@ class GaussSeidel(Master):
 class Iterative(Master):
     name = "iterative"
     order = 2
+    default_step = 0.010
+    options = {"tolerance": 1e-6, "max_iterations": 10}
     #: largest scaled change of the interface signals in the last iteration of any step
     max_final_change = 0.0
 
@@ -380,6 +374,8 @@ class Iterative(Master):
 class Multirate(Master):
     name = "multirate"
     order = 1
+    default_step = 0.0005
+    options = {"controller_period": 0.0}
 
     def __init__(self, system, h, *, controller_period: float = 0.0, **kw):
         super().__init__(system, h, **kw)
@@ -411,78 +407,228 @@ class Multirate(Master):
             self._take_car_outputs(k, S.car_all[k].get())
 
 
-ALGORITHMS = {"jacobi": Jacobi, "gauss-seidel": GaussSeidel, "iterative": Iterative,
-              "multirate": Multirate}
+class StepReport:
+    """What an algorithm's ``try_step`` reports (scipy ``OdeSolver.step`` style).
 
-#: default communication step of each method [s]: the largest below which every step meets the
-#: accuracy bounds on the baseline (docs/orchestrator.md, tests/test_master.py)
-DEFAULT_STEP = {"jacobi": 0.001, "gauss-seidel": 0.006, "iterative": 0.010, "multirate": 0.0005}
-DEFAULT_METHOD = "gauss-seidel"
+    Attributes
+    ----------
+    accepted : bool
+        False: the step was rolled back (every FMU and the signal store are at its start).
+    error : float
+        The scaled error estimate (<= 1: within the tolerances; inf: an unstable step);
+        0 for a method without an estimate.
+    order : int
+        The order in h of the error estimate (what the step controller's exponent uses).
+    """
+
+    __slots__ = ("accepted", "error", "order")
+
+    def __init__(self, accepted: bool, error: float = 0.0, order: int = 2):
+        self.accepted, self.error, self.order = accepted, error, order
+
+
+class Controlled(GaussSeidel):
+    """Gauss-seidel with an error estimate, rollback and known events (the default method).
+
+    Each step is gauss-seidel's exchange with one reorder: after the car's step its outputs
+    at t_k+1 go to its controller and the controller's voltage at t_k+1 is read at once
+    (gauss-seidel does the same set and get at the start of the next step, so the FMI calls
+    and, at a fixed step, the numbers are gauss-seidel's). Then the interface values at t_k+1
+    are known before the step is accepted, and the estimate compares them with what the
+    FMUs were given over the step (the inputs extrapolated from t_k)::
+
+        voltage  v(t_k+1)  - (v_k + h v'_k)        (v'_k = 0: a controller without rates)
+        force    F(t_k+1)  - (F_k + h F'_k)
+        gap      z(t_k+1)  - (z_k + h z'_k)        (the controller's gap input)
+
+    each scaled by ``atol * nominal + rtol * |deviation from nominal|`` (nominal: R i_0,
+    F_0, z_0); the error is the largest over magnets and signals. A defect is O(h^2) for a
+    line along an exact rate and O(h) for a held voltage; the order is reported with it.
+
+    Before a step every FMU's state is saved (fmi2GetFMUstate); a step with error > 1, or
+    whose gaps leave (0, 2 z_0) (an unstable coupling), is rolled back (fmi2SetFMUstate and
+    the store restored) and retried smaller by the execution's step controller.
+    Known events: :meth:`next_event` is the next time a magnet (its position output moves at
+    the train speed) crosses a girder support or joint of the configuration.
+    """
+
+    name = "controlled"
+    order = 2
+    default_step = 0.002            # the first step; the controller takes it from there
+    variable_step = True
+    options = {"rtol": 0.1, "atol": 0.01, "min_step": 1e-5, "max_step": 0.05}
+
+    def __init__(self, system, h, *, rtol: float = 0.1, atol: float = 0.01,
+                 min_step: float = 1e-5, max_step: float = 0.05, **kw):
+        super().__init__(system, h, **kw)
+        for inst in system.instances:
+            if not getattr(inst, "can_get_and_set_state", True):
+                raise ParameterError(f"--method controlled rolls back rejected steps from saved "
+                                     f"states, but {Path(inst.path).name} ({inst.name}) declares "
+                                     f"canGetAndSetFMUstate = false; use --step H (a fixed step)")
+        self.rtol, self.atol = float(rtol), float(atol)
+        self.min_step, self.max_step = float(min_step), float(max_step)
+        self.n_rejected = 0
+        self.n_state_saves = 0
+        self.n_state_restores = 0
+        self._saved = None
+        self._c = [None] * self.nc                  # each controller's outputs at t_k
+        sc = system.sc
+        self._V = sc.V
+        if sc.line.rigid:
+            self._supports = np.zeros(0)
+        else:
+            n_sup = sc.line.n_girders * sc.girder.n_spans + 1
+            self._supports = np.arange(n_sup) * sc.girder.span_m
+        # the scales of the estimate: the absolute part (atol of the nominal current, force
+        # and gap) and the nominal values the relative part measures the deviation from
+        self._L0 = float(np.max(sc.op.L0))
+        self._abs = self.atol * np.concatenate([self.i0, self.F0, np.full(self.nm, self.z0)])
+        self._nom = np.concatenate([self.i0, self.F0, np.full(self.nm, self.z0)])
+        self._store = [self._gw_u, self.r, self.rd, self.mid, self.gap, self.gapd, self.cur,
+                       self.v, self.vr, self._hpa]
+
+    def initialize(self):
+        super().initialize()
+        S = self.sys
+        for k in range(self.nc):
+            S.ctrl_in[k].set(self._ctrl_y[k])
+            self._c[k] = S.ctrl_out[k].get()
+
+    def next_event(self, t):
+        if not self._supports.size:
+            return math.inf
+        # time to the next support ahead of every magnet (positions at t, speed V). The step
+        # ends EVENT_LEAD s before the magnet reaches it: the surface rate read at the step's
+        # end is then the slope before the kink (at the kink itself it would be the slope
+        # after it, wrong for the cubic of the step that arrives), and the next step crosses
+        # the kink over V * EVENT_LEAD (3 um at 110 km/h) only
+        dt = (self._supports[None, :] - self.pos[:, None]) / self._V
+        ahead = dt[dt > 2.0 * self.EVENT_LEAD]
+        return t + float(ahead.min()) - self.EVENT_LEAD if ahead.size else math.inf
+
+    #: how long before a magnet reaches a support the step ends [s]
+    EVENT_LEAD = 1e-7
+
+    def try_step(self, t, h, *, force: bool = False, reject: bool = False) -> StepReport:
+        """One step from ``t`` of size ``h`` [s], accepted or rolled back (see the class
+        docstring). ``force=True`` accepts it whatever its error (the smallest step: the
+        execution's gap check then reports a contact); ``reject=True`` rolls it back
+        whatever its error (to test the rollback)."""
+        S = self.sys
+        nm, nc = self.nm, self.nc
+        insts = S.instances
+        if self._saved is None:
+            self._saved = [i.get_state() for i in insts]
+            self.n_state_saves += len(insts)
+        start = [a.copy() for a in self._store]
+        start_a = self._r_start.copy()
+        start_y = list(self._ctrl_y)
+        c0 = self._c
+        # the extrapolations the FMUs are given over the step
+        v_lin = np.concatenate([c[0:3] for c in c0])
+        vrate = S.has_vrate and self.rates
+        vr0 = np.concatenate([c[3:6] for c in c0]) if vrate else np.zeros(nm)
+        pred = np.concatenate([v_lin + h * vr0, self.F + h * self.Fr, self.gap + h * self.gapd])
+        # (pred's parts: voltage, force, gap)
+        S.gw_in.set(self._gw_u)
+        S.guideway.do_step(t, h)
+        o = S.gw_out.get()
+        a = self._r_start
+        r0, d0 = a[:nm], a[nm:]
+        acc, jerk = hermite_derivatives(r0, d0, o[:nm], o[nm:2 * nm], h)
+        c1 = [None] * nc
+        for k in range(nc):
+            sl = slice(3 * k, 3 * k + 3)
+            cu = self._car_u[k]
+            S.ctrls[k].do_step(t, h)
+            cu[0:3], cu[3:6], cu[6:9] = r0[sl], d0[sl], c0[k][0:3]
+            cu[9:12] = c0[k][3:6] if vrate else 0.0
+            cu[12:15], cu[15:18] = acc[sl], jerk[sl]
+            S.car_in[k].set(cu)
+            S.cars[k].do_step(t, h)
+            self._take_car_outputs(k, S.car_all[k].get())
+            # the car's outputs at t_k+1 to its controller, its voltage there read at once
+            S.ctrl_in[k].set(self._ctrl_y[k])
+            c1[k] = S.ctrl_out[k].get()
+        v1 = np.concatenate([c[0:3] for c in c1])
+        # the voltage's defect as the current error it drives through the coil over the step
+        # (L0 di' = dv: a defect growing over the step to dv integrates to about h dv / (2 L0))
+        d_i = np.abs(v1 - pred[:nm]) * (0.5 * h / self._L0)
+        d_f = np.abs(self.F - pred[nm:2 * nm])
+        d_z = np.abs(self.gap - pred[2 * nm:])
+        scale = self._abs + self.rtol * np.abs(np.concatenate([self.cur, self.F, self.gap])
+                                               - self._nom)
+        ratio = np.concatenate([d_i, d_f, d_z]) / scale
+        err = float(ratio.max())
+        self.last_ratio = ratio
+        # the current's measure is h times a defect: O(h^3) along a voltage rate, O(h^2) for a
+        # held voltage; the force's and gap's O(h^2)
+        order = (2 if not vrate else 3) if int(ratio.argmax()) < nm else 2
+        g = self.gap
+        if not (g.min() > 0.0 and g.max() < 2.0 * self.z0) or not math.isfinite(err):
+            err = math.inf
+        if (err <= 1.0 or force) and not reject:
+            for inst, s in zip(insts, self._saved):
+                inst.free_state(s)
+            self._saved = None
+            a[:] = o[:2 * nm]
+            self._take_guideway_outputs(o)
+            self._c = c1
+            for k in range(nc):
+                self._take_voltages(k, c1[k])
+            self.n_steps += 1
+            return StepReport(True, err, order)
+        # rollback: every FMU to its saved state, the store to the step's start
+        for inst, s in zip(insts, self._saved):
+            inst.set_state(s)
+        self.n_state_restores += len(insts)
+        for dst, src in zip(self._store, start):
+            dst[...] = src
+        self._r_start[:] = start_a
+        self._ctrl_y = start_y
+        self.n_rejected += 1
+        return StepReport(False, err, order)
+
+    def release(self):
+        """Free a state still saved (a run that stops between a rejection and its retry)."""
+        if self._saved is not None:
+            for inst, s in zip(self.sys.instances, self._saved):
+                try:
+                    inst.free_state(s)
+                except Exception:       # a failed FMU may refuse; nothing is lost
+                    pass
+            self._saved = None
+
+
+#: the master algorithms by name (scipy's ``METHODS``): each declares its options and its
+#: default step (``docs/orchestrator.md``)
+ALGORITHMS = {"jacobi": Jacobi, "gauss-seidel": GaussSeidel, "iterative": Iterative,
+              "multirate": Multirate, "controlled": Controlled}
+
+#: default communication step of each fixed-step method [s]: the largest below which every step
+#: meets the accuracy bounds on the baseline (docs/orchestrator.md, tests/test_master.py); the
+#: controlled method's is its first step
+DEFAULT_STEP = {name: cls.default_step for name, cls in ALGORITHMS.items()}
+#: the method of ``run`` without ``--step``
+DEFAULT_METHOD = "controlled"
+#: the method of ``run --step H`` without ``--method``
+DEFAULT_FIXED_METHOD = "gauss-seidel"
 
 
 def make_master(method: str, system, h: float | None = None, **kw) -> Master:
-    """The master ``method`` (one of :data:`ALGORITHMS`) at step ``h`` (default: the method's)."""
+    """The master ``method`` (one of :data:`ALGORITHMS`) at step ``h`` (default: the method's).
+
+    ``kw``: ``rates``, ``progress`` and the method's own :attr:`Master.options`; an option
+    the method does not take is ignored with a warning (scipy's ``solve_ivp`` does the same).
+    """
     check_choice("cosim.method", method, tuple(ALGORITHMS))
     cls = ALGORITHMS[method]
-    if method != "multirate":
-        kw.pop("controller_period", None)
-    return cls(system, h or DEFAULT_STEP[method], **kw)
-
-
-class _Recorder:
-    """Reads the master's signal store after every step into preallocated arrays (read only)."""
-
-    def __init__(self, m: Master, n: int):
-        self.m = m
-        self.n = 0
-        z = np.zeros
-        nc, nm, ns = m.nc, m.nm, m.ns
-        self.t = z(n); self.x = z(n)
-        self.heave, self.pitch, self.acc, self.pacc = (z((n, nc)) for _ in range(4))
-        self.gap, self.gapd, self.cur, self.v, self.F = (z((n, nm)) for _ in range(5))
-        self.mid = z((n, ns))
-
-    def record(self, i):
-        m = self.m
-        self.t[i] = i * m.h
-        self.x[i] = m.pos[0]
-        self.heave[i], self.pitch[i], self.acc[i], self.pacc[i] = m.heave, m.pitch, m.acc, m.pacc
-        self.gap[i] = m.gap                 # absolute here; deviations in result()
-        self.gapd[i] = m.gapd
-        self.cur[i] = m.cur
-        self.v[i] = m.v
-        self.F[i] = m.F
-        self.mid[i] = m.mid
-        self.n = i + 1
-
-    def result(self) -> RunResult:
-        n, m = self.n, self.m
-        return RunResult(time=self.t[:n], x_front=self.x[:n], heave=self.heave[:n],
-                         pitch=self.pitch[:n], heave_accel=self.acc[:n], gap=self.gap[:n] - m.z0,
-                         gap_rate=self.gapd[:n], current=self.cur[:n] - m.i0,
-                         voltage=self.v[:n] - m.v0,
-                         force=self.F[:n], midspan=self.mid[:n], energy=None,
-                         pitch_accel=self.pacc[:n],
-                         info={"spans_per_girder": self.m.sys.sc.girder.n_spans})
-
-
-class _Progress:
-    """A one-line progress bar on stderr."""
-
-    def __init__(self, n):
-        self.n = max(n, 1)
-        self.last = -1
-        self.t0 = _time.perf_counter()
-
-    def update(self, i):
-        pct = int(100 * i / self.n)
-        if pct != self.last:
-            self.last = pct
-            bar = "#" * (pct // 4) + "." * (25 - pct // 4)
-            el = _time.perf_counter() - self.t0
-            sys.stderr.write(f"\r[{bar}] {pct:3d}%  {el:5.1f} s")
-            sys.stderr.flush()
-
-    def close(self):
-        sys.stderr.write("\n")
-        sys.stderr.flush()
+    common = {"rates", "progress"}
+    extra = sorted(k for k in kw if k not in common and k not in cls.options)
+    if extra:
+        warnings.warn(f"the {method} method takes no option {', '.join(extra)}; ignored",
+                      stacklevel=2)
+        for k in extra:
+            kw.pop(k)
+    return cls(system, h or cls.default_step, **kw)

@@ -18,7 +18,7 @@ from pathlib import Path
 from maglev.errors import ConfigError, ParameterError
 
 from .build import FMUS, build_fmus
-from .master import ALGORITHMS, DEFAULT_STEP, make_master
+from .master import ALGORITHMS, DEFAULT_FIXED_METHOD, DEFAULT_STEP, make_master
 
 
 def fmu_paths(folder, build_if_missing: bool = True) -> dict:
@@ -84,32 +84,78 @@ def check_step(sc, method: str, h: float, controller_period: float = 0.0) -> int
     return n
 
 
+def resolve_method(cs: dict, method=None, step=None) -> tuple[str, float]:
+    """The method and (first) step of a run: ``method`` / ``step`` (explicit) over
+    ``cosim.method`` / ``cosim.step_s``.
+
+    A fixed step (``step`` or ``cosim.step_s`` > 0) with the configured ``controlled`` method
+    runs the fixed-step :data:`~orchestrator.master.DEFAULT_FIXED_METHOD` (``--step H`` alone
+    is a fixed-step gauss-seidel run, as before the controlled default); an explicit
+    ``controlled`` with a step is refused (it chooses its own steps).
+
+    Raises
+    ------
+    ConfigError
+        An unknown method.
+    ParameterError
+        ``controlled`` asked for together with a fixed step.
+    """
+    explicit = method is not None
+    method = cs["method"] if method is None else method
+    if method not in ALGORITHMS:
+        raise ConfigError(f"--method / cosim.method = {method!r} is unknown; valid methods: "
+                          f"{', '.join(ALGORITHMS)}")
+    h = step if step is not None else cs["step_s"]
+    if ALGORITHMS[method].variable_step and h:
+        if explicit:
+            raise ParameterError(f"--step / cosim.step_s = {h:g} s is a fixed step, but the "
+                                 f"{method} method chooses its own steps (cosim.rtol, atol, "
+                                 f"min_step_s, max_step_s); leave --step out or use --method "
+                                 f"{DEFAULT_FIXED_METHOD}")
+        method = DEFAULT_FIXED_METHOD
+    return method, (h or DEFAULT_STEP[method])
+
+
+def method_options(method: str, cs: dict) -> dict:
+    """The options ``method`` takes (:attr:`~orchestrator.master.Master.options`), from the
+    ``[cosim]`` table."""
+    key = {"tolerance": "tolerance", "max_iterations": "max_iterations",
+           "controller_period": "controller_period_s", "rtol": "rtol", "atol": "atol",
+           "min_step": "min_step_s", "max_step": "max_step_s"}
+    return {k: cs[key[k]] for k in ALGORITHMS[method].options}
+
+
+def check_controlled(cs: dict) -> None:
+    """Refuse a smallest step above the largest (the controlled method's range)."""
+    if cs["min_step_s"] > cs["max_step_s"]:
+        raise ParameterError(f"cosim.min_step_s = {cs['min_step_s']:g} s must be <= "
+                             f"cosim.max_step_s = {cs['max_step_s']:g} s")
+
+
 def cosimulate(sc, *, fmus=None, controller_fmu=None, method=None, step=None, progress=False,
                in_process=False):
     """Run the co-simulation of scenario ``sc``; returns (RunResult, master, system).
 
     ``in_process=True`` steps the plain-Python components instead of the FMUs (the same
     models without FMI: for direct tests of the master algorithms). ``method`` and ``step``
-    default to ``cosim.method`` and ``cosim.step_s`` (0: the method's default step); the step
-    is checked by :func:`check_step`. A foreign FMU that fails to load or initialise raises
-    :class:`~maglev.errors.FMUError`.
+    default to ``cosim.method`` and ``cosim.step_s`` (:func:`resolve_method`: the default is
+    the error-controlled ``controlled`` method; a step makes it fixed-step gauss-seidel); a
+    fixed step is checked by :func:`check_step`. A foreign FMU that fails to load or
+    initialise raises :class:`~maglev.errors.FMUError`.
     """
     from .system import CosimSystem
 
     cs = sc.config["cosim"]
-    method = cs["method"] if method is None else method
-    if method not in ALGORITHMS:
-        raise ConfigError(f"--method / cosim.method = {method!r} is unknown; valid methods: "
-                          f"{', '.join(ALGORITHMS)}")
-    h = step if step is not None else (cs["step_s"] or DEFAULT_STEP[method])
-    check_step(sc, method, h, cs["controller_period_s"])
+    method, h = resolve_method(cs, method, step)
+    if ALGORITHMS[method].variable_step:
+        check_controlled(cs)
+    else:
+        check_step(sc, method, h, cs["controller_period_s"])
     params = sc.config["controller"]["parameters"]
     system = CosimSystem(sc, None if in_process else fmus, controller_fmu=controller_fmu,
                          controller_parameters=params)
     try:
-        m = make_master(method, system, h, tolerance=cs["tolerance"],
-                        max_iterations=cs["max_iterations"],
-                        controller_period=cs["controller_period_s"], progress=progress)
+        m = make_master(method, system, h, progress=progress, **method_options(method, cs))
         res = m.run(sc.t_end)
     finally:
         system.terminate()
@@ -136,7 +182,13 @@ def cosim_summary(sc, res, m, wall_time_s: float, cosim_wall_time_s: float,
 
     summary = summarize(sc, res, wall_time_s)
     stepping = res.info["wall_time_s"]
-    summary.update(method=m.name, step_s=m.h, n_steps=m.n_steps, fmu_calls=res.info["fmu_calls"],
+    info = res.info
+    summary.update(method=m.name, step_s=m.h, n_steps=m.n_steps, fmu_calls=info["fmu_calls"],
+                   rejected_steps=info.get("rejected_steps", 0),
+                   step_min_s=info.get("step_min_s"), step_median_s=info.get("step_median_s"),
+                   step_max_s=info.get("step_max_s"),
+                   fmu_state_saves=info.get("fmu_state_saves", 0),
+                   fmu_state_restores=info.get("fmu_state_restores", 0),
                    iterations=m.n_iterations, iteration_cap_hits=m.n_cap_hits,
                    controller=str(controller_fmu) if controller_fmu else controller_name(sc),
                    cosim_wall_time_s=cosim_wall_time_s,
@@ -155,15 +207,16 @@ def cmd_run(args) -> int:
     from .instances import check_fmu_file
 
     cfg = config.load(args.config, args.set)
-    if args.method is not None:
-        if args.method not in ALGORITHMS:
-            raise ConfigError(f"--method {args.method!r} is unknown; valid methods: "
-                              f"{', '.join(ALGORITHMS)}")
-        cfg["cosim"]["method"] = args.method
+    if args.method is not None and args.method not in ALGORITHMS:
+        raise ConfigError(f"--method {args.method!r} is unknown; valid methods: "
+                          f"{', '.join(ALGORITHMS)}")
     if args.step is not None:
         if not (math.isfinite(args.step) and args.step > 0):
             raise ParameterError(f"--step = {args.step:g} s is out of range; allowed (0, 0.1] s "
-                                 f"(leave --step out for the method's default)")
+                                 f"(leave --step out for the error-controlled default)")
+    method, h = resolve_method(cfg["cosim"], args.method, args.step)
+    cfg["cosim"]["method"] = method
+    if args.step is not None:
         cfg["cosim"]["step_s"] = args.step
     # every location and file is checked before any computing (a build included)
     out = check_output_dir(args.out)
@@ -183,9 +236,10 @@ def cmd_run(args) -> int:
     paths = fmu_paths(args.fmus)          # a build, if needed, is not part of the run's time
     wall0 = time.perf_counter()
     sc = scenario.build(cfg)
-    check_step(sc, cfg["cosim"]["method"],
-               cfg["cosim"]["step_s"] or DEFAULT_STEP[cfg["cosim"]["method"]],
-               cfg["cosim"]["controller_period_s"])
+    if ALGORITHMS[method].variable_step:
+        check_controlled(cfg["cosim"])
+    else:
+        check_step(sc, method, h, cfg["cosim"]["controller_period_s"])
     progress = (not args.no_progress) and sys.stderr.isatty()
     with interrupt.deferred():     # signals act between steps, never inside an FMU's call
         t0 = time.perf_counter()
@@ -199,5 +253,9 @@ def cmd_run(args) -> int:
             print(f"note: the iteration cap ({m.max_iterations}) was hit in {m.n_cap_hits} of "
                   f"{m.n_steps} steps", file=sys.stderr)
         from .cli import finish
-        return finish(sc, res, summary, out,
-                      f"{m.name}, h = {m.h*1e3:g} ms, V = {sc.V*3.6:.0f} km/h")
+        if m.variable_step:
+            title = (f"{m.name}, rtol {m.rtol:g}, atol {m.atol:g}, {m.n_steps} steps, "
+                     f"V = {sc.V*3.6:.0f} km/h")
+        else:
+            title = f"{m.name}, h = {m.h*1e3:g} ms, V = {sc.V*3.6:.0f} km/h"
+        return finish(sc, res, summary, out, title)

@@ -1,0 +1,153 @@
+"""Acceptance matrix of the error-controlled co-simulation (not a test: it prints a table).
+
+Every case is co-simulated with the FMUs at the defaults of ``run`` (no ``--step``: the
+``controlled`` method at ``[cosim] rtol`` / ``atol``) and compared with the monolithic
+reference (:func:`maglev.reference.solve_reference`; for the foreign PD controller the same
+PD law as a :class:`~maglev.controller.LinearController`). Bounds: max-gap error < 0.5 %, DMF
+error < 0.2 %, the same contact outcome as the reference. The references take 30-300 s each,
+so every one is solved once and cached (pickled RunResult) under ``--cache``.
+
+Usage: ``python benchmarks/acceptance.py [--cache results/acceptance] [--cases a,b]
+[--refs-only] [--fmus build/fmus] [--pd-fmu PDController.fmu]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import pickle
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from maglev import config, scenario
+from maglev.controller import LinearController
+from maglev.metrics import dmf, max_gap
+
+#: name -> (--set overrides, controller: "own" or "pd" (the foreign PD of tests/foreign))
+CASES = {
+    "baseline": ((), "own"),
+    "robust": (("controller.preset=robust",), "own"),
+    "2-span": (("guideway.girders=2", "guideway.spans_per_girder=2"), "own"),
+    "3-span": (("guideway.girders=2", "guideway.spans_per_girder=3"), "own"),
+    "DR 500": (("guideway.deflection_ratio=500",), "own"),
+    "DR 3000": (("guideway.deflection_ratio=3000",), "own"),
+    "20 km/h": (("train.speed_kmh=20",), "own"),
+    "120 km/h": (("train.speed_kmh=120",), "own"),
+    "rigid": (("guideway.rigid=true",), "own"),
+    "empty": (("train.load=empty",), "own"),
+    "full": (("train.load=full",), "own"),
+    "1 car": (("train.cars=1",), "own"),
+    "4 cars": (("train.cars=4",), "own"),
+    "foreign PD": ((), "pd"),
+}
+
+
+def pd_law(kp=3400.0, kd=32.0, kc=3000.0, R=12.8) -> LinearController:
+    """The foreign PD FMU's law (``tests/foreign/pd_controller_fmu.py``) for the reference:
+    dv = (R + kc)(kp dz + kd dz') - kc di, no state."""
+    eye = np.eye(3)
+    return LinearController(Ac=np.zeros((0, 0)), Bc=np.zeros((0, 9)), Cc=np.zeros((3, 0)),
+                            Dc=np.hstack([(R + kc) * kp * eye, (R + kc) * kd * eye, -kc * eye]))
+
+
+def case_scenario(name):
+    sets, _ = CASES[name]
+    return scenario.build(config.load(None, list(sets)))
+
+
+def reference(name, cache: Path):
+    """The case's monolithic reference, solved once and kept in ``cache``."""
+    from maglev.reference import solve_reference
+
+    f = cache / (name.replace(" ", "_").replace("/", "") + ".pkl")
+    if f.is_file():
+        return pickle.loads(f.read_bytes())
+    sc = case_scenario(name)
+    t0 = time.perf_counter()
+    ref = solve_reference(sc, pd_law() if CASES[name][1] == "pd" else None)
+    ref.info["reference_wall_s"] = time.perf_counter() - t0
+    cache.mkdir(parents=True, exist_ok=True)
+    tmp = f.with_suffix(".tmp")
+    tmp.write_bytes(pickle.dumps(ref))
+    tmp.replace(f)
+    return ref
+
+
+def build_pd_fmu(out: Path) -> Path:
+    """The foreign PD controller FMU of the tests, built with plain pythonfmu."""
+    from pythonfmu.builder import FmuBuilder
+
+    script = Path(__file__).resolve().parents[1] / "tests" / "foreign" / "pd_controller_fmu.py"
+    out.mkdir(parents=True, exist_ok=True)
+    return Path(FmuBuilder.build_FMU(script, dest=out / "PDController.fmu",
+                                     needsExecutionTool=False, canGetAndSetFMUstate=True))
+
+
+def compare(sc, res, ref) -> dict:
+    """Max-gap and DMF errors [-] of ``res`` against ``ref`` (each over its own samples)."""
+    e = {"max_gap_mm": 1e3 * max_gap(sc, res), "max_gap_ref_mm": 1e3 * max_gap(sc, ref),
+         "status": res.status, "ref_status": ref.status, "message": res.message}
+    e["max_gap_err"] = e["max_gap_mm"] / e["max_gap_ref_mm"] - 1.0
+    if not sc.line.rigid:
+        e["dmf"], e["dmf_ref"] = float(dmf(sc, res).max()), float(dmf(sc, ref).max())
+        e["dmf_err"] = e["dmf"] / e["dmf_ref"] - 1.0
+    return e
+
+
+def run_case(name, cache, fmus, pd_fmu, **kw):
+    from orchestrator.run import cosimulate
+
+    sc = case_scenario(name)
+    ref = reference(name, cache)
+    ctrl = pd_fmu if CASES[name][1] == "pd" else None
+    res, m, _ = cosimulate(sc, fmus=fmus, controller_fmu=ctrl, **kw)
+    e = compare(sc, res, ref)
+    e.update(name=name, wall_s=res.info["wall_time_s"], n_steps=res.info["n_steps"],
+             rejected=res.info.get("rejected_steps", 0), t_end=float(sc.t_end),
+             ref_wall_s=ref.info.get("reference_wall_s"))
+    return e
+
+
+def main(argv=None) -> int:
+    from orchestrator.run import fmu_paths
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--cache", default="results/acceptance")
+    ap.add_argument("--cases", default=",".join(CASES))
+    ap.add_argument("--refs-only", action="store_true")
+    ap.add_argument("--fmus", default="build/fmus")
+    args = ap.parse_args(argv)
+    cache = Path(args.cache)
+    names = [n.strip() for n in args.cases.split(",") if n.strip()]
+    if args.refs_only:
+        for n in names:
+            t0 = time.perf_counter()
+            ref = reference(n, cache)
+            print(f"{n}: reference {ref.status}, {time.perf_counter() - t0:.1f} s", flush=True)
+        return 0
+    fmus = fmu_paths(args.fmus)
+    pd = build_pd_fmu(cache / "pd")
+    print("| case | max gap [mm] (ref) | max-gap error | DMF (ref) | DMF error | steps (rejected) "
+          "| stepping [s] | sim [s] |")
+    print("|---|---|---|---|---|---|---|---|")
+    ok = True
+    for n in names:
+        e = run_case(n, cache, fmus, pd)
+        good = (abs(e["max_gap_err"]) < 0.005 and abs(e.get("dmf_err", 0.0)) < 0.002
+                and e["status"] == e["ref_status"])
+        ok &= good
+        dm = (f"{e['dmf']:.4f} ({e['dmf_ref']:.4f}) | {100 * e['dmf_err']:+.3f} %"
+              if "dmf" in e else "- | -")
+        print(f"| {n} | {e['max_gap_mm']:.3f} ({e['max_gap_ref_mm']:.3f}) | "
+              f"{100 * e['max_gap_err']:+.3f} % | {dm} | {e['n_steps']} ({e['rejected']}) | "
+              f"{e['wall_s']:.2f} | {e['t_end']:.2f} |" + ("" if good else " FAIL"), flush=True)
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    import os
+    rc = main()
+    sys.stdout.flush()
+    os._exit(rc)            # pythonfmu 0.7's teardown (tests/conftest.py)
