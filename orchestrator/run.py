@@ -216,6 +216,8 @@ def cmd_run(args) -> int:
                                  f"(leave --step out for the error-controlled default)")
     method, h = resolve_method(cfg["cosim"], args.method, args.step)
     cfg["cosim"]["method"] = method
+    if ALGORITHMS[method].variable_step:
+        check_controlled(cfg["cosim"])
     if args.step is not None:
         cfg["cosim"]["step_s"] = args.step
     # every location and file is checked before any computing (a build included)

@@ -11,7 +11,7 @@ import pytest
 
 from maglev import config, scenario
 from orchestrator.convergence import errors, observed_orders, study
-from orchestrator.master import DEFAULT_METHOD, DEFAULT_STEP
+from orchestrator.master import DEFAULT_FIXED_METHOD, DEFAULT_STEP
 from orchestrator.run import cosimulate
 
 TWO_SPAN = ("guideway.girders=2", "guideway.spans_per_girder=2")
@@ -86,9 +86,9 @@ def test_default_step_is_the_largest_meeting_the_bounds(reference_cache):
     larger steps meet the bounds again by chance (measured at 8-12 ms), which is why the
     default is the largest step below which every step meets them."""
     sc, ref = reference_cache()
-    h = DEFAULT_STEP[DEFAULT_METHOD]
+    h = DEFAULT_STEP[DEFAULT_FIXED_METHOD]
     steps = [round(h - 0.001 * i, 6) for i in range(3, -1, -1)] + [round(h + 0.001, 6)]
-    rows = study(sc, ref, DEFAULT_METHOD, steps)
+    rows = study(sc, ref, DEFAULT_FIXED_METHOD, steps)
     for r in rows[:-1]:
         assert r["max_gap"] < 0.01 and r["dmf"] < 0.005, r
     above = rows[-1]
@@ -143,5 +143,5 @@ def test_fmu_run_equals_in_process_run(fmus):
 def test_unknown_method_lists_the_valid_ones(reference_cache):
     from maglev.errors import ConfigError
     sc, _ = reference_cache()
-    with pytest.raises(ConfigError, match="jacobi, gauss-seidel, iterative, multirate"):
+    with pytest.raises(ConfigError, match="jacobi, gauss-seidel, iterative, multirate, controlled"):
         cosimulate(sc, method="rk4", in_process=True)

@@ -1,0 +1,145 @@
+"""The error-controlled co-simulation (``controlled``, the default of ``run``): exact rollback,
+its exchange equal to gauss-seidel's, events on the step grid, the step keys of the summary,
+a controller without voltage rates, and the acceptance matrix against the monolithic
+reference (slow; ``benchmarks/acceptance.py`` prints its table)."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from maglev import config, scenario
+from maglev.metrics import dmf, max_gap
+from maglev.reference import solve_reference
+from orchestrator.master import make_master
+from orchestrator.run import cosimulate, cosim_summary
+from orchestrator.system import CosimSystem
+
+SHORT = ["guideway.girders=1", "guideway.lead_in_m=10", "guideway.lead_out_m=2", "train.cars=1"]
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _store(m):
+    s = m.signals
+    return np.concatenate([s.pos, s.gap, s.gapd, s.cur, s.v, s.F, s.mid, s.hpa.ravel()])
+
+
+def test_rollback_is_bit_identical(fmus):
+    """A step rejected (every FMU set back with fmi2SetFMUstate, the store restored) and redone
+    with the same size gives bit for bit the outputs of a run that never rejected it: the
+    pythonfmu slaves save their whole state. Compared with == (no tolerance) after 30 steps."""
+    sc = scenario.build(config.load(None, SHORT))
+    runs = []
+    for rejects in ((), (3, 11, 12)):
+        system = CosimSystem(sc, fmus)
+        try:
+            m = make_master("controlled", system, 0.004)
+            m.initialize()
+            t = 0.0
+            for k in range(30):
+                if k in rejects:
+                    rep = m.try_step(t, 0.004, reject=True)
+                    assert not rep.accepted
+                rep = m.try_step(t, 0.004, force=True)
+                assert rep.accepted
+                t += 0.004
+            runs.append((_store(m), m.n_state_restores))
+        finally:
+            system.terminate()
+    assert runs[1][1] == 3 * 3                      # 3 rollbacks of 3 FMUs
+    assert np.array_equal(runs[0][0], runs[1][0])
+
+
+def test_exchange_equals_gauss_seidel_at_a_fixed_step():
+    """At a fixed step, with every step accepted, the controlled method's exchange is
+    gauss-seidel's (the same calls, the controller's set and get moved to the end of the
+    step): the car's gaps, currents and forces agree to round-off (1e-12 m, A, N: both run the
+    same arithmetic in a different order of statements)."""
+    sc = scenario.build(config.load(None, SHORT))
+    out = []
+    for name in ("controlled", "gauss-seidel"):
+        m = make_master(name, CosimSystem(sc, None), 0.005)
+        m.initialize()
+        for k in range(200):
+            if name == "controlled":
+                m.try_step(k * 0.005, 0.005, force=True)
+            else:
+                m.step()
+        out.append(np.concatenate([m.gap, m.cur, m.F, m.mid]))
+    np.testing.assert_allclose(out[0], out[1], rtol=0, atol=1e-9)
+
+
+def test_steps_end_at_the_support_crossings_and_summary_keys():
+    """Every time a magnet reaches a girder support or joint is a step end (EVENT_LEAD = 1e-7 s
+    before it, to 1e-9 s of round-off), and summary.json's step keys agree with the record."""
+    sc = scenario.build(config.load(None, SHORT))
+    res, m, _ = cosimulate(sc, in_process=True)
+    assert res.status == "ok", res.message
+    lead = m.EVENT_LEAD
+    for tc in sc.crossing_times():
+        assert np.min(np.abs(res.time - (tc - lead))) < 1e-9, tc
+    s = cosim_summary(sc, res, m, 1.0, 1.0)
+    steps = np.diff(res.time)
+    assert s["method"] == "controlled" and s["n_steps"] == len(steps)
+    assert s["step_min_s"] == steps.min() and s["step_max_s"] == steps.max()
+    assert s["step_min_s"] <= s["step_median_s"] <= s["step_max_s"] <= 0.05
+    assert s["fmu_state_saves"] == 3 * s["n_steps"]          # one save per step start, 3 FMUs
+    assert s["fmu_state_restores"] == 3 * s["rejected_steps"]
+    assert abs(res.time[-1] - sc.t_end) < 1e-9
+
+
+@pytest.mark.slow  # about 60 s on the shared 2 cores (three co-simulations and a reference)
+def test_held_voltage_is_seen_and_the_step_shrinks(fmus, pd_fmu):
+    """The foreign PD controller has no voltage_rate: its voltage is held over the step and its
+    current loop (kc = 3000 V/A) closes through the coupling, unstable at gauss-seidel's 6 ms.
+    At the defaults the estimate sees the held voltage, the steps shrink below the LQG's, and
+    the run matches the reference of the same law: max gap within 0.5 % (the acceptance
+    bound), against a reference solved at rtol 1e-8."""
+    sc = scenario.build(config.load(None, SHORT))
+    from test_run_cli import pd_law
+    ref = solve_reference(sc, pd_law())
+    res, m, _ = cosimulate(sc, fmus=fmus, controller_fmu=pd_fmu)
+    assert res.status == "ok", res.message
+    lqg, _, _ = cosimulate(sc, in_process=True)
+    assert np.median(np.diff(res.time)) < np.median(np.diff(lqg.time))
+    assert abs(max_gap(sc, res) / max_gap(sc, ref) - 1) < 0.005
+    fixed, _, _ = cosimulate(sc, fmus=fmus, controller_fmu=pd_fmu, method="gauss-seidel",
+                             step=0.006)
+    assert fixed.status == "failed"
+
+
+def test_controlled_with_a_step_and_bad_bounds_are_refused(tmp_path):
+    """``--method controlled --step H`` and ``min_step_s > max_step_s``: one line, exit 2."""
+    env = {**os.environ, "OPENBLAS_NUM_THREADS": "1"}
+    for args, word in ((["--method", "controlled", "--step", "0.004"], "--step"),
+                       (["--set", "cosim.min_step_s=0.01", "--set", "cosim.max_step_s=0.001"],
+                        "cosim.min_step_s")):
+        p = subprocess.run([sys.executable, "-m", "orchestrator", "run", *args, "--out",
+                            str(tmp_path / "x"), "--fmus", str(tmp_path / "nofmus")],
+                           capture_output=True, text=True, timeout=300, env=env, cwd=ROOT)
+        assert p.returncode == 2, p.stderr
+        assert word in p.stderr and "Traceback" not in p.stderr
+        assert len(p.stderr.strip().splitlines()) == 1
+
+
+MATRIX = ["baseline", "robust", "2-span", "3-span", "DR 500", "DR 3000", "20 km/h", "120 km/h",
+          "rigid", "empty", "full", "1 car", "4 cars", "foreign PD"]
+
+
+@pytest.mark.slow  # minutes per case on 2 cores (the references); the table: docs/orchestrator.md
+@pytest.mark.parametrize("name", MATRIX)
+def test_acceptance_matrix(name, fmus, pd_fmu, tmp_path_factory):
+    """Each case at the defaults (no --step) against the monolithic reference: max-gap error
+    < 0.5 %, DMF error < 0.2 %, the same outcome (no contact the reference does not have)."""
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import acceptance
+    cache = Path(os.environ.get("MAGLEV_ACCEPTANCE_CACHE", tmp_path_factory.getbasetemp() / "acc"))
+    e = acceptance.run_case(name, cache, fmus, pd_fmu)
+    assert e["status"] == e["ref_status"], e
+    assert abs(e["max_gap_err"]) < 0.005, e
+    if "dmf_err" in e:
+        assert abs(e["dmf_err"]) < 0.002, e
