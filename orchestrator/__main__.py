@@ -1,7 +1,14 @@
 import os
 import sys
 
-from .cli import main
+# One BLAS thread (unless the caller chose): every matrix here is small (4x4 to 100x100), and
+# OpenBLAS's threads spin-wait on a busy machine: measured on the shared 2 cores, one
+# scipy.linalg.expm of a batch of 36 4x4 blocks took 1.4 s with the default threads against
+# 1.4 ms with one. Set before numpy is first imported (below).
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+from .cli import main  # noqa: E402
 
 # The guard matters: the worker processes of a study's LocalCluster are spawned, and a spawned
 # process imports the parent's main module (this file, as ``__mp_main__``) before it runs its

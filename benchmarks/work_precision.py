@@ -1,0 +1,77 @@
+"""Work-precision of the controlled method against fixed-step gauss-seidel (not a test).
+
+For the baseline and the two-span case: max-gap error against the monolithic reference
+(cached by ``benchmarks/acceptance.py``) versus the stepping loop's wall time, for
+``controlled`` at several tolerances (atol, rtol = 10 atol) and gauss-seidel at several steps,
+with the FMUs. Writes ``docs/figures/work_precision.png`` and prints a Markdown table.
+
+Usage: ``python benchmarks/work_precision.py [--cache results/acceptance] [--fmus build/fmus]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import acceptance  # noqa: E402
+
+ATOLS = (1e-3, 3e-3, 1e-2)
+STEPS = (0.002, 0.004, 0.006, 0.009)
+
+
+def main(argv=None) -> int:
+    from orchestrator.run import cosimulate, fmu_paths
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--cache", default="results/acceptance")
+    ap.add_argument("--fmus", default="build/fmus")
+    ap.add_argument("--out", default="docs/figures/work_precision.png")
+    args = ap.parse_args(argv)
+    cache = Path(args.cache)
+    fmus = fmu_paths(args.fmus)
+    rows = []
+    print("| case | method | setting | steps | stepping [s] | max-gap error | DMF error |")
+    print("|---|---|---|---|---|---|---|")
+    for name in ("baseline", "2-span"):
+        ref = acceptance.reference(name, cache)
+        runs = [("controlled", f"atol {a:g}, rtol {10 * a:g}", a, None) for a in ATOLS]
+        runs += [("gauss-seidel", f"h = {1e3 * h:g} ms", None, h) for h in STEPS]
+        for method, setting, a, h in runs:
+            sc = acceptance.case_scenario(name)
+            if a is not None:
+                sc.config["cosim"].update(atol=a, rtol=10 * a)
+            res, m, _ = cosimulate(sc, fmus=fmus, method=method, step=h)
+            e = acceptance.compare(sc, res, ref)
+            wall = res.info["wall_time_s"]
+            rows.append((name, method, setting, wall, abs(e["max_gap_err"])))
+            print(f"| {name} | {method} | {setting} | {res.info['n_steps']} | {wall:.2f} | "
+                  f"{100 * e['max_gap_err']:+.3f} % | {100 * e.get('dmf_err', 0.0):+.3f} % |",
+                  flush=True)
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(6, 4.5))
+    for name, ls in (("baseline", "-"), ("2-span", "--")):
+        for method, mk in (("controlled", "o"), ("gauss-seidel", "s")):
+            pts = sorted((w, err) for n, mt, _, w, err in rows if n == name and mt == method)
+            if pts:
+                ax.loglog([p[0] for p in pts], [100 * max(p[1], 1e-4) for p in pts], ls,
+                          marker=mk, label=f"{name}, {method}")
+    ax.axhline(1.0, color="0.6", lw=0.8)
+    ax.set_xlabel("stepping wall time [s] (9.9 s / 4.1 s simulated)")
+    ax.set_ylabel("|max-gap error| [%]")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(args.out, dpi=110)
+    return 0
+
+
+if __name__ == "__main__":
+    rc = main()
+    sys.stdout.flush()
+    os._exit(rc)            # pythonfmu 0.7's teardown (tests/conftest.py)
