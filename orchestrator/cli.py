@@ -118,7 +118,10 @@ def finish(sc, res, summary, out: Path, title: str) -> int:
     if res.status != "ok":
         print(f"error: {res.message}; {reached}", file=sys.stderr)
         h = summary.get("step_s")
-        if h and ("touched the rail" in res.message or "opened beyond" in res.message):
+        if (h and summary.get("method") != "controlled"
+                and ("touched the rail" in res.message or "opened beyond" in res.message)):
+            # (the controlled method rejects an unstable step and reports a contact only at
+            # its smallest step)
             # a coupling that is unstable at this step looks the same as a real contact
             print(f"note: a co-simulation that is unstable at its step ends the same way; "
                   f"rerun with --step {h / 2:g} to tell the two apart", file=sys.stderr)
