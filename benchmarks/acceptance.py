@@ -14,10 +14,16 @@ Usage: ``python benchmarks/acceptance.py [--cache results/acceptance] [--cases a
 from __future__ import annotations
 
 import argparse
+import os
 import pickle
 import sys
 import time
 from pathlib import Path
+
+# one BLAS thread: every matrix is small and threads spin-wait on a busy machine
+# (docs/orchestrator.md, "BLAS threads"); set before numpy is imported
+for _v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_v, "1")
 
 import numpy as np
 

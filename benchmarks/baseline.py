@@ -19,7 +19,13 @@ Usage: ``python benchmarks/baseline.py [--fmus build/fmus] [--methods jacobi,ite
 from __future__ import annotations
 
 import argparse
+import os
 import time
+
+# one BLAS thread: every matrix is small and threads spin-wait on a busy machine
+# (docs/orchestrator.md, "BLAS threads"); set before numpy is imported
+for _v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_v, "1")
 from pathlib import Path
 
 import numpy as np
@@ -29,7 +35,7 @@ from maglev.metrics import dmf, max_gap
 from maglev.reference import solve_reference
 from maglev.results import RunResult
 from orchestrator import instances
-from orchestrator.master import ALGORITHMS, DEFAULT_METHOD, DEFAULT_STEP
+from orchestrator.master import ALGORITHMS, DEFAULT_FIXED_METHOD, DEFAULT_STEP
 from orchestrator.run import cosimulate, fmu_paths
 
 
@@ -146,7 +152,9 @@ def main():
           f"{'calls':>7s} {'us/step FMU':>11s} {'us/step master':>14s} {'gap err':>8s} {'DMF err':>8s}")
     extra = [float(s) for s in args.steps.split(",") if s]
     for method in args.methods.split(","):
-        for h in [DEFAULT_STEP[method], *extra]:
+        # the variable-step method at its tolerances (no step), the others at their steps
+        variable = ALGORITHMS[method].variable_step
+        for h in ([None] if variable else [DEFAULT_STEP[method], *extra]):
             loops, walls = [], []
             for _ in range(max(args.repeat, 1)):
                 t0 = time.perf_counter()
@@ -156,7 +164,7 @@ def main():
                 if res.status != "ok":
                     break
             if res.status != "ok":
-                print(f"{method:13s} {1e3*h:8.3f} failed: {res.message}")
+                print(f"{method:13s} {'auto' if h is None else f'{1e3*h:8.3f}'} failed: {res.message}")
                 continue
             acc, remove = timed_fmu_calls()
             try:
@@ -168,11 +176,12 @@ def main():
             ed = dmf(sc, res).max() / d0 - 1
             n = max(m.n_steps, 1)
             loop = min(loops)
-            print(f"{method:13s} {1e3*h:8.3f} {loop:7.3f} {T/loop:7.1f} {min(walls):7.2f} {m.n_steps:6d} "
+            hs = f"{'median':>4s}{1e3*res.info['step_median_s']:4.1f}" if h is None else f"{1e3*h:8.3f}"
+            print(f"{method:13s} {hs:>8s} {loop:7.3f} {T/loop:7.1f} {min(walls):7.2f} {m.n_steps:6d} "
                   f"{res.info['fmu_calls']:7d} {1e6*acc['t']/n:11.1f} "
                   f"{1e6*(loop_t-acc['t'])/n:14.1f} {100*eg:+7.3f}% {100*ed:+7.3f}%")
     # libcosim at the default method's step, and at jacobi's, which is its own algorithm
-    for h in ([] if args.no_libcosim else sorted({DEFAULT_STEP[DEFAULT_METHOD], DEFAULT_STEP["jacobi"]})):
+    for h in ([] if args.no_libcosim else sorted({DEFAULT_STEP[DEFAULT_FIXED_METHOD], DEFAULT_STEP["jacobi"]})):
         times, err = libcosim_time(sc, fmus, h)
         if err:
             print(err)

@@ -15,6 +15,11 @@ import os
 import sys
 from pathlib import Path
 
+# one BLAS thread: every matrix is small and threads spin-wait on a busy machine
+# (docs/orchestrator.md, "BLAS threads"); set before numpy is imported
+for _v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_v, "1")
+
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import acceptance  # noqa: E402
