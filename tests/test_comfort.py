@@ -123,7 +123,7 @@ def test_summary_has_ride_comfort_of_reference_and_cosim(reference_cache):
     from orchestrator.run import cosimulate
 
     sc, ref = reference_cache()
-    cos, _, _ = cosimulate(sc, in_process=True)
+    cos, _, _ = cosimulate(sc, in_process=True, method="gauss-seidel")  # its fixed 6 ms
     a, b = summarize(sc, ref, 0.0), summarize(sc, cos, 0.0)
     for s in (a, b):
         assert set(s["ride_comfort"][0]) == {"front", "centre", "rear"}
