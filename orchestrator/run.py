@@ -3,9 +3,11 @@
 Builds the FMUs into ``--fmus`` (default ``build/fmus``) when they are missing, connects one
 guideway, and per car one vehicle and one controller (``--controller lqg|pid|FMU``, i.e.
 ``controller.kind``: the LQG, the PID or a controller FMU's path), steps them with the master
-of ``--method`` at ``--step``, and writes
+of ``--method`` (default ``controlled``: error-controlled steps for ``[cosim] rtol`` / ``atol``;
+``--step H``: a fixed step, gauss-seidel unless ``--method`` says otherwise), and writes
 ``summary.json``, ``timeseries.csv`` and ``fig5.png`` like the reference command, with the
-method, step, number of steps and FMU calls in ``summary.json``.
+method, step, number of steps (accepted, rejected, their min / median / max), FMU calls and
+FMU state saves and restores in ``summary.json``.
 """
 
 from __future__ import annotations
