@@ -143,3 +143,15 @@ def test_acceptance_matrix(name, fmus, pd_fmu, tmp_path_factory):
     assert abs(e["max_gap_err"]) < 0.005, e
     if "dmf_err" in e:
         assert abs(e["dmf_err"]) < 0.002, e
+
+
+def test_an_option_the_method_does_not_take_is_warned_about():
+    """Options are declared by the method that takes them (scipy's METHODS): another is
+    ignored with a warning naming it; the default step is the method's."""
+    sc = scenario.build(config.load(None, SHORT))
+    system = CosimSystem(sc, None)
+    with pytest.warns(UserWarning, match="gauss-seidel method takes no option tolerance"):
+        m = make_master("gauss-seidel", system, None, tolerance=1e-6)
+    assert m.h == 0.006
+    m = make_master("controlled", system, None, rtol=0.5)
+    assert m.rtol == 0.5 and m.variable_step
