@@ -147,7 +147,7 @@ def test_pid_cosimulation_converges_on_the_baseline(fmus, reference_cache):
     < 0.5 % and DMF error < 0.2 % against the reference of the same law (measured 0.33 % and
     0.082 %; the reference alone takes minutes)."""
     sc, ref = reference_cache(*PID)
-    res, m, _ = cosimulate(sc, fmus=fmus)
+    res, m, _ = cosimulate(sc, fmus=fmus, method="gauss-seidel")
     assert m.name == "gauss-seidel" and m.h == 0.006
     e = errors(sc, res, ref)
     assert e["max_gap"] < 0.005 and e["dmf"] < 0.002
