@@ -24,8 +24,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import acceptance  # noqa: E402
 
-ATOLS = (1e-3, 3e-3, 1e-2)
-STEPS = (0.002, 0.004, 0.006, 0.009)
+ATOLS = (1e-3, 1e-2)
+STEPS = (0.002, 0.006)
 
 
 def main(argv=None) -> int:
@@ -67,7 +67,7 @@ def main(argv=None) -> int:
                 ax.loglog([p[0] for p in pts], [100 * max(p[1], 1e-4) for p in pts], ls,
                           marker=mk, label=f"{name}, {method}")
     ax.axhline(1.0, color="0.6", lw=0.8)
-    ax.set_xlabel("stepping wall time [s] (9.9 s / 4.1 s simulated)")
+    ax.set_xlabel("stepping wall time [s] (baseline 9.9 s, 2-span 8.3 s simulated)")
     ax.set_ylabel("|max-gap error| [%]")
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=8)
