@@ -1,10 +1,12 @@
 """Master algorithms: fixed-step co-simulation of the train, its controllers and the guideway.
 
 Every method works on a :class:`~orchestrator.system.CosimSystem` and follows the stepper
-contract of scipy.integrate: ``Master(system, h, ...)``, ``step()`` advances one
-communication step, ``status`` ("running", "finished", "failed"), counters ``n_steps``,
-``n_iterations``, ``n_cap_hits``; ``run(t_end)`` returns a :class:`~maglev.results.RunResult`.
-Time is ``k * h`` with an integer step count ``k``.
+contract of scipy.integrate: ``Master(system, h, ...)``, ``step()`` advances one fixed
+communication step, ``try_step(t, h)`` one step of any size with a :class:`StepReport`,
+``status`` ("running", "finished", "failed"), counters ``n_steps``, ``n_iterations``,
+``n_cap_hits``; ``run(t_end)`` returns a :class:`~maglev.results.RunResult` (through
+:class:`~orchestrator.execution.Execution`). A fixed step's time is ``k * h`` with an
+integer step count ``k``.
 
 Once, before the loop (``initialize``), the outputs are read and the inputs set in the order of
 the data flow, so that the direct feedthrough of the FMUs is resolved exactly at t = 0::
@@ -40,6 +42,11 @@ order it steps the FMUs, decides its order (``docs/orchestrator.md``):
     Jacobi for cars and guideway; the controllers run at their own sample period (an integer
     multiple of the step): at a sample a controller takes its car's outputs, gives its voltage
     at once and holds it until the next sample, as a digital levitation controller does.
+``controlled`` (the default of ``run``)
+    Gauss-seidel's exchange with an error estimate per step from the interface values at
+    t_k+1, rollback of a rejected step through fmi2GetFMUstate / fmi2SetFMUstate, and steps
+    that end before a magnet reaches a girder support (:class:`Controlled`); the clock and
+    the step controller are the execution's (:mod:`orchestrator.execution`).
 ``rates = False`` (any method) holds the voltages and forces constant over the step and the
 surface along its rate at t_k (the classic zero-order-hold coupling), first order whatever the
 iteration.
