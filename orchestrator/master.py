@@ -56,18 +56,14 @@ from __future__ import annotations
 
 import math
 import warnings
-import sys
-import time as _time
 from pathlib import Path
 
 import numpy as np
 
-from maglev import interrupt
 from maglev.components import hermite_derivatives
-from maglev.errors import GapClosedError, Interrupted, ParameterError, SimulationError, check_choice
+from maglev.errors import GapClosedError, ParameterError, SimulationError, check_choice
 from maglev.results import RunResult
 
-from .instances import StepError
 from .recorder import SignalStore
 
 

@@ -3,7 +3,6 @@ its exchange equal to gauss-seidel's, events on the step grid, the step keys of 
 a controller without voltage rates, and the acceptance matrix against the monolithic
 reference (slow; ``benchmarks/acceptance.py`` prints its table)."""
 
-import json
 import os
 import subprocess
 import sys
@@ -13,7 +12,7 @@ import numpy as np
 import pytest
 
 from maglev import config, scenario
-from maglev.metrics import dmf, max_gap
+from maglev.metrics import max_gap
 from maglev.reference import solve_reference
 from orchestrator.master import make_master
 from orchestrator.run import cosimulate, cosim_summary
