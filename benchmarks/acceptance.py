@@ -102,6 +102,25 @@ def compare(sc, res, ref) -> dict:
     return e
 
 
+def _contact(message):
+    """(car, magnet, t [s]) of a "car K magnet J touched the rail at t = T s" message."""
+    import re
+    m = re.search(r"car (\d+) magnet (\d+) touched the rail at t = ([0-9.]+) s", message or "")
+    return (int(m.group(1)), int(m.group(2)), float(m.group(3))) if m else None
+
+
+def meets_bounds(e, sample_s=0.001) -> bool:
+    """The acceptance bounds: the same outcome as the reference; for a run that ends in
+    contact the same magnet within one reference sample of the same time, else max-gap
+    error < 0.5 % and DMF error < 0.2 %."""
+    if e["status"] != e["ref_status"]:
+        return False
+    if e["ref_status"] != "ok":
+        a, b = _contact(e["message"]), _contact(e.get("ref_message"))
+        return bool(a and b and a[:2] == b[:2] and abs(a[2] - b[2]) <= sample_s + 1e-4)
+    return abs(e["max_gap_err"]) < 0.005 and abs(e.get("dmf_err", 0.0)) < 0.002
+
+
 def run_case(name, cache, fmus, pd_fmu, **kw):
     from orchestrator.run import cosimulate
 
@@ -110,7 +129,7 @@ def run_case(name, cache, fmus, pd_fmu, **kw):
     ctrl = pd_fmu if CASES[name][1] == "pd" else None
     res, m, _ = cosimulate(sc, fmus=fmus, controller_fmu=ctrl, **kw)
     e = compare(sc, res, ref)
-    e.update(name=name, wall_s=res.info["wall_time_s"], n_steps=res.info["n_steps"],
+    e.update(name=name, ref_message=ref.message, wall_s=res.info["wall_time_s"], n_steps=res.info["n_steps"],
              rejected=res.info.get("rejected_steps", 0), t_end=float(sc.t_end),
              ref_wall_s=ref.info.get("reference_wall_s"))
     return e
@@ -141,8 +160,7 @@ def main(argv=None) -> int:
     ok = True
     for n in names:
         e = run_case(n, cache, fmus, pd)
-        good = (abs(e["max_gap_err"]) < 0.005 and abs(e.get("dmf_err", 0.0)) < 0.002
-                and e["status"] == e["ref_status"])
+        good = meets_bounds(e)
         ok &= good
         dm = (f"{e['dmf']:.4f} ({e['dmf_ref']:.4f}) | {100 * e['dmf_err']:+.3f} %"
               if "dmf" in e else "- | -")

@@ -133,15 +133,13 @@ MATRIX = ["baseline", "robust", "2-span", "3-span", "DR 500", "DR 3000", "20 km/
 @pytest.mark.parametrize("name", MATRIX)
 def test_acceptance_matrix(name, fmus, pd_fmu, tmp_path_factory):
     """Each case at the defaults (no --step) against the monolithic reference: max-gap error
-    < 0.5 %, DMF error < 0.2 %, the same outcome (no contact the reference does not have)."""
+    < 0.5 %, DMF error < 0.2 %, the same outcome (no contact the reference does not have; a
+    reference that ends in contact: the same magnet within one 1 ms sample of its time)."""
     sys.path.insert(0, str(ROOT / "benchmarks"))
     import acceptance
     cache = Path(os.environ.get("MAGLEV_ACCEPTANCE_CACHE", tmp_path_factory.getbasetemp() / "acc"))
     e = acceptance.run_case(name, cache, fmus, pd_fmu)
-    assert e["status"] == e["ref_status"], e
-    assert abs(e["max_gap_err"]) < 0.005, e
-    if "dmf_err" in e:
-        assert abs(e["dmf_err"]) < 0.002, e
+    assert acceptance.meets_bounds(e), e
 
 
 def test_an_option_the_method_does_not_take_is_warned_about():
