@@ -136,7 +136,7 @@ def run_case(name, cache, fmus, pd_fmu, **kw):
 
 
 def main(argv=None) -> int:
-    from orchestrator.run import fmu_paths
+    from orchestrator.build import fmu_paths
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cache", default="results/acceptance")

@@ -29,7 +29,8 @@ STEPS = (0.002, 0.006)
 
 
 def main(argv=None) -> int:
-    from orchestrator.run import cosimulate, fmu_paths
+    from orchestrator.build import fmu_paths
+    from orchestrator.run import cosimulate
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cache", default="results/acceptance")

@@ -98,6 +98,7 @@ class Execution:
         wall0 = _time.perf_counter()
         bar = Progress(self.t_end) if self.progress else None
         t = 0.0
+        failure = None
         try:
             m.initialize()
             rec.record(0.0)
@@ -108,6 +109,7 @@ class Execution:
             m.status = "finished"
         except (StepError, SimulationError) as e:
             m.status, m.message = "failed", str(e)
+            failure = e
         except Interrupted as e:
             m.status = "interrupted"
             m.message = f"{e} at t = {rec.t[rec.n - 1] if rec.n else 0.0:.6g} s"
@@ -118,6 +120,8 @@ class Execution:
             if release is not None:
                 release()
         res = rec.result()
+        if failure is not None:
+            res.info["error"] = failure         # its type decides the outcome (outcome.finish)
         steps = np.diff(res.time)
         res.info.update(method=m.name, step_s=m.h, n_steps=m.n_steps,
                         fmu_calls=sum(i.calls for i in m.sys.instances),

@@ -60,8 +60,8 @@ from pathlib import Path
 
 import numpy as np
 
-from maglev.components import hermite_derivatives
-from maglev.errors import GapClosedError, ParameterError, SimulationError, check_choice
+from maglev.components.discretisation import hermite_derivatives
+from maglev.errors import ParameterError, SimulationError, check_choice, gap_error
 from maglev.results import RunResult
 
 from .recorder import SignalStore
@@ -138,7 +138,7 @@ class Master:
         for k in range(self.nc):
             sl = slice(3 * k, 3 * k + 3)
             S.car_surf[k].set(np.concatenate([self.r[sl], self.rd[sl]]))
-            S.ctrl_in[k].set(S.car_out[k].get()[S._ctrl_src])
+            S.ctrl_in[k].set(S.car_out[k].get()[S.ctrl_src])
             c = S.ctrl_out[k].get()
             S.car_volt[k].set(np.concatenate([c[0:3], np.zeros(3)]))
             self._take_car_outputs(k, S.car_all[k].get())
@@ -157,7 +157,7 @@ class Master:
         self._hpa[k] = y[12:16]
         self.Fr[sl] = y[16:19] if self.rates else 0.0
         self.pos[sl] = y[19:22]
-        self._ctrl_y[k] = y[self.sys._ctrl_src]
+        self._ctrl_y[k] = y[self.sys.ctrl_src]
 
     def _take_voltages(self, k, c):
         sl = slice(3 * k, 3 * k + 3)
@@ -214,10 +214,7 @@ class Master:
         m = int(np.argmax(np.abs(dz)))
         if abs(dz[m]) >= self.z0:
             car, mag = divmod(m, 3)
-            what = "touched the rail" if dz[m] < 0 else "opened beyond twice the nominal gap"
-            cls = GapClosedError if dz[m] < 0 else SimulationError
-            raise cls(f"car {car+1} magnet {mag+1} {what} at t = {t:.4f} s, x = {self.pos[m]:.2f} m "
-                      f"(gap fluctuation {1e3*dz[m]:.2f} mm)")
+            raise gap_error(mag + 1, t, self.pos[m], dz[m], car=car + 1)
 
     def run(self, t_end: float) -> RunResult:
         """Step to ``t_end`` with :class:`~orchestrator.execution.Execution` (which owns the
@@ -371,7 +368,7 @@ class Iterative(Master):
             # the controller's gap rate is the slope of its gap input: the secant too
             g_sl = (self.gap[sl] - s["gap"][sl]) / h if rates else s["gapd"][sl]
             y = np.concatenate([s["gap"][sl], g_sl, s["cur"][sl]])
-            S.ctrl_in[k].set(y[S._ctrl_src])
+            S.ctrl_in[k].set(y[S.ctrl_src])
 
 
 class Multirate(Master):

@@ -19,32 +19,8 @@ from pathlib import Path
 
 from maglev.errors import ConfigError, ParameterError
 
-from .build import FMUS, build_fmus
+from .build import FMUS, build_fmus, fmu_paths
 from .master import ALGORITHMS, DEFAULT_FIXED_METHOD, DEFAULT_STEP, make_master
-
-
-def fmu_paths(folder, build_if_missing: bool = True) -> dict:
-    """Paths of the FMUs in ``folder``, (re)built there first if any is missing or was built
-    from other sources than this checkout's (:func:`orchestrator.build.stale_fmus`)."""
-    from .build import stale_fmus
-
-    folder = Path(folder)
-    paths = {name: folder / f"{ident}.fmu" for name, (_, ident) in FMUS.items()}
-    stale = stale_fmus(folder)
-    if stale:
-        if not build_if_missing:
-            raise ConfigError(f"FMU(s) {', '.join(stale)} missing or out of date in {folder}; "
-                              f"run: python -m orchestrator build --out {folder}")
-        missing = [n for n in stale if not paths[n].is_file()]
-        why = "missing" if len(missing) == len(stale) else "out of date with the sources"
-        print(f"building the FMUs ({', '.join(stale)}: {why}) into {folder} ...", file=sys.stderr)
-        paths.update(build_fmus(folder, names=stale))
-    return paths
-
-
-#: Most communication steps a run may take: the recorder holds every step's signals (about
-#: 1 kB per step for four cars on twenty girders) and a step costs about 0.5 ms of stepping.
-MAX_STEPS = 1_000_000
 
 
 def check_step(sc, method: str, h: float, controller_period: float = 0.0) -> int:
@@ -264,7 +240,7 @@ def cmd_run(args) -> int:
         if m.n_cap_hits:
             print(f"note: the iteration cap ({m.max_iterations}) was hit in {m.n_cap_hits} of "
                   f"{m.n_steps} steps", file=sys.stderr)
-        from .cli import finish
+        from .outcome import finish
         if m.variable_step:
             title = (f"{m.name}, rtol {m.rtol:g}, atol {m.atol:g}, {m.n_steps} steps, "
                      f"V = {sc.V*3.6:.0f} km/h")

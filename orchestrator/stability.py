@@ -383,7 +383,7 @@ class Loop:
     loop : str
         ``"car-controller"``, ``"car-guideway"`` (standing) or ``"moving"``.
     fmus : dict, optional
-        The built FMUs (:func:`orchestrator.run.fmu_paths`); needed for ``mode="fmi"``.
+        The built FMUs (:func:`orchestrator.build.fmu_paths`); needed for ``mode="fmi"``.
     controller_fmu : path, optional
         A foreign controller FMU (then ``mode`` is ``"fmi"``).
     position : float, optional

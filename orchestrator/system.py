@@ -45,7 +45,7 @@ class CosimSystem:
         and the PID controller FMUs); None runs the plain-Python components in process (the
         same models without FMI, for direct tests).
     controller_fmu : path, optional
-        A foreign controller FMU for every car (interfaces.md contract); default: the one of
+        A foreign controller FMU for every car (the contract of docs/fmus.md §8); default: the one of
         the scenario's ``controller.kind`` (the LQG, the PID or a controller FMU's path).
     controller_parameters : dict, optional
         Its parameters by name (``[controller.parameters]`` of the configuration).
@@ -162,7 +162,7 @@ class CosimSystem:
         self.ctrl_in = [c.port_group(self.ctrl_inputs) for c in self.ctrls]
         # what the controller's inputs take from the vehicle outputs (airgap, rate, current)
         names = self.car_out[0].names
-        self._ctrl_src = np.array([names.index(n) for n in self.ctrl_inputs], dtype=int)
+        self.ctrl_src = np.array([names.index(n) for n in self.ctrl_inputs], dtype=int)
         self.car_volt = [c.port_group(_j("voltage_{j}") + _j("voltage_rate_{j}")) for c in self.cars]
         self.car_in = [c.port_group(list(self.car_surf[0].names) + list(self.car_volt[0].names)
                                     + _j("surface_accel_{j}") + _j("surface_jerk_{j}"))

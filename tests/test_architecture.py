@@ -114,9 +114,8 @@ def test_no_tracked_file_names_a_path_outside_the_repository():
     assert not hits, "\n".join(hits)
 
 
-#: the one cycle left: orchestrator.run imports ``finish`` from the command line; it goes when
-#: run.py imports it from orchestrator.outcome (where it lives now)
-KNOWN_CYCLE_EDGES = {("orchestrator.run", "orchestrator.cli")}
+#: cycles allowed by name (none: run.py takes ``finish`` from orchestrator.outcome)
+KNOWN_CYCLE_EDGES: set = set()
 
 
 def _cycles(graph) -> list[list[str]]:

@@ -7,7 +7,7 @@ import pytest
 
 from maglev.errors import ConfigError
 from orchestrator.build import FMUS, STAMP, source_digest, stale_fmus
-from orchestrator.run import fmu_paths
+from orchestrator.build import fmu_paths
 
 
 @pytest.fixture
