@@ -251,7 +251,10 @@ class Jacobi(Master):
 class GaussSeidel(Master):
     name = "gauss-seidel"
     order = 2
-    default_step = 0.006
+    # the largest step below which every 1 ms step keeps the baseline's max-gap error under
+    # 1 % at the calibrated defaults (6 ms: 1.39 %, 5 ms: 1.39 %, 4 ms: 0.73 %, 3 ms: 0.46 %;
+    # tests/test_master.py); it was 6 ms with the softer pre-calibration preset (0.3 %)
+    default_step = 0.004
 
     def initialize(self):
         super().initialize()

@@ -23,6 +23,11 @@ from .build import FMUS, build_fmus, fmu_paths
 from .master import ALGORITHMS, DEFAULT_FIXED_METHOD, DEFAULT_STEP, make_master
 
 
+#: Most communication steps a run may take: the recorder holds every step's signals (about
+#: 1 kB per step for four cars on twenty girders) and a step costs about 0.5 ms of stepping.
+MAX_STEPS = 1_000_000
+
+
 def check_step(sc, method: str, h: float, controller_period: float = 0.0) -> int:
     """Refuse a communication step that cannot give the run asked for; returns the step count.
 
@@ -104,7 +109,12 @@ def method_options(method: str, cs: dict) -> dict:
 
 
 def check_controlled(cs: dict) -> None:
-    """Refuse a smallest step above the largest (the controlled method's range)."""
+    """Refuse a smallest step above the largest (the controlled method's range), and a
+    controller period (the multirate method's option)."""
+    if cs.get("controller_period_s"):
+        raise ParameterError(f"cosim.controller_period_s = {cs['controller_period_s']:g} s is "
+                             f"used by the multirate method only, not by controlled; set it to "
+                             f"0 or use --method multirate")
     if cs["min_step_s"] > cs["max_step_s"]:
         raise ParameterError(f"cosim.min_step_s = {cs['min_step_s']:g} s must be <= "
                              f"cosim.max_step_s = {cs['max_step_s']:g} s")

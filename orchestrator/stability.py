@@ -46,7 +46,7 @@ import time
 
 import numpy as np
 
-from maglev.errors import ConfigError, Interrupted, ParameterError
+from maglev.errors import ConfigError, Interrupted, ParameterError, SimulationError
 
 #: the fixed-step methods analysed by default
 METHODS = ("jacobi", "gauss-seidel", "multirate")
@@ -282,8 +282,10 @@ def perturbation_norms(master, n_steps: int, seed: int = 0, n_sub: int = 1):
                     for _ in range(n_sub):
                         master.step()
                     out.append(snap.vector())
-            except StepError as e:
-                if "is not finite" not in e.cause:
+            except (StepError, SimulationError) as e:
+                # a perturbation grown until a gap left its range, or a value overflowed:
+                # the growth is read from the steps before
+                if isinstance(e, StepError) and "is not finite" not in e.cause:
                     raise
             runs.append(out)
     finally:
@@ -426,13 +428,14 @@ class Loop:
         self._live = {}
 
     def master(self, method, h):
-        from .master import make_master
+        from .master import ALGORITHMS, make_master
         cs = self.cfg["cosim"]
         kw = dict(controller_period=cs["controller_period_s"], max_iterations=cs["max_iterations"],
                   tolerance=0.0 if method == "iterative" else cs["tolerance"])
+        kw = {k: v for k, v in kw.items() if k in ALGORITHMS[method].options}
         m = make_master(method, self.system, h, **kw)
         m.initialize()
-        m._check_gaps = lambda t: None      # a linear model: the absolute gap is no limit
+        m.check_gaps = lambda t: None       # a linear model: the absolute gap is no limit
         return m
 
     def radius(self, method: str, h: float) -> float:

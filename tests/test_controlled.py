@@ -14,7 +14,7 @@ import pytest
 from maglev import config, scenario
 from maglev.metrics import max_gap
 from maglev.reference import solve_reference
-from orchestrator.master import make_master
+from orchestrator.master import ALGORITHMS, make_master
 from orchestrator.run import cosimulate, cosim_summary
 from orchestrator.system import CosimSystem
 
@@ -149,6 +149,6 @@ def test_an_option_the_method_does_not_take_is_warned_about():
     system = CosimSystem(sc, None)
     with pytest.warns(UserWarning, match="gauss-seidel method takes no option tolerance"):
         m = make_master("gauss-seidel", system, None, tolerance=1e-6)
-    assert m.h == 0.006
+    assert m.h == ALGORITHMS["gauss-seidel"].default_step == 0.004
     m = make_master("controlled", system, None, rtol=0.5)
     assert m.rtol == 0.5 and m.variable_step

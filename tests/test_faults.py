@@ -29,7 +29,9 @@ from maglev.report import atomic_write, check_output_dir, check_output_file, wri
 
 SHORT = ["guideway.girders=1", "guideway.lead_in_m=20", "guideway.lead_out_m=2"]
 # one car: three FMU instances to load instead of five (loading dominates these runs)
-SETS = sum((["--set", s] for s in SHORT + ["train.cars=1"]), [])
+# the fault times below sit on gauss-seidel's 6 ms grid: the fixed step, not the controlled one
+SETS = sum((["--set", s] for s in SHORT + ["train.cars=1", "cosim.method=gauss-seidel",
+                                           "cosim.step_s=0.006"]), [])
 
 
 @pytest.fixture

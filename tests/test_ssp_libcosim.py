@@ -130,7 +130,7 @@ def _expected_connections(sc):
         for a, b in zip(src, S.car_surf[k].names):
             out.add(("guideway", a, car, b))
         # car gaps, rates, currents -> controller (those it declares)
-        for i, b in zip(S._ctrl_src, S.ctrl_in[k].names):
+        for i, b in zip(S.ctrl_src, S.ctrl_in[k].names):
             out.add((car, S.car_out[k].names[i], ctrl, b))
         # controller voltages (and rates) -> car
         for a, b in zip(S.ctrl_out[k].names, S.car_volt[k].names):
