@@ -144,7 +144,7 @@ def write_timeseries(res: RunResult, path: Path) -> None:
 def summary_json(summary: dict) -> str:
     """The text of a ``summary.json``: strict JSON (a value that is not finite is written as
     null, numpy numbers and arrays as numbers and lists), indented, with a final newline."""
-    return json.dumps(_finite(summary), indent=2, default=_json_default, allow_nan=False) + "\n"
+    return json.dumps(_finite(summary), indent=2, default=json_default, allow_nan=False) + "\n"
 
 
 def write_summary(summary: dict, path: Path) -> None:
@@ -162,7 +162,8 @@ def _finite(o):
     return o
 
 
-def _json_default(o):
+def json_default(o):
+    """JSON for numpy scalars and arrays (``json.dump(..., default=json_default)``)."""
     if isinstance(o, (np.floating, np.integer)):
         return o.item()
     if isinstance(o, np.ndarray):

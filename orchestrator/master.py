@@ -61,7 +61,7 @@ from pathlib import Path
 import numpy as np
 
 from maglev.components.discretisation import hermite_derivatives
-from maglev.errors import ParameterError, SimulationError, check_choice, gap_error
+from maglev.errors import ParameterError, check_choice, gap_error
 from maglev.results import RunResult
 
 from .recorder import SignalStore
@@ -123,6 +123,14 @@ class Master:
                                    i0=self.i0, v0=self.v0)
 
     # -- the exchange ---------------------------------------------------------------------
+    def _require_fmu_state(self, why: str, instead: str) -> None:
+        """Refuse a system with an FMU that cannot save its state, for a method that needs it."""
+        for inst in self.sys.instances:
+            if not getattr(inst, "can_get_and_set_state", True):
+                raise ParameterError(f"--method {self.name} {why} from saved states, but "
+                                     f"{Path(inst.path).name} ({inst.name}) declares "
+                                     f"canGetAndSetFMUstate = false; {instead}")
+
     def initialize(self):
         """Make the outputs at the start consistent: read and set in data-flow order once,
         before the loop, so that the direct feedthrough of the FMUs is resolved exactly::
@@ -308,11 +316,7 @@ class Iterative(Master):
 
     def __init__(self, system, h, **kw):
         super().__init__(system, h, **kw)
-        for inst in system.instances:
-            if not getattr(inst, "can_get_and_set_state", True):
-                raise ParameterError(f"--method iterative repeats steps from saved states, but "
-                                     f"{Path(inst.path).name} ({inst.name}) declares "
-                                     f"canGetAndSetFMUstate = false; use another method")
+        self._require_fmu_state("repeats steps", "use another method")
 
     def _scaled(self):
         z0, F0, v0 = self.z0, self.F0, self.v0
@@ -464,11 +468,7 @@ class Controlled(GaussSeidel):
     def __init__(self, system, h, *, rtol: float = 0.01, atol: float = 0.001,
                  min_step: float = 1e-5, max_step: float = 0.05, **kw):
         super().__init__(system, h, **kw)
-        for inst in system.instances:
-            if not getattr(inst, "can_get_and_set_state", True):
-                raise ParameterError(f"--method controlled rolls back rejected steps from saved "
-                                     f"states, but {Path(inst.path).name} ({inst.name}) declares "
-                                     f"canGetAndSetFMUstate = false; use --step H (a fixed step)")
+        self._require_fmu_state("rolls back rejected steps", "use --step H (a fixed step)")
         self.rtol, self.atol = float(rtol), float(atol)
         self.min_step, self.max_step = float(min_step), float(max_step)
         self.n_rejected = 0

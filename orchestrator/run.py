@@ -19,7 +19,7 @@ from pathlib import Path
 
 from maglev.errors import ConfigError, ParameterError
 
-from .build import FMUS, build_fmus, fmu_paths
+from .build import fmu_paths
 from .master import ALGORITHMS, DEFAULT_FIXED_METHOD, DEFAULT_STEP, make_master
 
 

@@ -716,7 +716,7 @@ def cmd_stability(args) -> int:
     import json
 
     from maglev import config, interrupt
-    from maglev.report import atomic_write, check_output_dir
+    from maglev.report import atomic_write, check_output_dir, json_default
 
     from .master import ALGORITHMS
     from .build import fmu_paths
@@ -750,19 +750,11 @@ def cmd_stability(args) -> int:
         print(table(res))
         out.mkdir(parents=True, exist_ok=True)
         pj = atomic_write(out / "stability.json",
-                          lambda fh: json.dump(res, fh, indent=1, default=_json_default))
+                          lambda fh: json.dump(res, fh, indent=1, default=json_default))
         pp = out / "stability.png"
         plot(res, pp, title=f"coupling stability, controller {res['controller']}")
         print(f"wrote {pj}\nwrote {pp}")
     return 0
-
-
-def _json_default(o):
-    if isinstance(o, (np.floating, np.integer)):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    return str(o)
 
 
 #: the cache of the checks of ``run --step`` (in the FMUs' folder): growth by loop, method, step
