@@ -232,6 +232,22 @@ def test_controller_fmu_outputs_R_i0_at_nominal(fmus, name):
         assert np.all(res["voltage_rate_1"] == 0.0)
 
 
+def _drive_both(sl, c, t, h, inputs):
+    """Step the FMU slave ``sl`` and the component ``c`` side by side under the input signals
+    ``inputs`` (name -> values at ``t``); their outputs before every step, as two arrays."""
+    got, want = [], []
+    for k in range(len(t)):
+        u = {name: v[k] for name, v in inputs.items()}
+        sl.set_many(u)
+        for name, v in u.items():
+            c.set_input(name, v)
+        got.append(sl.get())
+        want.append(c.output_vector().copy())
+        sl.step(h)
+        c.do_step(t[k], h)
+    return np.array(got), np.array(want)
+
+
 def test_controller_fmu_equals_component(unzipped):
     """Under a prescribed gap signal the FMU gives bit for bit the component's outputs."""
     h, n = 1e-3, 400
@@ -240,16 +256,7 @@ def test_controller_fmu_equals_component(unzipped):
     rate = 1e-3 * 2 * np.pi * 4 * np.cos(2 * np.pi * 4 * t)
     sl = Slave(unzipped, "controller", params={"preset": "robust"}).init()
     c = ControllerComponent(preset="robust")
-    got, want = [], []
-    for k in range(n):
-        sl.set_many({"airgap_1": gap[k], "airgap_rate_1": rate[k]})
-        c.set_input("airgap_1", gap[k])
-        c.set_input("airgap_rate_1", rate[k])
-        got.append(sl.get())
-        want.append(c.output_vector().copy())
-        sl.step(h)
-        c.do_step(t[k], h)
-    got, want = np.array(got), np.array(want)
+    got, want = _drive_both(sl, c, t, h, {"airgap_1": gap, "airgap_rate_1": rate})
     assert np.array_equal(got, want)
     assert np.abs(got[:, 0] - c.v0[0]).max() > 1.0
     sl.close()
@@ -266,17 +273,8 @@ def test_pid_fmu_equals_component(unzipped):
     gains = {"kp": 1800.0, "ki": 1000.0}
     sl = Slave(unzipped, "pid", params=gains).init()
     c = PIDControllerComponent(gains)
-    got, want = [], []
-    for k in range(n):
-        u = {"airgap_1": gap[k], "airgap_rate_1": rate[k], "current_2": cur[k]}
-        sl.set_many(u)
-        for name, v in u.items():
-            c.set_input(name, v)
-        got.append(sl.get())
-        want.append(c.output_vector().copy())
-        sl.step(h)
-        c.do_step(t[k], h)
-    got, want = np.array(got), np.array(want)
+    got, want = _drive_both(sl, c, t, h, {"airgap_1": gap, "airgap_rate_1": rate,
+                                          "current_2": cur})
     assert np.array_equal(got, want)
     assert np.abs(got[:, 0] - c.v0[0]).max() > 1.0 and np.abs(got[:, 1] - c.v0[1]).max() > 1.0
     sl.close()
