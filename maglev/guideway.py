@@ -8,7 +8,7 @@ magnets at positions ``x_j``::
     z_g(x_j)  = Phi(x) q,                    Phi[j, g*n + l] = phi_l(x_j - g L_g)
     r_j       = Phi q + z_r(x_j)
     r_j'      = Phi q' + V (dPhi q + z_r'(x_j))
-    q''       = -Omega^2 q - 2 xi Omega q' + Phi^T F     (F: downward magnet forces)
+    q''       = -Omega^2 q - 2 zeta Omega q' + Phi^T F     (F: downward magnet forces)
 
 (docs/model.md §4, paper Eq. 6). ``Phi`` is (n_magnets, n_girders * n) and rebuilt at each
 evaluation from the vectorised mode-shape evaluation of the one girder's :class:`ModeSet`.
@@ -20,7 +20,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .modes import ModeSet
+from .errors import ParameterError
+from .modes import ModeSet, girder_modes, read_modes_file
 
 
 @dataclass
@@ -118,3 +119,44 @@ class GuidewayLine:
             Q = np.einsum("kjn,j->nk", Phi, forces) / self.stiffness[:, None]
             env = np.maximum(env, np.abs(self._Phi_mid @ Q).max(axis=1))
         return env
+
+
+def build_line(girder, n_girders: int, *, rigid: bool, modes_file: str = "",
+               mass_per_length: float | None = None, where: str = "guideway",
+               length_keys: str = "spans_per_girder x span_m") -> GuidewayLine:
+    """The line of a run (the scenario's and the guideway component's, built alike).
+
+    Parameters
+    ----------
+    girder : maglev.parameters.GirderParams
+        One girder: spans, span length [m], damping ratio [-], modes per span.
+    n_girders : int
+        Number of girders.
+    rigid : bool
+        Rigid ground (no modes).
+    modes_file : str
+        A modal-data CSV (:func:`maglev.modes.read_modes_file`); '' = the girder's own modes.
+    mass_per_length : float or None
+        Mass per length given for the modes file [kg/m] (None: the file's or the girder's).
+    where, length_keys : str
+        The configuration's names of the modes file's section and of the girder length, for
+        the message of a file that describes another girder.
+
+    Raises
+    ------
+    ParameterError
+        The modes file describes a girder of another length.
+    """
+    if rigid:
+        modes = None
+    elif modes_file:
+        modes = read_modes_file(modes_file, span_m=girder.span_m, n_spans=girder.n_spans,
+                                mass_per_length=mass_per_length)
+        if abs(modes.length - girder.length_m) > 1e-6 * girder.length_m:
+            raise ParameterError(
+                f"{where}.modes_file describes a girder of {modes.length:g} m but {length_keys} "
+                f"= {girder.length_m:g} m")
+    else:
+        modes = girder_modes(girder.span_m, girder.n_spans, girder.EI, girder.mass_per_length,
+                             girder.n_modes)
+    return GuidewayLine(modes, n_girders, girder.length_m, girder.damping_ratio, girder.n_spans)

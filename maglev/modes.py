@@ -8,7 +8,7 @@ over the inner supports. Its modes are described in the girder's local coordinat
 
     integral_0^length m phi_k(s) phi_l(s) ds = delta_kl
 
-so that the modal equations are ``q_l'' + 2 xi omega_l q_l' + omega_l^2 q_l = sum_j phi_l(s_j) F_j``
+so that the modal equations are ``q_l'' + 2 zeta omega_l q_l' + omega_l^2 q_l = sum_j phi_l(s_j) F_j``
 and the deflection is ``w(s, t) = sum_l phi_l(s) q_l(t)``. Displacements and forces are positive
 downward. ``phi_l`` has the unit 1/sqrt(kg) (m per unit of q, q in sqrt(kg) m).
 

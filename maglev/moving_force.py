@@ -42,8 +42,8 @@ def speed_parameter(V, span_m, EI, mass_per_length) -> float:
     return (math.pi * V / L) / omega1
 
 
-def _sdof_sine_from_rest(t, w_n, Omega, xi):
-    """Response ``h``, ``h'`` of ``h'' + 2 xi w_n h' + w_n^2 h = sin(Omega t)`` from rest.
+def _sdof_sine_from_rest(t, w_n, Omega, zeta):
+    """Response ``h``, ``h'`` of ``h'' + 2 zeta w_n h' + w_n^2 h = sin(Omega t)`` from rest.
 
     All arguments broadcast; ``t >= 0``. The exactly resonant undamped case (the limit
     ``Omega -> w_n``) is handled separately because the general formula is 0/0 there.
@@ -53,10 +53,10 @@ def _sdof_sine_from_rest(t, w_n, Omega, xi):
     h = np.empty(t.shape)
     dh = np.empty(t.shape)
     a = w_n ** 2 - Omega ** 2
-    b = 2.0 * xi * w_n * Omega
+    b = 2.0 * zeta * w_n * Omega
     # below this relative detuning the undamped formula loses more digits to cancellation
     # than the resonance limit is away from the true value (both errors ~1e-8)
-    res = (np.abs(a) <= 1e-8 * w_n ** 2) & (xi == 0.0)
+    res = (np.abs(a) <= 1e-8 * w_n ** 2) & (zeta == 0.0)
     gen = ~res
     if gen.any():
         tg, wg, Og, ag, bg = t[gen], w_n[gen], Omega[gen], a[gen], b[gen]
@@ -64,13 +64,13 @@ def _sdof_sine_from_rest(t, w_n, Omega, xi):
         sO, cO = np.sin(Og * tg), np.cos(Og * tg)
         hp = (ag * sO - bg * cO) / den
         dhp = Og * (ag * cO + bg * sO) / den
-        wd = wg * math.sqrt(1.0 - xi ** 2)
+        wd = wg * math.sqrt(1.0 - zeta ** 2)
         c1 = bg / den                                       # h(0) = 0
-        c2 = (xi * wg * c1 - ag * Og / den) / wd           # h'(0) = 0
-        e = np.exp(-xi * wg * tg)
+        c2 = (zeta * wg * c1 - ag * Og / den) / wd           # h'(0) = 0
+        e = np.exp(-zeta * wg * tg)
         sd, cd = np.sin(wd * tg), np.cos(wd * tg)
         h[gen] = hp + e * (c1 * cd + c2 * sd)
-        dh[gen] = dhp + e * ((wd * c2 - xi * wg * c1) * cd - (wd * c1 + xi * wg * c2) * sd)
+        dh[gen] = dhp + e * ((wd * c2 - zeta * wg * c1) * cd - (wd * c1 + zeta * wg * c2) * sd)
     if res.any():
         tr, wr = t[res], w_n[res]
         s, c = np.sin(wr * tr), np.cos(wr * tr)
@@ -99,10 +99,10 @@ def fryba_midspan_deflection(t, P, V, span_m, EI, mass_per_length, damping_ratio
     ``P L^3 / (48 EI)``.
 
     Damping: each term is the exact response from rest of the modal equation
-    ``q_j'' + 2 xi omega_j q_j' + omega_j^2 q_j = P phi_j(V t)``, i.e. the same modal damping
-    ratio ``xi`` in every mode, as in the guideway model. (Fryba's damped series uses one
+    ``q_j'' + 2 zeta omega_j q_j' + omega_j^2 q_j = P phi_j(V t)``, i.e. the same modal damping
+    ratio ``zeta`` in every mode, as in the guideway model. (Fryba's damped series uses one
     viscous coefficient ``omega_b`` for all modes, i.e. ``xi_j = omega_b / omega_j``; for the
-    first mode, which dominates, the two agree with ``omega_b = xi omega_1``.) The resonant
+    first mode, which dominates, the two agree with ``omega_b = zeta omega_1``.) The resonant
     undamped case ``alpha = j`` uses the limit of the series term.
 
     After the force has left (``t > L / V``) the series continues as the free (damped) vibration
@@ -123,7 +123,7 @@ def fryba_midspan_deflection(t, P, V, span_m, EI, mass_per_length, damping_ratio
     mass_per_length : float
         Mass per length m [kg/m], > 0.
     damping_ratio : float
-        Modal damping ratio xi, 0 <= xi < 1.
+        Modal damping ratio zeta, 0 <= zeta < 1.
     n_terms : int
         Number of series terms j = 1..n_terms (the terms fall off as j^-4).
     x : float, optional
@@ -139,7 +139,7 @@ def fryba_midspan_deflection(t, P, V, span_m, EI, mass_per_length, damping_ratio
     L = check_range("span_m", span_m, 0.0, None, unit="m", lo_open=True)
     EI = check_range("EI", EI, 0.0, None, unit="N m^2", lo_open=True)
     m = check_range("mass_per_length", mass_per_length, 0.0, None, unit="kg/m", lo_open=True)
-    xi = check_range("damping_ratio", damping_ratio, 0.0, 1.0, hi_open=True)
+    zeta = check_range("damping_ratio", damping_ratio, 0.0, 1.0, hi_open=True)
     n = check_int("n_terms", n_terms, 1, 100_000)
     x = 0.5 * L if x is None else check_range("x", x, 0.0, L, unit="m")
     t_arr = np.asarray(t, dtype=float)
@@ -159,15 +159,15 @@ def fryba_midspan_deflection(t, P, V, span_m, EI, mass_per_length, damping_ratio
     w = np.zeros(t1.shape)
     on = (t1 >= 0.0) & (t1 <= T)
     if on.any():
-        h, _ = _sdof_sine_from_rest(t1[on, None], w_j[None, :], Om_j[None, :], xi)
+        h, _ = _sdof_sine_from_rest(t1[on, None], w_j[None, :], Om_j[None, :], zeta)
         w[on] = h @ gain
     after = t1 > T
     if after.any():
-        h0, v0 = _sdof_sine_from_rest(T, w_j, Om_j, xi)
+        h0, v0 = _sdof_sine_from_rest(T, w_j, Om_j, zeta)
         tau = (t1[after] - T)[:, None]
-        wd = w_j * math.sqrt(1.0 - xi ** 2)
-        e = np.exp(-xi * w_j * tau)
-        h = e * (h0 * np.cos(wd * tau) + (v0 + xi * w_j * h0) / wd * np.sin(wd * tau))
+        wd = w_j * math.sqrt(1.0 - zeta ** 2)
+        e = np.exp(-zeta * w_j * tau)
+        h = e * (h0 * np.cos(wd * tau) + (v0 + zeta * w_j * h0) / wd * np.sin(wd * tau))
         w[after] = h @ gain
     return w.reshape(shape)
 
@@ -181,7 +181,7 @@ def modal_moving_forces(modes: ModeSet, forces, offsets, V, t, s_eval, damping_r
     acts at the local coordinate ``s_k(t) = offsets[k] + V t - x0`` and only while
     ``0 <= s_k <= modes.length``. The modal equations::
 
-        q_l'' + 2 xi omega_l q_l' + omega_l^2 q_l = sum_k phi_l(s_k(t)) F_k
+        q_l'' + 2 zeta omega_l q_l' + omega_l^2 q_l = sum_k phi_l(s_k(t)) F_k
 
     are integrated with ``scipy.integrate.solve_ivp`` (DOP853) from rest at the time the first
     force enters the girder (or at ``t[0]`` if that is earlier): the forces roll on from the
@@ -207,7 +207,7 @@ def modal_moving_forces(modes: ModeSet, forces, offsets, V, t, s_eval, damping_r
     s_eval : float or array_like, shape (n_eval,)
         Local coordinates on the girder where the deflection is returned [m].
     damping_ratio : float
-        Modal damping ratio xi of every mode, 0 <= xi < 1.
+        Modal damping ratio zeta of every mode, 0 <= zeta < 1.
     x0 : float
         Track position of the girder start [m].
     rtol : float
@@ -226,7 +226,7 @@ def modal_moving_forces(modes: ModeSet, forces, offsets, V, t, s_eval, damping_r
     if not (np.all(np.isfinite(F)) and np.all(np.isfinite(off))):
         raise ParameterError("forces and offsets must be finite")
     V = check_range("V", V, 0.0, None, unit="m/s", lo_open=True)
-    xi = check_range("damping_ratio", damping_ratio, 0.0, 1.0, hi_open=True)
+    zeta = check_range("damping_ratio", damping_ratio, 0.0, 1.0, hi_open=True)
     x0 = check_range("x0", x0, unit="m")
     rtol = check_range("rtol", rtol, 1e-13, 1e-3)
     t = np.atleast_1d(np.asarray(t, dtype=float))
@@ -264,7 +264,7 @@ def modal_moving_forces(modes: ModeSet, forces, offsets, V, t, s_eval, damping_r
     max_step = modes.span_m / V / 50.0
 
     om2 = omega ** 2
-    c2 = 2.0 * xi * omega
+    c2 = 2.0 * zeta * omega
 
     def rhs(tt, y):
         q = y[:n]

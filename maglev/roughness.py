@@ -806,3 +806,63 @@ def make_profile(level: str | None, seed: int = 1, file=None, x_start: float | N
     return synthetic_profile(x0, x1, level=level, seed=seed, psd_shape=psd_shape,
                              wavelength_min_m=wavelength_min_m,
                              wavelength_max_m=wavelength_max_m, fade_in_m=fade)
+
+
+class ZeroBefore:
+    """A profile that is exactly zero before ``x0`` [m] (the run's lead-in) and ends at its
+    ``x_end``.
+
+    Beyond the roughness stretch the track is flat: the profile is evaluated clipped to
+    ``[x0, x_end]``. A profile that fades in from z = z' = 0 at ``x0`` (the scenario's always
+    does) is then zero before it by the clipping alone; another one (the guideway component's
+    without a fade-in) is masked to zero there, since clipping would continue its start value.
+
+    Parameters
+    ----------
+    profile : RoughnessProfile
+        The profile on ``[x_start, x_end]`` with ``x_start <= x0``.
+    x0 : float
+        Where the roughness starts [m].
+    """
+
+    def __init__(self, profile, x0):
+        self.profile, self.x0, self.x_end = profile, float(x0), profile.x_end
+        z0, s0 = profile.z_slope(np.array([self.x0]))
+        #: whether the profile starts from z = z' = 0 at x0 (clipping alone is then exact)
+        self.fades_in = bool(z0[0] == 0.0 and s0[0] == 0.0)
+
+    def z_slope(self, x):
+        """Elevation [m] and slope [-] at track positions ``x`` [m] (any shape)."""
+        z, s = self.profile.z_slope(np.clip(x, self.x0, self.x_end))
+        if self.fades_in:
+            return z, s
+        before = np.asarray(x, dtype=float) < self.x0
+        return np.where(before, 0.0, z), np.where(before, 0.0, s)
+
+    def z_slope_array(self, x: np.ndarray):
+        """:meth:`z_slope` for a 1-d float array (the guideway's hot path: a profile that
+        fades in is evaluated clipped without the profile's range checks)."""
+        if not self.fades_in:
+            return self.z_slope(x)
+        return self.profile.z_slope_within(np.minimum(np.maximum(x, self.x0), self.x_end))
+
+    def z(self, x):
+        """Elevation z_r(x) [m], positive downward."""
+        return self.z_slope(x)[0]
+
+    def slope(self, x):
+        """Slope dz_r/dx [-]."""
+        return self.z_slope(x)[1]
+
+    def peak(self):
+        """Largest |z_r| of the profile [m]."""
+        return self.profile.peak()
+
+
+def run_profile(*, level, seed, file, x_start, x_end, fade_in_m, psd_shape) -> ZeroBefore:
+    """The roughness of a run (the scenario's and the guideway component's): :func:`make_profile`
+    over ``[x_start, x_end]`` [m] with a fade-in of ``fade_in_m`` [m], zero before ``x_start``
+    (:class:`ZeroBefore`)."""
+    profile = make_profile(level=level, seed=seed, file=file, x_start=x_start, x_end=x_end,
+                           fade_in_m=fade_in_m, psd_shape=psd_shape)
+    return ZeroBefore(profile, x_start)

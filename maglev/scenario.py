@@ -20,11 +20,10 @@ import numpy as np
 
 from .controller import LinearController, LQGWeights, design_lqg, lqg_as_linear
 from .errors import ConfigError, ParameterError
-from .guideway import GuidewayLine
-from .modes import ModeSet, girder_modes, read_modes_file
+from .guideway import GuidewayLine, build_line
 from .parameters import GirderParams, OperatingPoint, TrainParams, VehicleParams
 from .pid import GAIN_NAMES, PIDGains
-from .roughness import make_profile
+from .roughness import run_profile
 
 LEAD_IN_TIME_S = 4.0
 LEAD_IN_MIN_M = 40.0
@@ -113,20 +112,8 @@ def build(cfg: dict) -> Scenario:
                           deflection_ratio=g["deflection_ratio"], damping_ratio=g["damping_ratio"],
                           mass_per_length=g["mass_per_length_kg_m"] or None,
                           modes_per_span=g["modes_per_span"])
-    modes: ModeSet | None
-    if g["rigid"]:
-        modes = None
-    elif g["modes_file"]:
-        modes = read_modes_file(g["modes_file"], span_m=girder.span_m, n_spans=girder.n_spans,
-                                mass_per_length=g["mass_per_length_kg_m"] or None)
-        if abs(modes.length - girder.length_m) > 1e-6 * girder.length_m:
-            raise ParameterError(
-                f"guideway.modes_file describes a girder of {modes.length:g} m but spans_per_girder x "
-                f"span_m = {girder.length_m:g} m")
-    else:
-        modes = girder_modes(girder.span_m, girder.n_spans, girder.EI, girder.mass_per_length,
-                             girder.n_modes)
-    line = GuidewayLine(modes, g["girders"], girder.length_m, girder.damping_ratio, girder.n_spans)
+    line = build_line(girder, g["girders"], rigid=g["rigid"], modes_file=g["modes_file"],
+                      mass_per_length=g["mass_per_length_kg_m"] or None)
     V = train.speed
     lead_in = g["lead_in_m"] or max(LEAD_IN_MIN_M, V * LEAD_IN_TIME_S)
     if lead_in < 10.0:
@@ -136,10 +123,9 @@ def build(cfg: dict) -> Scenario:
     off = off - off.max()
     x0 = -lead_in
     x1 = line.total_length + lead_out + train.length_m + 1.0
-    profile = make_profile(level=r["level"], seed=r["seed"], file=r["file"] or None,
-                           x_start=x0, x_end=x1, fade_in_m=FADE_FRACTION * lead_in,
-                           psd_shape=r["psd"])
-    profile = ZeroBefore(profile, x0)
+    profile = run_profile(level=r["level"], seed=r["seed"], file=r["file"] or None,
+                          x_start=x0, x_end=x1, fade_in_m=FADE_FRACTION * lead_in,
+                          psd_shape=r["psd"])
     softness = c["softness"]
     weights = (LQGWeights.preset(c["preset"]) if softness < 0 else LQGWeights.from_softness(softness))
     from .config import controller_kind
@@ -161,23 +147,3 @@ def build(cfg: dict) -> Scenario:
     sc.op = OperatingPoint.of(car)
     return sc
 
-
-class ZeroBefore:
-    """Roughness that is exactly zero before ``x0`` (where the profile itself fades in from 0)."""
-
-    def __init__(self, profile, x0):
-        self.profile, self.x0 = profile, x0
-        self.x_end = profile.x_end
-
-    def z_slope(self, x):
-        # the profile fades in from z = z' = 0 at x0, so clipping to x0 gives the zero stretch
-        return self.profile.z_slope(np.clip(x, self.x0, self.x_end))
-
-    def z(self, x):
-        return self.z_slope(x)[0]
-
-    def slope(self, x):
-        return self.z_slope(x)[1]
-
-    def peak(self):
-        return self.profile.peak()

@@ -20,10 +20,11 @@ _UNUSED_HALF = UNUSED_POSITION / 2          # below it a port is unused
 class GuidewayComponent(Component):
     """A line of girders on rigid piers with rigid lead-in/out, plus roughness, 12 magnet ports.
 
-    Built exactly as :func:`maglev.scenario.build` builds the guideway and the roughness of a
-    run with the same configuration (girder parameters, modes computed or read from
-    ``modes_file``, roughness zero before ``roughness_start`` and :func:`~maglev.roughness.make_profile`
-    over ``[roughness_start, roughness_end]`` with ``fade_in_length``).
+    Built by the same functions as :func:`maglev.scenario.build` builds the guideway and the
+    roughness of a run with the same configuration: :func:`maglev.guideway.build_line` (girder
+    parameters, modes computed or read from ``modes_file``) and
+    :func:`maglev.roughness.run_profile` (zero before ``roughness_start``, the profile over
+    ``[roughness_start, roughness_end]`` with ``fade_in_length``).
 
     Ports k = 1..12 (car c, magnet j: k = 3 (c - 1) + j). Inputs: ``force_k`` [N] downward on
     the girder, ``force_rate_k`` [N/s] its slope (default 0), ``position_k`` [m]. An unused port
@@ -35,7 +36,7 @@ class GuidewayComponent(Component):
     z_r'(x_k))``, and ``midspan_m`` (m = 1..60, girder by girder, span by span) the deflection
     at each span's midspan (0 for spans that do not exist).
 
-    Step: the modal oscillators ``q'' + 2 xi w q' + w^2 q = Q(t)`` with ``Q`` linear in time
+    Step: the modal oscillators ``q'' + 2 zeta w q' + w^2 q = Q(t)`` with ``Q`` linear in time
     between ``Q(0) = Phi(x)^T F`` and ``Q(h) = Phi(x + V h)^T (F + F' h)`` (the forces move at
     speed V over the step), integrated exactly per mode (vectorised 2x2 blocks). A port beyond
     ``roughness_end`` makes :meth:`do_step` raise :class:`~maglev.errors.SimulationError`
@@ -51,7 +52,7 @@ class GuidewayComponent(Component):
         param_port("span_length", "Real", "m", 25.0, "Span length L"),
         param_port("deflection_ratio", "Real", "", 1500.0,
              "Deflection ratio L/delta under 359 kN at midspan of one simple span (sets EI)"),
-        param_port("damping_ratio", "Real", "", 0.01, "Modal damping ratio xi of every mode",
+        param_port("damping_ratio", "Real", "", 0.01, "Modal damping ratio zeta of every mode",
              tunable=True),
         param_port("rigid", "Boolean", "", False, "Rigid ground: no girder deflection"),
         param_port("modes_file", "String", "", "",
@@ -95,11 +96,9 @@ class GuidewayComponent(Component):
                    **{f"surface_rate_{k}": (f"position_{k}",) for k in range(1, N_PORTS + 1)}}
 
     def _setup(self):
-        from ..guideway import GuidewayLine
-        from ..modes import girder_modes, read_modes_file
+        from ..guideway import build_line
         from ..parameters import GirderParams
-        from ..roughness import make_profile
-        from ..scenario import ZeroBefore
+        from ..roughness import run_profile
 
         p, name = self.params, self.MODEL_NAME
         ng = check_int(f"{name}.girders", p["girders"], 1, None)
@@ -114,43 +113,22 @@ class GuidewayComponent(Component):
                               deflection_ratio=p["deflection_ratio"],
                               damping_ratio=p["damping_ratio"], mass_per_length=m or None,
                               modes_per_span=p["modes_per_span"])
-        if p["rigid"]:
-            modes = None
-        elif p["modes_file"]:
-            modes = read_modes_file(p["modes_file"], span_m=girder.span_m, n_spans=ns,
-                                    mass_per_length=m or None)
-            if abs(modes.length - girder.length_m) > 1e-6 * girder.length_m:
-                raise ParameterError(
-                    f"{name}.modes_file describes a girder of {modes.length:g} m but "
-                    f"spans_per_girder x span_length = {girder.length_m:g} m")
-        else:
-            modes = girder_modes(girder.span_m, ns, girder.EI, girder.mass_per_length,
-                                 girder.n_modes)
         self.girder = girder
-        self.line = GuidewayLine(modes, ng, girder.length_m, girder.damping_ratio, ns)
+        self.line = build_line(girder, ng, rigid=p["rigid"], modes_file=p["modes_file"],
+                               mass_per_length=m or None, where=name,
+                               length_keys="spans_per_girder x span_length")
         self.V = check_range(f"{name}.speed", p["speed"], 0.0, 500.0 / 3.6, unit="m/s",
                              lo_open=True)
         x0, x1 = p["roughness_start"], p["roughness_end"]
-        level = p["roughness_level"]
-        profile = make_profile(level=level, seed=p["roughness_seed"],
-                               file=p["roughness_file"] or None, x_start=x0, x_end=x1,
-                               fade_in_m=p["fade_in_length"], psd_shape=p["roughness_psd"])
-        self.roughness = ZeroBefore(profile, x0)
-        z0, s0 = profile.z_slope(np.array([float(x0)]))
-        self._rough_within = None
-        if not (z0[0] == 0.0 and s0[0] == 0.0):
-            # no fade-in: clipping to x0 (what the scenario does, exact with its fade-in)
-            # would continue the profile's start value; zero before x0 is what is promised
-            self.roughness = _MaskedBefore(profile, x0)
-        else:
-            # clipped into the stretch, the profile without its checks (x <= roughness_end
-            # is checked in the step)
-            self._rough_within = (float(x0), float(profile.x_end), profile.z_slope_within)
+        # zero before x0 (masked where the profile does not fade in from zero there)
+        self.roughness = run_profile(level=p["roughness_level"], seed=p["roughness_seed"],
+                                     file=p["roughness_file"] or None, x_start=x0, x_end=x1,
+                                     fade_in_m=p["fade_in_length"], psd_shape=p["roughness_psd"])
         self.x_end = float(x1)
         nq = self.line.n_q
         # columns: q, q' (the state), then the step's Q(0) and Q' (one batched product)
         self._Z = np.zeros((nq, 4))
-        self.xi = float(girder.damping_ratio)
+        self.zeta = float(girder.damping_ratio)
         self._n_mid = ng * ns
         self._inv_Lg = 1.0 / self.line.girder_length
         self._mode_index = np.arange(self.line.n_modes)
@@ -196,7 +174,7 @@ class GuidewayComponent(Component):
         A = np.zeros((n, 2, 2))
         A[:, 0, 1] = 1.0
         A[:, 1, 0] = -w ** 2
-        A[:, 1, 1] = -2.0 * self.xi * w
+        A[:, 1, 1] = -2.0 * self.zeta * w
         B = np.zeros((n, 2, 1))
         B[:, 1, 0] = 1.0
         Ad, G0, G1 = foh_matrices(A, B, h)
@@ -262,16 +240,10 @@ class GuidewayComponent(Component):
         M = self._cache.get_or_make(h, self._make_step)
         Z[:, 0:2] = np.matmul(M, Z[:, :, None])[:, :, 0]
 
-    def _roughness(self, x):
-        if self._rough_within is None:
-            return self.roughness.z_slope(x)
-        x0, x1, within = self._rough_within
-        return within(np.minimum(np.maximum(x, x0), x1))
-
     def _outputs(self):
         x = self.u[24:36]
         out = np.zeros(2 * N_PORTS + MAX_SPANS)
-        zr, zs = self._roughness(x)
+        zr, zs = self.roughness.z_slope_array(x)
         if self.line.n_q:
             P, dP = self._local(x)
             Z = self._Z
@@ -293,13 +265,13 @@ class GuidewayComponent(Component):
             self.V = check_range(f"{self.MODEL_NAME}.speed", value, 0.0, 500.0 / 3.6,
                                  unit="m/s", lo_open=True)
         else:
-            self.xi = check_range(f"{self.MODEL_NAME}.damping_ratio", value, 0.0, 0.5)
+            self.zeta = check_range(f"{self.MODEL_NAME}.damping_ratio", value, 0.0, 0.5)
             self._cache.clear()
         self.params[name] = value
 
     def _state(self):
         # the shape cache too: a restored instance must reuse exactly what it would have
-        return {"q": self.q.copy(), "qd": self.qd.copy(), "V": self.V, "xi": self.xi,
+        return {"q": self.q.copy(), "qd": self.qd.copy(), "V": self.V, "zeta": self.zeta,
                 "loc": self._loc}
 
     def _restore(self, s):
@@ -307,26 +279,8 @@ class GuidewayComponent(Component):
         self.qd = np.array(s["qd"], dtype=float)
         self._loc = s["loc"]
         self.V = s["V"]
-        if s["xi"] != self.xi:
-            self.xi = s["xi"]
-            self.params["damping_ratio"] = s["xi"]
+        if s["zeta"] != self.zeta:
+            self.zeta = s["zeta"]
+            self.params["damping_ratio"] = s["zeta"]
             self._cache.clear()
 
-
-class _MaskedBefore:
-    """Roughness exactly zero before ``x0`` for a profile that does not start from zero there."""
-
-    def __init__(self, profile, x0):
-        self.profile, self.x0, self.x_end = profile, float(x0), profile.x_end
-
-    def z_slope(self, x):
-        x = np.asarray(x, dtype=float)
-        z, s = self.profile.z_slope(np.clip(x, self.x0, self.x_end))
-        before = x < self.x0
-        return np.where(before, 0.0, z), np.where(before, 0.0, s)
-
-    def z(self, x):
-        return self.z_slope(x)[0]
-
-    def slope(self, x):
-        return self.z_slope(x)[1]
