@@ -141,15 +141,21 @@ class Execution:
 
     def _run_fixed(self, rec, bar):
         m = self.m
-        n = int(math.floor(self.t_end / m.h + 1e-9))
+        h = m.h
+        n = int(math.floor(self.t_end / h + 1e-9))
         check = interrupt.check
         for i in range(1, n + 1):
             check()
-            m.step()
-            rec.record(i * m.h)
+            # t_k = k h from the integer step count: no sum of steps drifts
+            rep = m.try_step((i - 1) * h, h)
+            if not rep.accepted:            # a fixed step has nothing smaller to retry
+                raise SimulationError(f"the {m.name} method rejected its fixed step at "
+                                      f"t = {(i - 1) * h:.6g} s")
+            m.check_gaps(i * h)
+            rec.record(i * h)
             if bar is not None:
-                bar.update(i * m.h)
-        return n * m.h
+                bar.update(i * h)
+        return n * h
 
     def _run_variable(self, rec, bar):
         m = self.m

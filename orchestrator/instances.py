@@ -12,8 +12,9 @@ the plain-Python components (no build) and run unchanged on real FMUs:
 ``calls``
     Number of FMI calls made (the benchmark reports it).
 
-:class:`FMUInstance` calls the FMI C functions that fmpy loaded (``fmi2SetReal`` and friends)
-with value-reference arrays and value buffers built once, so a transfer costs one C call.
+:class:`FMUInstance` calls the FMI C functions of the shared library that fmpy loaded (its
+public ``FMU2Slave.dll``: ``fmi2SetReal`` and friends) with value-reference arrays and value
+buffers built once, so a transfer costs one C call.
 
 An FMU file is checked before it is used (:func:`check_fmu_file`: a zip with a readable FMI 2.0
 co-simulation modelDescription and a binary for this platform), and every failure up to and
@@ -271,10 +272,14 @@ class FMUInstance:
         self._init_call("fmi2EnterInitializationMode", self.fmu.enterInitializationMode)
         self._init_call("fmi2ExitInitializationMode", self.fmu.exitInitializationMode)
         self.calls += 4
-        f = self.fmu._functions
-        self._c_set = f["fmi2SetReal"]
-        self._c_get = f["fmi2GetReal"]
-        self._c_step = f["fmi2DoStep"]
+        # the loop's three C functions straight from the FMU's shared library (fmpy's public
+        # ``dll``, the ctypes library it loaded and typed the functions of), called with
+        # buffers built once: fmpy's own setReal / getReal build new ctypes arrays at every
+        # call and its fmi2SetReal adds a Python wrapper (docs/architecture.md, measured)
+        lib = self.fmu.dll
+        self._c_set = lib.fmi2SetReal
+        self._c_get = lib.fmi2GetReal
+        self._c_step = lib.fmi2DoStep
         self._comp = self.fmu.component
 
     def _callbacks(self):

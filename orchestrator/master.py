@@ -107,15 +107,30 @@ class Master:
         # one array whose parts are pos, F and the force slope; each car's inputs one array
         # [surface, its rate, voltage, its slope, the surface's second and third derivatives]
         z = np.zeros
-        self._gw_u = z(3 * nm)
-        self.pos, self.F, self.Fr = self._gw_u[:nm], self._gw_u[nm:2 * nm], self._gw_u[2 * nm:]
+        # the positions of every signal in the transfer vectors, from the system's layouts
+        # (orchestrator.connections): guideway inputs gi and outputs go, car inputs ci and
+        # outputs co, controller outputs ko
+        L = system.layouts
+        gi, go, ci, co, ko = (L[k] for k in ("gw_in", "gw_out", "car_in", "car_out", "ctrl_out"))
+        self._go_r, self._go_rd, self._go_mid = go["surface"], go["surface_rate"], go["midspan"]
+        self._co = tuple(co[k] for k in ("airgap", "airgap_rate", "current", "force", "motion",
+                                         "force_rate", "position"))
+        self._co_len = len(co)
+        self._ci_r, self._ci_rd = ci["surface"], ci["surface_rate"]
+        self._ci_v, self._ci_vr = ci["voltage"], ci["voltage_rate"]
+        self._ci_acc, self._ci_jerk = ci["surface_accel"], ci["surface_jerk"]
+        self._ko_v = ko["voltage"]
+        self._ko_vr = ko["voltage_rate"] if "voltage_rate" in ko else None
+        self._gi = tuple(gi[k] for k in ("position", "force", "force_rate"))
+        self._gw_u = z(len(gi))
+        self.pos, self.F, self.Fr = (self._gw_u[part] for part in self._gi)
         self.r, self.rd, self.mid = z(nm), z(nm), z(ns)
         self.gap, self.gapd, self.cur = z(nm), z(nm), z(nm)
         self.v, self.vr = self.v0.copy(), z(nm)
         self._hpa = z((nc, 4))             # heave, pitch, their accelerations, of every car
         self.heave, self.pitch, self.acc = self._hpa[:, 0], self._hpa[:, 1], self._hpa[:, 2]
         self.pacc = self._hpa[:, 3]
-        self._car_u = [z(18) for _ in range(nc)]
+        self._car_u = [z(len(ci)) for _ in range(nc)]
         self._ctrl_y = [None] * nc         # each controller's inputs (from its car's outputs)
         # what the observers read: the same arrays, written in place by the exchange
         self.signals = SignalStore(pos=self.pos, gap=self.gap, gapd=self.gapd, cur=self.cur,
@@ -148,36 +163,36 @@ class Master:
             S.car_surf[k].set(np.concatenate([self.r[sl], self.rd[sl]]))
             S.ctrl_in[k].set(S.car_out[k].get()[S.ctrl_src])
             c = S.ctrl_out[k].get()
-            S.car_volt[k].set(np.concatenate([c[0:3], np.zeros(3)]))
-            self._take_car_outputs(k, S.car_all[k].get())
+            S.car_volt[k].set(np.concatenate([c[self._ko_v], np.zeros(3)]))
+            self._take_car_outputs(k, S.car_out[k].get())
             self._take_voltages(k, c)
         S.gw_force.set(np.concatenate([self.F, self.Fr]))
 
     def _take_guideway_outputs(self, o):
-        nm = self.nm
-        self.r[:] = o[:nm]
-        self.rd[:] = o[nm:2 * nm]
-        self.mid[:] = o[2 * nm:]
+        self.r[:] = o[self._go_r]
+        self.rd[:] = o[self._go_rd]
+        self.mid[:] = o[self._go_mid]
 
     def _take_car_outputs(self, k, y):
         sl = slice(3 * k, 3 * k + 3)
-        self.gap[sl], self.gapd[sl], self.cur[sl], self.F[sl] = y[0:3], y[3:6], y[6:9], y[9:12]
-        self._hpa[k] = y[12:16]
-        self.Fr[sl] = y[16:19] if self.rates else 0.0
-        self.pos[sl] = y[19:22]
+        gap, gapd, cur, F, motion, Fr, pos = self._co
+        self.gap[sl], self.gapd[sl], self.cur[sl], self.F[sl] = y[gap], y[gapd], y[cur], y[F]
+        self._hpa[k] = y[motion]
+        self.Fr[sl] = y[Fr] if self.rates else 0.0
+        self.pos[sl] = y[pos]
         self._ctrl_y[k] = y[self.sys.ctrl_src]
 
     def _take_voltages(self, k, c):
         sl = slice(3 * k, 3 * k + 3)
-        self.v[sl] = c[0:3]
-        self.vr[sl] = c[3:6] if (self.sys.has_vrate and self.rates) else 0.0
+        self.v[sl] = c[self._ko_v]
+        self.vr[sl] = c[self._ko_vr] if (self.sys.has_vrate and self.rates) else 0.0
 
     def _read_all(self):
         """Every FMU's outputs in one call each (after a step)."""
         S = self.sys
         self._take_guideway_outputs(S.gw_out.get())
         for k in range(self.nc):
-            self._take_car_outputs(k, S.car_all[k].get())
+            self._take_car_outputs(k, S.car_out[k].get())
             self._take_voltages(k, S.ctrl_out[k].get())
 
     def _set_all(self):
@@ -193,9 +208,9 @@ class Master:
         for k in range(self.nc):
             sl = slice(3 * k, 3 * k + 3)
             cu = self._car_u[k]
-            cu[0:3], cu[3:6] = self.r[sl], self.rd[sl]
-            cu[6:9], cu[9:12] = self.v[sl], self.vr[sl]
-            cu[12:18] = 0.0
+            cu[self._ci_r], cu[self._ci_rd] = self.r[sl], self.rd[sl]
+            cu[self._ci_v], cu[self._ci_vr] = self.v[sl], self.vr[sl]
+            cu[self._ci_acc] = cu[self._ci_jerk] = 0.0
             S.car_in[k].set(cu)
 
     def _step_all(self, t, h):
@@ -207,14 +222,16 @@ class Master:
 
     # -- stepper contract ----------------------------------------------------------------
     def step(self):
-        """Advance one communication step (every signal of the store is then at t_k+1)."""
-        t = self.k * self.h
-        self._advance(t, self.h)
+        """One fixed step from ``k h`` through :meth:`try_step` and the gap check, outside an
+        execution (the stability analysis steps a master so; a run's clock is the
+        execution's)."""
+        self.try_step(self.k * self.h, self.h)
         self.k += 1
-        self.n_steps += 1
         self.check_gaps(self.k * self.h)
 
     def check_gaps(self, t):
+        """Raise :class:`~maglev.errors.GapError` if a gap has left (0, 2 z_0) at ``t`` [s]
+        (the execution calls it after every accepted step)."""
         g = self.gap
         if g.min() > 0.0 and g.max() < 2.0 * self.z0:
             return
@@ -232,11 +249,12 @@ class Master:
 
     # -- the algorithm's side of the execution ------------------------------------------
     def try_step(self, t: float, h: float, **kw) -> "StepReport":
-        """One communication step from ``t`` [s] of size ``h`` [s]: a fixed-step method
-        always accepts it (it has no error estimate)."""
+        """One communication step from ``t`` [s] of size ``h`` [s]: every algorithm's one
+        entry point, called by the execution (which owns the clock, the gap check and the
+        failure handling). A fixed-step method always accepts the step (it has no error
+        estimate); a failing FMU raises :class:`~orchestrator.instances.StepError`."""
         self._advance(t, h)
         self.n_steps += 1
-        self.check_gaps(t + h)
         return StepReport(True)
 
     def next_event(self, t: float) -> float:
@@ -268,42 +286,60 @@ class GaussSeidel(Master):
         super().initialize()
         self._r_start = np.concatenate([self.r, self.rd])   # the surface and its rate at t_k
 
-    def _advance(self, t, h):
+    def _guideway_step(self, t, h, cubic: bool):
+        """The guideway's step and outputs; the surface under every magnet over the step as
+        the cubic through its values and rates at t_k and t_k+1 (Hermite, ``cubic``; else a
+        line): ``r0 + d0 tau + acc tau^2 / 2 + jerk tau^3 / 6``. Returns ``(o, acc, jerk)``."""
         S = self.sys
-        nm = self.nm
-        # the guideway: the forces at t_k along their rates, the positions at t_k (which it
-        # moves at the train speed), so its outputs are at the magnets' places at t_k+1
+        # the forces at t_k along their rates, the positions at t_k (which it moves at the
+        # train speed), so its outputs are at the magnets' places at t_k+1
         S.gw_in.set(self._gw_u)
         S.guideway.do_step(t, h)
         o = S.gw_out.get()
-        # the surface under every magnet as the cubic through its values and rates at t_k and
-        # t_k+1 (Hermite): r0 + d0 tau + acc tau^2 / 2 + jerk tau^3 / 6
+        nm = self.nm
         a = self._r_start
-        r0, d0 = a[:nm], a[nm:]
-        if self.rates:
-            acc, jerk = hermite_derivatives(r0, d0, o[:nm], o[nm:2 * nm], h)
+        if cubic:
+            acc, jerk = hermite_derivatives(a[:nm], a[nm:], o[self._go_r], o[self._go_rd], h)
         else:
             acc = jerk = np.zeros(nm)
+        return o, acc, jerk
+
+    def _car_step(self, k, t, h, c, vrate: bool, acc, jerk):
+        """Car ``k``'s step: the surface of :meth:`_guideway_step`, the voltage of its
+        controller's outputs ``c`` at t_k along their rate (held without one); its outputs
+        read at t_k+1. Returns its inputs."""
+        S = self.sys
+        sl = slice(3 * k, 3 * k + 3)
+        nm = self.nm
+        a = self._r_start
+        cu = self._car_u[k]
+        cu[self._ci_r], cu[self._ci_rd], cu[self._ci_v] = a[:nm][sl], a[nm:][sl], c[self._ko_v]
+        cu[self._ci_vr] = c[self._ko_vr] if vrate else 0.0
+        cu[self._ci_acc], cu[self._ci_jerk] = acc[sl], jerk[sl]
+        S.car_in[k].set(cu)
+        S.cars[k].do_step(t, h)
+        self._take_car_outputs(k, S.car_out[k].get())
+        return cu
+
+    def _take_guideway_step(self, o):
+        """Accept the guideway's outputs ``o`` at t_k+1 (the start of the next step's cubic)."""
+        nm = self.nm
+        self._r_start[:nm], self._r_start[nm:] = o[self._go_r], o[self._go_rd]
+        self._take_guideway_outputs(o)
+
+    def _advance(self, t, h):
+        S = self.sys
+        o, acc, jerk = self._guideway_step(t, h, self.rates)
         vrate = S.has_vrate and self.rates
         for k in range(self.nc):
-            sl = slice(3 * k, 3 * k + 3)
-            cu = self._car_u[k]
             # the controller: its inputs at t_k, its voltage there, its step
             S.ctrl_in[k].set(self._ctrl_y[k])
             c = S.ctrl_out[k].get()
             S.ctrls[k].do_step(t, h)
-            # the car: that surface, the voltage from t_k along its rate (held without one)
-            cu[0:3], cu[3:6], cu[6:9] = r0[sl], d0[sl], c[0:3]
-            if vrate:
-                cu[9:12] = c[3:6]
-            cu[12:15], cu[15:18] = acc[sl], jerk[sl]
-            S.car_in[k].set(cu)
-            S.cars[k].do_step(t, h)
-            self._take_car_outputs(k, S.car_all[k].get())
+            cu = self._car_step(k, t, h, c, vrate, acc, jerk)
             # the voltage the car has reached at t_k+1 (the controller's is read next step)
-            self.v[sl] = cu[6:9] + h * cu[9:12]
-        a[:] = o[:2 * nm]
-        self._take_guideway_outputs(o)
+            self.v[3 * k:3 * k + 3] = cu[self._ci_v] + h * cu[self._ci_vr]
+        self._take_guideway_step(o)
 
 
 class Iterative(Master):
@@ -362,19 +398,26 @@ class Iterative(Master):
         S = self.sys
         rates = self.rates
         f_sl = (self.F - s["F"]) / h if rates else np.zeros(self.nm)
-        S.gw_in.set(np.concatenate([s["pos"], s["F"], f_sl]))
+        gw_u = np.empty_like(self._gw_u)
+        for part, values in zip(self._gi, (s["pos"], s["F"], f_sl)):
+            gw_u[part] = values
+        S.gw_in.set(gw_u)
         if rates:
             acc, jerk = hermite_derivatives(s["r"], s["rd"], self.r, self.rd, h)
         else:
             acc = jerk = np.zeros(self.nm)
+        gap, gapd, cur = self._co[:3]
         for k in range(self.nc):
             sl = slice(3 * k, 3 * k + 3)
             v_sl = (self.v[sl] - s["v"][sl]) / h if rates else np.zeros(3)
-            S.car_in[k].set(np.concatenate([s["r"][sl], s["rd"][sl], s["v"][sl], v_sl, acc[sl],
-                                            jerk[sl]]))
+            cu = np.empty_like(self._car_u[k])
+            cu[self._ci_r], cu[self._ci_rd], cu[self._ci_v] = s["r"][sl], s["rd"][sl], s["v"][sl]
+            cu[self._ci_vr], cu[self._ci_acc], cu[self._ci_jerk] = v_sl, acc[sl], jerk[sl]
+            S.car_in[k].set(cu)
             # the controller's gap rate is the slope of its gap input: the secant too
             g_sl = (self.gap[sl] - s["gap"][sl]) / h if rates else s["gapd"][sl]
-            y = np.concatenate([s["gap"][sl], g_sl, s["cur"][sl]])
+            y = np.zeros(self._co_len)              # as the car's outputs, for ctrl_src
+            y[gap], y[gapd], y[cur] = s["gap"][sl], g_sl, s["cur"][sl]
             S.ctrl_in[k].set(y[S.ctrl_src])
 
 
@@ -396,7 +439,8 @@ class Multirate(Master):
 
     def _advance(self, t, h):
         S = self.sys
-        if self.k % self._ctrl_sample_every == 0:
+        # the sample phase from the time the execution gives (t = k h)
+        if int(round(t / self.h)) % self._ctrl_sample_every == 0:
             # a digital controller: it samples the car's outputs, gives its voltage at once and
             # holds it over the sample period
             for k in range(self.nc):
@@ -411,7 +455,7 @@ class Multirate(Master):
             inst.do_step(t, h)
         self._take_guideway_outputs(S.gw_out.get())
         for k in range(self.nc):
-            self._take_car_outputs(k, S.car_all[k].get())
+            self._take_car_outputs(k, S.car_out[k].get())
 
 
 class StepReport:
@@ -529,32 +573,20 @@ class Controlled(GaussSeidel):
         start_y = list(self._ctrl_y)
         c0 = self._c
         # the extrapolations the FMUs are given over the step
-        v_lin = np.concatenate([c[0:3] for c in c0])
+        v_lin = np.concatenate([c[self._ko_v] for c in c0])
         vrate = S.has_vrate and self.rates
-        vr0 = np.concatenate([c[3:6] for c in c0]) if vrate else np.zeros(nm)
+        vr0 = np.concatenate([c[self._ko_vr] for c in c0]) if vrate else np.zeros(nm)
         pred = np.concatenate([v_lin + h * vr0, self.F + h * self.Fr, self.gap + h * self.gapd])
         # (pred's parts: voltage, force, gap)
-        S.gw_in.set(self._gw_u)
-        S.guideway.do_step(t, h)
-        o = S.gw_out.get()
-        a = self._r_start
-        r0, d0 = a[:nm], a[nm:]
-        acc, jerk = hermite_derivatives(r0, d0, o[:nm], o[nm:2 * nm], h)
+        o, acc, jerk = self._guideway_step(t, h, True)
         c1 = [None] * nc
         for k in range(nc):
-            sl = slice(3 * k, 3 * k + 3)
-            cu = self._car_u[k]
             S.ctrls[k].do_step(t, h)
-            cu[0:3], cu[3:6], cu[6:9] = r0[sl], d0[sl], c0[k][0:3]
-            cu[9:12] = c0[k][3:6] if vrate else 0.0
-            cu[12:15], cu[15:18] = acc[sl], jerk[sl]
-            S.car_in[k].set(cu)
-            S.cars[k].do_step(t, h)
-            self._take_car_outputs(k, S.car_all[k].get())
+            self._car_step(k, t, h, c0[k], vrate, acc, jerk)
             # the car's outputs at t_k+1 to its controller, its voltage there read at once
             S.ctrl_in[k].set(self._ctrl_y[k])
             c1[k] = S.ctrl_out[k].get()
-        v1 = np.concatenate([c[0:3] for c in c1])
+        v1 = np.concatenate([c[self._ko_v] for c in c1])
         # the voltage's defect as the current error it drives through the coil over the step
         # (L0 di' = dv: a defect growing over the step to dv integrates to about h dv / (2 L0))
         d_i = np.abs(v1 - pred[:nm]) * (0.5 * h / self._L0)
@@ -575,8 +607,7 @@ class Controlled(GaussSeidel):
             for inst, s in zip(insts, self._saved):
                 inst.free_state(s)
             self._saved = None
-            a[:] = o[:2 * nm]
-            self._take_guideway_outputs(o)
+            self._take_guideway_step(o)
             self._c = c1
             for k in range(nc):
                 self._take_voltages(k, c1[k])

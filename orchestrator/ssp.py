@@ -8,8 +8,9 @@
   (kind ``parameter``/``input``/``output``, type ``ssc:Real``/``Integer``/``Boolean``/``String``,
   the SI unit of a Real where it has one, defined in ``ssd:Units``) and the parameter values of
   the run (:func:`maglev.components.component_parameters`) as one ``ssd:ParameterBinding`` with an
-  inline ``ssv:ParameterSet``; ``ssd:Connections`` are the connections of
-  :mod:`orchestrator.system` (see :func:`connections`); ``ssd:DefaultExperiment`` runs from 0 to
+  inline ``ssv:ParameterSet``; ``ssd:Connections`` are the list of
+  :func:`orchestrator.connections.connections` for the run's cars, the same that
+  :mod:`orchestrator.system` connects; ``ssd:DefaultExperiment`` runs from 0 to
   ``sc.t_end`` and carries an OSP annotation (``osp:FixedStepAlgorithm``) with the step, which
   libcosim/OSP uses and other tools ignore.
 * ``resources/``: the three FMUs (instances of the same FMU share the file).
@@ -30,6 +31,8 @@ from pathlib import Path
 from xml.etree import ElementTree as ET
 
 from maglev.errors import ConfigError, OutputError, ParameterError
+
+from .connections import connections
 
 __all__ = ["NS", "SSD_NAME", "connections", "component_table", "build_ssd", "export_ssp",
            "cmd_export_ssp"]
@@ -85,47 +88,6 @@ def component_table(sc) -> list[tuple[str, str, dict]]:
     return ([("guideway", "guideway", p["guideway"])]
             + [(f"car{k + 1}", "vehicle", p["vehicle"][k]) for k in range(nc)]
             + [(f"ctrl{k + 1}", ctrl, p["controller"][k]) for k in range(nc)])
-
-
-def connections(n_cars: int, controller_inputs=None, controller_voltage_rates: bool = True):
-    """The connections of :mod:`orchestrator.system` for a train of ``n_cars`` cars.
-
-    Returns ``[(start element, start connector, end element, end connector), ...]``: per car k
-    and magnet j (guideway port m = 3 (k - 1) + j)::
-
-        car{k}.position_j                      -> guideway.position_m
-        guideway.surface_m, surface_rate_m     -> car{k}.surface_j, surface_rate_j
-        car{k}.airgap_j, airgap_rate_j, current_j -> ctrl{k}.<same>  (those it declares)
-        ctrl{k}.voltage_j [, voltage_rate_j]   -> car{k}.voltage_j [, voltage_rate_j]
-        car{k}.force_j, force_rate_j           -> guideway.force_m, force_rate_m
-
-    Parameters
-    ----------
-    n_cars : int
-    controller_inputs : iterable of str, optional
-        The controller-contract inputs the controller declares (default: all nine).
-    controller_voltage_rates : bool
-        Whether the controller declares ``voltage_rate_1..3`` (the LQG does).
-    """
-    from .system import CONTRACT_INPUTS, N_MAG
-    ctrl_in = set(CONTRACT_INPUTS if controller_inputs is None else controller_inputs)
-    out = []
-    for k in range(1, n_cars + 1):
-        car, ctrl = f"car{k}", f"ctrl{k}"
-        for j in range(1, N_MAG + 1):
-            m = N_MAG * (k - 1) + j
-            out.append((car, f"position_{j}", "guideway", f"position_{m}"))
-            out.append(("guideway", f"surface_{m}", car, f"surface_{j}"))
-            out.append(("guideway", f"surface_rate_{m}", car, f"surface_rate_{j}"))
-            for name in ("airgap", "airgap_rate", "current"):
-                if f"{name}_{j}" in ctrl_in:
-                    out.append((car, f"{name}_{j}", ctrl, f"{name}_{j}"))
-            out.append((ctrl, f"voltage_{j}", car, f"voltage_{j}"))
-            if controller_voltage_rates:
-                out.append((ctrl, f"voltage_rate_{j}", car, f"voltage_rate_{j}"))
-            out.append((car, f"force_{j}", "guideway", f"force_{m}"))
-            out.append((car, f"force_rate_{j}", "guideway", f"force_rate_{m}"))
-    return out
 
 
 _CLASSES = None

@@ -1,37 +1,27 @@
 """The co-simulated system: instances of the three FMUs for a scenario, and their connections.
 
-Roles: one ``guideway``, per car k a ``car{k}`` (vehicle) and a ``ctrl{k}`` (controller).
-Connections are resolved once, before the loop, into port groups (one FMI call each):
-
-=====================================  =========================================
-from                                   to
-=====================================  =========================================
-car{k}.position_j                      guideway.position_{3(k-1)+j}
-guideway.surface_m, surface_rate_m     car{k}.surface_j, surface_rate_j
-car{k}.airgap_j, airgap_rate_j,        ctrl{k}.airgap_j, airgap_rate_j, current_j
-current_j                              (those the controller declares)
-ctrl{k}.voltage_j [, voltage_rate_j]   car{k}.voltage_j [, voltage_rate_j]
-car{k}.force_j, force_rate_j           guideway.force_m, force_rate_m
-=====================================  =========================================
+Roles: one ``guideway``, per car k a ``car{k}`` (vehicle) and a ``ctrl{k}`` (controller). The
+connections are data (:mod:`orchestrator.connections`): the run's list (``connections``, the
+one the SSP export writes) and, from the same table, one transfer vector per instance and
+direction (``layouts``: the variable names and each signal's slice), resolved once, before
+the loop, into port groups (one FMI call each). The controller's part follows what it
+declares: the contract's inputs it has (the others unconnected, with a note), its voltages
+and, when it has all three, their rates.
 
 The components never know each other: every connection lives here, in the master's side.
 """
 
 from __future__ import annotations
 
-from pathlib import Path
 
 import numpy as np
 
 from maglev.errors import ConfigError
 
-N_MAG = 3
-CONTRACT_INPUTS = [f"{p}_{j}" for p in ("airgap", "airgap_rate", "current") for j in (1, 2, 3)]
-CONTRACT_OUTPUTS = [f"voltage_{j}" for j in (1, 2, 3)]
+from .connections import (CAR, CONTRACT_INPUTS, CONTRACT_OUTPUTS, CTRL, GUIDEWAY, N_MAG,
+                          connections, controller_ports, instance_name, layout)
 
-
-def _j(fmt):
-    return [fmt.format(j=j) for j in (1, 2, 3)]
+__all__ = ["CosimSystem", "CONTRACT_INPUTS", "CONTRACT_OUTPUTS", "N_MAG"]
 
 
 class CosimSystem:
@@ -120,23 +110,6 @@ class CosimSystem:
     def _connect(self):
         nm, ns = self.nm, self.ns
         gw = self.guideway
-        m = range(1, nm + 1)
-        self.gw_pos = gw.port_group([f"position_{i}" for i in m])
-        self.gw_out = gw.port_group([f"surface_{i}" for i in m] + [f"surface_rate_{i}" for i in m]
-                                    + [f"midspan_{i}" for i in range(1, ns + 1)])
-        self.gw_force = gw.port_group([f"force_{i}" for i in m] + [f"force_rate_{i}" for i in m])
-        self.car_pos = [c.port_group(_j("position_{j}")) for c in self.cars]
-        self.car_surf = [c.port_group(_j("surface_{j}") + _j("surface_rate_{j}")) for c in self.cars]
-        self.car_out = [c.port_group(_j("airgap_{j}") + _j("airgap_rate_{j}") + _j("current_{j}")
-                                     + _j("force_{j}")
-                                     + ["heave", "pitch", "heave_accel", "pitch_accel"])
-                        for c in self.cars]
-        self.car_frate = [c.port_group(_j("force_rate_{j}")) for c in self.cars]
-        # all the inputs and outputs of an FMU in one group each (the per-step transfers)
-        self.gw_in = gw.port_group([f"position_{i}" for i in m] + [f"force_{i}" for i in m]
-                                   + [f"force_rate_{i}" for i in m])
-        self.car_all = [c.port_group(list(self.car_out[0].names) + _j("force_rate_{j}")
-                                     + _j("position_{j}")) for c in self.cars]
         # the controller: the contract's inputs it declares, its voltages, its rates if any
         c0 = self.ctrls[0]
         outs = set(c0.output_names)
@@ -146,7 +119,7 @@ class CosimSystem:
             raise ConfigError(f"controller FMU{src} lacks the output(s) {', '.join(missing_out)} "
                               f"of the controller contract")
         ins = set(c0.input_names)
-        self.ctrl_inputs = [n for n in CONTRACT_INPUTS if n in ins]
+        self.ctrl_inputs, ctrl_outputs = controller_ports(ins, outs)
         unconnected = [n for n in CONTRACT_INPUTS if n not in ins]
         if unconnected:
             self.notes.append(f"the controller declares no input {', '.join(unconnected)}: "
@@ -155,18 +128,39 @@ class CosimSystem:
         if extra:
             self.notes.append(f"controller input(s) {', '.join(extra)} are not part of the contract "
                               f"and stay at their start values")
-        self.has_vrate = all(f"voltage_rate_{j}" in outs for j in (1, 2, 3))
-        vout = CONTRACT_OUTPUTS + (_j("voltage_rate_{j}") if self.has_vrate else [])
-        self.ctrl_out = [c.port_group(vout) for c in self.ctrls]
-        self.ctrl_v = [c.port_group(CONTRACT_OUTPUTS) for c in self.ctrls]   # voltages only
-        self.ctrl_in = [c.port_group(self.ctrl_inputs) for c in self.ctrls]
-        # what the controller's inputs take from the vehicle outputs (airgap, rate, current)
-        names = self.car_out[0].names
-        self.ctrl_src = np.array([names.index(n) for n in self.ctrl_inputs], dtype=int)
-        self.car_volt = [c.port_group(_j("voltage_{j}") + _j("voltage_rate_{j}")) for c in self.cars]
-        self.car_in = [c.port_group(list(self.car_surf[0].names) + list(self.car_volt[0].names)
-                                    + _j("surface_accel_{j}") + _j("surface_jerk_{j}"))
-                       for c in self.cars]
+        #: the run's connections (from_instance, from_variable, to_instance, to_variable)
+        self.connections = connections(self.nc, controller_ports=self.ctrl_inputs + ctrl_outputs)
+        #: every instance's transfer vectors (names, and the slice of each signal)
+        L = self.layouts = {
+            "gw_in": layout(GUIDEWAY, "in", n_magnets=nm),
+            "gw_out": layout(GUIDEWAY, "out", n_magnets=nm, n_spans=ns),
+            "car_in": layout(CAR, "in"),
+            "car_out": layout(CAR, "out"),
+            "ctrl_in": layout(CTRL, "in", declared=self.ctrl_inputs),
+            "ctrl_out": layout(CTRL, "out", declared=ctrl_outputs),
+        }
+        #: whether the controller gives its voltages' rates (the LQG and the PID do)
+        self.has_vrate = "voltage_rate" in L["ctrl_out"]
+        # all the inputs and outputs of an FMU in one group each (the per-step transfers)
+        self.gw_in = gw.port_group(L["gw_in"].names)
+        self.gw_out = gw.port_group(L["gw_out"].names)
+        self.car_in = [c.port_group(L["car_in"].names) for c in self.cars]
+        self.car_out = [c.port_group(L["car_out"].names) for c in self.cars]
+        self.ctrl_in = [c.port_group(L["ctrl_in"].names) for c in self.ctrls]
+        self.ctrl_out = [c.port_group(L["ctrl_out"].names) for c in self.ctrls]
+        # parts of them, for the initialisation in data-flow order and the multirate sample
+        self.gw_pos = gw.port_group(L["gw_in"].of("position"))
+        self.gw_force = gw.port_group(L["gw_in"].of("force", "force_rate"))
+        self.car_pos = [c.port_group(L["car_out"].of("position")) for c in self.cars]
+        self.car_surf = [c.port_group(L["car_in"].of("surface", "surface_rate")) for c in self.cars]
+        self.car_volt = [c.port_group(L["car_in"].of("voltage", "voltage_rate")) for c in self.cars]
+        self.ctrl_v = [c.port_group(L["ctrl_out"].of("voltage")) for c in self.ctrls]
+        # what the controller's inputs take from its car's outputs (positions in car_out), as
+        # the list connects them
+        src = {c.to_variable: c.from_variable for c in self.connections
+               if c.to_instance == instance_name(CTRL, 1)}
+        names = L["car_out"].names
+        self.ctrl_src = np.array([names.index(src[n]) for n in L["ctrl_in"].names], dtype=int)
 
     def terminate(self):
         for inst in self.instances:

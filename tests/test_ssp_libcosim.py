@@ -111,12 +111,13 @@ def _expected_connections(sc):
     """(start element, start connector, end element, end connector) of orchestrator/system.py.
 
     Derived from the port groups of :class:`orchestrator.system.CosimSystem` (in-process
-    components) and the data flow of the master's exchange, independently of
-    :func:`orchestrator.ssp.connections`.
+    components, the signals' positions in its layouts) and the data flow of the master's
+    exchange, independently of :func:`orchestrator.connections.connections`.
     """
     from orchestrator.system import CosimSystem
     S = CosimSystem(sc)
-    nc, nm = S.nc, S.nm
+    nc = S.nc
+    go, gi, co = S.layouts["gw_out"], S.layouts["gw_in"], S.layouts["car_out"]
     out = set()
     for k in range(nc):
         car, ctrl = f"car{k + 1}", f"ctrl{k + 1}"
@@ -126,7 +127,7 @@ def _expected_connections(sc):
             out.add((car, a, "guideway", b))
         # guideway surface and rate -> car
         gw = S.gw_out.names
-        src = list(gw[sl]) + list(gw[nm + 3 * k:nm + 3 * k + 3])
+        src = list(gw[go["surface"]][sl]) + list(gw[go["surface_rate"]][sl])
         for a, b in zip(src, S.car_surf[k].names):
             out.add(("guideway", a, car, b))
         # car gaps, rates, currents -> controller (those it declares)
@@ -136,8 +137,10 @@ def _expected_connections(sc):
         for a, b in zip(S.ctrl_out[k].names, S.car_volt[k].names):
             out.add((ctrl, a, car, b))
         # car forces and force rates -> guideway
-        src = list(S.car_out[k].names[9:12]) + list(S.car_frate[k].names)
-        dst = list(S.gw_force.names[sl]) + list(S.gw_force.names[nm + 3 * k:nm + 3 * k + 3])
+        names = S.car_out[k].names
+        src = list(names[co["force"]]) + list(names[co["force_rate"]])
+        gwi = S.gw_in.names
+        dst = list(gwi[gi["force"]][sl]) + list(gwi[gi["force_rate"]][sl])
         for a, b in zip(src, dst):
             out.add((car, a, "guideway", b))
     return out
