@@ -14,7 +14,6 @@ bounce, 0.64 Hz, damping ratio about 0.3) decays by e^-5 in 3 s, the time left a
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 

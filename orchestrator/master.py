@@ -1,12 +1,17 @@
 """Master algorithms: fixed-step co-simulation of the train, its controllers and the guideway.
 
 Every method works on a :class:`~orchestrator.system.CosimSystem` and follows the stepper
-contract of scipy.integrate: ``Master(system, h, ...)``, ``step()`` advances one fixed
-communication step, ``try_step(t, h)`` one step of any size with a :class:`StepReport`,
-``status`` ("running", "finished", "failed"), counters ``n_steps``, ``n_iterations``,
-``n_cap_hits``; ``run(t_end)`` returns a :class:`~maglev.results.RunResult` (through
-:class:`~orchestrator.execution.Execution`). A fixed step's time is ``k * h`` with an
-integer step count ``k``.
+contract of scipy.integrate: ``Master(system, h, ...)``, ``initialize()``, then ``try_step(t,
+h)``, one step of any size reported with a :class:`StepReport`; ``status`` ("running",
+"finished", "failed"), counters ``n_steps``, ``n_iterations``, ``n_cap_hits``. The execution
+(:class:`~orchestrator.execution.Execution`, through ``run(t_end)``, which returns a
+:class:`~maglev.results.RunResult`) drives every method so: it owns the clock (a fixed
+step's time is ``k * h`` with an integer step count ``k``), checks the gaps after each
+accepted step and handles the failures. ``step()`` is ``try_step(k h, h)`` and the gap
+check, for the analyses that step a master outside an execution.
+
+The signals' positions in the transfer vectors (one per FMU and direction) come from the
+system's layouts (:mod:`orchestrator.connections`); nothing here names a port.
 
 Once, before the loop (``initialize``), the outputs are read and the inputs set in the order of
 the data flow, so that the direct feedthrough of the FMUs is resolved exactly at t = 0::

@@ -1,7 +1,8 @@
 """The lowest fmpy that pyproject.toml allows runs the FMUs the way the master does.
 
-orchestrator.instances calls the FMI C functions through ``FMU2Slave._functions``, which
-appeared in fmpy 0.3.26; pyproject.toml's lower bound must be a version that has it.
+orchestrator.instances calls the FMI C functions of the library fmpy loaded (the public
+``FMU2Slave.dll``, typed by fmpy) and fmpy's public API for the rest; pyproject.toml's lower
+bound (0.3.20) is the lowest version the slow test below has run the FMUs with.
 """
 
 import re
@@ -23,15 +24,17 @@ def _lower_bound() -> str:
 
 
 def test_the_bound_is_one_the_code_can_use():
-    # 0.3.26 is the first fmpy with FMU2Slave._functions; an older bound would install one
-    # that orchestrator.instances cannot drive
-    assert tuple(int(v) for v in _lower_bound().split(".")) >= (0, 3, 26)
+    # 0.3.20 is the lowest fmpy the slow test has run (set, step, get, save and restore the
+    # state, terminate); a lower bound would allow a version nobody ran
+    assert tuple(int(v) for v in _lower_bound().split(".")) >= (0, 3, 20)
 
 
 @pytest.mark.slow  # installs fmpy at the bound from the package index (about 20 s)
 def test_the_lowest_fmpy_allowed_steps_an_fmu(fmus, tmp_path):
     """A vehicle FMU through orchestrator.instances.FMUInstance with fmpy at the bound: its
-    outputs after two steps equal the component's bit for bit (the same model behind both)."""
+    outputs after two steps equal the component's bit for bit (the same model behind both),
+    and a step redone from a saved state (fmi2GetFMUstate / fmi2SetFMUstate) gives the same
+    outputs again bit for bit."""
     bound = _lower_bound()
     target = tmp_path / "fmpy"
     p = subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--target",
@@ -56,7 +59,19 @@ def test_the_lowest_fmpy_allowed_steps_an_fmu(fmus, tmp_path):
             comp.do_step(k * 1e-3, 1e-3)
         got = out.get().tolist()
         want = [comp.output("airgap_1"), comp.output("force_1")]
-        print("same" if got == want else f"differ {{got}} {{want}}")
+        # a step rolled back with the saved state and redone gives the same outputs
+        s = inst.get_state()
+        surface.set([2e-3])
+        inst.do_step(2e-3, 1e-3)
+        first = out.get().tolist()
+        inst.set_state(s)
+        inst.free_state(s)
+        surface.set([2e-3])
+        inst.do_step(2e-3, 1e-3)
+        again = out.get().tolist()
+        inst.terminate()
+        ok = got == want and first == again
+        print("same" if ok else f"differ {{got}} {{want}} {{first}} {{again}}")
         sys.stdout.flush()
         os._exit(0)        # no interpreter teardown after pythonfmu (tests/conftest.py)
     """)
