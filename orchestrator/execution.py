@@ -2,7 +2,8 @@
 
 An :class:`Execution` drives an algorithm of :mod:`orchestrator.master` (which only steps
 and exchanges, and reports each step with a :class:`~orchestrator.master.StepReport`) from
-t = 0 to the end of the run:
+t = 0 to the end of the run, every method through the same calls (``initialize()``, then
+``try_step(t, h)``; the gap check ``check_gaps(t)`` after each accepted step):
 
 - a fixed-step method: t_k = k h from an integer step count, to ``floor(t_end / h) h``;
 - a variable-step method (``controlled``): the :class:`StepController` proposes the next step

@@ -137,11 +137,13 @@ def test_tiny_disturbance_gives_the_linear_model():
 
 
 class _Scaled:
-    def __init__(self, within, k):
-        self.within, self.k = within, k
+    """The guideway component's roughness (:class:`maglev.roughness.ZeroBefore`) times ``k``."""
 
-    def __call__(self, x):
-        z, s = self.within(x)
+    def __init__(self, roughness, k):
+        self.roughness, self.k = roughness, k
+
+    def z_slope_array(self, x):
+        z, s = self.roughness.z_slope_array(x)
         return self.k * z, self.k * s
 
 
@@ -155,8 +157,7 @@ def cosim_scaled(sets, scale, magnet, fmus=None):
     system = CosimSystem(sc, fmus)
     if scale != 1.0:
         gw = system.guideway.comp
-        x0, x1, within = gw._rough_within
-        gw._rough_within = (x0, x1, _Scaled(within, scale))
+        gw.roughness = _Scaled(gw.roughness, scale)
     try:
         return sc, make_master("gauss-seidel", system).run(sc.t_end)
     finally:

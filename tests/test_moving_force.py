@@ -71,7 +71,7 @@ def test_fryba_before_and_after():
     # continuous when the force leaves: the free vibration starts from the forced state
     a, b = fryba_midspan_deflection(np.array([T, T * (1 + 1e-9)]), P, V, L, EI, M)
     assert abs(a - b) < 1e-6 * STATIC
-    # damping makes the free vibration decay: after 20 periods of mode 1 with xi = 5 %, the
+    # damping makes the free vibration decay: after 20 periods of mode 1 with zeta = 5 %, the
     # envelope is exp(-2 pi 0.05 20) = 2e-3 of its start
     t = T + np.linspace(20.0, 21.0, 50) / F1
     tail = fryba_midspan_deflection(t, P, V, L, EI, M, damping_ratio=0.05)
@@ -79,15 +79,15 @@ def test_fryba_before_and_after():
 
 
 @pytest.mark.parametrize("alpha", [0.1, 0.3, 0.6])
-@pytest.mark.parametrize("xi", [0.0, 0.02])
-def test_modal_matches_fryba(alpha, xi):
+@pytest.mark.parametrize("zeta", [0.0, 0.02])
+def test_modal_matches_fryba(alpha, zeta):
     V = speed(alpha)
     T = L / V
     # the whole passage and free vibration after it (0.3 T)
     t = np.linspace(0.0, 1.3 * T, 261)
     modes = simple_span_modes(L, EI, M, 5)
-    w_num = modal_moving_forces(modes, [P], [0.0], V, t, [L / 2], damping_ratio=xi)[:, 0]
-    w_ref = fryba_midspan_deflection(t, P, V, L, EI, M, damping_ratio=xi, n_terms=200)
+    w_num = modal_moving_forces(modes, [P], [0.0], V, t, [L / 2], damping_ratio=zeta)[:, 0]
+    w_ref = fryba_midspan_deflection(t, P, V, L, EI, M, damping_ratio=zeta, n_terms=200)
     peak = np.abs(w_ref).max()
     # 1 % of the peak as asked; the difference is the modal truncation (5 modes vs 200
     # terms; at midspan only j = 1, 3, 5 act, tail ~ sum_(j odd >= 7) j^-4 / (pi^4/96)
@@ -96,7 +96,7 @@ def test_modal_matches_fryba(alpha, xi):
     assert np.abs(w_num - w_ref).max() < 1.5e-3 * peak
     # with the same 5 terms, the two differ only by the integration error (rtol 1e-9):
     # measured <= 2e-7 of the peak
-    w_ref5 = fryba_midspan_deflection(t, P, V, L, EI, M, damping_ratio=xi, n_terms=5)
+    w_ref5 = fryba_midspan_deflection(t, P, V, L, EI, M, damping_ratio=zeta, n_terms=5)
     assert np.abs(w_num - w_ref5).max() < 2e-6 * peak
     # dynamic amplification grows with speed over this range (Fryba's curve peaks near 0.6)
     assert peak > STATIC
@@ -135,7 +135,7 @@ def test_modal_quasi_static_two_spans():
     # quasi-static response plus an O(alpha) lag
     w = modal_moving_forces(modes, [P], [0.0], V, t, [L / 2], damping_ratio=0.5)[:, 0]
     ref = P * static_influence(modes, V * t, L / 2)
-    # lag ~ 2 xi omega_1 / omega_1^2 * d/dt: (2 xi alpha) relative ~ 2 % of the peak
+    # lag ~ 2 zeta omega_1 / omega_1^2 * d/dt: (2 zeta alpha) relative ~ 2 % of the peak
     assert np.abs(w - ref).max() < 0.03 * np.abs(ref).max()
     assert w.max() > 0.9 * ref.max()
 
