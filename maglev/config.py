@@ -14,7 +14,7 @@ The same keys serve every command (``reference``, ``run``, ``export-ssp``)::
     [controller] kind ("lqg"|"pid"|path of a controller FMU), preset ("paper"|"robust"),
                  softness (-1 = the preset's), parameters (table: the PID's gains by name,
                  or a foreign controller FMU's parameters)
-    [cosim]      method, step_s, rtol, atol, min_step_s, max_step_s, controller_period_s,
+    [cosim]      method, step_s, rtol, atol, min_step_s, max_step_s, loop_rtol, controller_period_s,
                  tolerance, max_iterations
     [output]     sample_step_s
 
@@ -76,6 +76,7 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "atol": (0.001, float, (1e-10, 1.0)),        # controlled: absolute (of the nominal values)
         "min_step_s": (1e-5, float, (1e-7, 0.1)),    # controlled: smallest step
         "max_step_s": (0.05, float, (1e-4, 0.1)),    # controlled: largest step
+        "loop_rtol": (0.004, float, (0.0, 0.1)),     # controlled: the loop pilot's (0 = off)
         "controller_period_s": (0.0, float, (0.0, 0.1)),
         "tolerance": (1e-6, float, (1e-14, 1.0)),
         "max_iterations": (10, int, (1, 1000)),

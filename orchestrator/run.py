@@ -140,14 +140,32 @@ def cosimulate(sc, *, fmus=None, controller_fmu=None, method=None, step=None, pr
     else:
         check_step(sc, method, h, cs["controller_period_s"])
     params = sc.config["controller"]["parameters"]
+    options = method_options(method, cs)
+    bound = None
+    if ALGORITHMS[method].variable_step and cs["loop_rtol"] > 0.0:
+        # the levitation loop's own bound (orchestrator/pilot.py: what the step's estimate
+        # does not see); measured before the FMUs of the run are loaded
+        from .pilot import loop_bound
+        use = None if in_process else fmus
+        cache = None if use is None else Path(use["vehicle"]).parent
+        bound = loop_bound(sc.config, fmus=use, rtol=cs["loop_rtol"],
+                           controller_fmu=controller_fmu, controller_parameters=params,
+                           cache_dir=cache)
+        if bound.step_s is not None:
+            options["max_step"] = min(options["max_step"], bound.step_s)
     system = CosimSystem(sc, None if in_process else fmus, controller_fmu=controller_fmu,
                          controller_parameters=params)
     try:
-        m = make_master(method, system, h, progress=progress, **method_options(method, cs))
+        m = make_master(method, system, h, progress=progress, **options)
         res = m.run(sc.t_end)
     finally:
         system.terminate()
     res.info["notes"] = list(system.notes)
+    if bound is not None:
+        res.info["loop_bound"] = bound
+        if bound.step_s is None:
+            res.info["notes"].append(f"the loop pilot gave no step bound ({bound.note}): the "
+                                     f"step is limited by the estimate alone")
     return res, m, system
 
 
@@ -184,6 +202,10 @@ def cosim_summary(sc, res, m, wall_time_s: float, cosim_wall_time_s: float,
                    realtime_factor=summary["simulated_time_s"] / stepping if stepping else None,
                    realtime_factor_with_loading=summary["simulated_time_s"] / cosim_wall_time_s,
                    notes=res.info.get("notes", []))
+    lb = info.get("loop_bound")
+    if lb is not None:
+        summary.update(loop_step_s=lb.step_s, loop_order=lb.order, loop_rtol=lb.rtol,
+                       loop_pilot_wall_s=lb.wall_s)
     return summary
 
 

@@ -129,8 +129,13 @@ MATRIX = ["baseline", "robust", "2-span", "3-span", "DR 500", "DR 3000", "20 km/
           "rigid", "empty", "full", "1 car", "4 cars", "foreign PD"]
 
 
-@pytest.mark.slow  # minutes per case on 2 cores (the references); the table: docs/orchestrator.md
-@pytest.mark.parametrize("name", MATRIX)
+#: the matrix's case that the default (CI) run includes: one car, the whole line (about 15 s)
+CI_CASE = "1 car"
+
+
+# the other cases take 15-60 s each on 2 cores; the table: docs/orchestrator.md
+@pytest.mark.parametrize("name", [n if n == CI_CASE else pytest.param(n, marks=pytest.mark.slow)
+                                  for n in MATRIX])
 def test_acceptance_matrix(name, fmus, pd_fmu, tmp_path_factory):
     """Each case at the defaults (no --step) against the monolithic reference: max-gap error
     < 0.5 %, DMF error < 0.2 %, the same outcome (no contact the reference does not have; a

@@ -61,7 +61,6 @@ over modes or magnets.
 
 from __future__ import annotations
 
-import copy
 import math
 
 import numpy as np
@@ -293,11 +292,15 @@ class Component:
 
     # --- state --------------------------------------------------------------------------
     def get_state(self) -> dict:
-        """Deep copy of everything that evolves (numpy arrays copied)."""
-        s = {"t": self.t, "n_steps": self.n_steps, "u_set": self.u_set.copy(),
-             "t_set": self.t_set.copy(), "t_all": self._t_all, "status": self.status,
-             "message": self.message}
-        s.update(copy.deepcopy(self._state()))
+        """A copy of everything that evolves (numpy arrays copied).
+
+        No deep copy: :meth:`_state` returns copies of the arrays that evolve in place and
+        values that are never changed in place (a controlled run saves every FMU's state at
+        every step, so its cost counts)."""
+        s = self._state()
+        s.update(t=self.t, n_steps=self.n_steps, u_set=self.u_set.copy(),
+                 t_set=self.t_set.copy(), t_all=self._t_all, status=self.status,
+                 message=self.message)
         return s
 
     def set_state(self, s: dict) -> None:
@@ -309,8 +312,7 @@ class Component:
         self._t_all = s["t_all"]
         self.status = s["status"]
         self.message = s["message"]
-        self._restore(copy.deepcopy({k: v for k, v in s.items()
-                                     if k not in _BASE_STATE}))
+        self._restore(s)
         self._move_inputs()
 
     # hooks
@@ -324,13 +326,15 @@ class Component:
         raise NotImplementedError
 
     def _state(self) -> dict:
+        """The component's own evolving state, a new dict: copies of the arrays it changes in
+        place, other values as they are (never changed in place)."""
         raise NotImplementedError
 
     def _restore(self, s: dict):
+        """Take the state of :meth:`_state` back, copying its arrays (``s`` may be reused)."""
         raise NotImplementedError
 
     def __repr__(self):
         return f"{type(self).__name__}(t={self.t:.6g} s, n_steps={self.n_steps}, status={self.status!r})"
 
 
-_BASE_STATE = ("t", "n_steps", "u_set", "t_set", "t_all", "status", "message")

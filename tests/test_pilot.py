@@ -1,0 +1,80 @@
+"""The levitation loop's step bound (``orchestrator/pilot.py``): the Richardson estimate on
+histories of known error, and the real pilot of the FMUs against the monolithic reference."""
+
+import math
+
+import numpy as np
+import pytest
+
+from maglev import config, scenario
+from maglev.reference import solve_reference
+from maglev.scenario import FADE_FRACTION
+from orchestrator import pilot
+from orchestrator.run import cosimulate
+
+SHORT = ["guideway.girders=1", "guideway.lead_in_m=10", "guideway.lead_out_m=2", "train.cars=1"]
+
+
+@pytest.mark.parametrize("p", [1.0, 2.0])
+def test_estimate_recovers_order_and_step_of_a_known_error(p):
+    """Gap histories A (1 + C h^p) sin(w t): the estimate's order is p and its step the h with
+    C h^p = rtol, to 1 % (the estimate divides by the finest amplitude, A (1 + C (h0/4)^p),
+    at most 0.13 % from A here)."""
+    h0, C, rtol = 0.008, 0.005 / 0.008 ** p, 0.004
+    t_end, w = 3.0, 2 * math.pi * 2.8
+    g = []
+    for k in range(3):
+        h = h0 / 2 ** k
+        t = np.arange(int(round(t_end / h)) + 1) * h
+        g.append((1 + C * h ** p) * np.sin(w * t)[:, None] * np.ones(3))
+    h, order, err = pilot._estimate(g, h0, 0.5, rtol)
+    assert order == pytest.approx(p, abs=1e-6)
+    assert h == pytest.approx((rtol / C) ** (1 / p), rel=0.01)
+    assert err == pytest.approx(C * (h0 / 4) ** p, rel=0.01)
+
+
+def _peaks(t, g, t0, t1, w=0.25):
+    edges = np.arange(t0, t1 + 1e-12, w)
+    return np.array([np.abs(g[(t >= a) & (t < b)]).max() for a, b in zip(edges[:-1], edges[1:])])
+
+
+def test_pilot_bound_meets_its_tolerance_against_the_reference(fmus, tmp_path):
+    """The pilot of the real FMUs (one car, rigid track) gives an order near 2 (the LQG's
+    voltage rates make the exchange second order) and a step at which fixed-step gauss-seidel's
+    windowed peak gaps are within 2 rtol of the monolithic reference's (a Richardson estimate
+    from three steps, not a bound: the factor 2 is its margin); the second call is the cache's."""
+    cfg = config.load(None, SHORT)
+    rtol = 0.004
+    lb = pilot.loop_bound(cfg, fmus=fmus, rtol=rtol, cache_dir=tmp_path)
+    assert lb.step_s is not None, lb.note
+    assert 1.5 < lb.order < 2.5
+    assert 1e-4 < lb.step_s <= pilot.H0
+    pilot._memo.clear()
+    again = pilot.loop_bound(cfg, fmus=fmus, rtol=rtol, cache_dir=tmp_path)
+    assert again.wall_s == 0.0 and again.step_s == lb.step_s
+    sc = scenario.build(pilot.pilot_config(cfg))
+    ref = solve_reference(sc)
+    res, _, _ = cosimulate(sc, fmus=fmus, method="gauss-seidel", step=lb.step_s)
+    assert res.status == "ok", res.message
+    t0 = FADE_FRACTION * sc.lead_in_m / sc.V         # the pilot's window starts there too
+    t1 = min(res.time[-1], ref.time[-1])
+    P = _peaks(res.time, res.gap, t0, t1)
+    Pr = _peaks(ref.time, ref.gap, t0, t1)
+    assert np.abs(P - Pr).max() / Pr.max() < 2 * rtol
+
+
+def test_controlled_run_takes_the_bound_and_reports_it():
+    """The controlled method's largest step is the pilot's bound and summary.json says so;
+    loop_rtol = 0 turns the pilot off."""
+    from orchestrator.run import cosim_summary
+
+    sc = scenario.build(config.load(None, SHORT))
+    res, m, _ = cosimulate(sc, in_process=True)
+    lb = res.info["loop_bound"]
+    assert lb.step_s is not None and m.max_step == lb.step_s
+    assert np.diff(res.time).max() <= lb.step_s * (1 + 1e-12)
+    s = cosim_summary(sc, res, m, 1.0, 1.0)
+    assert s["loop_step_s"] == lb.step_s and s["loop_rtol"] == 0.004
+    off = scenario.build(config.load(None, SHORT + ["cosim.loop_rtol=0"]))
+    res0, m0, _ = cosimulate(off, in_process=True)
+    assert "loop_bound" not in res0.info and m0.max_step == 0.05
