@@ -2,8 +2,9 @@
 
 For the baseline and the two-span case: max-gap error against the monolithic reference
 (cached by ``benchmarks/acceptance.py``) versus the stepping loop's wall time, for
-``controlled`` at several tolerances (atol, rtol = 10 atol) and gauss-seidel at several steps,
-with the FMUs. Writes ``docs/figures/work_precision.png`` and prints a Markdown table.
+``controlled`` at several tolerances (atol, rtol = 10 atol, loop_rtol) and gauss-seidel at
+several steps, with the FMUs. The controlled method's time is its stepping plus its loop pilot
+(computed afresh for every run, not taken from the cache). Writes ``docs/figures/work_precision.png`` and prints a Markdown table.
 
 Usage: ``python benchmarks/work_precision.py [--cache results/acceptance] [--fmus build/fmus]``
 """
@@ -24,11 +25,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import acceptance  # noqa: E402
 
-ATOLS = (1e-3, 1e-2)
-STEPS = (0.002, 0.006)
+#: (atol, loop_rtol) of the controlled runs (rtol = 10 atol); the first is the default
+TOLERANCES = ((1e-3, 0.004), (3e-3, 0.01), (1e-2, 0.03))
+STEPS = (0.0015, 0.002, 0.003, 0.004, 0.006)
 
 
 def main(argv=None) -> int:
+    from orchestrator import pilot
     from orchestrator.build import fmu_paths
     from orchestrator.run import cosimulate
 
@@ -40,23 +43,28 @@ def main(argv=None) -> int:
     cache = Path(args.cache)
     fmus = fmu_paths(args.fmus)
     rows = []
-    print("| case | method | setting | steps | stepping [s] | max-gap error | DMF error |")
-    print("|---|---|---|---|---|---|---|")
+    print("| case | method | setting | steps | stepping [s] | pilot [s] | max-gap error | DMF error |")
+    print("|---|---|---|---|---|---|---|---|")
     for name in ("baseline", "2-span"):
         ref = acceptance.reference(name, cache)
-        runs = [("controlled", f"atol {a:g}, rtol {10 * a:g}", a, None) for a in ATOLS]
+        runs = [("controlled", f"atol {a:g}, rtol {10 * a:g}, loop_rtol {lr:g}", (a, lr), None)
+                for a, lr in TOLERANCES]
         runs += [("gauss-seidel", f"h = {1e3 * h:g} ms", None, h) for h in STEPS]
-        for method, setting, a, h in runs:
+        for method, setting, tol, h in runs:
             sc = acceptance.case_scenario(name)
-            if a is not None:
-                sc.config["cosim"].update(atol=a, rtol=10 * a)
+            if tol is not None:
+                sc.config["cosim"].update(atol=tol[0], rtol=10 * tol[0], loop_rtol=tol[1])
+            pilot._memo.clear()
+            (Path(args.fmus) / pilot.CACHE).unlink(missing_ok=True)
             res, m, _ = cosimulate(sc, fmus=fmus, method=method, step=h)
             e = acceptance.compare(sc, res, ref)
-            wall = res.info["wall_time_s"]
+            lb = res.info.get("loop_bound")
+            pw = lb.wall_s if lb is not None else 0.0
+            wall = res.info["wall_time_s"] + pw
             rows.append((name, method, setting, wall, abs(e["max_gap_err"])))
-            print(f"| {name} | {method} | {setting} | {res.info['n_steps']} | {wall:.2f} | "
-                  f"{100 * e['max_gap_err']:+.3f} % | {100 * e.get('dmf_err', 0.0):+.3f} % |",
-                  flush=True)
+            print(f"| {name} | {method} | {setting} | {res.info['n_steps']} | "
+                  f"{res.info['wall_time_s']:.2f} | {pw:.2f} | {100 * e['max_gap_err']:+.3f} % | "
+                  f"{100 * e.get('dmf_err', 0.0):+.3f} % |", flush=True)
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -68,7 +76,7 @@ def main(argv=None) -> int:
                 ax.loglog([p[0] for p in pts], [100 * max(p[1], 1e-4) for p in pts], ls,
                           marker=mk, label=f"{name}, {method}")
     ax.axhline(1.0, color="0.6", lw=0.8)
-    ax.set_xlabel("stepping wall time [s] (baseline 9.9 s, 2-span 8.3 s simulated)")
+    ax.set_xlabel("stepping (+ pilot) wall time [s] (baseline 9.9 s, 2-span 8.3 s simulated)")
     ax.set_ylabel("|max-gap error| [%]")
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=8)

@@ -49,8 +49,9 @@ WINDOW_S = 2.0
 PEAK_WINDOW_S = 0.25
 #: the range of observed orders taken as asymptotic
 P_MIN, P_MAX = 0.8, 3.5
-#: how often ``h0`` is halved before the pilot gives up (then no bound: ``step_s`` = None)
-MAX_HALVINGS = 4
+#: how often ``h0`` is halved before the pilot gives up (then no bound: ``step_s`` = None);
+#: each halving doubles the pilot's cost (the finest pilot step is h0 / 2^(2 + MAX_HALVINGS))
+MAX_HALVINGS = 2
 #: the cache file in the FMU folder
 CACHE = "loop_bound_cache.json"
 
@@ -90,10 +91,17 @@ class LoopBound:
 
 
 def pilot_config(cfg: dict) -> dict:
-    """The pilot's configuration: the run's, with one car on rigid track (the loop alone)."""
+    """The pilot's configuration: the run's, with one car on rigid track (the loop alone).
+
+    A run without roughness (``roughness.level = "none"``: the girders' deflection alone)
+    gives the pilot nothing to measure on rigid track, so its pilot runs on the default
+    (``normal``) roughness: the loop's error at a step is the loop's, the roughness only the
+    probe."""
     c = copy.deepcopy(cfg)
     c["train"]["cars"] = 1
     c["guideway"]["rigid"] = True
+    if c["roughness"]["level"] == "none":
+        c["roughness"].update(level="normal", file="")
     return c
 
 

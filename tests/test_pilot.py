@@ -78,3 +78,14 @@ def test_controlled_run_takes_the_bound_and_reports_it():
     off = scenario.build(config.load(None, SHORT + ["cosim.loop_rtol=0"]))
     res0, m0, _ = cosimulate(off, in_process=True)
     assert "loop_bound" not in res0.info and m0.max_step == 0.05
+
+
+def test_pilot_of_a_run_without_roughness_probes_with_the_default_roughness():
+    """Deflection only (``roughness.level = "none"``): rigid track without roughness gives
+    the pilot no response to measure, so it probes the loop with the normal roughness; the
+    run's other settings (speed, load, controller) stay."""
+    cfg = config.load(None, ["roughness.level=none", "train.speed_kmh=40", "train.load=full"])
+    c = pilot.pilot_config(cfg)
+    assert c["roughness"]["level"] == "normal" and c["guideway"]["rigid"] is True
+    assert c["train"]["cars"] == 1 and c["train"]["speed_kmh"] == 40 and c["train"]["load"] == "full"
+    assert cfg["roughness"]["level"] == "none"          # the run's configuration is untouched
