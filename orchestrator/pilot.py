@@ -32,14 +32,14 @@ is 1.67 ms and 1.40 ms; fixed-step gauss-seidel on the full runs: -0.73 % and -2
 from __future__ import annotations
 
 import copy
-import hashlib
-import json
 import math
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
+
+from .keys import digest, fmu_stamps, read_cache, write_cache
 
 #: the first (largest) pilot step [s]
 H0 = 0.006
@@ -152,22 +152,8 @@ def _key(cfg, rtol, h0, window_s, fmus, controller_fmu) -> str:
     c = pilot_config(cfg)
     for k in ("output", "cosim"):
         c.pop(k, None)
-    files = sorted(map(str, fmus.values()))
-    kind = c["controller"]["kind"]
-    if controller_fmu is not None:
-        files.append(str(controller_fmu))
-    elif kind not in ("lqg", "pid"):
-        files.append(kind)
-    stamp = []
-    for f in files:
-        try:
-            st = Path(f).stat()
-            stamp.append([f, st.st_size, st.st_mtime_ns])
-        except OSError:
-            stamp.append([f, None, None])
-    blob = json.dumps([c, repr(float(rtol)), repr(float(h0)), repr(float(window_s)), stamp],
-                      sort_keys=True, default=str)
-    return hashlib.sha256(blob.encode()).hexdigest()
+    stamp = fmu_stamps(fmus, c["controller"]["kind"], controller_fmu)
+    return digest(c, repr(float(rtol)), repr(float(h0)), repr(float(window_s)), stamp)
 
 
 def loop_bound(cfg: dict, *, fmus: dict, rtol: float, controller_fmu=None,
@@ -201,10 +187,7 @@ def loop_bound(cfg: dict, *, fmus: dict, rtol: float, controller_fmu=None,
         return LoopBound(**{**_memo[key], "wall_s": 0.0})
     if cache_dir is not None:
         path = Path(cache_dir) / CACHE
-        try:
-            cache = json.loads(path.read_text())
-        except (OSError, ValueError):
-            cache = {}
+        cache = read_cache(path)
         if key in cache:
             _memo[key] = cache[key]
             return LoopBound(**{**cache[key], "wall_s": 0.0})
@@ -247,9 +230,5 @@ def loop_bound(cfg: dict, *, fmus: dict, rtol: float, controller_fmu=None,
     _memo[key] = {k: v for k, v in asdict(lb).items() if k != "wall_s"}
     if path is not None:
         cache[key] = _memo[key]
-        try:
-            from maglev.report import atomic_write
-            atomic_write(path, lambda fh: json.dump(cache, fh))
-        except Exception:           # a cache that cannot be written only costs time
-            pass
+        write_cache(path, cache)
     return lb

@@ -764,25 +764,11 @@ CHECK_CACHE = "stability-check-cache.json"
 def _check_key(cfg, loop, method, h, fmus) -> str:
     """What the growth of ``loop`` at ``h`` depends on: the loop's configuration (no
     roughness, no output settings), the method, the step, and the FMU files' size and time."""
-    import hashlib
-    import json
-    from pathlib import Path
+    from .keys import digest, fmu_stamps
 
     c = loop_config(cfg, loop)
     c.pop("output", None)
-    files = [str(p) for p in sorted(map(str, fmus.values()))]
-    kind = c["controller"]["kind"]
-    if kind not in ("lqg", "pid"):
-        files.append(kind)
-    stamp = []
-    for f in files:
-        try:
-            st_ = Path(f).stat()
-            stamp.append([f, st_.st_size, st_.st_mtime_ns])
-        except OSError:
-            stamp.append([f, None, None])
-    blob = json.dumps([c, loop, method, repr(float(h)), stamp], sort_keys=True, default=str)
-    return hashlib.sha256(blob.encode()).hexdigest()
+    return digest(c, loop, method, repr(float(h)), fmu_stamps(fmus, c["controller"]["kind"]))
 
 
 def check_step_stability(cfg, method: str, h: float, *, fmus, controller_fmu=None,
@@ -797,16 +783,14 @@ def check_step_stability(cfg, method: str, h: float, *, fmus, controller_fmu=Non
     it). ``cache_dir``: a folder where the growths are kept (:data:`CHECK_CACHE`), so that
     the same check is free the next time.
     """
-    import json
     from pathlib import Path
+
+    from .keys import read_cache, write_cache
 
     cache, path = {}, None
     if cache_dir is not None:
         path = Path(cache_dir) / CHECK_CACHE
-        try:
-            cache = json.loads(path.read_text())
-        except (OSError, ValueError):
-            cache = {}
+        cache = read_cache(path)
     found = []
     changed = False
     for loop in ("car-controller", "moving"):
@@ -834,11 +818,7 @@ def check_step_stability(cfg, method: str, h: float, *, fmus, controller_fmu=Non
             how = "without bound" if not math.isfinite(g) else f"by {g:.4f} per step"
             found.append(f"{what} (a perturbation grows {how})")
     if changed and path is not None:
-        try:
-            from maglev.report import atomic_write
-            atomic_write(path, lambda fh: json.dump(cache, fh))
-        except Exception:           # a cache that cannot be written only costs time
-            pass
+        write_cache(path, cache)
     if not found:
         return None
     return (f"warning: --step {h:g} s is beyond the largest stable step of {method} for "
