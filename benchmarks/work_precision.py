@@ -26,7 +26,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import acceptance  # noqa: E402
 
 #: (atol, loop_rtol) of the controlled runs (rtol = 10 atol); the first is the default
-TOLERANCES = ((1e-3, 0.004), (3e-3, 0.01), (1e-2, 0.03))
+TOLERANCES = ((3e-3, 0.004), (1e-3, 0.004), (1e-2, 0.01), (1e-2, 0.03))
 STEPS = (0.0015, 0.002, 0.003, 0.004, 0.006)
 
 

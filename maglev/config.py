@@ -72,8 +72,8 @@ SCHEMA: dict[str, dict[str, tuple]] = {
     "cosim": {
         "method": ("controlled", str, None),         # checked against the orchestrator's registry
         "step_s": (0.0, float, (0.0, 0.1)),          # 0 = the method's default
-        "rtol": (0.01, float, (1e-8, 1.0)),          # controlled: relative tolerance
-        "atol": (0.001, float, (1e-10, 1.0)),        # controlled: absolute (of the nominal values)
+        "rtol": (0.03, float, (1e-8, 1.0)),          # controlled: relative tolerance
+        "atol": (0.003, float, (1e-10, 1.0)),        # controlled: absolute (of the nominal values)
         "min_step_s": (1e-5, float, (1e-7, 0.1)),    # controlled: smallest step
         "max_step_s": (0.05, float, (1e-4, 0.1)),    # controlled: largest step
         "loop_rtol": (0.004, float, (0.0, 0.1)),     # controlled: the loop pilot's (0 = off)

@@ -512,9 +512,9 @@ class Controlled(GaussSeidel):
     order = 2
     default_step = 0.002            # the first step; the controller takes it from there
     variable_step = True
-    options = {"rtol": 0.01, "atol": 0.001, "min_step": 1e-5, "max_step": 0.05}
+    options = {"rtol": 0.03, "atol": 0.003, "min_step": 1e-5, "max_step": 0.05}
 
-    def __init__(self, system, h, *, rtol: float = 0.01, atol: float = 0.001,
+    def __init__(self, system, h, *, rtol: float = 0.03, atol: float = 0.003,
                  min_step: float = 1e-5, max_step: float = 0.05, **kw):
         super().__init__(system, h, **kw)
         self._require_fmu_state("rolls back rejected steps", "use --step H (a fixed step)")
