@@ -80,7 +80,6 @@ class ReferenceSystem:
         Cy, Dyr, Dyrd = kron(I, Cy1), kron(I, Dyr1), kron(I, Dyrd1)
         A, Bv, Br, Brd = (kron(I, m) for m in (car.A, car.Bv, car.Br, car.Brd))
         Ac, Bc, Cc, Dc = (kron(I, m) for m in (ctrl.Ac, ctrl.Bc, ctrl.Cc, ctrl.Dc))
-        nx = 13 * nc
         self.Azz = np.block([[A + Bv @ Dc @ Cy, Bv @ Cc], [Bc @ Cy, Ac]])
         self.Bzr = np.vstack([Br + Bv @ Dc @ Dyr, Bc @ Dyr])
         self.Bzrd = np.vstack([Brd + Bv @ Dc @ Dyrd, Bc @ Dyrd])

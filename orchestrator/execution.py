@@ -98,15 +98,14 @@ class Execution:
         rec = Recorder(m.signals, n_guess, m.sys.sc.girder.n_spans)
         wall0 = _time.perf_counter()
         bar = Progress(self.t_end) if self.progress else None
-        t = 0.0
         failure = None
         try:
             m.initialize()
             rec.record(0.0)
             if m.variable_step:
-                t = self._run_variable(rec, bar)
+                self._run_variable(rec, bar)
             else:
-                t = self._run_fixed(rec, bar)
+                self._run_fixed(rec, bar)
             m.status = "finished"
         except (StepError, SimulationError) as e:
             m.status, m.message = "failed", str(e)

@@ -46,8 +46,8 @@ class CosimSystem:
         from maglev.components import component_parameters
         self.sc = sc
         self.nc = nc = sc.train.n_cars
-        self.nm = nm = N_MAG * nc
-        self.ns = ns = sc.line.n_girders * sc.girder.n_spans
+        self.nm = N_MAG * nc
+        self.ns = sc.line.n_girders * sc.girder.n_spans
         params = component_parameters(sc)
         self.notes: list[str] = []
         kind = sc.controller_kind

@@ -192,8 +192,16 @@ def test_signal_from_outside_at_some_moment(tmp_path, fmus, command, sig, delay)
     assert code == 130, err
     one_line(err, f"interrupted by {name}")
     if (out / "summary.json").exists():
-        s, _ = assert_consistent(out, "interrupted")
-        assert 0.0 <= s["simulated_time_s"] < 9.92
+        if json.loads((out / "summary.json").read_text())["status"] == "ok":
+            # the signal came after the run, while its files were written: they are complete
+            # and say so, and the exit code still reports the interrupt (outcome.finish); the
+            # fast reference (3-4 s here) often ends near the 4 s delay
+            assert "while writing" in err, err
+            s, _ = assert_consistent(out, "ok")
+            assert s["simulated_time_s"] == pytest.approx(9.91, abs=0.01)
+        else:
+            s, _ = assert_consistent(out, "interrupted")
+            assert 0.0 <= s["simulated_time_s"] < 9.92
     else:
         assert not out.exists() or not any(out.iterdir())
 

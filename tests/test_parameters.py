@@ -1,7 +1,5 @@
 """Table 1 parameters, the magnet operating point (docs/model.md §3) and Table 2 presets."""
 
-import math
-
 import numpy as np
 import pytest
 

@@ -508,7 +508,6 @@ def test_libcosim_runs_the_pid_system(built, reference_cache, tmp_path):
     gaps agree with the monolithic reference of the PID law as the orchestrator's own jacobi
     does at that step (the same algorithm: their errors agree to 2 %; measured 0.0474 mm
     both, 0.97 % of the peak gap; bound 2 % of the peak)."""
-    from orchestrator.convergence import errors as conv_errors
     from orchestrator.run import cosimulate
 
     Execution, _, _, err = _libcosim()

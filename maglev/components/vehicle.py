@@ -149,7 +149,7 @@ class VehicleComponent(Component):
                                       np.zeros((13, 9))])               # x' = D z
         zb, zbd, phi = S[2:5], S[7:10], S[10:13]
         r, rd, dv = S[13:16], S[16:19], S[19:22]
-        kz, ki = np.diag(op.k_z), np.diag(op.k_i)
+        ki = np.diag(op.k_i)
         di = phi + g @ (zb - r)
         rows = [zb - r, zbd - rd, di, ki @ phi, ki @ (dv - op.R * di) / op.L0,
                 np.zeros((3, nz)), S[0:1], S[1:2], self._D[5:7], zb]
