@@ -24,7 +24,8 @@ from scipy.integrate import solve_ivp
 from .errors import ParameterError, SimulationError, check_int, check_range
 from .modes import ModeSet
 
-__all__ = ["fryba_midspan_deflection", "modal_moving_forces", "speed_parameter"]
+__all__ = ["fryba_midspan_deflection", "modal_moving_forces", "moving_force_dmf",
+           "speed_parameter"]
 
 
 def speed_parameter(V, span_m, EI, mass_per_length) -> float:
@@ -286,3 +287,56 @@ def modal_moving_forces(modes: ModeSet, forces, offsets, V, t, s_eval, damping_r
         out[sel] = (Phi_eval @ sol.y[:n, :sel.size]).T
         y = sol.y[:, -1]
     return out
+
+
+def moving_force_dmf(line, offsets, forces, V, *, dt=None, rtol=1e-7) -> float:
+    """DMF of one girder of ``line`` under the train's constant forces, without the vehicle.
+
+    The same definition as the runs' DMF (:func:`maglev.metrics.dmf`): for each span of the
+    girder the largest |dynamic midspan deflection| over the largest |static midspan
+    deflection| under the same forces crawling across, with the same modes; the girder's DMF
+    is its largest span's. The forces ``forces[k]`` [N] at ``offsets[k]`` [m] (behind the
+    front force, <= 0) move at ``V`` [m/s] onto the girder from rest and across it, and the
+    girder vibrates freely for 2 s after the last force has left (:func:`modal_moving_forces`).
+    All girders of a line are identical and start from rest, so one girder stands for all.
+
+    What a coupled run's DMF would be if the magnets were constant forces: the difference
+    between the two is the vehicle's (and the roughness's) part of the girder's dynamic
+    increment, the rest is the girder's own moving-load response (speed parameter
+    :func:`speed_parameter`).
+
+    Parameters
+    ----------
+    line : maglev.guideway.GuidewayLine
+        The line (not rigid).
+    offsets, forces : array_like, shape (n_forces,)
+        Force positions behind the front one [m] and magnitudes [N], downward positive.
+    V : float
+        Speed [m/s], > 0.
+    dt : float, optional
+        Output step [s] (default: the time to travel 0.1 m, at most 2 ms).
+    rtol : float
+        Relative tolerance of the modal integration.
+
+    Returns
+    -------
+    float
+        The DMF [-].
+    """
+    if line.rigid:
+        raise ParameterError("moving_force_dmf: the line is rigid (no girder modes)")
+    V = check_range("V", V, 0.0, None, unit="m/s", lo_open=True)
+    off = np.atleast_1d(np.asarray(offsets, dtype=float))
+    F = np.atleast_1d(np.asarray(forces, dtype=float))
+    off = off - off.max()
+    modes = line.modes
+    train = -off.min()
+    dt = min(0.1 / V, 2e-3) if dt is None else check_range("dt", dt, 0.0, None, unit="s",
+                                                          lo_open=True)
+    t = np.arange(0.0, (modes.length + train) / V + 2.0, dt)
+    span = line.girder_length / line.n_spans
+    mids = (np.arange(line.n_spans) + 0.5) * span
+    w = modal_moving_forces(modes, F, off, V, t, mids, line.damping_ratio, rtol=rtol)
+    x_front = np.arange(0.0, modes.length + train + 0.01, 0.02)
+    static = line.static_midspan_envelope(off, F, x_front)[:line.n_spans]
+    return float((np.abs(w).max(axis=0) / static).max())

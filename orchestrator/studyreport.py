@@ -160,6 +160,84 @@ def dr_for_limit(agg, speed=DESIGN_SPEED_KMH, limit=GAP_LIMIT_MM):
     return None, text + f" (above {limit:g} mm at every DR)"
 
 
+def _case_scenario(row: dict):
+    """The scenario of a result row, from its ``config.train.*`` / ``config.guideway.*``
+    columns (strings when read back from results.csv: typed by the defaults)."""
+    from maglev import config
+    from maglev.scenario import build
+
+    cfg = config.defaults()
+    for table in ("train", "guideway"):
+        for key, default in cfg[table].items():
+            v = row.get(f"config.{table}.{key}")
+            if v is None or v == "":
+                continue
+            if isinstance(v, str) and not isinstance(default, str):
+                v = (v == "True") if isinstance(default, bool) else type(default)(float(v))
+            cfg[table][key] = v
+    return build(cfg)
+
+
+def girder_only_dmf(rows: list[dict], limit: int = 3) -> list[tuple[dict, float, float]]:
+    """For the ok rows of the largest DMF (at most ``limit``, each >= 1.1): (row, the DMF of
+    the same girder under the same train as constant moving forces, the speed parameter
+    V / (2 f_1 L) of its first span). This separates the girder's own moving-load response,
+    which neither the controller nor the roughness sets, from the vehicle's part."""
+    from maglev.moving_force import moving_force_dmf, speed_parameter
+
+    top = sorted((r for r in rows if r.get("status") == "ok" and r.get("dmf_max") not in (None, "")
+                  and float(r["dmf_max"]) >= 1.1), key=lambda r: -float(r["dmf_max"]))
+    out, seen = [], set()
+    for r in top:
+        sc = _case_scenario(r)
+        g = sc.girder
+        sig = (g.span_m, g.n_spans, g.deflection_ratio, g.damping_ratio, sc.V, sc.train.n_cars)
+        if sig in seen or sc.line.rigid:
+            continue
+        seen.add(sig)
+        d = moving_force_dmf(sc.line, sc.offsets, sc.magnet_forces_static(), sc.V)
+        out.append((r, d, speed_parameter(sc.V, g.span_m, g.EI, g.mass_per_length)))
+        if len(out) == limit:
+            break
+    return out
+
+
+def _dmf_reason(rows: list[dict]) -> str:
+    parts = []
+    for r, d, a in girder_only_dmf(rows):
+        run = float(r["dmf_max"])
+        parts.append(f"{r['study']} / {r['series']} / {float(r['x']):g} km/h: {d:.3f} against "
+                     f"the run's {run:.3f} (V / (2 f_1 L) {a:.3f}; the girder alone makes "
+                     f"{100 * (d - 1) / (run - 1):.0f} % of the run's dynamic increment"
+                     + (" and is at or above 1.1 by itself" if d >= 1.1 else "") + ")")
+    if not parts:
+        return UNEXPLAINED
+    return ("the same girder under the same train as constant moving forces (no vehicle "
+            "dynamics, no roughness: `maglev.moving_force.moving_force_dmf`) gives DMF "
+            + "; ".join(parts) + ". That part is the moving-load response of Table 2's "
+            "girder to this train's load pattern, which neither the controller nor the "
+            "roughness sets; the rest is the vehicle's dynamic forces (docs/model.md §8.2)")
+
+
+def _spread_reason(data: dict, rows: list[dict], study: str) -> str:
+    """Why a spread finding fails: the spread speed by speed, and over how many roughness
+    realisations it was measured (the causes measured: docs/model.md §8.2)."""
+    labels = list(data)
+    x = data[labels[0]][0]
+    V = np.array([data[k][1] for k in labels])
+    sp = (V.max(0) - V.min(0)) / V.mean(0)
+    seeds = {r.get("seed") for r in rows if r.get("study") == study}
+    text = ("the gap's spread over the series is " + ", ".join(
+        f"{100 * v:.1f} % at {xi:g}" for xi, v in zip(x, sp)) + " km/h")
+    if len(seeds) <= 1:
+        text += ("; it is one roughness realisation's: the max gap is one extreme of a gap "
+                 "history, and which magnet meets it where depends on the profile (rerun with "
+                 "`--seeds N` to judge the mean over N profiles)")
+    else:
+        text += f", on the mean over {len(seeds)} roughness seeds"
+    return text + "; docs/model.md §8.2 has the causes measured"
+
+
 def findings(agg: list[dict], rows: list[dict], energy: np.ndarray | None) -> list[dict]:
     """The findings of the paper (docs/model.md §8), each with the measured numbers and
     ``status`` "reproduced", "not reproduced" or "not measured", and the reason."""
@@ -248,14 +326,20 @@ def findings(agg: list[dict], rows: list[dict], energy: np.ndarray | None) -> li
             spread_g, where_g = _spread(g)
             spread_d, where_d = _spread(d) if d else (None, "")
             dmax = max(float(v[1].max()) for v in d.values()) if d else None
-            ok = spread_g <= lim and (spread_d is None or spread_d <= lim) and \
-                (study != "span-length" or (dmax is not None and dmax < 1.1))
+            dmf_ok = study != "span-length" or (dmax is not None and dmax < 1.1)
+            ok = spread_g <= lim and (spread_d is None or spread_d <= lim) and dmf_ok
+            reason = _spread_reason(g, rows, study) if spread_g > lim else ""
+            if not dmf_ok:
+                study_rows = [r for r in rows if r.get("study") == study]
+                reason += ("; " if reason else "") + "DMF: " + _dmf_reason(study_rows)
+            if spread_d is not None and spread_d > lim:
+                reason += ("; " if reason else "") + f"the DMF spread {100 * spread_d:.1f} %: {UNEXPLAINED}"
             add(f"{name} ({fig})", paper,
                 f"largest spread over the series at one speed: gap {100 * spread_g:.1f} % "
                 f"({where_g}), DMF {_fmt(None if spread_d is None else 100 * spread_d, '{:.1f}')} % "
                 f"({where_d}); DMF max {_fmt(dmax, '{:.3f}')}", ok,
                 f"spread (max - min) / mean <= {100 * lim:g} % at every speed"
-                + (", DMF < 1.1" if study == "span-length" else ""), reason=UNEXPLAINED)
+                + (", DMF < 1.1" if study == "span-length" else ""), reason=reason or UNEXPLAINED)
         else:
             add(f"{name} ({fig})", paper, f"study {study} not run", None,
                 f"spread <= {100 * lim:g} %")
@@ -307,7 +391,7 @@ def findings(agg: list[dict], rows: list[dict], energy: np.ndarray | None) -> li
         add("DMF stays below 1.1 in every case, with a small hump near 51 km/h",
             "< 1.1", f"DMF max over {len(dm)} cases {max(dm):.3f}{where}{hump}", max(dm) < 1.1,
             "DMF < 1.1 in every ok case (the hump is shown, not judged: the speed grid is coarse)",
-            reason=UNEXPLAINED)
+            reason=_dmf_reason(dmr) if max(dm) >= 1.1 else UNEXPLAINED)
     else:
         add("DMF stays below 1.1 in every case, with a small hump near 51 km/h", "< 1.1",
             "no case with a DMF", None, "DMF < 1.1")

@@ -157,3 +157,27 @@ def test_bad_parameters(call, name):
     with pytest.raises(ParameterError) as exc:
         call(modes)
     assert str(exc.value).startswith(name)
+
+
+def test_moving_force_dmf_against_fryba():
+    """The girder-only DMF of the train (the report's explanation of a DMF above 1.1) equals
+    Fryba's series superposed over the train's magnets, on the 40 m span at 120 km/h where
+    the coupled runs give 1.133: the closed form and the modal integration are independent;
+    1e-3 covers sampling the peak at 3 ms against 1 ms (measured 2e-5)."""
+    from maglev import config
+    from maglev.moving_force import moving_force_dmf
+    from maglev.scenario import build
+
+    sc = build(config.load(None, ["guideway.span_m=40", "train.speed_kmh=120"]))
+    F, off, V, g = sc.magnet_forces_static(), sc.offsets, sc.V, sc.girder
+    got = moving_force_dmf(sc.line, off, F, V)
+    t = np.arange(0.0, (g.span_m - off.min()) / V + 2.0, 1e-3)
+    w = sum(fryba_midspan_deflection(t + o / V, Fk, V, g.span_m, g.EI, g.mass_per_length,
+                                     g.damping_ratio, n_terms=sc.line.modes.n_modes)
+            for Fk, o in zip(F, off))
+    static = sc.line.static_midspan_envelope(off, F, np.arange(0.0, 70.0, 0.02))[0]
+    assert got == pytest.approx(np.abs(w).max() / static, rel=1e-3)
+    # the number docs/model.md §8.2 quotes: above 1.1 without any vehicle dynamics
+    assert got == pytest.approx(1.114, abs=2e-3)
+    with pytest.raises(ParameterError, match="rigid"):
+        moving_force_dmf(build(config.load(None, ["guideway.rigid=true"])).line, off, F, V)
