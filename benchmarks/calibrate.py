@@ -1,7 +1,8 @@
 """Measure the four calibration targets (issue 10, item 5) for the defaults or a candidate.
 
     python benchmarks/calibrate.py [--patch maglev.MODULE.NAME=VALUE ...] [--set KEY=VALUE ...]
-                                   [--quick] [--workers N] [--scheduler ADDRESS] [--out DIR]
+                                   [--quick] [--seeds N] [--engine cosim|reference]
+                                   [--workers N] [--scheduler ADDRESS] [--out DIR]
 
 Runs the cases of the ``calibrate`` study (orchestrator/studies.py) on Dask with the study
 machinery (:class:`orchestrator.study.Session`, results per case on disk, a rerun reuses
@@ -14,8 +15,15 @@ constants of the physics, e.g. ``--patch maglev.roughness.FRA_WHITE_ABOVE=0.2 --
 (the plain-Python components, which are the FMUs' models; the FMUs carry their own copy of
 ``maglev`` and do not see the constants) on the workers, with the constants set for the case
 and restored after it. ``--quick`` runs fewer cases (rigid track at 20, 60 and 120 km/h, the
-DMF case at 40 km/h only) for a first look. Not a test: about 2-4 minutes of one core per
-candidate (``--quick``: half).
+DMF case at 40 km/h only) for a first look. ``--seeds N`` runs every case over the roughness
+seeds 1..N and judges the gap targets on the means (:mod:`orchestrator.calibration`);
+``--engine reference`` runs the monolithic reference instead of the co-simulation (a
+candidate's constants are set for it the same way): about 25 s of 2 cores per candidate and
+seed, against 2-4 minutes of one core with the co-simulation (``--quick``: half). Not a test.
+Example, a band of 1.25-120 m (the key ``maglev.roughness.WAVELENGTH_MAX_M``)::
+
+    python benchmarks/calibrate.py --engine reference --seeds 4 --workers 2 \
+        --patch maglev.roughness.WAVELENGTH_MAX_M=120.0 --set controller.softness=0.65
 """
 
 from __future__ import annotations
@@ -53,6 +61,8 @@ def main() -> int:
     ap.add_argument("--patch", action="append", default=[], metavar="maglev.MODULE.NAME=VALUE")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     ap.add_argument("--quick", action="store_true", help="fewer cases (a first look)")
+    ap.add_argument("--seeds", type=int, help="roughness seeds 1..N (the targets on the means)")
+    ap.add_argument("--engine", choices=("cosim", "reference"), default="cosim")
     ap.add_argument("--workers", type=int, default=1)
     ap.add_argument("--scheduler")
     ap.add_argument("--fmus", default="build/fmus")
@@ -71,26 +81,32 @@ def main() -> int:
                 elif s["label"] == "DR 3000":
                     s["x_values"] = [40]
             over = {"calibrate": {"series": series}}
-        cases = study.plan("calibrate", base, over)
+        cases = study.plan("calibrate", base, over, seeds=args.seeds,
+                           engine="reference" if args.engine == "reference" else None)
     except MaglevError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    tag = hashlib.sha256(json.dumps([patch, args.set], sort_keys=True).encode()).hexdigest()[:10]
+    tag = hashlib.sha256(json.dumps([patch, args.set, args.seeds, args.engine],
+                                    sort_keys=True).encode()).hexdigest()[:10]
     if patch:
         for c in cases:
-            c["patch"], c["in_process"] = patch, True
+            c["patch"] = patch
+            # the reference sees the constants as it is; the co-simulation only in process
+            c["in_process"] = c["engine"] != "reference"
+            how = "reference" if c["engine"] == "reference" else "cosim in process"
             # the candidate is part of what decides the numbers, hence of the key
-            c["key"] = study.case_key(c["config"], f"cosim in process {json.dumps(patch, sort_keys=True)}",
+            c["key"] = study.case_key(c["config"], f"{how} {json.dumps(patch, sort_keys=True)}",
                                       study.project_version())
     out = Path(args.out or f"results/calibrate/{tag}")
     with study.Session(out, workers=args.workers, scheduler=args.scheduler, fmus_dir=args.fmus,
-                       need_fmus=not patch, quiet=True) as session:
+                       need_fmus=not patch and args.engine == "cosim", quiet=True) as session:
         session.run(cases)
         rows = study.rows_of(cases, session.store)
     study.write_csv(out / "results.csv", rows)
     targets = calibration.evaluate(rows)
     head = f"candidate {json.dumps(patch) if patch else 'the defaults'}" + \
-        (f", --set {' '.join(args.set)}" if args.set else "")
+        (f", --set {' '.join(args.set)}" if args.set else "") + \
+        (f", seeds 1-{args.seeds}" if args.seeds else "") + f", engine {args.engine}"
     text = "\n".join([head, "", *calibration.markdown(targets)])
     (out / "targets.md").write_text(text + "\n")
     print(text, flush=True)

@@ -56,6 +56,12 @@ FRA_W1 = 0.0233
 FRA_W2 = 0.131
 FRA_WHITE_ABOVE = 0.18
 
+#: Default band of a synthetic profile [m] (the spec's 1.25-100 m: the measured record's
+#: 1.25 m pitch to the longest wave that a 4.1 mm peak over a run's stretch leaves to the
+#: shorter ones; a longer one takes the peak and lowers the gaps, docs/model.md §8.1).
+WAVELENGTH_MIN_M = 1.25
+WAVELENGTH_MAX_M = 100.0
+
 #: Largest node spacing [m] of the spline through a synthetic profile. 0.05 m puts 25 nodes
 #: on the shortest default wavelength (1.25 m): the spline's relative error is then about
 #: (5/384)(2 pi h / lambda)^4 ~ 5e-5 in z and (1/24)(2 pi h / lambda)^3 ~ 7e-4 in z'.
@@ -543,8 +549,8 @@ def _grid_nodes(x0: float, x1: float, h: float) -> tuple[np.ndarray, int]:
 
 
 def synthetic_profile(x_start: float, x_end: float, level: str | None = "normal", seed: int = 1,
-                      psd_shape: str = "fra-white", wavelength_min_m: float = 1.25,
-                      wavelength_max_m: float = 100.0, n_frequencies: int = N_FREQUENCIES,
+                      psd_shape: str = "fra-white", wavelength_min_m: float | None = None,
+                      wavelength_max_m: float | None = None, n_frequencies: int = N_FREQUENCIES,
                       fade_in_m: float = 0.0) -> RoughnessProfile:
     """Synthetic profile by the spectral representation method, scaled to a level's peak.
 
@@ -574,8 +580,8 @@ def synthetic_profile(x_start: float, x_end: float, level: str | None = "normal"
         Seed (>= 0); the same seed gives the same profile on every machine.
     psd_shape : str
         One of :data:`PSD_SHAPES`.
-    wavelength_min_m, wavelength_max_m : float
-        Band [m].
+    wavelength_min_m, wavelength_max_m : float, optional
+        Band [m]; default :data:`WAVELENGTH_MIN_M`, :data:`WAVELENGTH_MAX_M` (1.25, 100 m).
     n_frequencies : int
         Number N of cosines.
     fade_in_m : float
@@ -590,6 +596,9 @@ def synthetic_profile(x_start: float, x_end: float, level: str | None = "normal"
     level = _check_level(level, allow_none=True)
     seed = check_int("roughness.seed", seed, 0)
     check_choice("roughness.psd_shape", psd_shape, PSD_SHAPES)
+    # read at call time, so that a calibration candidate can set the module's band
+    wavelength_min_m = WAVELENGTH_MIN_M if wavelength_min_m is None else wavelength_min_m
+    wavelength_max_m = WAVELENGTH_MAX_M if wavelength_max_m is None else wavelength_max_m
     lam_min = check_range("roughness.wavelength_min_m", wavelength_min_m, 0.0, None,
                           unit="m", lo_open=True)
     lam_max = check_range("roughness.wavelength_max_m", wavelength_max_m, lam_min, None,
@@ -766,8 +775,8 @@ def write_profile_csv(profile: RoughnessProfile, path, dx: float = 0.25) -> None
 
 def make_profile(level: str | None, seed: int = 1, file=None, x_start: float | None = None,
                  x_end: float | None = None, fade_in_m: float = 0.0,
-                 psd_shape: str = "fra-white", wavelength_min_m: float = 1.25,
-                 wavelength_max_m: float = 100.0) -> RoughnessProfile:
+                 psd_shape: str = "fra-white", wavelength_min_m: float | None = None,
+                 wavelength_max_m: float | None = None) -> RoughnessProfile:
     """The profile of a run, from the run configuration's ``[roughness]`` table.
 
     * ``level == "none"``: zero, whatever else is given (the file is not read);
@@ -791,8 +800,8 @@ def make_profile(level: str | None, seed: int = 1, file=None, x_start: float | N
         Fade-in length [m] from x_start.
     psd_shape : str
         One of :data:`PSD_SHAPES`, for a synthetic profile.
-    wavelength_min_m, wavelength_max_m : float
-        Band of a synthetic profile [m].
+    wavelength_min_m, wavelength_max_m : float, optional
+        Band of a synthetic profile [m]; default the module's (1.25, 100 m).
     """
     if x_start is None or x_end is None:
         raise ParameterError("make_profile: x_start and x_end (the stretch the train runs on, "

@@ -14,6 +14,9 @@ The ``paper`` controller preset and the default roughness are calibrated so that
    gap is above 4 mm at DR 1800 and within it at DR 2200 (``criterion`` solves it to 1 %);
 4. ``dmf``: the DMF is below 1.1 in every case (here: every case of the study with girders).
 
+With ``--seeds N`` the first three are judged on the mean over the N roughness seeds at each
+speed and DR, the DMF on every case.
+
 ``python benchmarks/calibrate.py`` measures them for the defaults or for a *candidate* (a set
 of module constants, ``--patch maglev.roughness.FRA_WHITE_ABOVE=0.2``) on the study machinery
 (Dask); ``python -m orchestrator study calibrate`` measures them at the defaults with the FMUs
@@ -34,11 +37,22 @@ DMF_LIMIT = 1.1
 
 
 def _pts(rows, series, metric="airgap_max_mm"):
-    """Sorted (x, value) arrays of the ok rows of one series of the calibrate study."""
-    p = sorted((float(r["x"]), float(r[metric])) for r in rows
-               if r.get("study") == "calibrate" and r.get("series") == series
-               and r.get("status") == "ok" and r.get(metric) not in (None, ""))
-    return (np.array([a for a, _ in p]), np.array([b for _, b in p])) if p else None
+    """Sorted (x, value) arrays of the ok rows of one series of the calibrate study; with
+    several roughness seeds (``--seeds N``) the value at each x is their mean."""
+    by_x: dict = {}
+    for r in rows:
+        if r.get("study") == "calibrate" and r.get("series") == series \
+                and r.get("status") == "ok" and r.get(metric) not in (None, ""):
+            by_x.setdefault(float(r["x"]), []).append(float(r[metric]))
+    if not by_x:
+        return None
+    xs = sorted(by_x)
+    return np.array(xs), np.array([np.mean(by_x[x]) for x in xs])
+
+
+def n_seeds(rows) -> int:
+    """How many roughness seeds the calibrate rows hold."""
+    return len({str(r.get("seed")) for r in rows if r.get("study") == "calibrate"}) or 1
 
 
 def crossover(xd, gd, xr, gr):
@@ -91,13 +105,15 @@ def evaluate(rows: list[dict]) -> list[dict]:
         out.append(dict(target="crossover", paper="crossover ~60 km/h",
                         criterion="crossover in 50-70 km/h", measured="not run", value=None,
                         ok=None))
-    dr = {}
+    per_dr: dict = {}
     for r in rows:
         if r.get("study") == "calibrate" and str(r.get("series", "")).startswith("DR ") \
                 and abs(float(r["x"]) - 110.0) < 1e-9:
             g = r.get("airgap_max_mm") if r.get("status") == "ok" else None
             # a failed probe (a magnet touched the rail) is beyond any limit
-            dr[float(r["series"].split()[1])] = float("inf") if g in (None, "") else float(g)
+            per_dr.setdefault(float(r["series"].split()[1]), []).append(
+                float("inf") if g in (None, "") else float(g))
+    dr = {d: float(np.mean(v)) for d, v in per_dr.items()}
     lo, hi = DR_WINDOW
     if lo in dr and hi in dr:
         pts = sorted(dr.items())
@@ -128,6 +144,11 @@ def evaluate(rows: list[dict]) -> list[dict]:
     else:
         out.append(dict(target="dmf", paper="DMF < 1.1", criterion="DMF < 1.1",
                         measured="not run", value=None, ok=None))
+    n = n_seeds(rows)
+    if n > 1:
+        for t in out:
+            if t["target"] != "dmf" and t["ok"] is not None:
+                t["measured"] += f"; the mean over {n} roughness seeds"
     return out
 
 

@@ -72,6 +72,26 @@ def test_targets_on_hand_made_rows():
     assert "**met**" in "\n".join(calibration.markdown(calibration.evaluate(rows)))
 
 
+def test_targets_on_the_mean_over_seeds():
+    """With --seeds the gap targets use the mean at each speed and DR: seed 1 alone has no
+    crossover (deflection 1.0 / 2.0 / 3.0 against rigid 3.2 mm everywhere), seed 2's rigid
+    track is 1.2 mm: the mean 2.2 mm is crossed at 60 + 20 * 0.2 / 1.0 = 64 km/h. DR: seed 1
+    4.3 / 3.9, seed 2 4.1 / 3.7 mm at DR 1800 / 2200: means 4.2 / 3.8, 4 mm halfway."""
+    rows = []
+    for seed, rigid, (g18, g22) in ((1, 3.2, (4.3, 3.9)), (2, 1.2, (4.1, 3.7))):
+        rows += [dict(_row("roughness only", x, rigid), seed=seed) for x in (20, 60, 120)]
+        rows += [dict(_row("deflection only", x, g), seed=seed)
+                 for x, g in ((40, 1.0), (60, 2.0), (80, 3.0))]
+        rows += [dict(_row("DR 1800", 110, g18), seed=seed), dict(_row("DR 2200", 110, g22), seed=seed)]
+    t = {r["target"]: r for r in calibration.evaluate(rows)}
+    assert t["crossover"]["value"] == pytest.approx(64.0, rel=1e-12) and t["crossover"]["ok"]
+    assert t["dr"]["value"] == pytest.approx(math.sqrt(1800 * 2200), rel=1e-9)
+    assert "the mean over 2 roughness seeds" in t["flat"]["measured"]
+    one = {r["target"]: r for r in calibration.evaluate([r for r in rows if r["seed"] == 1])}
+    assert one["crossover"]["ok"] is False
+    assert "roughness seeds" not in one["flat"]["measured"]
+
+
 def test_crossover_edges():
     """No crossing in the range gives None; deflection above roughness from the lowest
     common speed gives that speed."""
