@@ -105,7 +105,7 @@ def plan(name: str, base: dict, overrides: dict | None = None, seeds: int | None
     Returns a list of dicts ``{key, study, series, x, seed, engine, config, timeseries}``, one
     per study, series, x value and seed (``seeds`` N: roughness seeds 1..N; None: the base
     configuration's seed). The same configuration in two studies has the same key and runs
-    once.
+    once; so does a case without roughness (``roughness.level = "none"``) over the seeds.
     """
     version = version or project_version()
     out = []
@@ -122,7 +122,10 @@ def plan(name: str, base: dict, overrides: dict | None = None, seeds: int | None
                     c2 = mconfig.merge(c1, S.nested({t["x_key"]: x}), where=f" (study.{sname}.x_values)")
                     for seed in seed_list:
                         cfg = mconfig.merge(c2, {"roughness": {"seed": seed}})
-                        out.append({"key": case_key(cfg, eng, version), "study": sname,
+                        # without roughness the seed changes nothing: one run stands for all
+                        kcfg = cfg if cfg["roughness"]["level"] != "none" else \
+                            mconfig.merge(c2, {"roughness": {"seed": seed_list[0]}})
+                        out.append({"key": case_key(kcfg, eng, version), "study": sname,
                                     "series": s["label"], "x": x, "seed": seed, "engine": eng,
                                     "config": cfg, "timeseries": list(t.get("timeseries", []))})
         except ConfigError as e:

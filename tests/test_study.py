@@ -67,7 +67,10 @@ def test_plan_is_data_keys_dedupe_and_seeds():
     # "deflection and roughness" of Fig. 6 is "normal" of Fig. 7: the same cases, once
     assert len({c["key"] for c in speed} & {c["key"] for c in rough}) == len(t["x_values"])
     mc = plan("speed", base, {"speed": {"x_values": [110]}}, seeds=3, version=v)
-    assert [c["seed"] for c in mc] == [1, 2, 3] * 3 and len({c["key"] for c in mc}) == 9
+    assert [c["seed"] for c in mc] == [1, 2, 3] * 3
+    # deflection only (no roughness) is one run for the three seeds, the other two series 3 each
+    defl = {c["key"] for c in mc if c["config"]["roughness"]["level"] == "none"}
+    assert len(defl) == 1 and len({c["key"] for c in mc}) == 7
     c0 = mc[0]["config"]
     assert case_key(c0, "cosim", v) != case_key(c0, "reference", v) != case_key(c0, "cosim", v + "x")
     assert {n for n, _ in studies.resolve("all")} == set(studies.ALL) and "controllers" not in studies.ALL
