@@ -110,12 +110,17 @@ def plot_energy(path: Path, energy: np.ndarray, title: str) -> None:
 
 
 # ------------------------------------------------------------------------------ findings
-def _spread(data: dict) -> tuple[float, str]:
-    """Largest (max - min) / mean over the series at one x, and where: "at X, A .. B"."""
+def _spreads(data: dict):
+    """(labels, x, values per series, (max - min) / mean over the series at each x)."""
     labels = list(data)
     x = data[labels[0]][0]
     V = np.array([data[k][1] for k in labels])
-    sp = (V.max(0) - V.min(0)) / V.mean(0)
+    return labels, x, V, (V.max(0) - V.min(0)) / V.mean(0)
+
+
+def _spread(data: dict) -> tuple[float, str]:
+    """Largest (max - min) / mean over the series at one x, and where: "at X, A .. B"."""
+    labels, x, V, sp = _spreads(data)
     i = int(np.argmax(sp))
     lo, hi = labels[int(np.argmin(V[:, i]))], labels[int(np.argmax(V[:, i]))]
     return float(sp[i]), f"at {x[i]:g} km/h: {lo} {V[:, i].min():.3g} to {hi} {V[:, i].max():.3g}"
@@ -178,11 +183,13 @@ def _case_scenario(row: dict):
     return build(cfg)
 
 
-def girder_only_dmf(rows: list[dict], limit: int = 3) -> list[tuple[dict, float, float]]:
+def girder_only_dmf(rows: list[dict], limit: int = 3,
+                    cache: dict | None = None) -> list[tuple[dict, float, float]]:
     """For the ok rows of the largest DMF (at most ``limit``, each >= 1.1): (row, the DMF of
     the same girder under the same train as constant moving forces, the speed parameter
     V / (2 f_1 L) of its first span). This separates the girder's own moving-load response,
-    which neither the controller nor the roughness sets, from the vehicle's part."""
+    which neither the controller nor the roughness sets, from the vehicle's part. ``cache``
+    (girder and speed -> result) saves the solve (seconds) when several findings ask."""
     from maglev.moving_force import moving_force_dmf, speed_parameter
 
     top = sorted((r for r in rows if r.get("status") == "ok" and r.get("dmf_max") not in (None, "")
@@ -195,16 +202,22 @@ def girder_only_dmf(rows: list[dict], limit: int = 3) -> list[tuple[dict, float,
         if sig in seen or sc.line.rigid:
             continue
         seen.add(sig)
-        d = moving_force_dmf(sc.line, sc.offsets, sc.magnet_forces_static(), sc.V)
-        out.append((r, d, speed_parameter(sc.V, g.span_m, g.EI, g.mass_per_length)))
+        if cache is None or sig not in cache:
+            res = (moving_force_dmf(sc.line, sc.offsets, sc.magnet_forces_static(), sc.V),
+                   speed_parameter(sc.V, g.span_m, g.EI, g.mass_per_length))
+            if cache is not None:
+                cache[sig] = res
+        else:
+            res = cache[sig]
+        out.append((r, *res))
         if len(out) == limit:
             break
     return out
 
 
-def _dmf_reason(rows: list[dict]) -> str:
+def _dmf_reason(rows: list[dict], cache: dict | None = None) -> str:
     parts = []
-    for r, d, a in girder_only_dmf(rows):
+    for r, d, a in girder_only_dmf(rows, cache=cache):
         run = float(r["dmf_max"])
         parts.append(f"{r['study']} / {r['series']} / {float(r['x']):g} km/h: {d:.3f} against "
                      f"the run's {run:.3f} (V / (2 f_1 L) {a:.3f}; the girder alone makes "
@@ -222,10 +235,7 @@ def _dmf_reason(rows: list[dict]) -> str:
 def _spread_reason(data: dict, rows: list[dict], study: str) -> str:
     """Why a spread finding fails: the spread speed by speed, and over how many roughness
     realisations it was measured (the causes measured: docs/model.md §8.2)."""
-    labels = list(data)
-    x = data[labels[0]][0]
-    V = np.array([data[k][1] for k in labels])
-    sp = (V.max(0) - V.min(0)) / V.mean(0)
+    _, x, _, sp = _spreads(data)
     seeds = {r.get("seed") for r in rows if r.get("study") == study}
     text = ("the gap's spread over the series is " + ", ".join(
         f"{100 * v:.1f} % at {xi:g}" for xi, v in zip(x, sp)) + " km/h")
@@ -242,6 +252,7 @@ def findings(agg: list[dict], rows: list[dict], energy: np.ndarray | None) -> li
     """The findings of the paper (docs/model.md §8), each with the measured numbers and
     ``status`` "reproduced", "not reproduced" or "not measured", and the reason."""
     out = []
+    solved: dict = {}        # girder-only DMFs, asked for by findings 4 and 8
 
     def add(statement, paper, measured, ok, criterion, reason=WHY):
         status = "not measured" if ok is None else ("reproduced" if ok else "not reproduced")
@@ -331,7 +342,7 @@ def findings(agg: list[dict], rows: list[dict], energy: np.ndarray | None) -> li
             reason = _spread_reason(g, rows, study) if spread_g > lim else ""
             if not dmf_ok:
                 study_rows = [r for r in rows if r.get("study") == study]
-                reason += ("; " if reason else "") + "DMF: " + _dmf_reason(study_rows)
+                reason += ("; " if reason else "") + "DMF: " + _dmf_reason(study_rows, solved)
             if spread_d is not None and spread_d > lim:
                 reason += ("; " if reason else "") + f"the DMF spread {100 * spread_d:.1f} %: {UNEXPLAINED}"
             add(f"{name} ({fig})", paper,
@@ -391,7 +402,7 @@ def findings(agg: list[dict], rows: list[dict], energy: np.ndarray | None) -> li
         add("DMF stays below 1.1 in every case, with a small hump near 51 km/h",
             "< 1.1", f"DMF max over {len(dm)} cases {max(dm):.3f}{where}{hump}", max(dm) < 1.1,
             "DMF < 1.1 in every ok case (the hump is shown, not judged: the speed grid is coarse)",
-            reason=_dmf_reason(dmr) if max(dm) >= 1.1 else UNEXPLAINED)
+            reason=_dmf_reason(dmr, solved) if max(dm) >= 1.1 else UNEXPLAINED)
     else:
         add("DMF stays below 1.1 in every case, with a small hump near 51 km/h", "< 1.1",
             "no case with a DMF", None, "DMF < 1.1")

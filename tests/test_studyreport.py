@@ -32,6 +32,10 @@ def test_dmf_above_limit_is_explained_by_the_girder_alone():
     span = _find(found, "Span length")
     assert span["status"] == "not reproduced"           # the DMF, the gaps are within 20 %
     assert "DMF: the same girder" in span["why"] and "spread over the series" not in span["why"]
+    # the two findings share one solve per girder and speed
+    cache = {}
+    first = R.girder_only_dmf([row], cache=cache)
+    assert len(cache) == 1 and R.girder_only_dmf([row], cache=cache) == first
 
 
 def test_spread_reason_lists_every_speed_and_the_seeds():
