@@ -166,7 +166,7 @@ class VehicleComponent(Component):
         E = np.zeros((13, 6))
         E[10:13, 0:3] = -op.R / op.L0 * np.eye(3)
         E[7:10, 3:6] = np.diag(-op.F0 / (car.params.m_b * op.i0 ** 2))
-        self._E = E
+        self._E_nl = E           # (not _E: the base class keeps its Taylor matrix there)
         self._F0_i02 = op.F0 / op.i0 ** 2
 
     def _make_step(self, h):
@@ -222,8 +222,8 @@ class VehicleComponent(Component):
         # remainder n(s) = n0 + n1 s + n2 s^2 / 2 over the step, int e^{A (t - s)} E s^j / j! ds
         half = self._make_step(0.5 * h)[:13]
         full = self._make_step(h)[:13]
-        _, Gh = hold_matrices(self._Af, self._E, 0.5 * h, 2)
-        _, Gf = hold_matrices(self._Af, self._E, h, 2)
+        _, Gh = hold_matrices(self._Af, self._E_nl, 0.5 * h, 2)
+        _, Gf = hold_matrices(self._Af, self._E_nl, h, 2)
         return full, half, np.hstack(Gf), np.hstack(Gh)
 
     def _remainder(self, xf, r):
