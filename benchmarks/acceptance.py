@@ -47,6 +47,10 @@ CASES = {
     "1 car": (("train.cars=1",), "own"),
     "4 cars": (("train.cars=4",), "own"),
     "foreign PD": ((), "pd"),
+    "nonlinear": (("vehicle.magnet=nonlinear",), "own"),
+    "PD no state": ((), "pd-stateless"),
+    "150 km/h": (("train.speed_kmh=150",), "own"),
+    "3 cars 3-span": (("train.cars=3", "guideway.girders=2", "guideway.spans_per_girder=3"), "own"),
 }
 
 
@@ -58,21 +62,23 @@ def pd_law(kp=3400.0, kd=32.0, kc=3000.0, R=12.8) -> LinearController:
                             Dc=np.hstack([(R + kc) * kp * eye, (R + kc) * kd * eye, -kc * eye]))
 
 
-def case_scenario(name):
+def case_scenario(name, extra=()):
     sets, _ = CASES[name]
-    return scenario.build(config.load(None, list(sets)))
+    return scenario.build(config.load(None, list(sets) + list(extra)))
 
 
 def reference(name, cache: Path):
     """The case's monolithic reference, solved once and kept in ``cache``."""
     from maglev.reference import solve_reference
 
-    f = cache / (name.replace(" ", "_").replace("/", "") + ".pkl")
+    # the stateless PD is the same law as the PD: one reference
+    key = "foreign PD" if CASES[name][1].startswith("pd") else name
+    f = cache / (key.replace(" ", "_").replace("/", "") + ".pkl")
     if f.is_file():
         return pickle.loads(f.read_bytes())
     sc = case_scenario(name)
     t0 = time.perf_counter()
-    ref = solve_reference(sc, pd_law() if CASES[name][1] == "pd" else None)
+    ref = solve_reference(sc, pd_law() if CASES[name][1].startswith("pd") else None)
     ref.info["reference_wall_s"] = time.perf_counter() - t0
     cache.mkdir(parents=True, exist_ok=True)
     tmp = f.with_suffix(".tmp")
@@ -81,14 +87,17 @@ def reference(name, cache: Path):
     return ref
 
 
-def build_pd_fmu(out: Path) -> Path:
-    """The foreign PD controller FMU of the tests, built with plain pythonfmu."""
+def build_pd_fmu(out: Path, state: bool = True) -> Path:
+    """The foreign PD controller FMU of the tests, built with plain pythonfmu (``state``:
+    with fmi2GetFMUstate / fmi2SetFMUstate, ``--handle-state``; without: pythonfmu's
+    default, ``canGetAndSetFMUstate = false``)."""
     from pythonfmu.builder import FmuBuilder
 
     script = Path(__file__).resolve().parents[1] / "tests" / "foreign" / "pd_controller_fmu.py"
+    out = out / ("state" if state else "stateless")
     out.mkdir(parents=True, exist_ok=True)
     return Path(FmuBuilder.build_FMU(script, dest=out / "PDController.fmu",
-                                     needsExecutionTool=False, canGetAndSetFMUstate=True))
+                                     needsExecutionTool=False, canGetAndSetFMUstate=state))
 
 
 def compare(sc, res, ref) -> dict:
@@ -121,12 +130,14 @@ def meets_bounds(e, sample_s=0.001) -> bool:
     return abs(e["max_gap_err"]) < 0.005 and abs(e.get("dmf_err", 0.0)) < 0.002
 
 
-def run_case(name, cache, fmus, pd_fmu, **kw):
+def run_case(name, cache, fmus, pd_fmu, sets=(), **kw):
+    """One case at the defaults of ``run`` (and ``sets``); ``pd_fmu``: {"pd": FMU with state
+    support, "pd-stateless": without}."""
     from orchestrator.run import cosimulate
 
-    sc = case_scenario(name)
+    sc = case_scenario(name, sets)
     ref = reference(name, cache)
-    ctrl = pd_fmu if CASES[name][1] == "pd" else None
+    ctrl = pd_fmu.get(CASES[name][1])
     res, m, _ = cosimulate(sc, fmus=fmus, controller_fmu=ctrl, **kw)
     e = compare(sc, res, ref)
     e.update(name=name, ref_message=ref.message, wall_s=res.info["wall_time_s"], n_steps=res.info["n_steps"],
@@ -143,6 +154,9 @@ def main(argv=None) -> int:
     ap.add_argument("--cases", default=",".join(CASES))
     ap.add_argument("--refs-only", action="store_true")
     ap.add_argument("--fmus", default="build/fmus")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="an override for every case's co-simulation (not its reference), "
+                         "e.g. cosim.method=controlled for the previous default")
     args = ap.parse_args(argv)
     cache = Path(args.cache)
     names = [n.strip() for n in args.cases.split(",") if n.strip()]
@@ -153,13 +167,13 @@ def main(argv=None) -> int:
             print(f"{n}: reference {ref.status}, {time.perf_counter() - t0:.1f} s", flush=True)
         return 0
     fmus = fmu_paths(args.fmus)
-    pd = build_pd_fmu(cache / "pd")
+    pd = {"pd": build_pd_fmu(cache / "pd"), "pd-stateless": build_pd_fmu(cache / "pd", False)}
     print("| case | max gap [mm] (ref) | max-gap error | DMF (ref) | DMF error | steps (rejected) "
           "| stepping [s] | sim [s] |")
     print("|---|---|---|---|---|---|---|---|")
     ok = True
     for n in names:
-        e = run_case(n, cache, fmus, pd)
+        e = run_case(n, cache, fmus, pd, args.set)
         good = meets_bounds(e)
         ok &= good
         dm = (f"{e['dmf']:.4f} ({e['dmf_ref']:.4f}) | {100 * e['dmf_err']:+.3f} %"

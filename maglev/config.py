@@ -70,13 +70,14 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "parameters": ({}, dict, None),
     },
     "cosim": {
-        "method": ("controlled", str, None),         # checked against the orchestrator's registry
+        "method": ("loop", str, None),               # checked against the orchestrator's registry
         "step_s": (0.0, float, (0.0, 0.1)),          # 0 = the method's default
-        "rtol": (0.03, float, (1e-8, 1.0)),          # controlled: relative tolerance
-        "atol": (0.003, float, (1e-10, 1.0)),        # controlled: absolute (of the nominal values)
-        "min_step_s": (1e-5, float, (1e-7, 0.1)),    # controlled: smallest step
-        "max_step_s": (0.05, float, (1e-4, 0.1)),    # controlled: largest step
-        "loop_rtol": (0.004, float, (0.0, 0.1)),     # controlled: the loop pilot's (0 = off)
+        # loop / controlled: relative and absolute tolerance (0: the method's own default)
+        "rtol": (0.0, float, (1e-8, 1.0), (0.0, "the method's default")),
+        "atol": (0.0, float, (1e-10, 1.0), (0.0, "the method's default")),
+        "min_step_s": (1e-5, float, (1e-7, 0.1)),    # loop / controlled: smallest step
+        "max_step_s": (0.05, float, (1e-4, 0.1)),    # loop / controlled: largest step
+        "loop_rtol": (0.004, float, (0.0, 0.1)),     # loop / controlled: the loop pilot's (0 = off)
         "controller_period_s": (0.0, float, (0.0, 0.1)),
         "tolerance": (1e-6, float, (1e-14, 1.0)),
         "max_iterations": (10, int, (1, 1000)),

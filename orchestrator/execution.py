@@ -134,7 +134,10 @@ class Execution:
                         step_median_s=float(np.median(steps)) if steps.size else None,
                         step_max_s=float(steps.max()) if steps.size else None,
                         fmu_state_saves=getattr(m, "n_state_saves", 0),
-                        fmu_state_restores=getattr(m, "n_state_restores", 0))
+                        fmu_state_restores=getattr(m, "n_state_restores", 0),
+                        loop_iterations=getattr(m, "n_loop_iterations", 0),
+                        jacobian_probes=getattr(m, "n_probes", 0),
+                        steps_over_tolerance=getattr(m, "n_over_tolerance", 0))
         if m.status in ("failed", "interrupted"):
             res.status, res.message = m.status, m.message
         return res

@@ -83,6 +83,8 @@ class Master:
     default_step = 0.006
     #: whether the execution chooses the step (from the error estimate of ``try_step``)
     variable_step = False
+    #: the coupling whose loop pilot bounds the step (orchestrator/pilot.py), or None
+    pilot_method = None
 
     def __init__(self, system, h: float, *, rates: bool = True, tolerance: float = 1e-6,
                  max_iterations: int = 10, controller_period: float = 0.0, progress: bool = False):
@@ -512,6 +514,7 @@ class Controlled(GaussSeidel):
     order = 2
     default_step = 0.002            # the first step; the controller takes it from there
     variable_step = True
+    pilot_method = "gauss-seidel"
     options = {"rtol": 0.03, "atol": 0.003, "min_step": 1e-5, "max_step": 0.05}
 
     def __init__(self, system, h, *, rtol: float = 0.03, atol: float = 0.003,
@@ -640,17 +643,461 @@ class Controlled(GaussSeidel):
             self._saved = None
 
 
+
+class LoopCoupled(Controlled):
+    """The levitation loops solved at every step's end (``loop``): each car and its
+    controller coupled through their probed interface Jacobians, with Hermite-consistent
+    input slopes.
+
+    Every FMU takes an input with a paired rate as a straight line over the step. Within a
+    car's levitation loop (vehicle <-> controller) the two lines are the unknowns: the car's
+    voltage slope ``s_v`` and the controller's gap slope ``s_g``. For each, the line is chosen
+    with the integral of the Hermite cubic through the consistent values and rates at both
+    ends of the step::
+
+        s = (u_1 - u_0) / h + (u'_0 - u'_1) / 6
+
+    where ``u_0, u'_0`` are the consistent values at t_k (the previous step's) and ``u_1,
+    u'_1`` the values the FMUs reach at t_k+1 with those slopes. For a linear car and
+    controller the end values are affine in the slopes (and the controller's outputs, with
+    direct feedthrough, in the inputs set at t_k+1)::
+
+        y_1 = y_g + J (s_v - s_v,g)                  car: gap, gap rate, current
+        c_1 = c_g + K (s_g - s_g,g) + F (y_1 - y_g)  controller: voltage, voltage rate
+
+    so one step with guessed slopes (the rates at t_k, gauss-seidel's), a 6x6 solve per car
+    and one more step from the saved state (fmi2SetFMUstate) with the solved slopes give the
+    consistent end values; the loop is then exact up to the shape of its inputs over the step
+    (a line instead of the cubic). ``J``, ``K`` and ``F`` are probed per car and step size
+    (perturbed steps from the saved state, set-and-read for ``F``) and cached: the components
+    are linear time-invariant, so they are the same at every step of that size. With the
+    nonlinear magnet (or any FMU whose sensitivities change) the solve is repeated with the
+    same Jacobians (quasi-Newton) until the slopes are consistent to ``LOOP_TOL`` of the
+    tolerance (at most ``MAX_LOOP_ITERATIONS`` re-steps; what is left enters the estimate).
+
+    The guideway takes the forces along their rates at t_k and gives the surface under the
+    magnets as the Hermite cubic over the step, as in gauss-seidel.
+
+    Estimate (scaled as :class:`Controlled`'s): the force defect ``|F_1 - F_0 - h F'_0|``
+    (the guideway's input), and per loop the distance of the solved line's end from the
+    consistent end value, ``h |u'_0 - u'_1| / 6`` (the cubic's curvature that the line does
+    not follow: the difference from the secant coupling, which ends on ``u_1``) for the gap
+    and, as the current error it drives through the coil, ``h |v'_0 - v'_1| / 6 * h / (2
+    L_0)`` for the voltage; for a controller without voltage rates the curvature comes from
+    two consecutive secants. Order 2 (force, gap), 3 (current).
+
+    A controller FMU that cannot save its state (``canGetAndSetFMUstate = false``) is
+    stepped once per step: the car first with the guessed voltage slope (its state saved),
+    then the controller with the gap slope from the car's end values, then the car's loop
+    solved with the controller's slope fixed and the car re-stepped. Such a system cannot be
+    rolled back, so no step is rejected: the step controller works from an estimate
+    multiplied by ``NO_ROLLBACK_SAFETY`` (steps at a fraction of the tolerance), and steps
+    whose estimate exceeded the tolerance are counted (``n_over_tolerance``).
+    """
+
+    name = "loop"
+    order = 2
+    default_step = 0.004
+    variable_step = True
+    options = {"rtol": 0.1, "atol": 0.01, "min_step": 1e-5, "max_step": 0.05}
+    #: the levitation loop's pilot (orchestrator/pilot.py) runs this method's own exchange
+    pilot_method = "loop"
+    #: the slopes are solved again until their residual is below this fraction of the estimate's scale
+    LOOP_TOL = 0.05
+    MAX_LOOP_ITERATIONS = 3
+    NO_ROLLBACK_SAFETY = 2.0
+    FORCE_WEIGHT = 1.0
+
+    def __init__(self, system, h, **kw):
+        # the cars and the guideway must save their state; a controller may not
+        Master.__init__(self, system, h, **{k: v for k, v in kw.items()
+                                            if k not in self.options})
+        for inst in [system.guideway, *system.cars]:
+            if not getattr(inst, "can_get_and_set_state", True):
+                raise ParameterError(f"--method {self.name} re-steps the cars from saved states, "
+                                     f"but {Path(inst.path).name} ({inst.name}) declares "
+                                     f"canGetAndSetFMUstate = false")
+        o = {**self.options, **{k: v for k, v in kw.items() if k in self.options}}
+        self.rtol, self.atol = float(o["rtol"]), float(o["atol"])
+        self.min_step, self.max_step = float(o["min_step"]), float(o["max_step"])
+        #: the largest step the roughness allows: the surface under a magnet over a step is
+        #: the cubic through its ends, which must follow the shortest roughness wavelength
+        #: (maglev.roughness.WAVELENGTH_MIN_M, read now) in WAVELENGTH_STEPS steps
+        self.roughness_step = self.roughness_step_bound(system.sc)
+        self.max_step = max(min(self.max_step, self.roughness_step), self.min_step)
+        self.n_rejected = self.n_state_saves = self.n_state_restores = 0
+        self.n_loop_iterations = 0          # re-steps of a car beyond the first (nonlinear)
+        self.n_probes = 0                   # perturbed steps that measured the Jacobians
+        self.n_over_tolerance = 0           # accepted steps above the tolerance (no rollback)
+        #: the largest residual of the solved slopes after a car's last re-step, as a fraction
+        #: of the estimate's scale (rounding for linear FMUs; the nonlinear magnet's remainder)
+        self.max_loop_residual = 0.0
+        self._saved = None
+        self._c = [None] * self.nc
+        sc = system.sc
+        self._V = sc.V
+        if sc.line.rigid:
+            self._supports = np.zeros(0)
+        else:
+            n_sup = sc.line.n_girders * sc.girder.n_spans + 1
+            self._supports = np.arange(n_sup) * sc.girder.span_m
+        self._L0 = float(np.max(sc.op.L0))
+        self._abs = self.atol * np.concatenate([self.i0, self.F0, np.full(self.nm, self.z0)])
+        self._nom = np.concatenate([self.i0, self.F0, np.full(self.nm, self.z0)])
+        self._store = [self._gw_u, self.r, self.rd, self.mid, self.gap, self.gapd, self.cur,
+                       self.v, self.vr, self._hpa]
+        self.ctrl_stateful = all(getattr(c, "can_get_and_set_state", True) for c in system.ctrls)
+        self._rollback = self.ctrl_stateful
+        # the state-saving instances: all of them, or without the controllers
+        self._saving = system.instances if self.ctrl_stateful else [system.guideway, *system.cars]
+        L = system.layouts
+        ki = L["ctrl_in"]
+        self._ki_g = ki["airgap"] if "airgap" in ki else None
+        self._ki_gr = ki["airgap_rate"] if "airgap_rate" in ki else None
+        self._jac: dict = {}                # (car, h) -> (J, K) ; car -> F
+        self._feed: dict = {}
+        self._impulse = np.zeros(self.nm)   # the force impulse the guideway has missed
+        self._impulse_h = 0.0               # the step it was missed over [s]
+        self._carry = np.zeros(self.nm)
+        self._prev_sv = [None] * self.nc    # the last accepted voltage slopes (no voltage rates)
+        self._s_v_now = [None] * self.nc
+        self._prev_h = None
+
+    def release(self):
+        if self._saved is not None:
+            for inst, s in zip(self._saving, self._saved):
+                try:
+                    inst.free_state(s)
+                except Exception:       # a failed FMU may refuse; nothing is lost
+                    pass
+            self._saved = None
+
+    def jacobians(self, k: int, h: float):
+        """``(J, K, F)`` probed for car ``k`` at step ``h`` [s] (None where not probed yet):
+        ``J`` (9, 3) the car's gaps, gap rates and currents per voltage slope; ``K`` (6, 3)
+        the controller's voltages and voltage rates per gap slope (zeros for a controller
+        that cannot save its state); ``F`` (6, 9) the controller outputs' direct feedthrough
+        from its gap, gap rate and current inputs."""
+        J, K = self._jac.get((k, h), (None, None))
+        return J, K, self._feed.get(k)
+
+    # -- probing --------------------------------------------------------------------------
+    def _car_outputs(self, y):
+        gap, gapd, cur = self._co[:3]
+        return np.concatenate([y[gap], y[gapd], y[cur]])
+
+    def _ctrl_outputs(self, c):
+        v = c[self._ko_v]
+        vr = c[self._ko_vr] if self.sys.has_vrate else np.zeros(3)
+        return np.concatenate([v, vr])
+
+    def _ctrl_inputs(self, y, s_g):
+        """The controller's inputs from the car's outputs ``y``, its gap slope ``s_g``."""
+        u = y[self.sys.ctrl_src].copy()
+        if self._ki_gr is not None and s_g is not None:
+            u[self._ki_gr] = s_g
+        return u
+
+    def _step_car(self, k, t, h, cu, s_v):
+        S = self.sys
+        cu[self._ci_vr] = s_v
+        S.car_in[k].set(cu)
+        S.cars[k].do_step(t, h)
+        return S.car_out[k].get()
+
+    def _step_ctrl(self, k, t, h, u):
+        S = self.sys
+        S.ctrl_in[k].set(u)
+        S.ctrls[k].do_step(t, h)
+
+    def _read_ctrl(self, k, y):
+        """The controller's outputs with its inputs set from the car's outputs ``y`` (the
+        consistent end values, the rates as measured)."""
+        S = self.sys
+        S.ctrl_in[k].set(y[S.ctrl_src])
+        return S.ctrl_out[k].get()
+
+    def _feedthrough(self, k, y):
+        """``F``: the controller outputs' sensitivity to its inputs set after a step (the
+        direct feedthrough; set-and-read, no step), probed once per car."""
+        F = self._feed.get(k)
+        if F is None:
+            S = self.sys
+            base = self._ctrl_outputs(self._read_ctrl(k, y))
+            yc = self._car_outputs(y)
+            F = np.zeros((6, yc.size))
+            gap, gapd, cur = self._co[:3]
+            parts = (gap, gapd, cur)
+            scale = (self.z0, 0.1, float(np.max(self.i0)))
+            for p, (part, d0) in enumerate(zip(parts, scale)):
+                for j in range(3):
+                    yp = y.copy()
+                    d = 1e-4 * d0
+                    idx = np.arange(y.size)[part][j]
+                    yp[idx] += d
+                    F[:, 3 * p + j] = (self._ctrl_outputs(self._read_ctrl(k, yp)) - base) / d
+            S.ctrl_in[k].set(y[S.ctrl_src])
+            self._feed[k] = F
+        return F
+
+    def _probe(self, k, t, h, cu, s_v0, y_g, u_c, c_g, i_car, i_ctrl):
+        """``J`` (car: gap, gap rate, current per voltage slope) and ``K`` (controller:
+        voltage, voltage rate per gap slope, at the end inputs ``y_g``), by perturbed steps
+        from the saved states; cached per car and step size."""
+        key = (k, h)
+        got = self._jac.get(key)
+        if got is not None:
+            return got
+        S = self.sys
+        car, ctrl = S.cars[k], S.ctrls[k]
+        s_car, s_ctrl = self._saved[i_car], (self._saved[i_ctrl] if i_ctrl is not None else None)
+        yb = self._car_outputs(y_g)
+        dv = 1e-3 * float(np.max(np.abs(self.v0))) / h
+        J = np.zeros((9, 3))
+        for j in range(3):
+            car.set_state(s_car)
+            sv = s_v0.copy()
+            sv[j] += dv
+            J[:, j] = (self._car_outputs(self._step_car(k, t, h, cu, sv)) - yb) / dv
+            self.n_probes += 1
+        K = np.zeros((6, 3))
+        if s_ctrl is not None and self._ki_gr is not None:
+            cb = self._ctrl_outputs(c_g)
+            dg = 1e-3 * self.z0 / h
+            for j in range(3):
+                ctrl.set_state(s_ctrl)
+                u = u_c.copy()
+                u[self._ki_gr] = u[self._ki_gr] + dg * np.eye(3)[j]
+                self._step_ctrl(k, t, h, u)
+                K[:, j] = (self._ctrl_outputs(self._read_ctrl(k, y_g)) - cb) / dg
+                self.n_probes += 1
+        self.n_state_restores += 3 * (2 if s_ctrl is not None else 1)
+        self._jac[key] = (J, K)
+        return J, K
+
+    # -- the step -------------------------------------------------------------------------
+    def try_step(self, t, h, *, force: bool = False, reject: bool = False) -> StepReport:
+        S = self.sys
+        nm, nc = self.nm, self.nc
+        insts = self._saving
+        if self._saved is None:
+            self._saved = [i.get_state() for i in insts]
+            self.n_state_saves += len(insts)
+        start = [a.copy() for a in self._store]
+        start_a = self._r_start.copy()
+        start_y = list(self._ctrl_y)
+        F_pred = self.F + h * self.Fr
+        F0, Fr0 = self.F.copy(), self.Fr.copy()
+        o, acc, jerk = self._guideway_step_carried(t, h)
+        nm_err = np.zeros((2, nm))                  # gap and current measures per magnet
+        resid = 0.0
+        c1 = [None] * nc
+        vrate = S.has_vrate
+        I3 = np.eye(3)
+        for k in range(nc):
+            sl = slice(3 * k, 3 * k + 3)
+            i_car = 1 + k
+            i_ctrl = (1 + nc + k) if self.ctrl_stateful else None
+            c0 = self._c[k]
+            v0 = c0[self._ko_v]
+            vd0 = c0[self._ko_vr] if vrate else np.zeros(3)
+            g0, gd0 = self.gap[sl].copy(), self.gapd[sl].copy()
+            a = self._r_start
+            cu = self._car_u[k]
+            cu[self._ci_r], cu[self._ci_rd], cu[self._ci_v] = a[:nm][sl], a[nm:][sl], v0
+            cu[self._ci_acc], cu[self._ci_jerk] = acc[sl], jerk[sl]
+            y_start = self._ctrl_y[k]               # the controller's inputs at t_k
+            s_vg = vd0.copy() if vrate else np.zeros(3)
+            s_gg = gd0.copy()
+            # Hermite-consistent slopes: s = P y_end + b
+            bv = -v0 / h + (vd0 / 6.0 if vrate else 0.0)
+            bg = -g0 / h + gd0 / 6.0
+
+            def slope_v(c):
+                cv = self._ctrl_outputs(c)
+                return cv[:3] / h - (cv[3:] / 6.0 if vrate else 0.0) + bv
+
+            def slope_g(y):
+                yc = self._car_outputs(y)
+                return yc[:3] / h - yc[3:6] / 6.0 + bg
+
+            if self.ctrl_stateful:
+                u_c = self._ctrl_inputs_at(k, y_start, s_gg)
+                self._step_ctrl(k, t, h, u_c)
+                y_g = self._step_car(k, t, h, cu, s_vg)
+                c_g = self._read_ctrl(k, y_g)
+                F = self._feedthrough(k, y_g)
+                J, K = self._probe(k, t, h, cu, s_vg, y_g, u_c, c_g, i_car, i_ctrl)
+                Pv = np.hstack([I3 / h, -I3 / 6.0 if vrate else np.zeros((3, 3))])
+                Pg = np.hstack([I3 / h, -I3 / 6.0, np.zeros((3, 3))])
+                M = np.block([[I3 - Pv @ F @ J, -Pv @ K], [-Pg @ J, I3]])
+                s_v, s_g = s_vg, s_gg
+                y1, c1k = y_g, c_g
+                for it in range(self.MAX_LOOP_ITERATIONS + 1):
+                    r = np.concatenate([slope_v(c1k) - s_v, slope_g(y1) - s_g])
+                    if it:
+                        res = self._loop_residual(r, h, sl)
+                        self.max_loop_residual = max(self.max_loop_residual, res)
+                        if res <= self.LOOP_TOL:
+                            break
+                        if it == self.MAX_LOOP_ITERATIONS:
+                            resid = max(resid, res)
+                            break
+                        self.n_loop_iterations += 1
+                    d = np.linalg.solve(M, r)
+                    s_v, s_g = s_v + d[:3], s_g + d[3:]
+                    S.cars[k].set_state(self._saved[i_car])
+                    S.ctrls[k].set_state(self._saved[i_ctrl])
+                    self.n_state_restores += 2
+                    self._step_ctrl(k, t, h, self._ctrl_inputs_at(k, y_start, s_g))
+                    y1 = self._step_car(k, t, h, cu, s_v)
+                    c1k = self._read_ctrl(k, y1)
+            else:
+                # the controller cannot be rolled back: the car first (guess), the controller
+                # once with the gap slope of the car's end, then the car's loop alone
+                y_g = self._step_car(k, t, h, cu, s_vg)
+                s_g = slope_g(y_g)
+                self._step_ctrl(k, t, h, self._ctrl_inputs_at(k, y_start, s_g))
+                c_g = self._read_ctrl(k, y_g)
+                F = self._feedthrough(k, y_g)
+                J, _ = self._probe(k, t, h, cu, s_vg, y_g, None, None, i_car, None)
+                Pv = np.hstack([I3 / h, -I3 / 6.0 if vrate else np.zeros((3, 3))])
+                M = I3 - Pv @ F @ J
+                s_v, y1, c1k = s_vg, y_g, c_g
+                for it in range(self.MAX_LOOP_ITERATIONS + 1):
+                    r = slope_v(c1k) - s_v
+                    if it:
+                        res = self._loop_residual(np.concatenate([r, np.zeros(3)]), h, sl)
+                        self.max_loop_residual = max(self.max_loop_residual, res)
+                        if res <= self.LOOP_TOL:
+                            break
+                        if it == self.MAX_LOOP_ITERATIONS:
+                            resid = max(resid, res)
+                            break
+                        self.n_loop_iterations += 1
+                    s_v = s_v + np.linalg.solve(M, r)
+                    S.cars[k].set_state(self._saved[i_car])
+                    self.n_state_restores += 1
+                    y1 = self._step_car(k, t, h, cu, s_v)
+                    c1k = self._read_ctrl(k, y1)
+            self._take_car_outputs(k, y1)
+            c1[k] = c1k
+            # the estimate: how far the lines end from the consistent end values
+            gd1 = y1[self._co[1]]
+            nm_err[0, sl] = h * np.abs(gd0 - gd1) / 6.0
+            if vrate:
+                dvr = np.abs(vd0 - c1k[self._ko_vr])
+                nm_err[1, sl] = h * dvr / 6.0 * (0.5 * h / self._L0)
+            # (without voltage rates the voltage's line is the secant between consistent
+            # values: its shape error is the loop's, which the pilot bounds)
+            self._s_v_now[k] = s_v
+        d_f = np.abs(self.F - F_pred) * self.FORCE_WEIGHT
+        scale = self._abs + self.rtol * np.abs(np.concatenate([self.cur, self.F, self.gap])
+                                               - self._nom)
+        ratio = np.concatenate([nm_err[1], d_f, nm_err[0]]) / scale
+        err = float(ratio.max()) + resid
+        self.last_ratio = ratio
+        order = 3 if int(ratio.argmax()) < nm else 2
+        g = self.gap
+        if not (g.min() > 0.0 and g.max() < 2.0 * self.z0) or not math.isfinite(err):
+            err = math.inf
+        if not self._rollback:
+            force, reject = True, False
+            if err > 1.0:
+                self.n_over_tolerance += 1
+            err_report = err * self.NO_ROLLBACK_SAFETY
+        else:
+            err_report = err
+        if (err <= 1.0 or force) and not reject:
+            for inst, s in zip(insts, self._saved):
+                inst.free_state(s)
+            self._saved = None
+            self._take_guideway_step(o)
+            self._c = c1
+            for k in range(nc):
+                self._take_voltages(k, c1[k])
+            self._prev_sv = list(self._s_v_now)
+            self._prev_h = h
+            if self.IMPULSE_CARRY:
+                # the impulse the guideway missed: the Hermite cubic's integral of the forces
+                # minus the line's it was given (carried into the next step's force)
+                # (delivered over at least the step it was missed in: never a large force
+                # over a short step)
+                got = 0.5 * h * (F0 + self.F) + self.IMPULSE_RATES * h * h / 12.0 * (Fr0 - self.Fr)
+                given = h * (F0 + self._carry) + 0.5 * h * h * Fr0
+                self._impulse = self._impulse - self._carry * h + (got - given + self._carry * h)
+                self._impulse_h = h
+            self.n_steps += 1
+            return StepReport(True, err_report, order)
+        for inst, s in zip(insts, self._saved):
+            inst.set_state(s)
+        self.n_state_restores += len(insts)
+        for dst, src in zip(self._store, start):
+            dst[...] = src
+        self._r_start[:] = start_a
+        self._ctrl_y = start_y
+        self.n_rejected += 1
+        return StepReport(False, err_report, order)
+
+    #: steps per shortest roughness wavelength at the train speed (the largest step)
+    WAVELENGTH_STEPS = 4.0
+
+    @classmethod
+    def roughness_step_bound(cls, sc) -> float:
+        """The largest step [s] the roughness allows: ``WAVELENGTH_MIN_M / (WAVELENGTH_STEPS
+        V)`` (inf without roughness)."""
+        from maglev import roughness
+        if sc.config["roughness"].get("level") == "none" or sc.V <= 0.0:
+            return math.inf
+        return roughness.WAVELENGTH_MIN_M / (cls.WAVELENGTH_STEPS * sc.V)
+
+    #: whether the impulse the guideway's extrapolated forces missed over a step is added to
+    #: the next step's forces (momentum kept over the exchange)
+    IMPULSE_CARRY = True
+    IMPULSE_RATES = 1.0
+
+    def _guideway_step_carried(self, t, h):
+        """:meth:`_guideway_step` with the last step's missed impulse spread over this one."""
+        S = self.sys
+        self._carry = (self._impulse / max(h, self._impulse_h)) if self.IMPULSE_CARRY else 0.0
+        u = self._gw_u.copy()
+        u[self._gi[1]] += self._carry
+        S.gw_in.set(u)
+        S.guideway.do_step(t, h)
+        o = S.gw_out.get()
+        nm = self.nm
+        a = self._r_start
+        acc, jerk = hermite_derivatives(a[:nm], a[nm:], o[self._go_r], o[self._go_rd], h)
+        return o, acc, jerk
+
+    def _ctrl_inputs_at(self, k, y_start, s_g):
+        """The controller's inputs at t_k (``y_start``, from its car's outputs there) with the
+        gap slope ``s_g``."""
+        u = np.array(y_start, dtype=float)
+        if self._ki_gr is not None:
+            u[self._ki_gr] = s_g
+        return u
+
+    def _loop_residual(self, r, h, sl):
+        """The slopes' residual ``r`` (voltage, gap) as a fraction of the estimate's scale."""
+        s_i = self._abs[:self.nm][sl] + self.rtol * np.abs(self.cur[sl] - self.i0[sl])
+        s_z = self._abs[2 * self.nm:][sl] + self.rtol * np.abs(self.gap[sl] - self.z0)
+        e_i = np.abs(r[:3]) * h * (0.5 * h / self._L0)
+        e_z = np.abs(r[3:]) * h
+        return float(max((e_i / s_i).max(), (e_z / s_z).max()))
+
+
 #: the master algorithms by name (scipy's ``METHODS``): each declares its options and its
 #: default step (``docs/orchestrator.md``)
 ALGORITHMS = {"jacobi": Jacobi, "gauss-seidel": GaussSeidel, "iterative": Iterative,
-              "multirate": Multirate, "controlled": Controlled}
+              "multirate": Multirate, "controlled": Controlled, "loop": LoopCoupled}
 
 #: default communication step of each fixed-step method [s]: the largest below which every step
 #: meets the accuracy bounds on the baseline (docs/orchestrator.md, tests/test_master.py); the
 #: controlled method's is its first step
 DEFAULT_STEP = {name: cls.default_step for name, cls in ALGORITHMS.items()}
 #: the method of ``run`` without ``--step``
-DEFAULT_METHOD = "controlled"
+DEFAULT_METHOD = "loop"
 #: the method of ``run --step H`` without ``--method``
 DEFAULT_FIXED_METHOD = "gauss-seidel"
 

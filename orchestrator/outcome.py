@@ -41,10 +41,10 @@ def finish(sc, res, summary, out: Path, title: str) -> int:
     if res.status != "ok":
         print(f"error: {res.message}; {reached}", file=sys.stderr)
         h = summary.get("step_s")
-        if (h and summary.get("method") != "controlled"
+        if (h and not res.info.get("variable_step")
                 and isinstance(res.info.get("error"), GapError)):
             # a coupling that is unstable at its fixed step looks the same as a real contact
-            # (the controlled method rejects an unstable step, and reports a contact only at
+            # (a variable-step method rejects an unstable step, and reports a contact only at
             # its smallest step)
             print(f"note: a co-simulation that is unstable at its step ends the same way; "
                   f"rerun with --step {h / 2:g} to tell the two apart", file=sys.stderr)

@@ -43,6 +43,9 @@ from .keys import digest, fmu_stamps, read_cache, write_cache
 
 #: the first (largest) pilot step [s]
 H0 = 0.006
+#: the first pilot step of each coupling [s]: the loop method's error is of higher order and
+#: far smaller (docs/orchestrator.md, "The loop method"), so its pilot starts coarser
+H0_BY_METHOD = {"gauss-seidel": H0, "loop": 0.016}
 #: simulated time of the pilot after the roughness has faded in [s]
 WINDOW_S = 2.0
 #: the window of each peak [s] (about one period of the loop's crossover)
@@ -110,15 +113,22 @@ def _peaks(g: np.ndarray, w: int) -> np.ndarray:
     return np.abs(g[: m * w]).reshape(m, w, -1).max(axis=1)
 
 
-def _pilot_gap(sc, h: float, t_end: float, *, fmus, controller_fmu, controller_parameters):
-    """The gap histories (N, 3) of one car at fixed step ``h`` [s], or None if it failed."""
-    from .master import make_master
+def _pilot_gap(sc, h: float, t_end: float, *, fmus, controller_fmu, controller_parameters,
+               method: str = "gauss-seidel"):
+    """The gap histories (N, 3) of one car at fixed step ``h`` [s] with ``method``
+    (gauss-seidel, or a variable-step method held at ``h``), or None if it failed."""
+    from .master import ALGORITHMS, make_master
     from .system import CosimSystem
 
     system = CosimSystem(sc, fmus, controller_fmu=controller_fmu,
                          controller_parameters=controller_parameters)
     try:
-        res = make_master("gauss-seidel", system, h).run(t_end)
+        if ALGORITHMS[method].variable_step:
+            m = make_master(method, system, h, min_step=h, max_step=h)
+            m.min_step = m.max_step = h         # (no other bound: the pilot's grid is h)
+        else:
+            m = make_master(method, system, h)
+        res = m.run(t_end)
     finally:
         system.terminate()
     if res.status != "ok" or not np.all(np.isfinite(res.gap)):
@@ -148,17 +158,19 @@ def _estimate(g, h0, t_fade, rtol):
     return h, p, d2 / c * 2.0 ** -p
 
 
-def _key(cfg, rtol, h0, window_s, fmus, controller_fmu) -> str:
+def _key(cfg, rtol, h0, window_s, fmus, controller_fmu, method="gauss-seidel") -> str:
     c = pilot_config(cfg)
     for k in ("output", "cosim"):
         c.pop(k, None)
     stamp = fmu_stamps(fmus, c["controller"]["kind"], controller_fmu)
-    return digest(c, repr(float(rtol)), repr(float(h0)), repr(float(window_s)), stamp)
+    return digest(c, repr(float(rtol)), repr(float(h0)), repr(float(window_s)), stamp,
+                  *(() if method == "gauss-seidel" else (method,)))
 
 
 def loop_bound(cfg: dict, *, fmus: dict, rtol: float, controller_fmu=None,
-               controller_parameters=None, h0: float = H0, window_s: float = WINDOW_S,
-               cache_dir=None) -> LoopBound:
+               controller_parameters=None, h0: float | None = None,
+               window_s: float = WINDOW_S, cache_dir=None,
+               method: str = "gauss-seidel") -> LoopBound:
     """The levitation loop's step bound for configuration ``cfg`` (see the module docstring).
 
     Parameters
@@ -177,12 +189,17 @@ def loop_bound(cfg: dict, *, fmus: dict, rtol: float, controller_fmu=None,
         Simulated time after the roughness's fade-in [s].
     cache_dir : path, optional
         Folder of the cache file :data:`CACHE` (the FMU folder).
+    method : str
+        The coupling whose loop error is measured: ``gauss-seidel`` (the exchange of
+        ``controlled``) or ``loop`` (its own exchange, held at the pilot's steps).
     """
+    if h0 is None:
+        h0 = H0_BY_METHOD.get(method, H0)
     from maglev import scenario
     from maglev.scenario import FADE_FRACTION
 
     path, cache = None, {}
-    key = _key(cfg, rtol, h0, window_s, fmus or {}, controller_fmu)
+    key = _key(cfg, rtol, h0, window_s, fmus or {}, controller_fmu, method)
     if key in _memo:
         return LoopBound(**{**_memo[key], "wall_s": 0.0})
     if cache_dir is not None:
@@ -196,7 +213,7 @@ def loop_bound(cfg: dict, *, fmus: dict, rtol: float, controller_fmu=None,
     t_fade = FADE_FRACTION * sc.lead_in_m / sc.V
     t_end = min(sc.t_end, t_fade + window_s)
     kw = dict(fmus=fmus, controller_fmu=controller_fmu,
-              controller_parameters=controller_parameters)
+              controller_parameters=controller_parameters, method=method)
     runs = {}
 
     def gap(h):

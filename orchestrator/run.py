@@ -105,7 +105,9 @@ def method_options(method: str, cs: dict) -> dict:
     key = {"tolerance": "tolerance", "max_iterations": "max_iterations",
            "controller_period": "controller_period_s", "rtol": "rtol", "atol": "atol",
            "min_step": "min_step_s", "max_step": "max_step_s"}
-    return {k: cs[key[k]] for k in ALGORITHMS[method].options}
+    own = ALGORITHMS[method].options
+    # a tolerance of 0 is the method's own default (each estimate has its own scale)
+    return {k: (cs[key[k]] if cs[key[k]] or k not in ("rtol", "atol") else own[k]) for k in own}
 
 
 def check_controlled(cs: dict) -> None:
@@ -113,8 +115,8 @@ def check_controlled(cs: dict) -> None:
     controller period (the multirate method's option)."""
     if cs.get("controller_period_s"):
         raise ParameterError(f"cosim.controller_period_s = {cs['controller_period_s']:g} s is "
-                             f"used by the multirate method only, not by controlled; set it to "
-                             f"0 or use --method multirate")
+                             f"used by the multirate method only, not by {cs['method']}; set it "
+                             f"to 0 or use --method multirate")
     if cs["min_step_s"] > cs["max_step_s"]:
         raise ParameterError(f"cosim.min_step_s = {cs['min_step_s']:g} s must be <= "
                              f"cosim.max_step_s = {cs['max_step_s']:g} s")
@@ -142,7 +144,8 @@ def cosimulate(sc, *, fmus=None, controller_fmu=None, method=None, step=None, pr
     params = sc.config["controller"]["parameters"]
     options = method_options(method, cs)
     bound = None
-    if ALGORITHMS[method].variable_step and cs["loop_rtol"] > 0.0:
+    if (ALGORITHMS[method].variable_step and cs["loop_rtol"] > 0.0
+            and ALGORITHMS[method].pilot_method):
         # the levitation loop's own bound (orchestrator/pilot.py: what the step's estimate
         # does not see); measured before the FMUs of the run are loaded
         from .pilot import loop_bound
@@ -150,7 +153,7 @@ def cosimulate(sc, *, fmus=None, controller_fmu=None, method=None, step=None, pr
         cache = None if use is None else Path(use["vehicle"]).parent
         bound = loop_bound(sc.config, fmus=use, rtol=cs["loop_rtol"],
                            controller_fmu=controller_fmu, controller_parameters=params,
-                           cache_dir=cache)
+                           cache_dir=cache, method=ALGORITHMS[method].pilot_method)
         if bound.step_s is not None:
             options["max_step"] = min(options["max_step"], bound.step_s)
     system = CosimSystem(sc, None if in_process else fmus, controller_fmu=controller_fmu,
@@ -161,6 +164,10 @@ def cosimulate(sc, *, fmus=None, controller_fmu=None, method=None, step=None, pr
     finally:
         system.terminate()
     res.info["notes"] = list(system.notes)
+    if getattr(m, "n_over_tolerance", 0):
+        res.info["notes"].append(f"the controller cannot save its state, so no step was rolled "
+                                 f"back: {m.n_over_tolerance} of {m.n_steps} steps exceeded the "
+                                 f"tolerance (the next step was chosen smaller)")
     if bound is not None:
         res.info["loop_bound"] = bound
         if bound.step_s is None:
@@ -195,6 +202,9 @@ def cosim_summary(sc, res, m, wall_time_s: float, cosim_wall_time_s: float,
                    step_max_s=info.get("step_max_s"),
                    fmu_state_saves=info.get("fmu_state_saves", 0),
                    fmu_state_restores=info.get("fmu_state_restores", 0),
+                   loop_iterations=info.get("loop_iterations", 0),
+                   jacobian_probes=info.get("jacobian_probes", 0),
+                   steps_over_tolerance=info.get("steps_over_tolerance", 0),
                    iterations=m.n_iterations, iteration_cap_hits=m.n_cap_hits,
                    controller=str(controller_fmu) if controller_fmu else controller_name(sc),
                    cosim_wall_time_s=cosim_wall_time_s,

@@ -62,6 +62,65 @@ def foh_matrices(A, B, h):
     return Ad, G0, G1
 
 
+
+def oscillator_foh_matrices(omega, zeta, h):
+    """:func:`foh_matrices` of a stack of damped oscillators ``q'' + 2 zeta w q' + w^2 q =
+    Q0 + Q1 tau`` (state ``[q, q']``, input ``Q``), in closed form.
+
+    The guideway steps every mode at every step size it is given (an event cuts a step to
+    any size), and a batch of 4x4 ``expm`` costs about 0.4 ms per mode; the closed form costs
+    a few microseconds for all of them. Modes that are not underdamped, or for which
+    ``w h < OSC_SMALL`` (where ``A^-1 (e^{Ah} - I)`` loses digits), fall back to
+    :func:`foh_matrices`.
+
+    Returns
+    -------
+    Ad, G0, G1 : numpy.ndarray, shapes (n, 2, 2), (n, 2, 1), (n, 2, 1)
+    """
+    w = np.asarray(omega, dtype=float).reshape(-1)
+    z = np.broadcast_to(np.asarray(zeta, dtype=float), w.shape)
+    n = w.size
+    Ad = np.empty((n, 2, 2))
+    G0 = np.empty((n, 2, 1))
+    G1 = np.empty((n, 2, 1))
+    fast = (z < 1.0) & (w * h >= OSC_SMALL)
+    if fast.any():
+        wf, zf = w[fast], z[fast]
+        sig = zf * wf
+        wd = wf * np.sqrt(1.0 - zf * zf)
+        e = np.exp(-sig * h)
+        c, sn = np.cos(wd * h), np.sin(wd * h)
+        a11 = e * (c + sig / wd * sn)
+        a12 = e * sn / wd
+        a21 = -e * wf * wf / wd * sn
+        a22 = e * (c - sig / wd * sn)
+        Ad[fast] = np.stack([np.stack([a11, a12], -1), np.stack([a21, a22], -1)], -2)
+        # A^-1 = [[-2 zeta w, -1], [w^2, 0]] / w^2; G0 = A^-1 (Ad - I) B, G1 = A^-1 (G0 - h B)
+        w2 = wf * wf
+        b1, b2 = a12, a22 - 1.0                       # (Ad - I) B, B = [0, 1]
+        g01 = (-2.0 * sig * b1 - b2) / w2
+        g02 = b1
+        g11 = (-2.0 * sig * g01 - (g02 - h)) / w2
+        g12 = g01
+        G0[fast, :, 0] = np.stack([g01, g02], -1)
+        G1[fast, :, 0] = np.stack([g11, g12], -1)
+    slow = ~fast
+    if slow.any():
+        ws, zs = w[slow], z[slow]
+        A = np.zeros((ws.size, 2, 2))
+        A[:, 0, 1] = 1.0
+        A[:, 1, 0] = -ws ** 2
+        A[:, 1, 1] = -2.0 * zs * ws
+        B = np.zeros((ws.size, 2, 1))
+        B[:, 1, 0] = 1.0
+        Ad[slow], G0[slow], G1[slow] = foh_matrices(A, B, h)
+    return Ad, G0, G1
+
+
+#: below this ``w h`` an oscillator's step matrices come from the matrix exponential
+OSC_SMALL = 1e-2
+
+
 def hermite_derivatives(z0, d0, z1, d1, h):
     """Second and third derivatives at tau = 0 of the cubic through the values ``z0``, ``z1``
     and rates ``d0``, ``d1`` at tau = 0 and tau = h (Hermite):

@@ -4,7 +4,7 @@ import numpy as np
 
 from ..errors import ParameterError, SimulationError, check_int, check_range
 from .base import Component
-from .discretisation import foh_matrices
+from .discretisation import oscillator_foh_matrices
 from .ports import (FADE_DEFAULT, MAX_GIRDERS, MAX_SPANS, MAX_SPANS_PER_GIRDER, N_PORTS,
                     UNUSED_POSITION, V_DEFAULT, X_END_DEFAULT, X_START_DEFAULT, input_port,
                     output_port, param_port)
@@ -169,15 +169,7 @@ class GuidewayComponent(Component):
         return self._loc[1]
 
     def _make_step(self, h):
-        w = self.line.omega
-        n = w.size
-        A = np.zeros((n, 2, 2))
-        A[:, 0, 1] = 1.0
-        A[:, 1, 0] = -w ** 2
-        A[:, 1, 1] = -2.0 * self.zeta * w
-        B = np.zeros((n, 2, 1))
-        B[:, 1, 0] = 1.0
-        Ad, G0, G1 = foh_matrices(A, B, h)
+        Ad, G0, G1 = oscillator_foh_matrices(self.line.omega, self.zeta, h)
         # [q, q']+ = Ad [q, q'] + G0 Q0 + G1 Qs per mode: one (2, 4) block on [q, q', Q0, Qs]
         return np.concatenate([Ad, G0, G1], axis=2)
 
