@@ -77,7 +77,8 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "atol": (0.0, float, (1e-10, 1.0), (0.0, "the method's default")),
         "min_step_s": (1e-5, float, (1e-7, 0.1)),    # loop / controlled: smallest step
         "max_step_s": (0.05, float, (1e-4, 0.1)),    # loop / controlled: largest step
-        "loop_rtol": (0.004, float, (0.0, 0.1)),     # loop / controlled: the loop pilot's (0 = off)
+        # loop / controlled: the loop pilot's peak-gap error (0 = no pilot)
+        "loop_rtol": (-1.0, float, (0.0, 0.1), (-1.0, "the method's default")),
         "controller_period_s": (0.0, float, (0.0, 0.1)),
         "tolerance": (1e-6, float, (1e-14, 1.0)),
         "max_iterations": (10, int, (1, 1000)),

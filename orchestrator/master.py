@@ -83,8 +83,10 @@ class Master:
     default_step = 0.006
     #: whether the execution chooses the step (from the error estimate of ``try_step``)
     variable_step = False
-    #: the coupling whose loop pilot bounds the step (orchestrator/pilot.py), or None
+    #: the coupling whose loop pilot bounds the step (orchestrator/pilot.py), or None, and
+    #: the pilot's peak-gap error (``cosim.loop_rtol``'s default)
     pilot_method = None
+    pilot_rtol = 0.0
 
     def __init__(self, system, h: float, *, rates: bool = True, tolerance: float = 1e-6,
                  max_iterations: int = 10, controller_period: float = 0.0, progress: bool = False):
@@ -515,6 +517,7 @@ class Controlled(GaussSeidel):
     default_step = 0.002            # the first step; the controller takes it from there
     variable_step = True
     pilot_method = "gauss-seidel"
+    pilot_rtol = 0.004
     options = {"rtol": 0.03, "atol": 0.003, "min_step": 1e-5, "max_step": 0.05}
 
     def __init__(self, system, h, *, rtol: float = 0.03, atol: float = 0.003,
@@ -702,6 +705,9 @@ class LoopCoupled(Controlled):
     options = {"rtol": 0.1, "atol": 0.01, "min_step": 1e-5, "max_step": 0.05}
     #: the levitation loop's pilot (orchestrator/pilot.py) runs this method's own exchange
     pilot_method = "loop"
+    #: half of controlled's: the pilot sees the loop on rigid track, and the girders add to
+    #: its error (one car on the baseline line: -0.49 % at 0.004, -0.17 % at 0.002)
+    pilot_rtol = 0.002
     #: the slopes are solved again until their residual is below this fraction of the estimate's scale
     LOOP_TOL = 0.05
     MAX_LOOP_ITERATIONS = 3

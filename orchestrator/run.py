@@ -144,14 +144,15 @@ def cosimulate(sc, *, fmus=None, controller_fmu=None, method=None, step=None, pr
     params = sc.config["controller"]["parameters"]
     options = method_options(method, cs)
     bound = None
-    if (ALGORITHMS[method].variable_step and cs["loop_rtol"] > 0.0
-            and ALGORITHMS[method].pilot_method):
+    cls = ALGORITHMS[method]
+    loop_rtol = cls.pilot_rtol if cs["loop_rtol"] < 0 else cs["loop_rtol"]
+    if cls.variable_step and loop_rtol > 0.0 and cls.pilot_method:
         # the levitation loop's own bound (orchestrator/pilot.py: what the step's estimate
         # does not see); measured before the FMUs of the run are loaded
         from .pilot import loop_bound
         use = None if in_process else fmus
         cache = None if use is None else Path(use["vehicle"]).parent
-        bound = loop_bound(sc.config, fmus=use, rtol=cs["loop_rtol"],
+        bound = loop_bound(sc.config, fmus=use, rtol=loop_rtol,
                            controller_fmu=controller_fmu, controller_parameters=params,
                            cache_dir=cache, method=ALGORITHMS[method].pilot_method)
         if bound.step_s is not None:

@@ -1,4 +1,4 @@
-"""The error-controlled co-simulation (``controlled``, the default of ``run``): exact rollback,
+"""The error-controlled co-simulation (``controlled``): exact rollback,
 its exchange equal to gauss-seidel's, events on the step grid, the step keys of the summary,
 a controller without voltage rates, and the acceptance matrix against the monolithic
 reference (slow; ``benchmarks/acceptance.py`` prints its table)."""
@@ -76,7 +76,7 @@ def test_steps_end_at_the_support_crossings_and_summary_keys():
     """Every time a magnet reaches a girder support or joint is a step end (EVENT_LEAD = 1e-7 s
     before it, to 1e-9 s of round-off), and summary.json's step keys agree with the record."""
     sc = scenario.build(config.load(None, SHORT))
-    res, m, _ = cosimulate(sc, in_process=True)
+    res, m, _ = cosimulate(sc, in_process=True, method="controlled")
     assert res.status == "ok", res.message
     lead = m.EVENT_LEAD
     for tc in sc.crossing_times():
@@ -101,9 +101,9 @@ def test_held_voltage_is_seen_and_the_step_shrinks(fmus, pd_fmu):
     sc = scenario.build(config.load(None, SHORT))
     from test_run_cli import pd_law
     ref = solve_reference(sc, pd_law())
-    res, m, _ = cosimulate(sc, fmus=fmus, controller_fmu=pd_fmu)
+    res, m, _ = cosimulate(sc, fmus=fmus, controller_fmu=pd_fmu, method="controlled")
     assert res.status == "ok", res.message
-    lqg, _, _ = cosimulate(sc, in_process=True)
+    lqg, _, _ = cosimulate(sc, in_process=True, method="controlled")
     assert np.median(np.diff(res.time)) < np.median(np.diff(lqg.time))
     assert abs(max_gap(sc, res) / max_gap(sc, ref) - 1) < 0.005
     fixed, _, _ = cosimulate(sc, fmus=fmus, controller_fmu=pd_fmu, method="gauss-seidel",
@@ -126,7 +126,8 @@ def test_controlled_with_a_step_and_bad_bounds_are_refused(tmp_path):
 
 
 MATRIX = ["baseline", "robust", "2-span", "3-span", "DR 500", "DR 3000", "20 km/h", "120 km/h",
-          "rigid", "empty", "full", "1 car", "4 cars", "foreign PD"]
+          "rigid", "empty", "full", "1 car", "4 cars", "foreign PD", "nonlinear", "PD no state",
+          "150 km/h", "3 cars 3-span"]
 
 
 #: the matrix's case that the default (CI) run includes: one car, the whole line (about 15 s)
@@ -136,14 +137,17 @@ CI_CASE = "1 car"
 # the other cases take 15-60 s each on 2 cores; the table: docs/orchestrator.md
 @pytest.mark.parametrize("name", [n if n == CI_CASE else pytest.param(n, marks=pytest.mark.slow)
                                   for n in MATRIX])
-def test_acceptance_matrix(name, fmus, pd_fmu, tmp_path_factory):
-    """Each case at the defaults (no --step) against the monolithic reference: max-gap error
+def test_acceptance_matrix(name, fmus, tmp_path_factory):
+    """Each case at the defaults of run (no --step: the loop method) against the monolithic
+    reference: max-gap error
     < 0.5 %, DMF error < 0.2 %, the same outcome (no contact the reference does not have; a
     reference that ends in contact: the same magnet within one 1 ms sample of its time)."""
     sys.path.insert(0, str(ROOT / "benchmarks"))
     import acceptance
     cache = Path(os.environ.get("MAGLEV_ACCEPTANCE_CACHE", tmp_path_factory.getbasetemp() / "acc"))
-    e = acceptance.run_case(name, cache, fmus, pd_fmu)
+    pd = {"pd": acceptance.build_pd_fmu(cache / "pd"),
+          "pd-stateless": acceptance.build_pd_fmu(cache / "pd", state=False)}
+    e = acceptance.run_case(name, cache, fmus, pd)
     assert acceptance.meets_bounds(e), e
 
 

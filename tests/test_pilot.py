@@ -63,21 +63,27 @@ def test_pilot_bound_meets_its_tolerance_against_the_reference(fmus, tmp_path):
     assert np.abs(P - Pr).max() / Pr.max() < 2 * rtol
 
 
-def test_controlled_run_takes_the_bound_and_reports_it():
-    """The controlled method's largest step is the pilot's bound and summary.json says so;
+@pytest.mark.parametrize("method", ["controlled", "loop"])
+def test_the_run_takes_the_bound_and_reports_it(method):
+    """A variable-step method's largest step is the pilot's bound (the loop method's: within
+    the roughness's bound too) and summary.json says so, with the method's own loop_rtol;
     loop_rtol = 0 turns the pilot off."""
+    from orchestrator.master import ALGORITHMS
     from orchestrator.run import cosim_summary
 
-    sc = scenario.build(config.load(None, SHORT))
+    cls = ALGORITHMS[method]
+    sc = scenario.build(config.load(None, SHORT + [f"cosim.method={method}"]))
     res, m, _ = cosimulate(sc, in_process=True)
     lb = res.info["loop_bound"]
-    assert lb.step_s is not None and m.max_step == lb.step_s
-    assert np.diff(res.time).max() <= lb.step_s * (1 + 1e-12)
+    cap = cls.roughness_step_bound(sc) if hasattr(cls, "roughness_step_bound") else math.inf
+    assert lb.step_s is not None and m.max_step == min(lb.step_s, cap)
+    assert np.diff(res.time).max() <= m.max_step * (1 + 1e-12)
     s = cosim_summary(sc, res, m, 1.0, 1.0)
-    assert s["loop_step_s"] == lb.step_s and s["loop_rtol"] == 0.004
-    off = scenario.build(config.load(None, SHORT + ["cosim.loop_rtol=0"]))
+    assert s["loop_step_s"] == lb.step_s and s["loop_rtol"] == cls.pilot_rtol
+    off = scenario.build(config.load(None, SHORT + [f"cosim.method={method}",
+                                                    "cosim.loop_rtol=0"]))
     res0, m0, _ = cosimulate(off, in_process=True)
-    assert "loop_bound" not in res0.info and m0.max_step == 0.05
+    assert "loop_bound" not in res0.info and m0.max_step == min(0.05, cap)
 
 
 def test_pilot_of_a_run_without_roughness_probes_with_the_default_roughness():
