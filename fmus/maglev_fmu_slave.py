@@ -81,8 +81,12 @@ def slave(component):
 
     def __init__(self, **kwargs):
         Fmi2Slave.__init__(self, **kwargs)
-        self._a = FmuAdapter(component, log=self._log)
-        register_ports(self, self._a)
+        a = self._a = FmuAdapter(component, log=self._log)
+        register_ports(self, a)
+        # the per-step calls straight to the adapter's bound methods (pythonfmu's binary
+        # looks them up on the instance at every call): no frame of this module in between
+        self.do_step, self.get_real, self.set_real = a.do_step, a.get_many, a.set_many
+        self._get_fmu_state, self._set_fmu_state = a.get_state, a.set_state
 
     def setup_experiment(self, start_time, stop_time=None, tolerance=None):
         self._a.start_time = float(start_time)
@@ -95,7 +99,8 @@ def slave(component):
             self._log(msg, "error")
             raise RuntimeError(msg) from None
 
-    # the per-step calls: one Python frame each on the adapter's fast paths
+    # the class's own per-step calls (the instance binds the adapter's methods over them,
+    # see __init__; these serve a caller that looks them up on the class)
     def do_step(self, current_time, step_size):
         return self._a.do_step(current_time, step_size)
 

@@ -366,23 +366,29 @@ class FMUInstance:
         vr = (ctypes.c_uint * max(n, 1))(*[self.vars[k].valueReference for k in names])
         buf = np.zeros(max(n, 1))
         ptr = buf.ctypes.data_as(ctypes.POINTER(ctypes.c_double))
-        comp, c_set, c_get = self._comp, self._c_set, self._c_get
+        # every argument a ctypes object of the exact C type, built once, and the functions
+        # called through prototypes without argtypes: ctypes then converts nothing per call
+        # (fmpy's argtypes check and convert all four arguments at every call)
+        comp, cn = ctypes.c_void_p(self._comp), ctypes.c_size_t(n)
+        c_set, c_get = (_RAW_CALL(ctypes.cast(f, ctypes.c_void_p).value)
+                        for f in (self._c_set, self._c_get))
+        whole = buf if n == buf.size else buf[:n]
 
         isfinite = math.isfinite
 
         def setter(values):
-            buf[:n] = values
+            whole[:] = values
             self.calls += 1
-            status = c_set(comp, vr, n, ptr)
+            status = c_set(comp, vr, cn, ptr)
             if status > 1:
                 self._transfer_failed("fmi2SetReal", names, status)
 
         def getter():
             self.calls += 1
-            status = c_get(comp, vr, n, ptr)
+            status = c_get(comp, vr, cn, ptr)
             if status > 1:
                 self._transfer_failed("fmi2GetReal", names, status)
-            v = buf[:n].copy()
+            v = whole.copy()
             # one dot product tells all values are finite (a NaN or inf makes it non-finite;
             # values beyond 1e154 overflow it and are then checked one by one)
             if not isfinite(v.dot(v)):
@@ -457,6 +463,11 @@ class FMUInstance:
 
 
 _STATUS = {1: "warning", 2: "discard", 3: "error", 4: "fatal", 5: "pending"}
+
+#: fmi2SetReal / fmi2GetReal as prototypes without argtypes (``fmi2Status f(...)``), called
+#: with ctypes objects of the exact types: (fmi2Component, const fmi2ValueReference[],
+#: size_t, fmi2Real[])
+_RAW_CALL = ctypes.CFUNCTYPE(ctypes.c_int)
 
 
 def _check_finite(instance: str, t: float, names, values) -> None:
@@ -558,6 +569,8 @@ class ComponentInstance:
             raise ConfigError(f"{self.name} has no variable {bad[0]!r}")
         in_idx = np.array([i if i is not None else -1 for i in ins])
         out_idx = np.array([o if o is not None else -1 for o in outs])
+        if ins == list(range(len(c.INPUTS))):      # every input in order: the component's
+            in_idx = None                           # hot path (no index)
 
         def setter(values):
             self.calls += 1

@@ -141,8 +141,9 @@ class CosimSystem:
         }
         #: whether the controller gives its voltages' rates (the LQG and the PID do)
         self.has_vrate = "voltage_rate" in L["ctrl_out"]
-        # all the inputs and outputs of an FMU in one group each (the per-step transfers)
-        self.gw_in = gw.port_group(L["gw_in"].names)
+        # all the inputs and outputs of an FMU in one group each (the per-step transfers);
+        # the guideway's inputs with its unused ports too (see _every_input)
+        self.gw_in = _every_input(gw, L["gw_in"].names)
         self.gw_out = gw.port_group(L["gw_out"].names)
         self.car_in = [c.port_group(L["car_in"].names) for c in self.cars]
         self.car_out = [c.port_group(L["car_out"].names) for c in self.cars]
@@ -168,3 +169,41 @@ class CosimSystem:
                 inst.terminate()
             except Exception:       # a failed FMU may refuse; nothing left to save
                 pass
+
+
+def _every_input(inst, names):
+    """A port group of ``names`` that sets every input of ``inst`` in each call.
+
+    The guideway has 12 magnet ports and a run uses 3 per car: setting only the used ones
+    would make it take a partial set (each input moving on from when it was set), which
+    costs it a Taylor update per input; setting all of them, the unused ones at their start
+    values (no force, the position of an unused port, which never moves), is one copy.
+    ``names`` keep their order in ``set``; ``get`` gives them back likewise.
+    """
+    from .instances import PortGroup
+
+    every = list(inst.input_names)
+    if list(names) == every or not set(names) <= set(every):
+        return inst.port_group(names)
+    full = inst.port_group(every)
+    buf = np.array([_start(inst, n) for n in every], dtype=float)
+    at = np.array([every.index(n) for n in names], dtype=np.intp)
+    put, take = full.set, full.get
+
+    def setter(values):
+        buf[at] = values
+        put(buf)
+
+    def getter():
+        return take()[at]
+
+    return PortGroup(inst, names, setter, getter)
+
+
+def _start(inst, name) -> float:
+    """The start value of input ``name`` of an FMU or an in-process component."""
+    comp = getattr(inst, "comp", None)
+    if comp is not None:
+        return float(comp.INPUTS[comp.input_index[name]].start)
+    start = inst.vars[name].start
+    return float(start) if start not in (None, "") else 0.0

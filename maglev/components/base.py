@@ -174,28 +174,38 @@ class Component:
         """Set the inputs at the component's time: all of them (``values`` in the order of
         ``INPUTS``) or those at ``index`` (input indices, ``values`` one per index)."""
         if index is None:
-            v = np.asarray(values, dtype=float)
-            if v.shape != self.u_set.shape:
-                raise ParameterError(f"{self.MODEL_NAME}: set_inputs needs {self.u_set.size} "
-                                     f"values, got shape {v.shape}")
-            self.u_set[:] = v
-            index = slice(None)
-        else:
-            self.u_set[index] = values
+            # the hot path (a master sets every input at once): one copy into u_set, no new
+            # array, no loop; the times they were set at are one number (t_set is filled
+            # from it only when a later set covers part of the inputs)
+            u = self.u_set
+            try:
+                ok = len(values) == u.size
+            except TypeError:
+                ok = False
+            if not ok:
+                raise ParameterError(f"{self.MODEL_NAME}: set_inputs needs {u.size} values, "
+                                     f"got shape {np.shape(values)}")
+            u[:] = values
+            self._t_all = self.t
+            self._u, self._u_stale, self._out = u, False, None
+            return
+        self.u_set[index] = values
         self._inputs_set(index)
 
     def _inputs_set(self, index):
         """The inputs at ``index`` were just set: note when, and take them."""
-        self.t_set[index] = self.t
         n = self.u_set.size
         every = (index.indices(n) == (0, n, 1) if isinstance(index, slice)
                  else np.size(index) == n)      # (indices of a set are distinct)
         if every:                       # all set now: one time for all (the hot path)
             self._t_all = self.t
             self._u, self._u_stale, self._out = self.u_set, False, None
-        else:
+            return
+        if self._t_all is not None:     # t_set was not kept while one time held for all
+            self.t_set.fill(self._t_all)
             self._t_all = None
-            self._move_inputs()
+        self.t_set[index] = self.t
+        self._move_inputs()
 
     def _taylor_setup(self):
         # u(t) = u_set + sum_p (T_p u_set) dt^p, dt per input = t - t_set of its chain's head:
@@ -285,10 +295,15 @@ class Component:
         """
         if not (h > 0.0 and math.isfinite(h)):
             raise ParameterError(f"{self.MODEL_NAME}: step size h = {h!r} s must be finite and > 0")
-        self._advance(float(t), float(h))
-        self.t = float(t) + float(h)
+        t, h = float(t), float(h)
+        out = self._advance(t, h)
+        self.t = t + h
         self.n_steps += 1
-        self._move_inputs()
+        # the inputs move on to their polynomials' end values (computed when next used); the
+        # outputs at the step end are those the step gave, if it gave them (one product with
+        # the state: the fused step of the linear components), else computed when asked for
+        self._u_stale = True
+        self._out = out
 
     # --- state --------------------------------------------------------------------------
     def get_state(self) -> dict:
@@ -301,6 +316,11 @@ class Component:
         s.update(t=self.t, n_steps=self.n_steps, u_set=self.u_set.copy(),
                  t_set=self.t_set.copy(), t_all=self._t_all, status=self.status,
                  message=self.message)
+        if self._out is not None:
+            # the outputs as they are (a fused step's, which a recomputation would give to
+            # the last bit only), valid with exactly these arrays: a state whose arrays were
+            # replaced (a perturbed copy, orchestrator.stability) recomputes them
+            s["out"] = (self._out, _arrays(s))
         return s
 
     def set_state(self, s: dict) -> None:
@@ -313,13 +333,19 @@ class Component:
         self.status = s["status"]
         self.message = s["message"]
         self._restore(s)
-        self._move_inputs()
+        self._u_stale = True
+        out = s.get("out")
+        self._out = (out[0] if out is not None and all(a is b for a, b in
+                                                       zip(_arrays(s), out[1])) else None)
 
     # hooks
     def _setup(self):
         raise NotImplementedError
 
     def _advance(self, t, h):
+        """Step the state from ``t`` to ``t + h``; may return the output vector at ``t + h``
+        (with the inputs at their polynomials' end values) when the step computed it anyway,
+        else None (the outputs are then computed when asked for)."""
         raise NotImplementedError
 
     def _outputs(self):
@@ -338,3 +364,8 @@ class Component:
         return f"{type(self).__name__}(t={self.t:.6g} s, n_steps={self.n_steps}, status={self.status!r})"
 
 
+
+
+def _arrays(s: dict) -> tuple:
+    """The numpy arrays among the values of a state (the ``out`` entry excluded)."""
+    return tuple(v for k, v in s.items() if k != "out" and type(v) is np.ndarray)

@@ -15,14 +15,31 @@ from .ports import (BASELINE_CAR, BASELINE_OP, car_params, car_ports, input_port
 class _LinearController(Component):
     """What the LQG and the PID components share: a linear law stepped exactly.
 
-    A subclass's ``_design`` sets the step matrices (``_make_step``), the output map ``_C``,
-    ``_c0`` and the state ``xi``; ``_z`` gathers ``[xi, inputs]``. Changing a tunable
-    parameter re-designs the law and keeps the state (a failed re-design restores the old
-    parameters), and the tuned values travel with the FMU state.
+    A subclass's ``_design`` sets the output map ``_C``, ``_c0``, the state ``xi`` (the first
+    ``_n`` entries of ``z``) and its ``_step_rows(h)`` gives ``xi(h) = M z``; ``_z`` gathers
+    ``z = [xi, dz, dz', further held inputs]``. A step is one product with ``[M; C Z]``,
+    ``Z`` the map from z to z at the step end (the state by M, the inputs at their Taylor
+    polynomials' end values, the base class's input model), cached per step size: the new
+    state and the outputs at the step end at once. Changing a tunable parameter re-designs
+    the law and keeps the state (a failed re-design restores the old parameters), and the
+    tuned values travel with the FMU state.
     """
 
+    def _make_step(self, h):
+        M = self._step_rows(h)
+        n, m = M.shape
+        W = np.zeros((m - n, m))            # the inputs at the step end: dz + h dz', the rest
+        W[:, n:] = np.eye(m - n)
+        W[0:3, n + 3:n + 6] = h * np.eye(3)
+        return np.vstack([M, self._C @ np.vstack([M, W])])
+
     def _advance(self, t, h):
-        self.xi = self._cache.get_or_make(h, self._make_step) @ self._z()
+        res = self._cache.get_or_make(h, self._make_step) @ self._z()
+        n = self._n
+        self._zu[:n] = res[:n]
+        out = res[n:]
+        out += self._c0
+        return out
 
     def _outputs(self):
         return self._C @ self._z() + self._c0
@@ -167,7 +184,7 @@ class ControllerComponent(_LinearController):
         self.xi = np.asarray(xh, dtype=float) - self._Lr @ (self.u[0:3] - self.z0)
         self._out = None
 
-    def _make_step(self, h):
+    def _step_rows(self, h):
         # dz(tau) = dz + dz' tau: xi+ = Ad xi + G0 dz + G1 dz'
         Ad, G0, G1 = foh_matrices(self.lqg.Ac, self._Bxi, h)
         return np.hstack([Ad, G0, G1])
@@ -263,7 +280,7 @@ class PIDControllerComponent(_LinearController):
         self._Di = Di
         self._cache.clear()
         if getattr(self, "_zu", None) is None:
-            self._zu = np.zeros(15)
+            self._zu, self._n = np.zeros(15), 6
         self.xi = np.zeros(6) if xc is None else xc - Bd @ (self.u[0:3] - self.z0)
 
     @property
@@ -282,7 +299,7 @@ class PIDControllerComponent(_LinearController):
         """The law's state [eta (3) m s, dv (3) V] (with the current gap inputs)."""
         return self._Xc @ self._z()
 
-    def _make_step(self, h):
+    def _step_rows(self, h):
         # dz(tau) = dz + dz' tau, di(tau) = di + di' tau with di' = D z from the coil
         # equation: xi+ = Ad xi + G0 [dz, di] + G1 [dz', D z]
         Ad, G0, G1 = foh_matrices(self.law.Ac, self._Bxi, h)

@@ -29,9 +29,17 @@ class FmuAdapter:
     """Everything an FMI 2.0 co-simulation slave of a component needs, without pythonfmu.
 
     The variables are the component's ``PARAMETERS + INPUTS + OUTPUTS`` in that order; a
-    variable's value reference is its index in :attr:`ports`. Values live in one list
-    (:attr:`values`) so that a get is a list lookup: outputs are recomputed once after each
-    step or input change (all of them, one matrix product) and then served from the list.
+    variable's value reference is its index in :attr:`ports`. Parameters, and inputs set
+    before the component exists, live in one list (:attr:`values`); once the component is
+    initialised an input goes straight to it (it holds the inputs as set) and the outputs
+    are its output vector (computed once after each step or input change, all of them in
+    one product), served from there.
+
+    pythonfmu 0.7 hands ``fmi2SetReal`` / ``fmi2GetReal`` to the slave as Python lists (the
+    value references as a new list of ints at every call, the values as a list of floats)
+    and wants a list back; so the fast paths compare the list of value references with the
+    last one seen (a C loop over ints, no tuple or hash) and then do one numpy copy
+    (``set_inputs`` of the whole list) or one ``tolist`` of the outputs.
 
     Parameters are held until :meth:`initialize` builds the component from them (the FMU
     calls it in ``exit_initialization_mode``); afterwards a tunable parameter is passed to
@@ -52,9 +60,10 @@ class FmuAdapter:
         self.i0 = self.n_par
         self.o0 = self.i0 + len(cls.INPUTS)
         self.o1 = self.o0 + len(cls.OUTPUTS)
-        self.values = [p.start for p in self.ports[:self.o0]] + [0.0] * len(cls.OUTPUTS)
+        self.values = [p.start for p in self.ports[:self.o0]]
         self.index = {p.name: i for i, p in enumerate(self.ports)}
         self._plans = {}
+        self._set_memo = self._get_memo = (None, None)   # (the last vrs list, its plan)
         self._pending = set()           # inputs set since the last push (input indices)
         self.comp = None
         self.start_time = 0.0
@@ -65,76 +74,90 @@ class FmuAdapter:
         self._warned = set()
         self.log = log or (lambda msg, level: None)
 
+    @property
+    def _live(self) -> bool:
+        """Inputs go straight to the component (built, initialised, nothing pending)."""
+        return (self.initialized and self.comp is not None and not self._inputs_dirty
+                and not self._params_dirty)
+
     # --- values -------------------------------------------------------------------------
     def parameters(self) -> dict:
         return {p.name: self.values[i] for i, p in enumerate(self.ports[:self.n_par])}
 
     def get(self, vr: int):
-        """Value of one variable (outputs refreshed first)."""
+        """Value of one variable (outputs refreshed first; an input as it was set)."""
         if vr >= self.o0:
             if self._outputs_dirty:
                 self.refresh()
             return float(self._outv[vr - self.o0])
+        if vr >= self.i0 and self._live:
+            return float(self.comp.u_set[vr - self.i0])
         return self.values[vr]
 
     def _runs(self, vrs):
-        """Value references as runs ``(first, end, offset)`` of consecutive ones (cached by the
-        list: a master asks for the same few lists every step) and, if all are inputs, their
-        input indices."""
+        """The plan of a list of value references: ``(kind, index)`` with kind ``"outputs"``
+        (index: their output indices), ``"inputs"`` (their input indices: None for all of
+        them in order, else a slice or an index array) or None (mixed: one by one). Cached
+        by the list: a master asks for the same few lists every step."""
         key = tuple(vrs)
         plan = self._plans.get(key)
         if plan is None:
-            runs, k = [], 0
-            while k < len(key):
-                j = k
-                while j + 1 < len(key) and key[j + 1] == key[j] + 1:
-                    j += 1
-                runs.append((key[k], key[j] + 1, k))
-                k = j + 1
-            inputs = None
+            kind, index = None, None
+            n_in = self.o0 - self.i0
             if key and all(self.o0 <= vr < self.o1 for vr in key):
-                inputs = "outputs"
-            elif key and all(self.i0 <= vr < self.o0 for vr in key):
-                idx = [vr - self.i0 for vr in key]        # input indices, for the component
-                inputs = (frozenset(idx), slice(idx[0], idx[-1] + 1) if len(runs) == 1
-                          else np.array(idx, dtype=np.intp))
-            plan = (tuple(runs), inputs)
+                kind = "outputs"
+                index = np.array([vr - self.o0 for vr in key], dtype=np.intp)
+                if key == tuple(range(key[0], key[-1] + 1)):
+                    index = slice(key[0] - self.o0, key[-1] + 1 - self.o0)
+            elif key and all(self.i0 <= vr < self.o0 for vr in key) and len(set(key)) == len(key):
+                kind = "inputs"
+                idx = [vr - self.i0 for vr in key]
+                if idx == list(range(n_in)):
+                    index = None
+                elif idx == list(range(idx[0], idx[-1] + 1)):
+                    index = slice(idx[0], idx[-1] + 1)
+                else:
+                    index = np.array(idx, dtype=np.intp)
+            plan = (kind, index)
             if len(self._plans) < 1024:
                 self._plans[key] = plan
         return plan
 
     def get_many(self, vrs):
-        """Values of several variables: the fast path of fmi2GetReal."""
+        """Values of several variables, as a list: the fast path of fmi2GetReal."""
         if self._outputs_dirty:
             self.refresh()
-        runs, kind = self._runs(vrs)
-        if kind != "outputs":
+        memo = self._get_memo
+        if vrs == memo[0]:
+            plan = memo[1]
+        else:
+            plan = self._runs(vrs)
+            self._get_memo = (list(vrs), plan)
+        if plan[0] != "outputs":
             return [self.get(vr) for vr in vrs]
-        ov, o0 = self._outv, self.o0
-        if len(runs) == 1:
-            a, b, _ = runs[0]
-            return ov[a - o0:b - o0].tolist()
-        out = []
-        for a, b, _ in runs:
-            out += ov[a - o0:b - o0].tolist()
-        return out
+        return self._outv[plan[1]].tolist()
 
     def set_many(self, vrs, values):
         """Set several variables: the fast path of fmi2SetReal."""
-        runs, inputs = self._runs(vrs)
-        if inputs and inputs != "outputs":
-            v = self.values
-            for a, b, k in runs:
-                v[a:b] = values[k:k + b - a]
-            if self._inputs_dirty or self.comp is None or not self.initialized:
-                self._pending |= inputs[0]          # pushed with the others later
-                self._inputs_dirty = True
-            else:                                   # straight to the component
-                self.comp.set_inputs(values, index=inputs[1])
+        memo = self._set_memo
+        if vrs == memo[0]:
+            plan = memo[1]
+        else:
+            plan = self._runs(vrs)
+            self._set_memo = (list(vrs), plan)
+        if plan[0] != "inputs":
+            for vr, value in zip(vrs, values):
+                self.set(vr, value)
+            return
+        if self._live:                              # straight to the component
+            self.comp.set_inputs(values, index=plan[1])
             self._outputs_dirty = True
             return
-        for vr, value in zip(vrs, values):
-            self.set(vr, value)
+        v = self.values
+        for vr, value in zip(vrs, values):          # held until the component is built
+            v[vr] = value
+            self._pending.add(vr - self.i0)
+        self._inputs_dirty = self._outputs_dirty = True
 
     def set(self, vr: int, value) -> None:
         """Set one parameter or input (outputs cannot be set)."""
@@ -143,6 +166,8 @@ class FmuAdapter:
             self.log(f"{port.name} is an output and cannot be set", "error")
             return
         if vr >= self.i0:
+            if self._live:              # the component holds the inputs: take them back
+                self.values[self.i0:self.o0] = self.comp.u_set.tolist()
             self.values[vr] = value
             self._pending.add(vr - self.i0)
             self._inputs_dirty = self._outputs_dirty = True
@@ -166,6 +191,8 @@ class FmuAdapter:
     # --- life cycle ---------------------------------------------------------------------
     def build(self):
         """(Re)build the component from the parameter values (raises on bad parameters)."""
+        if self._live:                  # a rebuild starts from the inputs as they are
+            self.values[self.i0:self.o0] = self.comp.u_set.tolist()
         self.comp = self.cls(self.parameters(), start_time=self.start_time)
         self._params_dirty = False
         self._pending = set(range(self.o0 - self.i0))       # a new component: every input
@@ -181,7 +208,8 @@ class FmuAdapter:
     def _push_inputs(self):
         # only what was set since the last push (the guideway moves the positions not set again)
         idx = sorted(self._pending)
-        self.comp.set_inputs([self.values[self.i0 + i] for i in idx], index=idx)
+        if idx:
+            self.comp.set_inputs([self.values[self.i0 + i] for i in idx], index=idx)
         self._pending.clear()
         self._inputs_dirty = False
 
@@ -220,23 +248,28 @@ class FmuAdapter:
         return True
 
     # --- FMU state ----------------------------------------------------------------------
-    def get_state(self) -> dict:
-        """Everything needed to come back here bit for bit (deep copies)."""
-        return {"values": list(self.values), "initialized": self.initialized,
-                "start_time": self.start_time, "params_dirty": self._params_dirty,
-                "comp": None if self.comp is None else self.comp.get_state()}
+    def get_state(self) -> tuple:
+        """Everything needed to come back here bit for bit: the component's state and, of
+        the value list, what the component does not hold (the parameters; the inputs too
+        while they are not the component's)."""
+        live = self._live
+        values = self.values[:self.i0] if live else list(self.values)
+        return (values, self.initialized, self.start_time, self._params_dirty,
+                None if self.comp is None else self.comp.get_state(),
+                None if live else frozenset(self._pending))
 
-    def set_state(self, s: dict) -> None:
-        self.values = list(s["values"])
-        self.initialized = s["initialized"]
-        self.start_time = s["start_time"]
-        if s["comp"] is not None:
+    def set_state(self, s: tuple) -> None:
+        values, initialized, start_time, params_dirty, comp, pending = s
+        self.values[:len(values)] = values
+        self.initialized = initialized
+        self.start_time = start_time
+        if comp is not None:
             if self.comp is None:
                 self.build()
-            self.comp.set_state(s["comp"])
-        self._params_dirty = s["params_dirty"]
-        self._pending.clear()           # the restored component has its own inputs
-        self._inputs_dirty = s["comp"] is None
+            self.comp.set_state(comp)
+        self._params_dirty = params_dirty
+        self._pending = set(pending or ())
+        self._inputs_dirty = pending is not None
         self._outputs_dirty = True
 
     # --- model description ----------------------------------------------------------------

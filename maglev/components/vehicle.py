@@ -170,6 +170,21 @@ class VehicleComponent(Component):
         self._F0_i02 = op.F0 / op.i0 ** 2
 
     def _make_step(self, h):
+        # the fused step: the rows of _step_rows, then every output at the step end (one
+        # product gives the new state, the gap check and the outputs)
+        rows = self._step_rows(h)
+        # z at the step end: the state of the step rows, the inputs at their polynomials' end
+        # values (the base class's input model): W maps z to those inputs
+        I3 = np.eye(3)
+        W = np.zeros((18, 31))
+        W[:, 13:31] = np.eye(18)
+        W[0:3, 16:19], W[0:3, 25:28], W[0:3, 28:31] = h * I3, h * h / 2 * I3, h ** 3 / 6 * I3
+        W[3:6, 25:28], W[3:6, 28:31] = h * I3, h * h / 2 * I3
+        W[6:9, 22:25] = h * I3
+        W[12:15, 28:31] = h * I3
+        return np.vstack([rows, self._C @ np.vstack([rows[:13], W])])
+
+    def _step_rows(self, h):
         # inputs over the step: dv(tau) = dv + v' tau, r(tau) = r + r' tau + r'' tau^2 / 2
         # + r''' tau^3 / 6; rows: xf(h) = M z, then the gap fluctuation at the step end,
         # z_b(h) - r(h)
@@ -218,10 +233,10 @@ class VehicleComponent(Component):
         self._out = None
 
     def _make_step_nonlinear(self, h):
-        # the linear step to h and to h / 2 (rows of _make_step) and the weights of the
+        # the linear step to h and to h / 2 (rows of _step_rows) and the weights of the
         # remainder n(s) = n0 + n1 s + n2 s^2 / 2 over the step, int e^{A (t - s)} E s^j / j! ds
-        half = self._make_step(0.5 * h)[:13]
-        full = self._make_step(h)[:13]
+        half = self._step_rows(0.5 * h)[:13]
+        full = self._step_rows(h)[:13]
         _, Gh = hold_matrices(self._Af, self._E_nl, 0.5 * h, 2)
         _, Gf = hold_matrices(self._Af, self._E_nl, h, 2)
         return full, half, np.hstack(Gf), np.hstack(Gh)
@@ -253,19 +268,26 @@ class VehicleComponent(Component):
         return xe, xe[2:5] - rf
 
     def _advance(self, t, h):
+        out = None
         if self.nonlinear:
             self.xf, dz = self._advance_nonlinear(t, h)
             dz = dz.tolist()
         else:
+            # the fused step: the new state, the gap check's rows and the outputs at the
+            # step end in one product
             res = self._cache.get_or_make(h, self._make_step) @ self._z()
-            self.xf = res[:13]
-            dz = res[13:].tolist()
+            self._zu[:13] = res[:13]
+            dz = res[13:16].tolist()
+            out = res[16:]
+            out += self._c0
+            out[self._pos] += self._xc(t + h)
         if self.status == "ok":
             if min(dz) <= -self.op.z0:
                 j = dz.index(min(dz))
                 te = t + h
                 self.status = "gap_closed"
                 self.message = str(gap_error(j + 1, te, self._xc(te) + self.a[j], dz[j]))
+        return out
 
     def _xc(self, t):
         return self.x_ref + self.V * (t - self.t_ref)
