@@ -73,11 +73,9 @@ import re
 
 import numpy as np
 import scipy.linalg
-import scipy.sparse
-import scipy.sparse.linalg
-from scipy.interpolate import CubicHermiteSpline, CubicSpline
 
 from .errors import DataFileError, ParameterError, check_int, check_range
+from .splines import hermite_coefficients
 
 #: Highest mode frequency a modal-data file may give [Hz]. The 60th bending mode of a short
 #: stiff span is near 20 kHz (f grows as n^2); far beyond that omega^2 overflows (a 1e300 Hz
@@ -457,6 +455,8 @@ def continuous_span_modes(span_m, n_spans, EI, mass_per_length, n_modes,
     else:
         # the dense reduction costs O(nf^3) (seconds at 60 modes per span, worse with
         # oversubscribed BLAS threads); a sparse LU of the banded K costs O(nf)
+        import scipy.sparse
+        import scipy.sparse.linalg
         omega2, v = scipy.sparse.linalg.eigsh(scipy.sparse.csc_matrix(Kf), k=n,
                                               M=scipy.sparse.csc_matrix(Mf), sigma=0.0,
                                               which="LM")
@@ -479,8 +479,10 @@ def continuous_span_modes(span_m, n_spans, EI, mass_per_length, n_modes,
     w_nodes *= sign
     t_nodes *= sign
     x = np.linspace(0.0, ns * L, ne + 1)
-    pp = CubicHermiteSpline(x, w_nodes, t_nodes, axis=0)
-    return ModeSet(ns * L, L, ns, omega, m, _PiecewiseCubic.from_ppoly(pp),
+    # the Hermite interpolant of the nodal values and slopes (maglev.splines: the formulas
+    # of scipy's CubicHermiteSpline, without importing scipy.interpolate on a run's path)
+    c = hermite_coefficients(x, w_nodes, t_nodes)
+    return ModeSet(ns * L, L, ns, omega, m, _PiecewiseCubic(x, np.moveaxis(c, 1, 0)),
                    f"FE, {eps} elements/span")
 
 
@@ -690,6 +692,7 @@ def read_modes_file(path, span_m=None, n_spans=None, mass_per_length=None) -> Mo
     if zero.size:
         raise fail(f"mode {names[zero[0]]} is zero everywhere")
     shapes = shapes / amp[None, :]
+    from scipy.interpolate import CubicSpline   # (a modes file only: not on a default run)
     pp = CubicSpline(x, shapes, axis=0, bc_type="natural")
     mass = _gauss_mass_integrals(pp, mass_per_length)
     zero = np.nonzero(~(mass > 0.0) | ~np.isfinite(mass))[0]

@@ -171,17 +171,26 @@ def json_default(o):
     return str(o)
 
 
+def new_figure(**kw):
+    """A matplotlib ``Figure`` with its own Agg canvas (``kw``: ``Figure``'s, e.g.
+    ``figsize``): the object API, so drawing a figure neither imports pyplot nor changes
+    matplotlib's global backend (library code changes no global state of its caller)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(**kw)
+    FigureCanvasAgg(fig)
+    return fig
+
+
 def plot_fig5(sc: Scenario, res: RunResult, path: Path, title: str = "") -> None:
     """Fig. 5 of the paper: (a) cabin heave and pitch, (b) gaps of the first car's bogies,
     (c) midspan deflection of the girders, against time; (d) the communication step of a
     variable-step co-simulation (``res.info["variable_step"]``)."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     t = res.time
     steps = bool(res.info.get("variable_step")) and len(t) > 1
-    fig, ax = plt.subplots(4 if steps else 3, 1, figsize=(8, 11 if steps else 9), sharex=True)
+    fig = new_figure(figsize=(8, 11 if steps else 9))
+    ax = fig.subplots(4 if steps else 3, 1, sharex=True)
     ax[0].plot(t, 1e3 * res.heave[:, 0], label="heave z_c [mm]")
     ax0b = ax[0].twinx()
     ax0b.plot(t, 1e3 * res.pitch[:, 0], color="C1", label="pitch [mrad]")
@@ -212,10 +221,7 @@ def plot_fig5(sc: Scenario, res: RunResult, path: Path, title: str = "") -> None
         a.axvspan(t_on, t_off, color="0.9", zorder=0)
     fig.suptitle(title or f"V = {sc.V*3.6:.0f} km/h")
     fig.tight_layout()
-    try:
-        atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"), mode="path")
-    finally:
-        plt.close(fig)
+    atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"), mode="path")
 
 
 def write_all(sc: Scenario, res: RunResult, summary: dict, out: Path, title: str = "") -> list[Path]:

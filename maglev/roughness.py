@@ -25,7 +25,6 @@ import os
 from typing import Callable
 
 import numpy as np
-from scipy.interpolate import CubicSpline
 
 from .errors import DataFileError, ParameterError, check_choice, check_int, check_range
 
@@ -483,6 +482,13 @@ def _spline_peak(breaks, c, x0, x1) -> float:
 
 
 def _from_spline(x, y, bc_type, **kw) -> RoughnessProfile:
+    if isinstance(bc_type, tuple) and all(b[0] == 1 for b in bc_type):
+        # clamped (the synthetic profiles, faded files): numpy alone, so that a run does not
+        # import scipy.interpolate (maglev.splines)
+        from .splines import clamped_coefficients
+        c = clamped_coefficients(x, y, bc_type[0][1], bc_type[1][1])
+        return RoughnessProfile(np.asarray(x, dtype=float), c, end_value=y[-1], **kw)
+    from scipy.interpolate import CubicSpline
     cs = CubicSpline(x, y, bc_type=bc_type)
     return RoughnessProfile(cs.x, cs.c, end_value=y[-1], **kw)
 

@@ -144,9 +144,7 @@ def write_table(rows, out: Path) -> list[Path]:
 
 def plot(rows, out: Path) -> list[Path]:
     """Max gap, peak current and peak voltage against speed, per controller and DR."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from maglev.report import new_figure
 
     labels = [c for c, _ in CONTROLLERS]
     drs = sorted({r["deflection_ratio"] for r in rows})
@@ -155,7 +153,8 @@ def plot(rows, out: Path) -> list[Path]:
     for name, keys in (("compare_airgap.png", [("airgap_max_mm", "max air-gap fluctuation [mm]")]),
                        ("compare_peaks.png", [("current_peak_A", "peak coil current [A]"),
                                               ("voltage_peak_V", "peak coil voltage [V]")])):
-        fig, axes = plt.subplots(1, len(keys), figsize=(6 * len(keys), 4.2), squeeze=False)
+        fig = new_figure(figsize=(6 * len(keys), 4.2))
+        axes = fig.subplots(1, len(keys), squeeze=False)
         for ax, (key, ylabel) in zip(axes[0], keys):
             for i, lab in enumerate(labels):
                 for k, dr in enumerate(drs):
@@ -172,7 +171,6 @@ def plot(rows, out: Path) -> list[Path]:
         fig.tight_layout()
         p = out / name
         atomic_write(p, lambda tmp: fig.savefig(tmp, dpi=100, format="png"), mode="path")
-        plt.close(fig)
         paths.append(p)
     return paths
 

@@ -642,14 +642,11 @@ def table(result) -> str:
 
 def plot(result, path, title=""):
     """The radius against the step, one panel per loop, one curve per method."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from maglev.report import atomic_write
+    from maglev.report import atomic_write, new_figure
 
     loops = list(result["loops"])
-    fig, axes = plt.subplots(1, len(loops), figsize=(4.5 * len(loops), 3.8), squeeze=False)
+    fig = new_figure(figsize=(4.5 * len(loops), 3.8))
+    axes = fig.subplots(1, len(loops), squeeze=False)
     for ax, lp in zip(axes[0], loops):
         e = result["loops"][lp]
         for m, v in e["methods"].items():
@@ -671,7 +668,6 @@ def plot(result, path, title=""):
         fig.suptitle(title, fontsize=9)
     fig.tight_layout()
     atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=100, format="png"), mode="path")
-    plt.close(fig)
 
 
 # --------------------------------------------------------------------------------------------

@@ -49,15 +49,13 @@ def _series(agg: list[dict], study: str, metric: str) -> dict:
 
 def plot_study(path: Path, study: str, table: dict, agg: list[dict], seeds) -> bool:
     """One figure of the paper's layout; False if nothing to plot."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from maglev.report import new_figure
 
     metrics = [m for m in table["metrics"] if _series(agg, study, m)]
     if not metrics:
         return False
-    fig, axes = plt.subplots(1, len(metrics), figsize=(max(6.4, 5.2 * len(metrics)), 4.4),
-                             squeeze=False)
+    fig = new_figure(figsize=(max(6.4, 5.2 * len(metrics)), 4.4))
+    axes = fig.subplots(1, len(metrics), squeeze=False)
     order = [s["label"] for s in table["series"]]
     for ax, m in zip(axes[0], metrics):
         data = _series(agg, study, m)
@@ -78,19 +76,17 @@ def plot_study(path: Path, study: str, table: dict, agg: list[dict], seeds) -> b
     fig.suptitle(table["title"] + band, fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
     return True
 
 
 def plot_energy(path: Path, energy: np.ndarray, title: str) -> None:
     """Fig. 12: E_K, E_S, E_C, E_M, E_D of all bogies against time, and the balance."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from maglev.report import new_figure
 
     t = energy[:, 0]
     EK, ES, EC, EM, ED = energy[:, 1:6].T
-    fig, ax = plt.subplots(2, 1, figsize=(7.5, 6.5), sharex=True)
+    fig = new_figure(figsize=(7.5, 6.5))
+    ax = fig.subplots(2, 1, sharex=True)
     for v, lab in ((EK, "E_K kinetic"), (ES, "E_S spring"), (EC, "E_C from the cabin"),
                    (EM, "E_M from the magnets"), (ED, "E_D dissipated")):
         ax[0].plot(t, v, label=lab)
@@ -106,7 +102,6 @@ def plot_energy(path: Path, energy: np.ndarray, title: str) -> None:
     fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
 
 
 # ------------------------------------------------------------------------------ findings
