@@ -455,11 +455,9 @@ def continuous_span_modes(span_m, n_spans, EI, mass_per_length, n_modes,
     else:
         # the dense reduction costs O(nf^3) (seconds at 60 modes per span, worse with
         # oversubscribed BLAS threads); a sparse LU of the banded K costs O(nf)
-        import scipy.sparse
-        import scipy.sparse.linalg
-        omega2, v = scipy.sparse.linalg.eigsh(scipy.sparse.csc_matrix(Kf), k=n,
-                                              M=scipy.sparse.csc_matrix(Mf), sigma=0.0,
-                                              which="LM")
+        from scipy.sparse import csc_matrix
+        from scipy.sparse.linalg import eigsh
+        omega2, v = eigsh(csc_matrix(Kf), k=n, M=csc_matrix(Mf), sigma=0.0, which="LM")
     order = np.argsort(omega2)
     omega = np.sqrt(omega2[order])
     v = v[:, order]
