@@ -97,6 +97,7 @@ class Component:
         self.t_set = np.full(self.u_set.size, self.t)     # when each input was last set
         self._taylor_setup()
         self._out = None
+        self._state_keys = None
         self._cache = StepCache()
         self._setup()
 
@@ -313,30 +314,39 @@ class Component:
         values that are never changed in place (a controlled run saves every FMU's state at
         every step, so its cost counts)."""
         s = self._state()
-        s.update(t=self.t, n_steps=self.n_steps, u_set=self.u_set.copy(),
-                 t_set=self.t_set.copy(), t_all=self._t_all, status=self.status,
-                 message=self.message)
+        keys = self._state_keys
+        if keys is None:                # the keys of _state's arrays (the same every time)
+            keys = self._state_keys = tuple(k for k, v in s.items() if type(v) is np.ndarray)
+        u = self.u_set.copy()
         if self._out is not None:
-            # the outputs as they are (a fused step's, which a recomputation would give to
-            # the last bit only), valid with exactly these arrays: a state whose arrays were
+            # the outputs as they are (a fused step's, which a recomputation gives but for
+            # the last bits), valid with exactly these arrays: a state whose arrays were
             # replaced (a perturbed copy, orchestrator.stability) recomputes them
-            s["out"] = (self._out, _arrays(s))
+            s["out"] = (self._out, u, keys, [s[k] for k in keys])
+        s["t"], s["n_steps"], s["u_set"], s["t_set"] = self.t, self.n_steps, u, self.t_set.copy()
+        s["t_all"], s["status"], s["message"] = self._t_all, self.status, self.message
         return s
 
     def set_state(self, s: dict) -> None:
         """Restore a state from :meth:`get_state` (copied: ``s`` may be reused)."""
         self.t = float(s["t"])
         self.n_steps = int(s["n_steps"])
-        self.u_set[:] = s["u_set"]
+        u = s["u_set"]
+        self.u_set[:] = u
         self.t_set[:] = s["t_set"]
         self._t_all = s["t_all"]
         self.status = s["status"]
         self.message = s["message"]
         self._restore(s)
         self._u_stale = True
+        self._out = None
         out = s.get("out")
-        self._out = (out[0] if out is not None and all(a is b for a, b in
-                                                       zip(_arrays(s), out[1])) else None)
+        if out is not None and out[1] is u:
+            for k, a in zip(out[2], out[3]):
+                if s[k] is not a:
+                    break
+            else:
+                self._out = out[0]
 
     # hooks
     def _setup(self):
@@ -365,7 +375,3 @@ class Component:
 
 
 
-
-def _arrays(s: dict) -> tuple:
-    """The numpy arrays among the values of a state (the ``out`` entry excluded)."""
-    return tuple(v for k, v in s.items() if k != "out" and type(v) is np.ndarray)

@@ -55,14 +55,24 @@ class _LinearController(Component):
             raise
 
     def _state(self):
-        return {"xi": self.xi.copy(), "tuned": {k: self.params[k] for k in self.TUNABLE}}
+        return {"xi": self._zu[:self._n].copy(), "tuned": self._tuned()}
+
+    def _tuned(self) -> tuple:
+        # the tunable values as one tuple, built again only after a change (_design: a state
+        # is saved at every step of a controlled run)
+        t = self._tuned_values
+        if t is None:
+            t = self._tuned_values = tuple(self.params[k] for k in self.TUNABLE)
+        return t
 
     def _restore(self, s):
         tuned = s["tuned"]
-        if any(self.params[k] != tuned[k] for k in self.TUNABLE):
-            self.params.update(tuned)
+        if isinstance(tuned, dict):                 # (a state of an earlier version)
+            tuned = tuple(tuned[k] for k in self.TUNABLE)
+        if tuned != self._tuned():
+            self.params.update(zip(self.TUNABLE, tuned))
             self._design()
-        self.xi = np.array(s["xi"], dtype=float)
+        self._zu[:self._n] = s["xi"]
 
 
 class ControllerComponent(_LinearController):
@@ -141,6 +151,7 @@ class ControllerComponent(_LinearController):
         return LQGWeights.preset(p["preset"], **kw) if s < 0 else LQGWeights.from_softness(s, **kw)
 
     def _design(self):
+        self._tuned_values = None
         xh = None if self.xi is None else self.xh          # kept through a re-design
         self.lqg = lqg = design_lqg(self.car_params, self.weights())
         self.op = op = lqg.plant.op
@@ -257,6 +268,7 @@ class PIDControllerComponent(_LinearController):
         return PIDGains(**{k: self.params[k] for k in GAIN_NAMES})
 
     def _design(self):
+        self._tuned_values = None
         xc = None if self.xi is None else self.xc            # kept through a change of gains
         self.law = law = pid_law(self.gains(), self.car_params)
         Ac, Bc, Cc = law.Ac, law.Bc, law.Cc

@@ -327,5 +327,5 @@ class VehicleComponent(Component):
         return {"xf": self.xf.copy(), "V": self.V, "x_ref": self.x_ref, "t_ref": self.t_ref}
 
     def _restore(self, s):
-        self.xf = np.array(s["xf"], dtype=float)
+        self._zu[:13] = s["xf"]
         self.V, self.x_ref, self.t_ref = s["V"], s["x_ref"], s["t_ref"]
