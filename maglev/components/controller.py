@@ -172,6 +172,8 @@ class ControllerComponent(_LinearController):
         if getattr(self, "_zu", None) is None or self._zu.size != n + 6:
             # z = [xi (n), dz, dz'] that the step and output matrices act on (xi a view)
             self._zu, self._n = np.zeros(n + 6), n
+        self._zin = self._zu[n:]
+        self._uoff = np.concatenate([np.full(3, self.z0), np.zeros(3)])
         self.xi = np.zeros(n) if xh is None else xh - Lr @ (self.u[0:3] - self.z0)
 
     @property
@@ -202,10 +204,8 @@ class ControllerComponent(_LinearController):
 
     def _z(self):
         # filled in place (the hot path); dz by subtraction: exactly 0 at the nominal gap
-        z, u, n = self._zu, self.u, self._n
-        np.subtract(u[0:3], self.z0, out=z[n:n + 3])
-        z[n + 3:] = u[3:6]
-        return z
+        np.subtract(self.u[0:6], self._uoff, out=self._zin)     # (offsets z_0 and 0)
+        return self._zu
 
 
 class PIDControllerComponent(_LinearController):
@@ -293,6 +293,8 @@ class PIDControllerComponent(_LinearController):
         self._cache.clear()
         if getattr(self, "_zu", None) is None:
             self._zu, self._n = np.zeros(15), 6
+            self._zin = self._zu[6:]
+            self._uoff = np.concatenate([np.full(3, self.z0), np.zeros(3), self.i0])
         self.xi = np.zeros(6) if xc is None else xc - Bd @ (self.u[0:3] - self.z0)
 
     @property
@@ -320,8 +322,5 @@ class PIDControllerComponent(_LinearController):
 
     def _z(self):
         # filled in place; deviations by subtraction: exactly 0 at the nominal point
-        z, u = self._zu, self.u
-        np.subtract(u[0:3], self.z0, out=z[6:9])
-        z[9:12] = u[3:6]
-        np.subtract(u[6:9], self.i0, out=z[12:15])
-        return z
+        np.subtract(self.u, self._uoff, out=self._zin)          # (offsets z_0, 0, i_0)
+        return self._zu

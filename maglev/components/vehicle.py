@@ -126,6 +126,8 @@ class VehicleComponent(Component):
         # z = [xf (13), r, r', dv, v', r'', r'''] that the step and output matrices act on,
         # with xf = [z_c, theta_c, z_b (3), their rates (5), phi (3)] a view of it
         self._zu = np.zeros(31)
+        self._zin = self._zu[13:]
+        self._uoff = np.concatenate([np.zeros(6), self.v0, np.zeros(9)])
         # position x_c(t) = x_ref + V (t - t_ref); (x_ref, t_ref) move when V is tuned
         self.x_ref = check_range(f"{self.MODEL_NAME}.initial_position", p["initial_position"],
                                  unit="m")
@@ -209,11 +211,10 @@ class VehicleComponent(Component):
 
     def _z(self):
         # filled in place (the hot path); dv by subtraction, so that v = R i0 gives exactly 0
-        z, u = self._zu, self.u
-        z[13:19] = u[0:6]
-        np.subtract(u[6:9], self.v0, out=z[19:22])
-        z[22:31] = u[9:18]
-        return z
+        # (one subtraction of all inputs: the offset is R i0 at the voltages, 0 elsewhere, and
+        # u - 0.0 is u to the bit)
+        np.subtract(self.u, self._uoff, out=self._zin)
+        return self._zu
 
     @property
     def x(self) -> np.ndarray:
