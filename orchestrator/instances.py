@@ -578,7 +578,7 @@ class ComponentInstance:
 
         def getter():
             self.calls += 1
-            v = c.output_vector()[out_idx].copy()
+            v = c.output_vector()[out_idx]         # (an index array: a new array)
             if not math.isfinite(v.dot(v)):
                 _check_finite(self.name, self.t, names, v)
             return v
