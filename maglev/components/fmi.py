@@ -128,7 +128,7 @@ class FmuAdapter:
         if self._outputs_dirty:
             self.refresh()
         memo = self._get_memo
-        if vrs == memo[0]:
+        if type(vrs) is list and vrs == memo[0]:      # (pythonfmu's: a list)
             plan = memo[1]
         else:
             plan = self._runs(vrs)
@@ -140,7 +140,7 @@ class FmuAdapter:
     def set_many(self, vrs, values):
         """Set several variables: the fast path of fmi2SetReal."""
         memo = self._set_memo
-        if vrs == memo[0]:
+        if type(vrs) is list and vrs == memo[0]:      # (pythonfmu's: a list)
             plan = memo[1]
         else:
             plan = self._runs(vrs)
