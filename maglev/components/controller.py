@@ -15,14 +15,31 @@ from .ports import (BASELINE_CAR, BASELINE_OP, car_params, car_ports, input_port
 class _LinearController(Component):
     """What the LQG and the PID components share: a linear law stepped exactly.
 
-    A subclass's ``_design`` sets the step matrices (``_make_step``), the output map ``_C``,
-    ``_c0`` and the state ``xi``; ``_z`` gathers ``[xi, inputs]``. Changing a tunable
-    parameter re-designs the law and keeps the state (a failed re-design restores the old
-    parameters), and the tuned values travel with the FMU state.
+    A subclass's ``_design`` sets the output map ``_C``, ``_c0``, the state ``xi`` (the first
+    ``_n`` entries of ``z``) and its ``_step_rows(h)`` gives ``xi(h) = M z``; ``_z`` gathers
+    ``z = [xi, dz, dz', further held inputs]``. A step is one product with ``[M; C Z]``,
+    ``Z`` the map from z to z at the step end (the state by M, the inputs at their Taylor
+    polynomials' end values, the base class's input model), cached per step size: the new
+    state and the outputs at the step end at once. Changing a tunable parameter re-designs
+    the law and keeps the state (a failed re-design restores the old parameters), and the
+    tuned values travel with the FMU state.
     """
 
+    def _make_step(self, h):
+        M = self._step_rows(h)
+        n, m = M.shape
+        W = np.zeros((m - n, m))            # the inputs at the step end: dz + h dz', the rest
+        W[:, n:] = np.eye(m - n)
+        W[0:3, n + 3:n + 6] = h * np.eye(3)
+        return np.vstack([M, self._C @ np.vstack([M, W])])
+
     def _advance(self, t, h):
-        self.xi = self._cache.get_or_make(h, self._make_step) @ self._z()
+        res = self._cache.get_or_make(h, self._make_step) @ self._z()
+        n = self._n
+        self._zu[:n] = res[:n]
+        out = res[n:]
+        out += self._c0
+        return out
 
     def _outputs(self):
         return self._C @ self._z() + self._c0
@@ -38,14 +55,24 @@ class _LinearController(Component):
             raise
 
     def _state(self):
-        return {"xi": self.xi.copy(), "tuned": {k: self.params[k] for k in self.TUNABLE}}
+        return {"xi": self._zu[:self._n].copy(), "tuned": self._tuned()}
+
+    def _tuned(self) -> tuple:
+        # the tunable values as one tuple, built again only after a change (_design: a state
+        # is saved at every step of a controlled run)
+        t = self._tuned_values
+        if t is None:
+            t = self._tuned_values = tuple(self.params[k] for k in self.TUNABLE)
+        return t
 
     def _restore(self, s):
         tuned = s["tuned"]
-        if any(self.params[k] != tuned[k] for k in self.TUNABLE):
-            self.params.update(tuned)
+        if isinstance(tuned, dict):                 # (a state of an earlier version)
+            tuned = tuple(tuned[k] for k in self.TUNABLE)
+        if tuned != self._tuned():
+            self.params.update(zip(self.TUNABLE, tuned))
             self._design()
-        self.xi = np.array(s["xi"], dtype=float)
+        self._zu[:self._n] = s["xi"]
 
 
 class ControllerComponent(_LinearController):
@@ -124,6 +151,7 @@ class ControllerComponent(_LinearController):
         return LQGWeights.preset(p["preset"], **kw) if s < 0 else LQGWeights.from_softness(s, **kw)
 
     def _design(self):
+        self._tuned_values = None
         xh = None if self.xi is None else self.xh          # kept through a re-design
         self.lqg = lqg = design_lqg(self.car_params, self.weights())
         self.op = op = lqg.plant.op
@@ -144,6 +172,8 @@ class ControllerComponent(_LinearController):
         if getattr(self, "_zu", None) is None or self._zu.size != n + 6:
             # z = [xi (n), dz, dz'] that the step and output matrices act on (xi a view)
             self._zu, self._n = np.zeros(n + 6), n
+        self._zin = self._zu[n:]
+        self._uoff = np.concatenate([np.full(3, self.z0), np.zeros(3)])
         self.xi = np.zeros(n) if xh is None else xh - Lr @ (self.u[0:3] - self.z0)
 
     @property
@@ -167,17 +197,15 @@ class ControllerComponent(_LinearController):
         self.xi = np.asarray(xh, dtype=float) - self._Lr @ (self.u[0:3] - self.z0)
         self._out = None
 
-    def _make_step(self, h):
+    def _step_rows(self, h):
         # dz(tau) = dz + dz' tau: xi+ = Ad xi + G0 dz + G1 dz'
         Ad, G0, G1 = foh_matrices(self.lqg.Ac, self._Bxi, h)
         return np.hstack([Ad, G0, G1])
 
     def _z(self):
         # filled in place (the hot path); dz by subtraction: exactly 0 at the nominal gap
-        z, u, n = self._zu, self.u, self._n
-        np.subtract(u[0:3], self.z0, out=z[n:n + 3])
-        z[n + 3:] = u[3:6]
-        return z
+        np.subtract(self.u[0:6], self._uoff, out=self._zin)     # (offsets z_0 and 0)
+        return self._zu
 
 
 class PIDControllerComponent(_LinearController):
@@ -240,6 +268,7 @@ class PIDControllerComponent(_LinearController):
         return PIDGains(**{k: self.params[k] for k in GAIN_NAMES})
 
     def _design(self):
+        self._tuned_values = None
         xc = None if self.xi is None else self.xc            # kept through a change of gains
         self.law = law = pid_law(self.gains(), self.car_params)
         Ac, Bc, Cc = law.Ac, law.Bc, law.Cc
@@ -263,7 +292,9 @@ class PIDControllerComponent(_LinearController):
         self._Di = Di
         self._cache.clear()
         if getattr(self, "_zu", None) is None:
-            self._zu = np.zeros(15)
+            self._zu, self._n = np.zeros(15), 6
+            self._zin = self._zu[6:]
+            self._uoff = np.concatenate([np.full(3, self.z0), np.zeros(3), self.i0])
         self.xi = np.zeros(6) if xc is None else xc - Bd @ (self.u[0:3] - self.z0)
 
     @property
@@ -282,7 +313,7 @@ class PIDControllerComponent(_LinearController):
         """The law's state [eta (3) m s, dv (3) V] (with the current gap inputs)."""
         return self._Xc @ self._z()
 
-    def _make_step(self, h):
+    def _step_rows(self, h):
         # dz(tau) = dz + dz' tau, di(tau) = di + di' tau with di' = D z from the coil
         # equation: xi+ = Ad xi + G0 [dz, di] + G1 [dz', D z]
         Ad, G0, G1 = foh_matrices(self.law.Ac, self._Bxi, h)
@@ -291,8 +322,5 @@ class PIDControllerComponent(_LinearController):
 
     def _z(self):
         # filled in place; deviations by subtraction: exactly 0 at the nominal point
-        z, u = self._zu, self.u
-        np.subtract(u[0:3], self.z0, out=z[6:9])
-        z[9:12] = u[3:6]
-        np.subtract(u[6:9], self.i0, out=z[12:15])
-        return z
+        np.subtract(self.u, self._uoff, out=self._zin)          # (offsets z_0, 0, i_0)
+        return self._zu

@@ -126,6 +126,8 @@ class VehicleComponent(Component):
         # z = [xf (13), r, r', dv, v', r'', r'''] that the step and output matrices act on,
         # with xf = [z_c, theta_c, z_b (3), their rates (5), phi (3)] a view of it
         self._zu = np.zeros(31)
+        self._zin = self._zu[13:]
+        self._uoff = np.concatenate([np.zeros(6), self.v0, np.zeros(9)])
         # position x_c(t) = x_ref + V (t - t_ref); (x_ref, t_ref) move when V is tuned
         self.x_ref = check_range(f"{self.MODEL_NAME}.initial_position", p["initial_position"],
                                  unit="m")
@@ -170,6 +172,21 @@ class VehicleComponent(Component):
         self._F0_i02 = op.F0 / op.i0 ** 2
 
     def _make_step(self, h):
+        # the fused step: the rows of _step_rows, then every output at the step end (one
+        # product gives the new state, the gap check and the outputs)
+        rows = self._step_rows(h)
+        # z at the step end: the state of the step rows, the inputs at their polynomials' end
+        # values (the base class's input model): W maps z to those inputs
+        I3 = np.eye(3)
+        W = np.zeros((18, 31))
+        W[:, 13:31] = np.eye(18)
+        W[0:3, 16:19], W[0:3, 25:28], W[0:3, 28:31] = h * I3, h * h / 2 * I3, h ** 3 / 6 * I3
+        W[3:6, 25:28], W[3:6, 28:31] = h * I3, h * h / 2 * I3
+        W[6:9, 22:25] = h * I3
+        W[12:15, 28:31] = h * I3
+        return np.vstack([rows, self._C @ np.vstack([rows[:13], W])])
+
+    def _step_rows(self, h):
         # inputs over the step: dv(tau) = dv + v' tau, r(tau) = r + r' tau + r'' tau^2 / 2
         # + r''' tau^3 / 6; rows: xf(h) = M z, then the gap fluctuation at the step end,
         # z_b(h) - r(h)
@@ -194,11 +211,10 @@ class VehicleComponent(Component):
 
     def _z(self):
         # filled in place (the hot path); dv by subtraction, so that v = R i0 gives exactly 0
-        z, u = self._zu, self.u
-        z[13:19] = u[0:6]
-        np.subtract(u[6:9], self.v0, out=z[19:22])
-        z[22:31] = u[9:18]
-        return z
+        # (one subtraction of all inputs: the offset is R i0 at the voltages, 0 elsewhere, and
+        # u - 0.0 is u to the bit)
+        np.subtract(self.u, self._uoff, out=self._zin)
+        return self._zu
 
     @property
     def x(self) -> np.ndarray:
@@ -218,10 +234,10 @@ class VehicleComponent(Component):
         self._out = None
 
     def _make_step_nonlinear(self, h):
-        # the linear step to h and to h / 2 (rows of _make_step) and the weights of the
+        # the linear step to h and to h / 2 (rows of _step_rows) and the weights of the
         # remainder n(s) = n0 + n1 s + n2 s^2 / 2 over the step, int e^{A (t - s)} E s^j / j! ds
-        half = self._make_step(0.5 * h)[:13]
-        full = self._make_step(h)[:13]
+        half = self._step_rows(0.5 * h)[:13]
+        full = self._step_rows(h)[:13]
         _, Gh = hold_matrices(self._Af, self._E_nl, 0.5 * h, 2)
         _, Gf = hold_matrices(self._Af, self._E_nl, h, 2)
         return full, half, np.hstack(Gf), np.hstack(Gh)
@@ -253,19 +269,26 @@ class VehicleComponent(Component):
         return xe, xe[2:5] - rf
 
     def _advance(self, t, h):
+        out = None
         if self.nonlinear:
             self.xf, dz = self._advance_nonlinear(t, h)
             dz = dz.tolist()
         else:
+            # the fused step: the new state, the gap check's rows and the outputs at the
+            # step end in one product
             res = self._cache.get_or_make(h, self._make_step) @ self._z()
-            self.xf = res[:13]
-            dz = res[13:].tolist()
+            self._zu[:13] = res[:13]
+            dz = res[13:16].tolist()
+            out = res[16:]
+            out += self._c0
+            out[self._pos] += self._xc(t + h)
         if self.status == "ok":
             if min(dz) <= -self.op.z0:
                 j = dz.index(min(dz))
                 te = t + h
                 self.status = "gap_closed"
                 self.message = str(gap_error(j + 1, te, self._xc(te) + self.a[j], dz[j]))
+        return out
 
     def _xc(self, t):
         return self.x_ref + self.V * (t - self.t_ref)
@@ -305,5 +328,5 @@ class VehicleComponent(Component):
         return {"xf": self.xf.copy(), "V": self.V, "x_ref": self.x_ref, "t_ref": self.t_ref}
 
     def _restore(self, s):
-        self.xf = np.array(s["xf"], dtype=float)
+        self._zu[:13] = s["xf"]
         self.V, self.x_ref, self.t_ref = s["V"], s["x_ref"], s["t_ref"]
