@@ -92,6 +92,15 @@ def libcosim_time(sc, fmus, h):
         from orchestrator.ssp import export_ssp
     except ImportError as e:
         return None, f"libcosim not available ({e})"
+    import tempfile
+
+    from orchestrator.instances import loadable_path
+    if not loadable_path(tempfile.gettempdir()):
+        # libcosim unzips the FMUs into TMPDIR itself, and pythonfmu's fmi2Instantiate
+        # crashes (SIGSEGV) on such a folder (orchestrator.instances.extraction_root)
+        return None, (f"libcosim skipped: TMPDIR {tempfile.gettempdir()!r} has characters "
+                      f"other than ASCII letters, digits, _ . - / (libcosim would crash in "
+                      f"fmi2Instantiate); set TMPDIR to such a folder")
     log_output_level(CosimLogLevel.ERROR)
     ssp = Path("build") / "benchmark_system.ssp"
     export_ssp(sc, fmus, ssp)

@@ -35,6 +35,7 @@ import atexit
 import ctypes
 import math
 import os
+import re
 import shutil
 import tempfile
 import zipfile
@@ -42,12 +43,18 @@ from pathlib import Path
 
 import numpy as np
 
-from maglev.errors import ConfigError, FMUError, ParameterError, SimulationError
+from maglev.errors import ConfigError, FMUError, OutputError, ParameterError, SimulationError
 
 #: prefix of the temporary folders of extracted FMUs (so that a leftover one is recognisable)
 EXTRACT_PREFIX = "maglev-fmu-"
 
 _extracted: dict[tuple, str] = {}
+
+#: characters a path handed to an FMU may hold: fmpy passes the resources folder as a
+#: ``file:`` URI, and pythonfmu 0.7 decodes its escapes wrongly (and ``+`` as a space), then
+#: dereferences the slave class it could not import: a TMPDIR or an FMU file name with a
+#: non-ASCII letter, ``+``, ``%``, ``#`` or ``?`` crashed fmi2Instantiate with SIGSEGV
+_SAFE_PATH = re.compile(r"[A-Za-z0-9_./-]+")
 
 
 def _fmu_key(path) -> tuple:
@@ -56,16 +63,57 @@ def _fmu_key(path) -> tuple:
     return (str(p), st.st_size, st.st_mtime_ns)
 
 
+def _safe_stem(path) -> str:
+    """The file's stem with every character outside [A-Za-z0-9_-] replaced by ``_``."""
+    return re.sub(r"[^A-Za-z0-9_-]", "_", Path(path).stem)[:40] or "fmu"
+
+
+def loadable_path(path) -> bool:
+    """Whether an FMU can be extracted under, and loaded from, the folder ``path`` (its
+    absolute path of ASCII letters, digits, ``_ . - /`` only; see :data:`_SAFE_PATH`).
+    Another FMI host that extracts FMUs into TMPDIR itself (libcosim) crashes on the
+    project's FMUs unless ``loadable_path(tempfile.gettempdir())``."""
+    return bool(_SAFE_PATH.fullmatch(os.path.abspath(path)))
+
+
+def extraction_root() -> str:
+    """The folder the FMU copies are extracted under: one whose absolute path an FMU can load
+    from (ASCII letters, digits, ``_ . - /`` only).
+
+    The system's temporary folder (``TMPDIR``) when its path qualifies, else the first
+    writable one of ``/tmp``, ``/var/tmp``, ``/dev/shm``.
+
+    Raises
+    ------
+    OutputError
+        None qualifies (the message says to set TMPDIR to such a folder).
+    """
+    first = os.path.abspath(tempfile.gettempdir())
+    for d in (first, "/tmp", "/var/tmp", "/dev/shm"):
+        if (os.name == "posix" and loadable_path(d) and os.path.isdir(d)
+                and os.access(d, os.W_OK | os.X_OK)):
+            return d
+    raise OutputError(f"no folder to extract the FMUs into: the temporary folder {first!r} "
+                      f"has characters an FMU cannot be loaded from (pythonfmu crashes on a "
+                      f"path with other than ASCII letters, digits, _ . - /) and /tmp, "
+                      f"/var/tmp, /dev/shm are not writable; set TMPDIR to such a folder")
+
+
 def extracted(path) -> str:
     """The folder of an extracted copy of the FMU at ``path``, unzipped once per process.
 
     The copy is reused while the file keeps its size and modification time; a changed file
     gets a new copy (the old one is removed). All copies are removed by :func:`remove_extracted`.
+    The folder lies under :func:`extraction_root` and its name holds only ASCII letters,
+    digits, ``_`` and ``-`` (whatever the file's own path or name), so that no path an FMU
+    sees can crash it.
 
     Raises
     ------
     FMUError
         The file cannot be read or unzipped.
+    OutputError
+        No folder to extract into (:func:`extraction_root`).
     """
     from fmpy import extract
     try:
@@ -77,7 +125,12 @@ def extracted(path) -> str:
         return d
     for old in [k for k in _extracted if k[0] == key[0]]:     # the file changed: drop its copy
         shutil.rmtree(_extracted.pop(old), ignore_errors=True)
-    d = tempfile.mkdtemp(prefix=EXTRACT_PREFIX + Path(path).stem + "-")
+    try:
+        d = tempfile.mkdtemp(prefix=EXTRACT_PREFIX + _safe_stem(path) + "-",
+                             dir=extraction_root())
+    except OSError as e:
+        raise OutputError(f"cannot create a folder to extract FMU {path} into "
+                          f"({e.strerror or e})") from None
     try:
         extract(str(path), unzipdir=d)
     except Exception as e:             # truncated, not a zip, unreadable member
@@ -252,6 +305,10 @@ class FMUInstance:
         self.what = what
         self.md = md if md is not None else check_fmu_file(self.path, what=what)
         self.unzipdir = unzipdir or extracted(self.path)
+        if not loadable_path(self.unzipdir):
+            raise FMUError(f"{what} {self.path}: its extracted folder {self.unzipdir!r} has "
+                           f"characters an FMU cannot be loaded from (ASCII letters, digits, "
+                           f"_ . - / only)")
         self.vars = {v.name: v for v in self.md.modelVariables}
         self.calls = 0
         self.last_log = ""
