@@ -15,7 +15,7 @@ The same keys serve every command (``reference``, ``run``, ``export-ssp``)::
                  softness (-1 = the preset's), parameters (table: the PID's gains by name,
                  or a foreign controller FMU's parameters)
     [cosim]      method, step_s, rtol, atol, min_step_s, max_step_s, loop_rtol, controller_period_s,
-                 tolerance, max_iterations
+                 tolerance, max_iterations, fmu_timeout_s
     [output]     sample_step_s
 
 An unknown table or key, a value of the wrong type or out of range is refused with a
@@ -80,6 +80,8 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "controller_period_s": (0.0, float, (0.0, 0.1)),
         "tolerance": (1e-6, float, (1e-14, 1.0)),
         "max_iterations": (10, int, (1, 1000)),
+        # the time limit of one FMU call: a call beyond it is a hung FMU (the run fails)
+        "fmu_timeout_s": (60.0, float, (0.0, 86400.0, "open-lo")),
     },
     "output": {
         "sample_step_s": (0.001, float, (1e-5, 0.1)),

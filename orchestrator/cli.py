@@ -72,6 +72,9 @@ def build_parser(argv=None) -> argparse.ArgumentParser:
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--no-stability-check", action="store_true",
                    help="with --step: skip the check that the step is stable (about 1 s)")
+    p.add_argument("--fmu-timeout", type=float, metavar="SECONDS",
+                   help="time limit of one FMU call: beyond it the FMU is stopped and the run "
+                        "fails (sets cosim.fmu_timeout_s, default 60)")
     p = sub.add_parser("build", help="build the FMUs")
     p.add_argument("--out", default="build/fmus", help="output folder (default build/fmus)")
     p = sub.add_parser("export-ssp", help="write the system as an SSP 1.0 file")

@@ -83,8 +83,9 @@ class StepController:
 class Execution:
     """Run ``algorithm`` to ``t_end`` [s] (see the module docstring)."""
 
-    def __init__(self, algorithm, t_end: float, *, progress: bool = False):
+    def __init__(self, algorithm, t_end: float, *, progress: bool = False, recorder=Recorder):
         self.m = algorithm
+        self.recorder = recorder            # its class (one in shared memory: isolation.py)
         self.t_end = float(t_end)
         self.progress = progress
         self.steps: list[float] = []        # the accepted steps [s]
@@ -95,7 +96,7 @@ class Execution:
             n_guess = int(self.t_end / m.h) + 2
         else:
             n_guess = int(math.floor(self.t_end / m.h + 1e-9)) + 1
-        rec = Recorder(m.signals, n_guess, m.sys.sc.girder.n_spans)
+        rec = self.recorder(m.signals, n_guess, m.sys.sc.girder.n_spans)
         wall0 = _time.perf_counter()
         bar = Progress(self.t_end) if self.progress else None
         failure = None

@@ -37,6 +37,7 @@ import math
 import os
 import re
 import shutil
+import struct
 import tempfile
 import zipfile
 from pathlib import Path
@@ -240,6 +241,42 @@ def check_fmu(path, parameters: dict | None = None, *, what: str = "FMU") -> Non
     inst.terminate()
 
 
+# -- the FMI call each instance is in, for a supervising process -------------------------------
+#: the FMI functions the call marker names: its code is ``slot * 32 + index`` here (-1: none)
+CALLS = ("loading its binary", "fmi2Instantiate", "fmi2SetupExperiment",
+         "setting a parameter (fmi2SetReal/Integer/Boolean/String)",
+         "fmi2EnterInitializationMode", "fmi2ExitInitializationMode", "fmi2SetReal",
+         "fmi2GetReal", "fmi2DoStep", "fmi2GetFMUstate", "fmi2SetFMUstate",
+         "fmi2FreeFMUstate", "fmi2Terminate", "fmi2FreeInstance")
+_CALL = {name: i for i, name in enumerate(CALLS)}
+_CALL.update({"fmi2Set": 3, "getFMUstate": 9, "setFMUstate": 10, "freeFMUstate": 11,
+              "terminate": 12})
+#: the marker: (code, simulated time [s], the instance's call count), written at the entry of
+#: every FMI call (``MARK.pack_into``, one C call: about 0.1 us) into the buffer of
+#: :func:`install_call_marker`; a supervisor (:mod:`orchestrator.isolation`) reads it to name
+#: the FMU, the function and the time of a call that crashed or hangs
+MARK = struct.Struct("ddd")
+_marker = {"buf": bytearray(MARK.size), "slots": {}, "on_slot": None}
+
+
+def install_call_marker(buf, on_slot=None) -> None:
+    """Write the call marker into ``buf`` (a writable buffer of at least ``MARK.size`` bytes,
+    e.g. shared memory) for the instances created from now on; ``on_slot(slot, name, what,
+    path)`` is called when an instance gets a new slot. For a process that a supervisor
+    forked (its own process state: nothing of a caller's)."""
+    _marker.update(buf=buf, slots={}, on_slot=on_slot)
+
+
+def _slot(name: str, what: str, path: str) -> int:
+    slots = _marker["slots"]
+    key = (name, what, path)
+    if key not in slots:
+        slots[key] = len(slots)
+        if _marker["on_slot"] is not None:
+            _marker["on_slot"](slots[key], name, what, path)
+    return slots[key]
+
+
 class StepError(SimulationError):
     """An instance failed a step (FMU error status or a component exception)."""
 
@@ -315,6 +352,9 @@ class FMUInstance:
         self.failed = False
         self.t = float(start_time)      # the time the instance has reached (for messages)
         self.fmu = None
+        self._mbuf = _marker["buf"]
+        self._mcode = 32.0 * _slot(name, what, self.path)
+        self._mark(0)
         try:
             self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self.unzipdir,
                                  modelIdentifier=self.md.coSimulation.modelIdentifier,
@@ -338,6 +378,15 @@ class FMUInstance:
         self._c_get = lib.fmi2GetReal
         self._c_step = lib.fmi2DoStep
         self._comp = self.fmu.component
+        self._mark_idle()
+
+    def _mark(self, call: int, t: float | None = None):
+        """The marker: this instance entered FMI function ``CALLS[call]`` at time ``t``."""
+        MARK.pack_into(self._mbuf, 0, self._mcode + call, self.t if t is None else t,
+                       self.calls)
+
+    def _mark_idle(self):
+        MARK.pack_into(self._mbuf, 0, -1.0, self.t, self.calls)
 
     def _callbacks(self):
         """FMI callbacks whose logger keeps the FMU's last warning or error for the messages."""
@@ -371,6 +420,7 @@ class FMUInstance:
     def _init_call(self, function: str, f, *args, **kw):
         """One call of the set-up sequence; a failure is an unusable FMU (FMUError)."""
         from fmpy.fmi1 import FMICallException
+        self._mark(_CALL[function])
         try:
             return f(*args, **kw)
         except FMICallException as e:
@@ -405,6 +455,7 @@ class FMUInstance:
             setter = {"Real": self.fmu.setReal, "Integer": self.fmu.setInteger,
                       "Enumeration": self.fmu.setInteger, "Boolean": self.fmu.setBoolean,
                       "String": self.fmu.setString}[v.type]
+            self._mark(_CALL["fmi2Set"])
             try:
                 setter(vr, [value])
             except FMICallException as e:
@@ -426,16 +477,21 @@ class FMUInstance:
         comp, c_set, c_get = self._comp, self._c_set, self._c_get
 
         isfinite = math.isfinite
+        # the call marker (see MARK): one C call per transfer
+        mark, mbuf = MARK.pack_into, self._mbuf
+        m_set, m_get = self._mcode + _CALL["fmi2SetReal"], self._mcode + _CALL["fmi2GetReal"]
 
         def setter(values):
             buf[:n] = values
             self.calls += 1
+            mark(mbuf, 0, m_set, self.t, self.calls)
             status = c_set(comp, vr, n, ptr)
             if status > 1:
                 self._transfer_failed("fmi2SetReal", names, status)
 
         def getter():
             self.calls += 1
+            mark(mbuf, 0, m_get, self.t, self.calls)
             status = c_get(comp, vr, n, ptr)
             if status > 1:
                 self._transfer_failed("fmi2GetReal", names, status)
@@ -450,6 +506,7 @@ class FMUInstance:
 
     def do_step(self, t: float, h: float):
         self.calls += 1
+        MARK.pack_into(self._mbuf, 0, self._mcode + 8.0, t, self.calls)     # CALLS[8]: fmi2DoStep
         status = self._c_step(self._comp, t, h, 1)
         if status > 1:
             self._note_status(status)
@@ -474,6 +531,7 @@ class FMUInstance:
     def _call(self, f, *args):
         from fmpy.fmi1 import FMICallException
         self.calls += 1
+        self._mark(_CALL.get(f.__name__, 0))
         try:
             return f(*args)
         except FMICallException as e:
@@ -486,13 +544,24 @@ class FMUInstance:
         """Whether the FMU declares fmi2GetFMUstate / fmi2SetFMUstate (``iterative`` needs them)."""
         return bool(self.md.coSimulation.canGetAndSetFMUstate)
 
+    def _refuse_if_failed(self, function: str):
+        # pythonfmu 0.7 has released the slave of an instance that reported an error: a call
+        # into it (a state restored after a failed step) crashes the process
+        if self.failed:
+            raise StepError(self.name, self.t, f"{function} refused: the instance reported an "
+                            f"error before{self._last_message()}")
+
     def get_state(self):
+        self._refuse_if_failed("fmi2GetFMUstate")
         return self._call(self.fmu.getFMUstate)
 
     def set_state(self, s):
+        self._refuse_if_failed("fmi2SetFMUstate")
         self._call(self.fmu.setFMUstate, s)
 
     def free_state(self, s):
+        if self.failed:                 # a released instance: nothing of it left to free
+            return
         self._call(self.fmu.freeFMUstate, s)
 
     def terminate(self):
@@ -509,8 +578,10 @@ class FMUInstance:
             self._call(self.fmu.terminate)
         finally:
             if not self.failed:
+                self._mark(_CALL["fmi2FreeInstance"])
                 self.fmu.freeInstance()
             self._comp = None               # terminated: a second call does nothing
+            self._mark_idle()
 
 
 _STATUS = {1: "warning", 2: "discard", 3: "error", 4: "fatal", 5: "pending"}

@@ -51,13 +51,27 @@ class Recorder:
         self.spans = spans_per_girder
         self._alloc(max(int(n), 2))
 
-    def _alloc(self, n):
+    def shapes(self) -> dict:
+        """The shape of one sample of every recorded array, by attribute name."""
         s = self.s
         nc, nm, ns = s.hpa.shape[0], s.gap.size, s.mid.size
-        shapes = {"t": (), "x": (), "heave": (nc,), "pitch": (nc,), "acc": (nc,), "pacc": (nc,),
-                  "gap": (nm,), "gapd": (nm,), "cur": (nm,), "v": (nm,), "F": (nm,),
-                  "mid": (ns,)}
-        for k, sh in shapes.items():
+        return {"t": (), "x": (), "heave": (nc,), "pitch": (nc,), "acc": (nc,), "pacc": (nc,),
+                "gap": (nm,), "gapd": (nm,), "cur": (nm,), "v": (nm,), "F": (nm,),
+                "mid": (ns,)}
+
+    @classmethod
+    def from_arrays(cls, arrays: dict, n: int, store: SignalStore, spans_per_girder: int):
+        """A recorder over ``arrays`` (by the names of :meth:`shapes`) holding ``n`` samples:
+        for a result recorded elsewhere (:mod:`orchestrator.isolation`); ``store`` needs only
+        ``z0``, ``i0``, ``v0``."""
+        rec = cls.__new__(cls)
+        rec.s, rec.n, rec.spans = store, int(n), spans_per_girder
+        for k, a in arrays.items():
+            setattr(rec, k, a)
+        return rec
+
+    def _alloc(self, n):
+        for k, sh in self.shapes().items():
             new = np.zeros((n, *sh))
             old = getattr(self, k, None)
             if old is not None:

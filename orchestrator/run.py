@@ -17,7 +17,7 @@ import sys
 import time
 from pathlib import Path
 
-from maglev.errors import ConfigError, ParameterError
+from maglev.errors import ConfigError, Interrupted, ParameterError
 
 from .build import fmu_paths
 from .master import ALGORITHMS, DEFAULT_FIXED_METHOD, DEFAULT_STEP, make_master
@@ -120,8 +120,22 @@ def check_controlled(cs: dict) -> None:
                              f"cosim.max_step_s = {cs['max_step_s']:g} s")
 
 
+class RunFigures:
+    """A master's figures after its run (name, h, n_steps, n_iterations, n_cap_hits,
+    max_iterations, variable_step, rtol, atol): what :func:`cosim_summary` and the commands
+    read, for a run whose master stayed in the process that ran it."""
+
+    def __init__(self, m=None, **figures):
+        if m is not None:
+            figures = dict(name=m.name, h=m.h, n_steps=m.n_steps, n_iterations=m.n_iterations,
+                           n_cap_hits=m.n_cap_hits, max_iterations=m.max_iterations,
+                           variable_step=bool(m.variable_step), rtol=getattr(m, "rtol", None),
+                           atol=getattr(m, "atol", None))
+        self.__dict__.update(figures)
+
+
 def cosimulate(sc, *, fmus=None, controller_fmu=None, method=None, step=None, progress=False,
-               in_process=False):
+               in_process=False, isolate=False):
     """Run the co-simulation of scenario ``sc``; returns (RunResult, master, system).
 
     ``in_process=True`` steps the plain-Python components instead of the FMUs (the same
@@ -130,7 +144,17 @@ def cosimulate(sc, *, fmus=None, controller_fmu=None, method=None, step=None, pr
     the error-controlled ``controlled`` method; a step makes it fixed-step gauss-seidel); a
     fixed step is checked by :func:`check_step`. A foreign FMU that fails to load or
     initialise raises :class:`~maglev.errors.FMUError`.
+
+    ``isolate=True`` runs it all (the loop pilot, loading, stepping) in a child process
+    (:mod:`orchestrator.isolation`): an FMU that crashes the process, or stays in one call
+    longer than ``cosim.fmu_timeout_s``, fails the run with a message naming the instance, its
+    file, the FMI function and the time, and the samples up to then; an interrupt the child
+    cannot act upon (an FMU call that does not return) keeps them too. Then ``master`` is a
+    :class:`RunFigures` and ``system`` None.
     """
+    if isolate and not in_process:
+        return _isolated(sc, fmus=fmus, controller_fmu=controller_fmu, method=method,
+                         step=step, progress=progress)
     from .system import CosimSystem
 
     cs = sc.config["cosim"]
@@ -157,7 +181,13 @@ def cosimulate(sc, *, fmus=None, controller_fmu=None, method=None, step=None, pr
                          controller_parameters=params)
     try:
         m = make_master(method, system, h, progress=progress, **options)
-        res = m.run(sc.t_end)
+        from . import isolation
+        if isolation.active():          # the samples where the supervising parent reads them
+            from .execution import Execution
+            res = Execution(m, sc.t_end, progress=progress,
+                            recorder=isolation.SharedRecorder).run()
+        else:
+            res = m.run(sc.t_end)
     finally:
         system.terminate()
     res.info["notes"] = list(system.notes)
@@ -167,6 +197,55 @@ def cosimulate(sc, *, fmus=None, controller_fmu=None, method=None, step=None, pr
             res.info["notes"].append(f"the loop pilot gave no step bound ({bound.note}): the "
                                      f"step is limited by the estimate alone")
     return res, m, system
+
+
+def _isolated(sc, *, method, step, **kw):
+    """:func:`cosimulate` in a supervised child process (``isolate=True``)."""
+    import numpy as np
+
+    from maglev.errors import FMUError, Interrupted
+
+    from . import isolation
+
+    cs = sc.config["cosim"]
+    name, h = resolve_method(cs, method, step)
+
+    def child():
+        res, m, _ = cosimulate(sc, method=method, step=step, **kw)
+        return res, RunFigures(m)
+
+    try:
+        res, figures = isolation.call(child, timeout_s=cs["fmu_timeout_s"])
+        return res, figures, None
+    except isolation.Crash as c:
+        res, wall = c.partial, c.wall_s
+        if c.interrupted:
+            if res is None or len(res.time) < 1:
+                raise Interrupted(c.interrupted) from None
+            res.status = "interrupted"
+            res.message = (f"interrupted by {c.interrupted} at t = {res.time[-1]:.6g} s "
+                           f"(instance {c.instance!r} was inside {c.function} at "
+                           f"t = {c.t:.6g} s and was stopped)")
+        else:
+            if res is None:
+                if c.loading:
+                    raise FMUError(c.fmu_message) from None
+                raise
+            res.status, res.message = "failed", str(c)
+            res.info["error"] = c
+    n = max(len(res.time) - 1, 0)
+    steps = np.diff(res.time)
+    variable = ALGORITHMS[name].variable_step
+    # what only the child knew (its FMU calls, rejected steps, state saves) is not known
+    res.info.update(method=name, step_s=h, n_steps=n, fmu_calls=None, iterations=None,
+                    iteration_cap_hits=None, wall_time_s=wall, variable_step=variable,
+                    rejected_steps=None, fmu_state_saves=None, fmu_state_restores=None,
+                    step_min_s=float(steps.min()) if steps.size else None,
+                    step_median_s=float(np.median(steps)) if steps.size else None,
+                    step_max_s=float(steps.max()) if steps.size else None, notes=[])
+    return res, RunFigures(name=name, h=h, n_steps=n, n_iterations=None, n_cap_hits=0,
+                           max_iterations=cs["max_iterations"], variable_step=variable,
+                           rtol=cs["rtol"], atol=cs["atol"]), None
 
 
 def controller_name(sc) -> str:
@@ -224,6 +303,12 @@ def cmd_run(args) -> int:
         if not (math.isfinite(args.step) and args.step > 0):
             raise ParameterError(f"--step = {args.step:g} s is out of range; allowed (0, 0.1] s "
                                  f"(leave --step out for the error-controlled default)")
+    timeout = getattr(args, "fmu_timeout", None)
+    if timeout is not None:
+        if not (math.isfinite(timeout) and 0 < timeout <= 86400):
+            raise ParameterError(f"--fmu-timeout = {timeout:g} s is out of range; allowed "
+                                 f"(0, 86400] s (the time limit of one FMU call)")
+        cfg["cosim"]["fmu_timeout_s"] = float(timeout)
     method, h = resolve_method(cfg["cosim"], args.method, args.step)
     cfg["cosim"]["method"] = method
     if ALGORITHMS[method].variable_step:
@@ -255,15 +340,25 @@ def cmd_run(args) -> int:
     progress = (not args.no_progress) and sys.stderr.isatty()
     with interrupt.deferred():     # signals act between steps, never inside an FMU's call
         if args.step is not None and not getattr(args, "no_stability_check", False):
+            from . import isolation
             from .stability import check_step_stability    # (docs/stability.md: about 1 s)
             tc = time.perf_counter()
-            warning = check_step_stability(cfg, cfg["cosim"]["method"], args.step, fmus=paths,
-                                           cache_dir=args.fmus)
+            try:                        # its FMUs in a child too: one may crash or hang
+                warning = isolation.call(
+                    lambda: check_step_stability(cfg, cfg["cosim"]["method"], args.step,
+                                                 fmus=paths, cache_dir=args.fmus),
+                    timeout_s=cfg["cosim"]["fmu_timeout_s"])
+            except isolation.Crash as c:
+                if c.interrupted:
+                    raise Interrupted(c.interrupted) from None
+                # the run meets the same FMU and says where it stopped, with its samples
+                warning = (f"note: the stability check of --step stopped ({c}); the run goes "
+                           f"on without it")
             if warning:
                 print(warning, file=sys.stderr)
             wall0 += time.perf_counter() - tc   # the check is not part of the run's time
         t0 = time.perf_counter()
-        res, m, system = cosimulate(sc, fmus=paths, progress=progress)
+        res, m, _ = cosimulate(sc, fmus=paths, progress=progress, isolate=True)
         t_cosim = time.perf_counter() - t0  # loading the FMUs, initialising and stepping them
         for note in res.info.get("notes", []):
             print(f"note: {note}", file=sys.stderr)
