@@ -95,7 +95,7 @@ def compare(cfg_path=None, sets=(), *, speeds=SPEEDS_KMH, deflection_ratios=DEFL
                 cfg = config.load(cfg_path, case)
                 wall0 = time.perf_counter()
                 sc = scenario.build(cfg)
-                res, m, _ = cosimulate(sc, fmus=fmus)
+                res, m, _ = cosimulate(sc, fmus=fmus, isolate=True)
                 if res.status == "interrupted":      # the rows so far stay; the caller says so
                     return rows
                 s = summarize(sc, res, time.perf_counter() - wall0)

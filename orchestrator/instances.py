@@ -77,6 +77,16 @@ def loadable_path(path) -> bool:
     return bool(_SAFE_PATH.fullmatch(os.path.abspath(path)))
 
 
+_root = {"folder": None}
+
+
+def extract_into(folder) -> None:
+    """Extract the FMUs not yet extracted under ``folder`` from now on (a process that a
+    supervisor forked: the supervisor removes that folder, whatever becomes of the process;
+    the copies inherited from the supervisor stay its own)."""
+    _root["folder"] = str(folder)
+
+
 def extraction_root() -> str:
     """The folder the FMU copies are extracted under: one whose absolute path an FMU can load
     from (ASCII letters, digits, ``_ . - /`` only).
@@ -89,6 +99,8 @@ def extraction_root() -> str:
     OutputError
         None qualifies (the message says to set TMPDIR to such a folder).
     """
+    if _root["folder"] is not None:
+        return _root["folder"]
     first = os.path.abspath(tempfile.gettempdir())
     for d in (first, "/tmp", "/var/tmp", "/dev/shm"):
         if (os.name == "posix" and loadable_path(d) and os.path.isdir(d)

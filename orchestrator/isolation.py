@@ -51,7 +51,7 @@ import numpy as np
 from maglev import interrupt
 from maglev.errors import MaglevError, SimulationError
 
-from .instances import CALLS, MARK, install_call_marker
+from .instances import CALLS, MARK, extract_into, extracted, extraction_root, install_call_marker
 from .recorder import Recorder, SignalStore
 
 #: how often the parent reads the marker [s] (the resolution of the time limit)
@@ -105,7 +105,7 @@ def active() -> bool:
     return _child is not None
 
 
-def call(fn, *, timeout_s: float, grace_s: float = GRACE_S):
+def call(fn, *, timeout_s: float, grace_s: float = GRACE_S, extract=()):
     """``fn()`` run in a forked child; its value, or its exception raised here.
 
     Parameters
@@ -117,6 +117,10 @@ def call(fn, *, timeout_s: float, grace_s: float = GRACE_S):
         The time limit of one FMU call [s].
     grace_s : float
         How long after a forwarded interrupt the child may stay inside one FMU call [s].
+    extract : iterable of paths
+        FMU files to extract here first (:func:`~orchestrator.instances.extracted`): the
+        child uses these copies, which outlive it; what it extracts itself goes into the
+        call's own folder, removed when the call ends.
 
     Raises
     ------
@@ -127,7 +131,13 @@ def call(fn, *, timeout_s: float, grace_s: float = GRACE_S):
     if _child is not None or not hasattr(os, "fork"):
         return fn()
     interrupt.check()                   # a safe point: a signal already received stops here
-    folder = tempfile.mkdtemp(prefix="maglev-run-")
+    for path in extract:
+        try:
+            extracted(path)
+        except MaglevError:             # the child meets it where it says what the file is
+            pass
+    # under the extraction root: the child's own FMU copies go here (an ASCII path)
+    folder = tempfile.mkdtemp(prefix="maglev-run-", dir=extraction_root())
     ctl = mmap.mmap(-1, _CTL_SIZE)      # anonymous, shared with the child
     MARK.pack_into(ctl, 0, -1.0, 0.0, 0.0)
     _REC.pack_into(ctl, _REC_AT, -1.0, 0.0, 0.0)
@@ -189,6 +199,7 @@ def _child_main(fn, ctl, folder, parent) -> None:
             pass
         _child = {"ctl": ctl, "folder": folder}
         install_call_marker(ctl, _register)
+        extract_into(folder)
         with interrupt.deferred():
             try:
                 out = ("value", fn())

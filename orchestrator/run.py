@@ -214,8 +214,13 @@ def _isolated(sc, *, method, step, **kw):
         res, m, _ = cosimulate(sc, method=method, step=step, **kw)
         return res, RunFigures(m)
 
+    files = [p for p in (kw.get("fmus") or {}).values()]
+    foreign = kw.get("controller_fmu") or (sc.config["controller"]["kind"]
+                                           if sc.controller_kind == "fmu" else None)
+    if foreign:
+        files.append(foreign)
     try:
-        res, figures = isolation.call(child, timeout_s=cs["fmu_timeout_s"])
+        res, figures = isolation.call(child, timeout_s=cs["fmu_timeout_s"], extract=files)
         return res, figures, None
     except isolation.Crash as c:
         res, wall = c.partial, c.wall_s
@@ -347,7 +352,9 @@ def cmd_run(args) -> int:
                 warning = isolation.call(
                     lambda: check_step_stability(cfg, cfg["cosim"]["method"], args.step,
                                                  fmus=paths, cache_dir=args.fmus),
-                    timeout_s=cfg["cosim"]["fmu_timeout_s"])
+                    timeout_s=cfg["cosim"]["fmu_timeout_s"],
+                    extract=list(paths.values()) + ([cfg["controller"]["kind"]]
+                                                    if sc.controller_kind == "fmu" else []))
             except isolation.Crash as c:
                 if c.interrupted:
                     raise Interrupted(c.interrupted) from None

@@ -289,8 +289,11 @@ def perturbation_norms(master, n_steps: int, seed: int = 0, n_sub: int = 1):
                     raise
             runs.append(out)
     finally:
-        snap.restore(s0)
-        snap.free(s0)
+        # an instance that reported an error has no state left to restore (pythonfmu released
+        # it; a restore crashed the process): its error is the answer
+        if not any(getattr(i, "failed", False) for i in snap.insts):
+            snap.restore(s0)
+            snap.free(s0)
     n = min(len(runs[0]), len(runs[1]))
     return np.array([np.linalg.norm((runs[1][k] - runs[0][k]) / d) for k in range(n)])
 
@@ -741,7 +744,23 @@ def cmd_stability(args) -> int:
               f"({time.perf_counter() - t0:.0f} s)", file=sys.stderr, flush=True)
 
     with interrupt.deferred():
-        res = analyze(cfg, methods=methods, fmus=paths, progress=progress)
+        if paths is None:               # in-process components only
+            res = analyze(cfg, methods=methods, fmus=paths, progress=progress)
+        else:                           # a foreign FMU may crash or hang: in a child
+            from maglev.errors import FMUError, Interrupted, SimulationError
+
+            from . import isolation
+            try:
+                res = isolation.call(lambda: analyze(cfg, methods=methods, fmus=paths,
+                                                     progress=progress),
+                                     timeout_s=cfg["cosim"]["fmu_timeout_s"],
+                                     extract=[*paths.values(), cfg["controller"]["kind"]])
+            except isolation.Crash as c:
+                if c.interrupted:
+                    raise Interrupted(c.interrupted) from None
+                if c.loading:
+                    raise FMUError(c.fmu_message) from None
+                raise SimulationError(f"{c}; nothing written") from None
         res["controller"] = cfg["controller"]["kind"] if foreign else (
             f"{cfg['controller']['kind']}" + (f" ({cfg['controller']['preset']})"
                                               if cfg["controller"]["kind"] == "lqg" else ""))

@@ -146,8 +146,10 @@ def run_case(case: dict, fmus_ref: dict | None) -> dict:
             from .run import cosimulate, cosim_summary
             t0 = time.perf_counter()
             in_process = bool(case.get("in_process"))
+            # the FMUs in a supervised child: one that crashes or hangs fails this case
+            # (its message, its samples), not the worker
             res, m, _ = cosimulate(sc, fmus=None if in_process else _worker_fmus(fmus_ref),
-                                   in_process=in_process)
+                                   in_process=in_process, isolate=not in_process)
             summary = cosim_summary(sc, res, m, time.perf_counter() - wall0,
                                     time.perf_counter() - t0)
         if "energy" in case.get("timeseries", ()) and res.energy is not None and len(res.time):
