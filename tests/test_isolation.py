@@ -106,7 +106,11 @@ def test_a_crashing_controller_fails_the_run_with_its_samples(fmus, crashing_fmu
     nothing_left(tmp)
 
 
-@pytest.mark.parametrize("fault", [4, 5], ids=["sleep", "busy-loop"])
+# the busy loop (which ignores SIGINT and SIGTERM) in the default run, the sleep with -m slow
+BOTH_HANGS = [pytest.param(4, marks=pytest.mark.slow), 5]
+
+
+@pytest.mark.parametrize("fault", BOTH_HANGS, ids=["sleep", "busy-loop"])
 def test_a_hanging_controller_is_stopped_at_the_time_limit(fmus, crashing_fmu, tmp_path, fault):
     """A sleeping FMU held the run for its hour, a busy loop for ever (SIGINT and SIGTERM
     ignored): ``--fmu-timeout`` stops it, the same failure as a crash."""
@@ -141,7 +145,7 @@ def test_a_hang_while_loading_is_a_bad_fmu(fmus, crashing_fmu, tmp_path):
     nothing_left(tmp)
 
 
-@pytest.mark.parametrize("fault", [4, 5], ids=["sleep", "busy-loop"])
+@pytest.mark.parametrize("fault", BOTH_HANGS, ids=["sleep", "busy-loop"])
 def test_ctrl_c_during_a_hung_call_stops_and_keeps_the_samples(fmus, crashing_fmu, tmp_path,
                                                               fault):
     """SIGINT once the FMU reports that it is inside its hanging call: exit 130 (not the
