@@ -366,6 +366,7 @@ class FMUInstance:
         self.fmu = None
         self._mbuf = _marker["buf"]
         self._mcode = 32.0 * _slot(name, what, self.path)
+        self._m_step = self._mcode + _CALL["fmi2DoStep"]
         self._mark(0)
         try:
             self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self.unzipdir,
@@ -518,7 +519,7 @@ class FMUInstance:
 
     def do_step(self, t: float, h: float):
         self.calls += 1
-        MARK.pack_into(self._mbuf, 0, self._mcode + 8.0, t, self.calls)     # CALLS[8]: fmi2DoStep
+        MARK.pack_into(self._mbuf, 0, self._m_step, t, self.calls)        # the call marker
         status = self._c_step(self._comp, t, h, 1)
         if status > 1:
             self._note_status(status)

@@ -125,10 +125,10 @@ def call(fn, *, timeout_s: float, grace_s: float = GRACE_S, extract=()):
     Raises
     ------
     Crash
-        See the module docstring. Inside a supervised child (or without ``os.fork``) ``fn``
-        runs in this process.
+        See the module docstring. Without ``os.fork`` ``fn`` runs in this process. Calls
+        nest: a child supervises its own child as its parent supervises it.
     """
-    if _child is not None or not hasattr(os, "fork"):
+    if not hasattr(os, "fork"):
         return fn()
     interrupt.check()                   # a safe point: a signal already received stops here
     for path in extract:
@@ -193,8 +193,12 @@ def _child_main(fn, ctl, folder, parent) -> None:
             signal.set_wakeup_fd(-1)
         except (ValueError, OSError):
             pass
+        ignored = [s for s in (signal.SIGINT, signal.SIGTERM)
+                   if signal.getsignal(s) is signal.SIG_IGN]
         try:
             interrupt.install()         # SIGINT/SIGTERM recorded, acted upon at safe points
+            for s in ignored:           # a study's workers ignore the terminal's SIGINT
+                signal.signal(s, signal.SIG_IGN)
         except ValueError:              # not the main thread (cannot happen after fork)
             pass
         _child = {"ctl": ctl, "folder": folder}

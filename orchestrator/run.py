@@ -169,12 +169,28 @@ def cosimulate(sc, *, fmus=None, controller_fmu=None, method=None, step=None, pr
     if ALGORITHMS[method].variable_step and cs["loop_rtol"] > 0.0:
         # the levitation loop's own bound (orchestrator/pilot.py: what the step's estimate
         # does not see); measured before the FMUs of the run are loaded
-        from .pilot import loop_bound
+        from . import isolation
+        from .pilot import LoopBound, loop_bound
         use = None if in_process else fmus
         cache = None if use is None else Path(use["vehicle"]).parent
-        bound = loop_bound(sc.config, fmus=use, rtol=cs["loop_rtol"],
-                           controller_fmu=controller_fmu, controller_parameters=params,
-                           cache_dir=cache)
+
+        def pilot():
+            return loop_bound(sc.config, fmus=use, rtol=cs["loop_rtol"],
+                              controller_fmu=controller_fmu, controller_parameters=params,
+                              cache_dir=cache)
+        if isolation.active() and use is not None:
+            # its own child: an FMU that crashes the pilot leaves the run to meet it, where
+            # the run says where it stopped and keeps its samples
+            try:
+                bound = isolation.call(pilot, timeout_s=cs["fmu_timeout_s"])
+            except isolation.Crash as c:
+                if c.interrupted:
+                    from maglev.errors import Interrupted
+                    raise Interrupted(c.interrupted) from None
+                bound = LoopBound(None, cs["loop_rtol"], None, [], None, c.wall_s,
+                                  f"the pilot stopped: {c}")
+        else:
+            bound = pilot()
         if bound.step_s is not None:
             options["max_step"] = min(options["max_step"], bound.step_s)
     system = CosimSystem(sc, None if in_process else fmus, controller_fmu=controller_fmu,
@@ -203,7 +219,7 @@ def _isolated(sc, *, method, step, **kw):
     """:func:`cosimulate` in a supervised child process (``isolate=True``)."""
     import numpy as np
 
-    from maglev.errors import FMUError, Interrupted
+    from maglev.errors import FMUError, Interrupted, SimulationError
 
     from . import isolation
 
@@ -235,7 +251,8 @@ def _isolated(sc, *, method, step, **kw):
             if res is None:
                 if c.loading:
                     raise FMUError(c.fmu_message) from None
-                raise
+                raise SimulationError(f"{c}, before the run's first sample; nothing "
+                                      f"recorded") from None
             res.status, res.message = "failed", str(c)
             res.info["error"] = c
     n = max(len(res.time) - 1, 0)

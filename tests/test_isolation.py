@@ -110,6 +110,23 @@ def test_a_crashing_controller_fails_the_run_with_its_samples(fmus, crashing_fmu
 BOTH_HANGS = [pytest.param(4, marks=pytest.mark.slow), 5]
 
 
+def test_a_crash_in_the_loop_pilot_leaves_the_run_to_meet_it(fmus, crashing_fmu, tmp_path):
+    """The default method's loop pilot steps the controller first (in its own child): its
+    crash is no bound, and the run meets the FMU where it writes its samples."""
+    env, tmp = env_with_tmp(tmp_path)
+    out = tmp_path / "out"
+    p = orchestrator("run", "--fmus", fmus["vehicle"].parent, "--controller", crashing_fmu,
+                     *sets("controller.parameters.fault=2"), "--out", out, "--no-progress",
+                     env=env)
+    assert p.returncode == 1, p.stdout + p.stderr
+    line = error_line(p.stderr)
+    assert "instance 'ctrl1' failed at t = 0.09" in line and "fmi2DoStep killed its process " \
+        "with SIGSEGV" in line and f"written to {out}" in line
+    s, _ = written(out, "failed")
+    assert s["method"] == "controlled" and 0.09 < s["simulated_time_s"] < 0.1
+    nothing_left(tmp)
+
+
 @pytest.mark.parametrize("fault", BOTH_HANGS, ids=["sleep", "busy-loop"])
 def test_a_hanging_controller_is_stopped_at_the_time_limit(fmus, crashing_fmu, tmp_path, fault):
     """A sleeping FMU held the run for its hour, a busy loop for ever (SIGINT and SIGTERM
