@@ -289,6 +289,14 @@ def test_cli_export_builds_missing_fmus(built, tmp_path, capsys):
 
 def _libcosim():
     pytest.importorskip("libcosimpy")
+    import tempfile
+
+    from orchestrator.instances import loadable_path
+    if not loadable_path(tempfile.gettempdir()):
+        # libcosim unzips the FMUs into TMPDIR itself: pythonfmu's fmi2Instantiate crashes
+        # (SIGSEGV) on such a path, and would take the test session with it
+        pytest.skip(f"TMPDIR {tempfile.gettempdir()!r} has characters other than ASCII letters, "
+                    f"digits, _ . - /: libcosim would crash in fmi2Instantiate")
     from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
     log_output_level(CosimLogLevel.ERROR)
     from libcosimpy import CosimExecution, CosimObserver, CosimSlave
