@@ -145,7 +145,12 @@ def call(fn, *, timeout_s: float, grace_s: float = GRACE_S, extract=()):
     sys.stderr.flush()
     parent = os.getpid()
     wall0 = time.monotonic()
-    pid = os.fork()
+    try:
+        pid = os.fork()
+    except OSError:                     # no process left to fork: unsupervised, as before
+        shutil.rmtree(folder, ignore_errors=True)
+        ctl.close()
+        return fn()
     if pid == 0:
         _child_main(fn, ctl, folder, parent)        # never returns
     done = False
