@@ -35,19 +35,27 @@ import atexit
 import ctypes
 import math
 import os
+import re
 import shutil
+import struct
 import tempfile
 import zipfile
 from pathlib import Path
 
 import numpy as np
 
-from maglev.errors import ConfigError, FMUError, ParameterError, SimulationError
+from maglev.errors import ConfigError, FMUError, OutputError, ParameterError, SimulationError
 
 #: prefix of the temporary folders of extracted FMUs (so that a leftover one is recognisable)
 EXTRACT_PREFIX = "maglev-fmu-"
 
 _extracted: dict[tuple, str] = {}
+
+#: characters a path handed to an FMU may hold: fmpy passes the resources folder as a
+#: ``file:`` URI, and pythonfmu 0.7 decodes its escapes wrongly (and ``+`` as a space), then
+#: dereferences the slave class it could not import: a TMPDIR or an FMU file name with a
+#: non-ASCII letter, ``+``, ``%``, ``#`` or ``?`` crashed fmi2Instantiate with SIGSEGV
+_SAFE_PATH = re.compile(r"[A-Za-z0-9_./-]+")
 
 
 def _fmu_key(path) -> tuple:
@@ -56,16 +64,69 @@ def _fmu_key(path) -> tuple:
     return (str(p), st.st_size, st.st_mtime_ns)
 
 
+def _safe_stem(path) -> str:
+    """The file's stem with every character outside [A-Za-z0-9_-] replaced by ``_``."""
+    return re.sub(r"[^A-Za-z0-9_-]", "_", Path(path).stem)[:40] or "fmu"
+
+
+def loadable_path(path) -> bool:
+    """Whether an FMU can be extracted under, and loaded from, the folder ``path`` (its
+    absolute path of ASCII letters, digits, ``_ . - /`` only; see :data:`_SAFE_PATH`).
+    Another FMI host that extracts FMUs into TMPDIR itself (libcosim) crashes on the
+    project's FMUs unless ``loadable_path(tempfile.gettempdir())``."""
+    return bool(_SAFE_PATH.fullmatch(os.path.abspath(path)))
+
+
+_root = {"folder": None}
+
+
+def extract_into(folder) -> None:
+    """Extract the FMUs not yet extracted under ``folder`` from now on (a process that a
+    supervisor forked: the supervisor removes that folder, whatever becomes of the process;
+    the copies inherited from the supervisor stay its own)."""
+    _root["folder"] = str(folder)
+
+
+def extraction_root() -> str:
+    """The folder the FMU copies are extracted under: one whose absolute path an FMU can load
+    from (ASCII letters, digits, ``_ . - /`` only).
+
+    The system's temporary folder (``TMPDIR``) when its path qualifies, else the first
+    writable one of ``/tmp``, ``/var/tmp``, ``/dev/shm``.
+
+    Raises
+    ------
+    OutputError
+        None qualifies (the message says to set TMPDIR to such a folder).
+    """
+    if _root["folder"] is not None:
+        return _root["folder"]
+    first = os.path.abspath(tempfile.gettempdir())
+    for d in (first, "/tmp", "/var/tmp", "/dev/shm"):
+        if (os.name == "posix" and loadable_path(d) and os.path.isdir(d)
+                and os.access(d, os.W_OK | os.X_OK)):
+            return d
+    raise OutputError(f"no folder to extract the FMUs into: the temporary folder {first!r} "
+                      f"has characters an FMU cannot be loaded from (pythonfmu crashes on a "
+                      f"path with other than ASCII letters, digits, _ . - /) and /tmp, "
+                      f"/var/tmp, /dev/shm are not writable; set TMPDIR to such a folder")
+
+
 def extracted(path) -> str:
     """The folder of an extracted copy of the FMU at ``path``, unzipped once per process.
 
     The copy is reused while the file keeps its size and modification time; a changed file
     gets a new copy (the old one is removed). All copies are removed by :func:`remove_extracted`.
+    The folder lies under :func:`extraction_root` and its name holds only ASCII letters,
+    digits, ``_`` and ``-`` (whatever the file's own path or name), so that no path an FMU
+    sees can crash it.
 
     Raises
     ------
     FMUError
         The file cannot be read or unzipped.
+    OutputError
+        No folder to extract into (:func:`extraction_root`).
     """
     from fmpy import extract
     try:
@@ -77,7 +138,12 @@ def extracted(path) -> str:
         return d
     for old in [k for k in _extracted if k[0] == key[0]]:     # the file changed: drop its copy
         shutil.rmtree(_extracted.pop(old), ignore_errors=True)
-    d = tempfile.mkdtemp(prefix=EXTRACT_PREFIX + Path(path).stem + "-")
+    try:
+        d = tempfile.mkdtemp(prefix=EXTRACT_PREFIX + _safe_stem(path) + "-",
+                             dir=extraction_root())
+    except OSError as e:
+        raise OutputError(f"cannot create a folder to extract FMU {path} into "
+                          f"({e.strerror or e})") from None
     try:
         extract(str(path), unzipdir=d)
     except Exception as e:             # truncated, not a zip, unreadable member
@@ -187,6 +253,42 @@ def check_fmu(path, parameters: dict | None = None, *, what: str = "FMU") -> Non
     inst.terminate()
 
 
+# -- the FMI call each instance is in, for a supervising process -------------------------------
+#: the FMI functions the call marker names: its code is ``slot * 32 + index`` here (-1: none)
+CALLS = ("loading its binary", "fmi2Instantiate", "fmi2SetupExperiment",
+         "setting a parameter (fmi2SetReal/Integer/Boolean/String)",
+         "fmi2EnterInitializationMode", "fmi2ExitInitializationMode", "fmi2SetReal",
+         "fmi2GetReal", "fmi2DoStep", "fmi2GetFMUstate", "fmi2SetFMUstate",
+         "fmi2FreeFMUstate", "fmi2Terminate", "fmi2FreeInstance")
+_CALL = {name: i for i, name in enumerate(CALLS)}
+_CALL.update({"fmi2Set": 3, "getFMUstate": 9, "setFMUstate": 10, "freeFMUstate": 11,
+              "terminate": 12})
+#: the marker: (code, simulated time [s], the instance's call count), written at the entry of
+#: every FMI call (``MARK.pack_into``, one C call: about 0.1 us) into the buffer of
+#: :func:`install_call_marker`; a supervisor (:mod:`orchestrator.isolation`) reads it to name
+#: the FMU, the function and the time of a call that crashed or hangs
+MARK = struct.Struct("ddd")
+_marker = {"buf": bytearray(MARK.size), "slots": {}, "on_slot": None}
+
+
+def install_call_marker(buf, on_slot=None) -> None:
+    """Write the call marker into ``buf`` (a writable buffer of at least ``MARK.size`` bytes,
+    e.g. shared memory) for the instances created from now on; ``on_slot(slot, name, what,
+    path)`` is called when an instance gets a new slot. For a process that a supervisor
+    forked (its own process state: nothing of a caller's)."""
+    _marker.update(buf=buf, slots={}, on_slot=on_slot)
+
+
+def _slot(name: str, what: str, path: str) -> int:
+    slots = _marker["slots"]
+    key = (name, what, path)
+    if key not in slots:
+        slots[key] = len(slots)
+        if _marker["on_slot"] is not None:
+            _marker["on_slot"](slots[key], name, what, path)
+    return slots[key]
+
+
 class StepError(SimulationError):
     """An instance failed a step (FMU error status or a component exception)."""
 
@@ -252,12 +354,20 @@ class FMUInstance:
         self.what = what
         self.md = md if md is not None else check_fmu_file(self.path, what=what)
         self.unzipdir = unzipdir or extracted(self.path)
+        if not loadable_path(self.unzipdir):
+            raise FMUError(f"{what} {self.path}: its extracted folder {self.unzipdir!r} has "
+                           f"characters an FMU cannot be loaded from (ASCII letters, digits, "
+                           f"_ . - / only)")
         self.vars = {v.name: v for v in self.md.modelVariables}
         self.calls = 0
         self.last_log = ""
         self.failed = False
         self.t = float(start_time)      # the time the instance has reached (for messages)
         self.fmu = None
+        self._mbuf = _marker["buf"]
+        self._mcode = 32.0 * _slot(name, what, self.path)
+        self._m_step = self._mcode + _CALL["fmi2DoStep"]
+        self._mark(0)
         try:
             self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self.unzipdir,
                                  modelIdentifier=self.md.coSimulation.modelIdentifier,
@@ -281,6 +391,15 @@ class FMUInstance:
         self._c_get = lib.fmi2GetReal
         self._c_step = lib.fmi2DoStep
         self._comp = self.fmu.component
+        self._mark_idle()
+
+    def _mark(self, call: int, t: float | None = None):
+        """The marker: this instance entered FMI function ``CALLS[call]`` at time ``t``."""
+        MARK.pack_into(self._mbuf, 0, self._mcode + call, self.t if t is None else t,
+                       self.calls)
+
+    def _mark_idle(self):
+        MARK.pack_into(self._mbuf, 0, -1.0, self.t, self.calls)
 
     def _callbacks(self):
         """FMI callbacks whose logger keeps the FMU's last warning or error for the messages."""
@@ -314,6 +433,7 @@ class FMUInstance:
     def _init_call(self, function: str, f, *args, **kw):
         """One call of the set-up sequence; a failure is an unusable FMU (FMUError)."""
         from fmpy.fmi1 import FMICallException
+        self._mark(_CALL[function])
         try:
             return f(*args, **kw)
         except FMICallException as e:
@@ -348,6 +468,7 @@ class FMUInstance:
             setter = {"Real": self.fmu.setReal, "Integer": self.fmu.setInteger,
                       "Enumeration": self.fmu.setInteger, "Boolean": self.fmu.setBoolean,
                       "String": self.fmu.setString}[v.type]
+            self._mark(_CALL["fmi2Set"])
             try:
                 setter(vr, [value])
             except FMICallException as e:
@@ -375,16 +496,21 @@ class FMUInstance:
         whole = buf if n == buf.size else buf[:n]
 
         isfinite = math.isfinite
+        # the call marker (see MARK): one C call per transfer
+        mark, mbuf = MARK.pack_into, self._mbuf
+        m_set, m_get = self._mcode + _CALL["fmi2SetReal"], self._mcode + _CALL["fmi2GetReal"]
 
         def setter(values):
             whole[:] = values
             self.calls += 1
+            mark(mbuf, 0, m_set, self.t, self.calls)
             status = c_set(comp, vr, cn, ptr)
             if status > 1:
                 self._transfer_failed("fmi2SetReal", names, status)
 
         def getter():
             self.calls += 1
+            mark(mbuf, 0, m_get, self.t, self.calls)
             status = c_get(comp, vr, cn, ptr)
             if status > 1:
                 self._transfer_failed("fmi2GetReal", names, status)
@@ -399,6 +525,7 @@ class FMUInstance:
 
     def do_step(self, t: float, h: float):
         self.calls += 1
+        MARK.pack_into(self._mbuf, 0, self._m_step, t, self.calls)        # the call marker
         status = self._c_step(self._comp, t, h, 1)
         if status > 1:
             self._note_status(status)
@@ -423,6 +550,7 @@ class FMUInstance:
     def _call(self, f, *args):
         from fmpy.fmi1 import FMICallException
         self.calls += 1
+        self._mark(_CALL.get(f.__name__, 0))
         try:
             return f(*args)
         except FMICallException as e:
@@ -435,13 +563,24 @@ class FMUInstance:
         """Whether the FMU declares fmi2GetFMUstate / fmi2SetFMUstate (``iterative`` needs them)."""
         return bool(self.md.coSimulation.canGetAndSetFMUstate)
 
+    def _refuse_if_failed(self, function: str):
+        # pythonfmu 0.7 has released the slave of an instance that reported an error: a call
+        # into it (a state restored after a failed step) crashes the process
+        if self.failed:
+            raise StepError(self.name, self.t, f"{function} refused: the instance reported an "
+                            f"error before{self._last_message()}")
+
     def get_state(self):
+        self._refuse_if_failed("fmi2GetFMUstate")
         return self._call(self.fmu.getFMUstate)
 
     def set_state(self, s):
+        self._refuse_if_failed("fmi2SetFMUstate")
         self._call(self.fmu.setFMUstate, s)
 
     def free_state(self, s):
+        if self.failed:                 # a released instance: nothing of it left to free
+            return
         self._call(self.fmu.freeFMUstate, s)
 
     def terminate(self):
@@ -458,8 +597,10 @@ class FMUInstance:
             self._call(self.fmu.terminate)
         finally:
             if not self.failed:
+                self._mark(_CALL["fmi2FreeInstance"])
                 self.fmu.freeInstance()
             self._comp = None               # terminated: a second call does nothing
+            self._mark_idle()
 
 
 _STATUS = {1: "warning", 2: "discard", 3: "error", 4: "fatal", 5: "pending"}
