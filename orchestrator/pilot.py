@@ -22,7 +22,9 @@ an oscillation in time without changing its amplitude, and the max gap is an amp
 A pilot that fails (an unstable coupling at ``h0``) or whose differences are not in the
 asymptotic range (the order outside [``P_MIN``, ``P_MAX``] or the differences not shrinking)
 is repeated from ``h0/2`` (the finer runs are reused). The result is cached in the FMU folder
-(:data:`CACHE`), keyed by what it depends on.
+(:data:`CACHE`) and in this process (``_memo``, for in-process runs, which have no folder),
+keyed by what it depends on (:func:`_key`: the configuration, this module's constants, the
+code, the FMU files' bytes, the library versions and any patched ``maglev`` constant).
 
 Measured (calibrated ``paper`` preset, normal roughness, seed 1; docs/orchestrator.md): peak
 error at 4 ms 2.07 % (110 km/h) and 2.9 % (20 km/h), order 1.9, so the bound at ``rtol`` 0.4 %
@@ -39,7 +41,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .keys import digest, fmu_stamps, read_cache, write_cache
+from .keys import read_cache, result_digest, write_cache
 
 #: the first (largest) pilot step [s]
 H0 = 0.006
@@ -148,12 +150,20 @@ def _estimate(g, h0, t_fade, rtol):
     return h, p, d2 / c * 2.0 ** -p
 
 
-def _key(cfg, rtol, h0, window_s, fmus, controller_fmu) -> str:
+def _key(cfg, rtol, h0, window_s, fmus, controller_fmu, controller_parameters) -> str:
+    """What the bound depends on: the pilot's configuration (no output or method settings),
+    its arguments and constants (read now, so that a changed constant gives a new key), the
+    controller's parameters, and :func:`orchestrator.keys.result_digest`'s code, FMU bytes,
+    library versions and patched constants."""
     c = pilot_config(cfg)
     for k in ("output", "cosim"):
         c.pop(k, None)
-    stamp = fmu_stamps(fmus, c["controller"]["kind"], controller_fmu)
-    return digest(c, repr(float(rtol)), repr(float(h0)), repr(float(window_s)), stamp)
+    consts = {"PEAK_WINDOW_S": PEAK_WINDOW_S, "P_MIN": P_MIN, "P_MAX": P_MAX,
+              "MAX_HALVINGS": MAX_HALVINGS}
+    return result_digest("loop pilot", c, repr(float(rtol)), repr(float(h0)),
+                         repr(float(window_s)), {k: repr(v) for k, v in consts.items()},
+                         controller_parameters, fmus=fmus,
+                         controller_kind=c["controller"]["kind"], controller_fmu=controller_fmu)
 
 
 def loop_bound(cfg: dict, *, fmus: dict, rtol: float, controller_fmu=None,
@@ -182,15 +192,20 @@ def loop_bound(cfg: dict, *, fmus: dict, rtol: float, controller_fmu=None,
     from maglev.scenario import FADE_FRACTION
 
     path, cache = None, {}
-    key = _key(cfg, rtol, h0, window_s, fmus or {}, controller_fmu)
+    key = _key(cfg, rtol, h0, window_s, fmus or {}, controller_fmu, controller_parameters)
     if key in _memo:
         return LoopBound(**{**_memo[key], "wall_s": 0.0})
     if cache_dir is not None:
         path = Path(cache_dir) / CACHE
         cache = read_cache(path)
         if key in cache:
-            _memo[key] = cache[key]
-            return LoopBound(**{**cache[key], "wall_s": 0.0})
+            try:            # an entry that is not a bound (a damaged file) is measured again
+                lb = LoopBound(**{**cache[key], "wall_s": 0.0})
+            except TypeError:
+                pass
+            else:
+                _memo[key] = cache[key]
+                return lb
     wall0 = time.perf_counter()
     sc = scenario.build(pilot_config(cfg))
     t_fade = FADE_FRACTION * sc.lead_in_m / sc.V

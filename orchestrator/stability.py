@@ -761,14 +761,17 @@ def cmd_stability(args) -> int:
 CHECK_CACHE = "stability-check-cache.json"
 
 
-def _check_key(cfg, loop, method, h, fmus) -> str:
+def _check_key(cfg, loop, method, h, fmus, controller_fmu=None) -> str:
     """What the growth of ``loop`` at ``h`` depends on: the loop's configuration (no
-    roughness, no output settings), the method, the step, and the FMU files' size and time."""
-    from .keys import digest, fmu_stamps
+    roughness, no output settings), the method, the step, and
+    :func:`orchestrator.keys.result_digest`'s code (this module, the masters, ...), FMU
+    bytes, library versions and patched constants."""
+    from .keys import result_digest
 
     c = loop_config(cfg, loop)
     c.pop("output", None)
-    return digest(c, loop, method, repr(float(h)), fmu_stamps(fmus, c["controller"]["kind"]))
+    return result_digest("stability check", c, loop, method, repr(float(h)), fmus=fmus,
+                         controller_kind=c["controller"]["kind"], controller_fmu=controller_fmu)
 
 
 def check_step_stability(cfg, method: str, h: float, *, fmus, controller_fmu=None,
@@ -796,8 +799,14 @@ def check_step_stability(cfg, method: str, h: float, *, fmus, controller_fmu=Non
     for loop in ("car-controller", "moving"):
         if loop == "moving" and (cfg["guideway"]["rigid"] or found):
             continue
-        key = _check_key(cfg, loop, method, h, fmus)
+        key = _check_key(cfg, loop, method, h, fmus, controller_fmu)
         g = cache.get(key)
+        try:            # a damaged entry (not a number, nor "inf") is measured again
+            g = None if g is None or isinstance(g, bool) else float(g)
+        except (TypeError, ValueError):
+            g = None
+        if g is not None and math.isnan(g):
+            g = None
         if g is None:
             try:
                 L = Loop(cfg, loop, fmus=fmus, controller_fmu=controller_fmu, mode="fmi")

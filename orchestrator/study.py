@@ -13,8 +13,11 @@ Results (``--out DIR``)
 ``cases/KEY/summary.json``
     One per case, written (to a temporary name, then renamed) as soon as the case finishes.
     KEY is a hash of the resolved configuration, the engine and the project's version
-    (:func:`project_version`), so that a rerun skips every case already on disk: an
-    interrupted study resumes where it stopped.
+    (:func:`project_version`: the digest of the code on the run path and the dependency
+    versions, :mod:`orchestrator.keys`); the summary carries its KEY and the digest of the
+    FMU files' bytes it was computed with. A rerun skips every case on disk whose summary is
+    valid and names its KEY and FMUs (:class:`Store`): an interrupted study resumes where it
+    stopped, a changed code or FMU, a damaged or copied-in summary is computed again.
 ``results.csv``
     One row per case of the study: its key, study, series, x value, seed, engine, status,
     message, the metrics and the resolved configuration (``config.TABLE.KEY`` columns);
@@ -25,9 +28,11 @@ Results (``--out DIR``)
 ``figN.png``, ``report.md``
     :mod:`orchestrator.studyreport`.
 
-A case that fails (a magnet touches the rail, an FMU error) is recorded with status
-``failed`` (``error`` for an unexpected exception) and its message; the study goes on. A
-failed case is not rerun on resume unless ``--retry-failed``.
+A case in which a magnet touches the rail is a result of that case: status ``contact``, with
+its metrics up to the contact and the message. A case that could not be computed (an FMU
+error, an invalid case) is recorded with status ``failed`` (``error`` for an unexpected
+exception) and its message; the study goes on. A failed case is not rerun on resume unless
+``--retry-failed``.
 """
 
 from __future__ import annotations
@@ -36,10 +41,14 @@ import csv
 import hashlib
 import io
 import json
+import math
 import os
+import shutil
 import signal
 import sys
+import tempfile
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -60,21 +69,16 @@ METRICS = ("airgap_max_mm", "airgap_max_run_mm", "dmf_max", "midspan_deflection_
 
 # ----------------------------------------------------------------------------------- cases
 def project_version() -> str:
-    """The project's version as the case keys see it: the package version and a digest of
-    the sources that decide a case's numbers (the physics, the slave scripts, the masters)."""
+    """The project's version as the case keys see it: the package version and the digest of
+    everything in the code that decides a case's numbers (:func:`orchestrator.keys.code_digest`:
+    the physics, the slave scripts, the orchestrator's run path, the dependency versions)."""
+    from .keys import code_digest
     try:
         from importlib.metadata import version
         v = version("maglev-cosim")
     except Exception:                    # not installed (a source checkout on the path)
         v = "0"
-    h = hashlib.sha256()
-    files = sorted((ROOT / "maglev").rglob("*.py")) + sorted((ROOT / "fmus").rglob("*.py")) + [
-        ROOT / "orchestrator" / n for n in ("master.py", "system.py", "instances.py", "run.py")]
-    for f in files:
-        if f.is_file():
-            h.update(f.relative_to(ROOT).as_posix().encode())
-            h.update(f.read_bytes())
-    return f"{v}+{h.hexdigest()[:12]}"
+    return f"{v}+{code_digest()[:16]}"
 
 
 def case_key(cfg: dict, engine: str, version: str) -> str:
@@ -153,29 +157,82 @@ def _atomic_write(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
+#: the statuses of a stored case: ``ok`` and ``contact`` (a magnet touched the rail: a
+#: physical outcome of the case, with its metrics up to the contact) are results; ``failed``
+#: and ``error`` are cases that could not be computed (the study then exits 1)
+STATUSES = ("ok", "contact", "failed", "error")
+RESULTS = ("ok", "contact")
+
+
+def _valid_summary(s, key: str) -> bool:
+    """Whether ``s`` (a parsed summary.json) can be served as case ``key``'s: a JSON object
+    that names this case, a known status and message, every metric of :data:`METRICS` it has
+    a number or null, and all of them if it is ok (stability_margins: any JSON)."""
+    if not isinstance(s, dict) or s.get("key") != key or s.get("status") not in STATUSES:
+        return False
+    if not isinstance(s.get("message", ""), str):
+        return False
+    for m in METRICS:
+        if m == "stability_margins":
+            continue
+        v = s.get(m)
+        if v is not None and not (isinstance(v, (int, float)) and not isinstance(v, bool)
+                                  and math.isfinite(v)):
+            return False
+    return s["status"] != "ok" or all(m in s for m in METRICS)
+
+
 class Store:
-    """The results folder: one ``cases/KEY/summary.json`` per finished case."""
+    """The results folder: one ``cases/KEY/summary.json`` per finished case.
+
+    A stored case is served (:meth:`get`) only if it is this case's own result: a valid
+    summary (:func:`_valid_summary`: a damaged file, or one copied in from another case, is
+    not) computed with the FMU files' bytes expected for it (``expect``: KEY -> the
+    :func:`orchestrator.keys.fmu_digest` of the files the case runs with, None for none,
+    filled by :meth:`Session.run`). Anything else counts as not on disk: it is computed
+    again and replaced.
+    """
 
     def __init__(self, out):
         self.out = Path(out)
         self.cases = self.out / "cases"
         self.cases.mkdir(parents=True, exist_ok=True)
+        self.expect: dict[str, str | None] = {}
 
     def get(self, key: str) -> dict | None:
         p = self.cases / key / "summary.json"
         if not p.is_file():
             return None
-        try:
-            return json.loads(p.read_text())
-        except (OSError, json.JSONDecodeError):       # unreadable: compute it again
+        try:        # invalid UTF-8 is a ValueError too
+            s = json.loads(p.read_bytes().decode("utf-8"))
+        except (OSError, ValueError):       # unreadable: compute it again
             return None
+        if not _valid_summary(s, key):
+            return None
+        if key in self.expect and s.get("fmus_digest") != self.expect[key]:
+            return None                     # computed with other FMU files
+        return s
+
+    def check_place(self, key: str) -> None:
+        """Refuse (exit 2, before computing) a case whose folder or files are in the way of
+        its result: ``cases/KEY`` not a folder, ``summary.json`` or ``energy.csv`` not a
+        file. They are the user's to remove: this command replaces files, never folders."""
+        d = self.cases / key
+        places = [(d, d.exists() and not d.is_dir(), "a folder")]
+        places += [(p, p.exists() and not p.is_file(), "a file")
+                   for p in (d / "summary.json", d / "energy.csv")]
+        for p, wrong, what in places:
+            if wrong:
+                raise ConfigError(f"--out: {p} is in the way of a case's result (it must be "
+                                  f"{what}); remove it, or choose another --out")
 
     def put(self, case: dict, result: dict, version: str) -> dict:
         from maglev.report import summary_json
         summary = dict(result["summary"])
-        summary.update(key=case["key"], engine=case["engine"], project_version=version)
+        summary.update(key=case["key"], engine=case["engine"], project_version=version,
+                       fmus_digest=self.expect.get(case["key"]))
         d = self.cases / case["key"]
-        d.mkdir(exist_ok=True)
+        d.mkdir(parents=True, exist_ok=True)
         if result.get("energy") is not None:
             buf = io.StringIO()
             np.savetxt(buf, result["energy"], delimiter=",", fmt="%.9g", comments="",
@@ -185,8 +242,17 @@ class Store:
         return summary
 
     def energy(self, key: str):
+        """The case's energy time series (N, 6), or None if it has none or it is damaged."""
         p = self.cases / key / "energy.csv"
-        return np.loadtxt(p, delimiter=",", skiprows=1, ndmin=2) if p.is_file() else None
+        if not p.is_file():
+            return None
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")         # an empty file: numpy warns, then None
+                a = np.loadtxt(p, delimiter=",", skiprows=1, ndmin=2)
+        except (OSError, ValueError):
+            return None
+        return a if a.shape[1:] == (6,) and len(a) and np.isfinite(a).all() else None
 
 
 def _flat(d: dict, prefix: str) -> dict:
@@ -305,6 +371,8 @@ class Session:
         self.version = project_version()
         self.client = self.cluster = None
         self.fmus_ref = None
+        self.fmu_files = None            # {name: path} of the FMUs the cases run with
+        self._scratch = None             # the LocalCluster's scratch folder (removed by close)
         self.n_computed = 0              # cases computed by run(), and the time it took [s]
         self.compute_wall_s = 0.0
 
@@ -317,7 +385,7 @@ class Session:
 
         from distributed import Client, LocalCluster
 
-        from .workers import HardExit, ShipFMUs
+        from .workers import HardExit, ScratchTemp, ShipFMUs
 
         if self.workers is not None and not (1 <= self.workers <= 256):
             raise ConfigError(f"--workers = {self.workers} is out of range; allowed [1, 256]")
@@ -334,6 +402,10 @@ class Session:
             where = f"scheduler {self.scheduler}"
         else:
             n = self.workers or os.cpu_count() or 1
+            # the workers' scratch space (dask's, and the FMU copies they extract) in one
+            # folder that close() removes: a worker that the close ends mid-case leaves its
+            # files behind, and dask its dask-scratch-space/ in TMPDIR
+            self._scratch = tempfile.mkdtemp(prefix="maglev-study-")
             # Ctrl-C reaches every process of the terminal's group: the workers are spawned
             # with SIGINT ignored (a disposition a new interpreter keeps), so that this
             # process alone handles it and closes them, without a traceback from each
@@ -341,13 +413,18 @@ class Session:
             try:
                 self.cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
                                             host="127.0.0.1", dashboard_address="127.0.0.1:0",
-                                            silence_logs=logging.ERROR)
+                                            silence_logs=logging.ERROR,
+                                            local_directory=self._scratch,
+                                            scheduler_kwargs={"local_directory": self._scratch})
             finally:
                 signal.signal(signal.SIGINT, old_int)
             self.client = Client(self.cluster)
             where = f"LocalCluster of {n} worker process{'es' if n > 1 else ''}"
         self.client.register_plugin(HardExit(), name=HardExit.name)
+        if self.cluster is not None:
+            self.client.register_plugin(ScratchTemp(), name=ScratchTemp.name)
         if paths is not None:
+            self.fmu_files = dict(paths)
             if self.cluster is not None:       # same disk: the workers open the files in place
                 self.fmus_ref = {"paths": {k: str(Path(v).resolve()) for k, v in paths.items()}}
             else:                              # maybe elsewhere: the bytes, once per worker
@@ -374,10 +451,27 @@ class Session:
                 except Exception:        # closing after an interrupt: nothing left to save
                     pass
         self.client = self.cluster = None
+        if self._scratch is not None:
+            shutil.rmtree(self._scratch, ignore_errors=True)
+            self._scratch = None
+
+    def fmus_digest(self, case: dict) -> str | None:
+        """The digest of the bytes of the FMU files ``case`` runs with (None: it runs none,
+        the monolithic reference or in process); stored with its result and checked on
+        resume, so that a replaced or mended FMU gives a new result."""
+        if case["engine"] != "cosim" or case.get("in_process"):
+            return None
+        from .keys import fmu_digest
+        return fmu_digest(self.fmu_files or {}, case["config"]["controller"]["kind"])
 
     def done(self, case: dict) -> dict | None:
+        """The stored result of ``case`` if it can be served (:meth:`Store.get`; with its
+        energy time series if the case keeps one), else None: it is computed."""
         s = self.store.get(case["key"])
-        if s is None or (self.retry_failed and s.get("status") != "ok"):
+        if s is None or (self.retry_failed and s.get("status") not in RESULTS):
+            return None
+        if ("energy" in case.get("timeseries", ()) and s.get("status") == "ok"
+                and self.store.energy(case["key"]) is None):
             return None
         return s
 
@@ -390,6 +484,9 @@ class Session:
         from .workers import run_case
 
         results, todo = {}, {}
+        for c in cases:
+            self.store.check_place(c["key"])
+            self.store.expect[c["key"]] = self.fmus_digest(c)
         for c in cases:
             s = self.done(c)
             if s is not None:
@@ -420,7 +517,7 @@ class Session:
                                      "config": c["config"]}, "energy": None}
                 s = self.store.put(c, r, self.version)
                 results[c["key"]] = s
-                bar.update(s.get("status") != "ok")
+                bar.update(s.get("status") not in RESULTS)
                 if on_case:
                     on_case(s)
         finally:
@@ -506,8 +603,9 @@ def _check_args(args):
 
 
 def cmd_study(args) -> int:
-    """CLI hook of ``python -m orchestrator study NAME``; exit 0, 1 if a case failed, 2 bad
-    input, 130 interrupted (every finished case stays on disk)."""
+    """CLI hook of ``python -m orchestrator study NAME``; exit 0 (every case computed: ok or
+    contact), 1 if a case could not be computed (failed or error), 2 bad input, 130
+    interrupted (every finished case stays on disk)."""
     from .studyreport import write_outputs
 
     old = install_handlers()
@@ -561,13 +659,15 @@ def cmd_study(args) -> int:
                   f"DMF error {'n/a' if e2 is None else f'{100 * e2:.3f} %'}")
     paths = write_outputs(out, args.name, cases, rows, agg, session.store, checks=checks,
                           seeds=args.seeds)
-    bad = [r for r in rows if r["status"] != "ok"]
+    bad = [r for r in rows if r["status"] not in RESULTS]
+    contact = [r for r in rows if r["status"] == "contact"]
     n_keys = len({c["key"] for c in cases})
     rate = (f"; {session.n_computed} computed in {session.compute_wall_s:.1f} s, "
             f"{60 * session.n_computed / session.compute_wall_s:.1f} cases per minute"
             if session.compute_wall_s > 0 else "")
-    print(f"{len(rows)} rows ({n_keys} distinct cases), {len(bad)} failed, in {wall:.1f} s{rate}")
-    for r in bad[:10]:
+    print(f"{len(rows)} rows ({n_keys} distinct cases), {len(bad)} failed"
+          f"{f', {len(contact)} ended in contact' if contact else ''}, in {wall:.1f} s{rate}")
+    for r in (bad + contact)[:10]:
         print(f"  {r['status']}: {r['study']} / {r['series']} / x = {r['x']} / seed {r['seed']}: "
               f"{r['message']}")
     for p in [out / "results.csv", out / "aggregate.csv", *paths]:

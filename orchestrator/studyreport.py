@@ -47,13 +47,29 @@ def _series(agg: list[dict], study: str, metric: str) -> dict:
     return {k: tuple(np.array(c) for c in zip(*sorted(v))) for k, v in out.items()}
 
 
-def plot_study(path: Path, study: str, table: dict, agg: list[dict], seeds) -> bool:
-    """One figure of the paper's layout; False if nothing to plot."""
+def _contacts(rows, study: str) -> dict:
+    """{series label: [(x, max gap up to the contact [mm] or None)]} of the study's cases in
+    which a magnet touched the rail (status ``contact``)."""
+    out: dict = {}
+    for r in rows or ():
+        if r.get("study") == study and r.get("status") == "contact":
+            g = r.get("airgap_max_mm")
+            out.setdefault(r["series"], []).append(
+                (float(r["x"]), None if g in (None, "") else float(g)))
+    return out
+
+
+def plot_study(path: Path, study: str, table: dict, agg: list[dict], seeds, rows=None) -> bool:
+    """One figure of the paper's layout; False if nothing to plot. The cases of ``rows``
+    that ended in contact are marked (a cross in the series' colour at the max gap up to the
+    contact, in the gap panel)."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    metrics = [m for m in table["metrics"] if _series(agg, study, m)]
+    contacts = _contacts(rows, study)
+    metrics = [m for m in table["metrics"]
+               if _series(agg, study, m) or (m == "airgap_max_mm" and contacts)]
     if not metrics:
         return False
     fig, axes = plt.subplots(1, len(metrics), figsize=(max(6.4, 5.2 * len(metrics)), 4.4),
@@ -66,6 +82,16 @@ def plot_study(path: Path, study: str, table: dict, agg: list[dict], seeds) -> b
             ax.plot(x, mean, marker="os^vDP*x"[i % 8], color=f"C{i}", label=label)
             if seeds and seeds > 1:
                 ax.fill_between(x, lo, hi, color=f"C{i}", alpha=0.18, lw=0)
+        if m == "airgap_max_mm" and contacts:
+            top = max([g for v in contacts.values() for _, g in v if g is not None]
+                      + [GAP_LIMIT_MM * 1.5])
+            first = True
+            for label in [o for o in order if o in contacts]:
+                pts = contacts[label]
+                ax.plot([x for x, _ in pts], [top if g is None else g for _, g in pts],
+                        ls="none", marker="X", ms=9, color=f"C{order.index(label) % 10}",
+                        markeredgecolor="k", label="magnet touched the rail" if first else None)
+                first = False
         if m == "airgap_max_mm":
             ax.axhline(GAP_LIMIT_MM, color="k", ls="--", lw=0.8, label="+-4 mm allowance")
         ax.set_xlabel(table.get("x_label", table["x_key"]))
@@ -411,8 +437,11 @@ def findings(agg: list[dict], rows: list[dict], energy: np.ndarray | None) -> li
 
 def write_report(path: Path, name: str, rows, agg, found, figures, checks, seeds) -> None:
     n_ok = sum(r["status"] == "ok" for r in rows)
+    n_contact = sum(r["status"] == "contact" for r in rows)
     lines = [f"# Study `{name}`", "",
-             f"{len(rows)} cases ({n_ok} ok, {len(rows) - n_ok} failed)"
+             f"{len(rows)} cases ({n_ok} ok, "
+             + (f"{n_contact} ended in contact, " if n_contact else "")
+             + f"{len(rows) - n_ok - n_contact} failed)"
              + (f", {seeds} roughness seeds each (mean and 95 % band)" if seeds else "")
              + ". Each case is one co-simulation at the defaults of `python -m orchestrator run`"
              " (or the monolithic reference where the study says so); every number below is "
@@ -427,7 +456,15 @@ def write_report(path: Path, name: str, rows, agg, found, figures, checks, seeds
         lines += ["", "Where a finding is not reproduced:", ""]
         for f in why:
             lines.append(f"- {f['finding']}: {f['why']}.")
-    failed = [r for r in rows if r["status"] != "ok"]
+    contact = [r for r in rows if r["status"] == "contact"]
+    if contact:
+        lines += ["", "## Cases that ended in contact", "",
+                  "A magnet touched the rail: a result of the case (its metrics up to the "
+                  "contact are in `results.csv`), not a failure of the computation.", ""]
+        for r in contact:
+            lines.append(f"- {r['study']} / {r['series']} / x = {r['x']} / seed {r['seed']} "
+                         f"(`{r['key']}`): {r['message']}")
+    failed = [r for r in rows if r["status"] not in ("ok", "contact")]
     if failed:
         lines += ["", "## Failed cases", ""]
         for r in failed:
@@ -477,7 +514,7 @@ def write_outputs(out: Path, name: str, cases, rows, agg, store, checks=(), seed
                 paths.append(p)
             continue
         p = out / f"{table['figure']}.png"
-        if plot_study(p, study, table, agg, seeds):
+        if plot_study(p, study, table, agg, seeds, rows):
             paths.append(p)
     found = findings(agg, rows, energy)
     rp = out / "report.md"

@@ -15,13 +15,16 @@ import atexit
 import hashlib
 import os
 import sys
+import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 from distributed.diagnostics.plugin import WorkerPlugin
 
-from maglev.errors import MaglevError
+from maglev.errors import GapClosedError, MaglevError
+
+from .keys import note_patch
 
 #: the sample period of the energy time series a case keeps (Fig. 12) [s]
 ENERGY_SAMPLE_S = 0.01
@@ -47,6 +50,20 @@ class HardExit(WorkerPlugin):
         if not getattr(sys, "_maglev_hard_exit", False):
             atexit.register(_hard_exit)
             sys._maglev_hard_exit = True
+
+
+class ScratchTemp(WorkerPlugin):
+    """Worker plugin for the workers of the command's own LocalCluster: this process's
+    temporary files (the extracted FMU copies) go into the worker's local directory, which
+    is in the scratch folder the command removes once the cluster is closed, so that a
+    worker ended mid-case leaves nothing in TMPDIR."""
+
+    name = "maglev-scratch-temp"
+
+    def setup(self, worker):
+        d = Path(worker.local_directory) / "tmp"
+        d.mkdir(parents=True, exist_ok=True)
+        tempfile.tempdir = str(d)
 
 
 class ShipFMUs(WorkerPlugin):
@@ -105,6 +122,8 @@ def _patched(patch: dict):
             if not hasattr(mod, attr):
                 raise ValueError(f"patch {dotted!r}: {mod_name} has no {attr}")
             cur = getattr(mod, attr)
+            # the keys of what this process caches (the loop pilot's) see the patch
+            note_patch(dotted, cur)
             old.append((mod, attr, cur))
             setattr(mod, attr, type(cur)(value) if isinstance(cur, tuple) else value)
     except BaseException:
@@ -121,9 +140,11 @@ def _patched(patch: dict):
 def run_case(case: dict, fmus_ref: dict | None) -> dict:
     """Run one case (on a worker); returns ``{"summary": dict, "energy": array or None}``.
 
-    Never raises for a case that fails: the summary then has ``status`` ``failed`` (a
-    :class:`~maglev.errors.MaglevError`: the run stopped, or the case is invalid) or
-    ``error`` (anything else) and the ``message``. A case with ``patch`` (module constants,
+    Never raises for a case that fails. A run that ends because a magnet touched the rail
+    (a :class:`~maglev.errors.GapClosedError`) is a result of the case: ``status``
+    ``contact``, with the metrics up to the contact and the ``message``. Otherwise a case that
+    could not be computed has ``status`` ``failed`` (a :class:`~maglev.errors.MaglevError`:
+    the run stopped, or the case is invalid) or ``error`` (anything else) and the ``message``. A case with ``patch`` (module constants,
     see :func:`_patched`) runs with them set, in process (``in_process``: the plain-Python
     components, which see the constants, instead of the FMUs, which do not), and restores
     them afterwards.
@@ -150,6 +171,8 @@ def run_case(case: dict, fmus_ref: dict | None) -> dict:
                                    in_process=in_process)
             summary = cosim_summary(sc, res, m, time.perf_counter() - wall0,
                                     time.perf_counter() - t0)
+        if summary.get("status") == "failed" and isinstance(res.info.get("error"), GapClosedError):
+            summary["status"] = "contact"
         if "energy" in case.get("timeseries", ()) and res.energy is not None and len(res.time):
             every = max(1, int(round(ENERGY_SAMPLE_S / max(res.time[1] - res.time[0], 1e-12)))) \
                 if len(res.time) > 1 else 1
