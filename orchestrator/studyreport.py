@@ -85,13 +85,11 @@ def plot_study(path: Path, study: str, table: dict, agg: list[dict], seeds, rows
         if m == "airgap_max_mm" and contacts:
             top = max([g for v in contacts.values() for _, g in v if g is not None]
                       + [GAP_LIMIT_MM * 1.5])
-            first = True
             for label in [o for o in order if o in contacts]:
                 pts = contacts[label]
                 ax.plot([x for x, _ in pts], [top if g is None else g for _, g in pts],
-                        ls="none", marker="X", ms=9, color=f"C{order.index(label) % 10}",
-                        markeredgecolor="k", label="magnet touched the rail" if first else None)
-                first = False
+                        ls="none", marker="X", ms=9, color=f"C{order.index(label)}",
+                        markeredgecolor="k", label=f"{label}: magnet touched the rail")
         if m == "airgap_max_mm":
             ax.axhline(GAP_LIMIT_MM, color="k", ls="--", lw=0.8, label="+-4 mm allowance")
         ax.set_xlabel(table.get("x_label", table["x_key"]))

@@ -1,0 +1,170 @@
+"""Nothing stale: the digest of what decides a result (orchestrator/keys.py) in every cache
+key, the study store's checks of what it serves, the status of a contact, no scratch left.
+
+The studies here are tiny (one car, two girders, two modes, 20 m lead-in) and run the
+monolithic reference where the FMUs are not the point; each runs on the command's own
+LocalCluster of one worker, in a subprocess with its own TMPDIR.
+"""
+
+import csv
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from maglev import config
+from orchestrator import keys, pilot, stability, study, workers
+
+ROOT = Path(__file__).resolve().parents[1]
+
+TINY = """
+[train]
+cars = 1
+[guideway]
+girders = 2
+lead_in_m = 20
+lead_out_m = 2
+modes_per_span = 2
+"""
+
+
+def study_cli(*args, pythonpath=ROOT, tmpdir=None, timeout=300):
+    env = dict(os.environ, PYTHONPATH=str(pythonpath))
+    if tmpdir is not None:
+        env["TMPDIR"] = str(tmpdir)
+    return subprocess.run([sys.executable, "-m", "orchestrator", "study", *map(str, args),
+                           "--workers", "1", "--no-progress"], capture_output=True, text=True,
+                          timeout=timeout, env=env)
+
+
+def rows(folder: Path) -> list[dict]:
+    with open(folder / "results.csv") as f:
+        return list(csv.DictReader(f))
+
+
+def stamps(out: Path) -> dict:
+    return {p.parent.name: p.stat().st_mtime_ns for p in (out / "cases").glob("*/summary.json")}
+
+
+# ------------------------------------------------------------------------------- digests
+def test_code_digest_covers_the_run_path_and_changes_with_it(tmp_path, monkeypatch):
+    """Every orchestrator module a result depends on is in the digest (the step controller,
+    the pilot, the connections, the recorder, the workers, the stability check), the command
+    line and reports are not; a change to any of them gives a new digest, a change to the
+    command line does not; the dependency versions are part of it."""
+    names = {p.name for p in keys.code_files() if p.parent.name == "orchestrator"}
+    for n in ("execution.py", "pilot.py", "connections.py", "recorder.py", "workers.py",
+              "master.py", "system.py", "instances.py", "run.py", "stability.py", "keys.py"):
+        assert n in names, n
+    assert not names & set(keys.NOT_ON_RUN_PATH)
+    assert set(keys.dependency_versions()) == {"python", *keys.DEPENDENCIES}
+    assert all(keys.dependency_versions()[d] for d in keys.DEPENDENCIES)
+    for d in ("maglev", "fmus", "orchestrator"):
+        shutil.copytree(ROOT / d, tmp_path / d, ignore=shutil.ignore_patterns("__pycache__"))
+    monkeypatch.setattr(keys, "ROOT", tmp_path)
+    d0 = keys.code_digest()
+    assert d0 == keys.code_digest()
+    with open(tmp_path / "orchestrator" / "cli.py", "a") as f:
+        f.write("\n# the command line decides no number\n")
+    assert keys.code_digest() == d0
+    for f in ("orchestrator/execution.py", "orchestrator/pilot.py", "orchestrator/workers.py",
+              "maglev/roughness.py", "fmus/maglev_fmu_slave.py"):
+        before = keys.code_digest()
+        with open(tmp_path / f, "a") as fh:
+            fh.write("\n# changed\n")
+        assert keys.code_digest() != before, f
+
+
+def test_a_case_never_imports_the_modules_left_out_of_the_digest():
+    """A co-simulation case (the controlled method, with its loop pilot) and a reference case
+    run through the workers' run_case import none of the modules the digest leaves out: what
+    those modules do cannot change a case's numbers."""
+    code = f"""
+import sys
+from maglev import config
+from orchestrator import keys
+from orchestrator.workers import run_case
+cfg = config.load(None, {TINY_SETS!r})
+for engine in ("cosim", "reference"):
+    r = run_case({{"config": cfg, "engine": engine, "in_process": True}}, None)
+    assert r["summary"]["status"] == "ok", r["summary"]
+left = [m for m in sys.modules if m.startswith("orchestrator.")
+        and m.split(".")[1] + ".py" in keys.NOT_ON_RUN_PATH]
+print("LEFT", left)
+"""
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       timeout=300, env=dict(os.environ, PYTHONPATH=str(ROOT)))
+    assert p.returncode == 0, p.stdout + p.stderr
+    assert "LEFT []" in p.stdout, p.stdout
+
+
+TINY_SETS = ["train.cars=1", "guideway.girders=2", "guideway.lead_in_m=20",
+             "guideway.lead_out_m=2", "guideway.modes_per_span=2"]
+
+
+def test_pilot_and_stability_keys_see_constants_fmu_bytes_and_patches(tmp_path, monkeypatch):
+    """The loop pilot's key changes with each of its constants, with the bytes of an FMU file
+    (rewritten at the same size and modification time, in a new process: the bytes are read
+    again) and with a patched maglev constant (and is the old one once the patch is undone);
+    the stability check's key changes with the FMU bytes and the code."""
+    cfg = config.load(None, TINY_SETS)
+    fm = {}
+    for n in ("vehicle", "guideway", "controller"):
+        fm[n] = tmp_path / f"{n}.fmu"
+        fm[n].write_bytes(bytes(range(256)) * 8)
+
+    def pkey():
+        return pilot._key(cfg, 0.004, pilot.H0, pilot.WINDOW_S, fm, None, None)
+
+    k0 = pkey()
+    assert pkey() == k0
+    for name, value in (("PEAK_WINDOW_S", 0.3), ("P_MIN", 0.7), ("P_MAX", 3.0), ("MAX_HALVINGS", 3)):
+        with monkeypatch.context() as m:
+            m.setattr(pilot, name, value)
+            assert pkey() != k0, name
+    assert pkey() == k0
+    s0 = stability._check_key(cfg, "car-controller", "gauss-seidel", 0.004, fm)
+    # the same size and modification time, other bytes: a new process hashes them again
+    st = fm["controller"].stat()
+    fm["controller"].write_bytes(bytes(reversed(range(256))) * 8)
+    os.utime(fm["controller"], ns=(st.st_atime_ns, st.st_mtime_ns))
+    keys._files_memo.clear()               # what a new process starts with
+    assert pkey() != k0
+    assert stability._check_key(cfg, "car-controller", "gauss-seidel", 0.004, fm) != s0
+    k1 = pkey()
+    # a calibration candidate's constant, set the way run_case sets it
+    undo = workers._patched({"maglev.roughness.WAVELENGTH_MAX_M": 77.0})
+    try:
+        assert keys.patch_state() == {"maglev.roughness.WAVELENGTH_MAX_M": "77.0"}
+        assert pkey() != k1
+    finally:
+        undo()
+    assert keys.patch_state() == {} and pkey() == k1
+    # the code: a changed digest changes both keys
+    monkeypatch.setattr(keys, "code_digest", lambda: "other code")
+    assert pkey() != k1
+    assert stability._check_key(cfg, "car-controller", "gauss-seidel", 0.004, fm) != s0
+
+
+def test_loop_pilot_memo_follows_a_patch_in_process():
+    """In process (no FMU folder) the pilot's memo is keyed by the patched constants too: a
+    calibration candidate that changes the roughness gets its own bound, not the previous
+    candidate's (the pilot is measured again: wall time > 0)."""
+    cfg = config.load(None, TINY_SETS)
+    pilot._memo.clear()
+    a = pilot.loop_bound(cfg, fmus=None, rtol=0.004)
+    assert a.wall_s > 0
+    assert pilot.loop_bound(cfg, fmus=None, rtol=0.004).wall_s == 0.0      # memo
+    undo = workers._patched({"maglev.roughness.WAVELENGTH_MAX_M": 60.0})
+    try:
+        b = pilot.loop_bound(cfg, fmus=None, rtol=0.004)
+    finally:
+        undo()
+    assert b.wall_s > 0
+    assert pilot.loop_bound(cfg, fmus=None, rtol=0.004).wall_s == 0.0      # the first again
