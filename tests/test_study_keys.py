@@ -40,7 +40,7 @@ def study_cli(*args, pythonpath=ROOT, tmpdir=None, timeout=300):
         env["TMPDIR"] = str(tmpdir)
     return subprocess.run([sys.executable, "-m", "orchestrator", "study", *map(str, args),
                            "--workers", "1", "--no-progress"], capture_output=True, text=True,
-                          timeout=timeout, env=env)
+                          timeout=timeout, env=env, cwd=pythonpath)   # cwd: first on the path
 
 
 def rows(folder: Path) -> list[dict]:
@@ -168,3 +168,84 @@ def test_loop_pilot_memo_follows_a_patch_in_process():
         undo()
     assert b.wall_s > 0
     assert pilot.loop_bound(cfg, fmus=None, rtol=0.004).wall_s == 0.0      # the first again
+
+
+# ------------------------------------------------------------------------ study resumes
+def _copy_project(dest: Path) -> Path:
+    for d in ("maglev", "fmus", "orchestrator"):
+        shutil.copytree(ROOT / d, dest / d, ignore=shutil.ignore_patterns("__pycache__"))
+    return dest
+
+
+def test_study_resumed_recomputes_after_a_code_change_and_nothing_else(tmp_path):
+    """A copy of the project runs a one-case study (the reference); run again unchanged it
+    computes nothing and leaves the file alone; after a change to the step controller
+    (orchestrator/execution.py, not part of the old key) it computes the case again, with
+    the same numbers (a comment changes no number: 1e-12). No study leaves anything in its
+    TMPDIR (no dask-scratch-space/)."""
+    proj = _copy_project(tmp_path / "proj")
+    cfg = tmp_path / "one.toml"
+    cfg.write_text(TINY + '[study.speed]\nx_values = [110]\nseries = [{ label = "both", set = {} }]\n')
+    out, tmp = tmp_path / "out", tmp_path / "tmp"
+    tmp.mkdir()
+    args = ["speed", cfg, "--engine", "reference", "--out", out]
+    p = study_cli(*args, pythonpath=proj, tmpdir=tmp)
+    assert p.returncode == 0, p.stdout + p.stderr
+    assert "1 cases: 0 on disk, 1 to compute" in p.stdout
+    assert list(tmp.iterdir()) == []
+    first, g0 = stamps(out), float(rows(out)[0]["airgap_max_mm"])
+    p = study_cli(*args, pythonpath=proj, tmpdir=tmp)
+    assert p.returncode == 0 and "1 cases: 1 on disk, 0 to compute" in p.stdout, p.stdout + p.stderr
+    assert stamps(out) == first
+    with open(proj / "orchestrator" / "execution.py", "a") as f:
+        f.write("\n# a change to the step controller\n")
+    p = study_cli(*args, pythonpath=proj, tmpdir=tmp)
+    assert p.returncode == 0 and "1 cases: 0 on disk, 1 to compute" in p.stdout, p.stdout + p.stderr
+    assert set(stamps(out)) != set(first)          # a new key: a new case folder
+    assert float(rows(out)[0]["airgap_max_mm"]) == pytest.approx(g0, rel=1e-12)
+    assert list(tmp.iterdir()) == []
+
+
+def _retime_first_entry(fmu: Path) -> None:
+    """Other bytes, the same size and modification time, still a valid zip: the DOS time
+    of the central directory's first entry changed."""
+    st = fmu.stat()
+    b = bytearray(fmu.read_bytes())
+    i = b.index(b"PK\x01\x02")
+    b[i + 12] ^= 0x01                 # the seconds/2 field of the entry's modification time
+    fmu.write_bytes(bytes(b))
+    os.utime(fmu, ns=(st.st_atime_ns, st.st_mtime_ns))
+    assert fmu.stat().st_size == st.st_size and fmu.stat().st_mtime_ns == st.st_mtime_ns
+
+
+def test_a_replaced_fmu_recomputes_the_case_and_the_loop_pilot(fmus, tmp_path):
+    """A one-case co-simulation study on a copy of the FMU folder; run again it computes
+    nothing; after the controller FMU is replaced by one of other bytes (at the same size and
+    modification time) it computes the case again, and the loop pilot too (a second entry in
+    the pilot's cache in the FMU folder); the numbers are the same (the same model: 1e-12)."""
+    folder = tmp_path / "fmus"
+    folder.mkdir()
+    for p in fmus["vehicle"].parent.iterdir():
+        if p.suffix == ".fmu" or p.name.startswith(".maglev-build"):
+            shutil.copy2(p, folder / p.name)
+    cfg = tmp_path / "one.toml"
+    cfg.write_text(TINY + '[study.speed]\nx_values = [110]\nseries = [{ label = "both", set = {} }]\n')
+    out, tmp = tmp_path / "out", tmp_path / "tmp"
+    tmp.mkdir()
+    args = ["speed", cfg, "--fmus", folder, "--out", out]
+    p = study_cli(*args, tmpdir=tmp)
+    assert p.returncode == 0 and "1 cases: 0 on disk, 1 to compute" in p.stdout, p.stdout + p.stderr
+    g0 = float(rows(out)[0]["airgap_max_mm"])
+    s = json.loads(next((out / "cases").glob("*/summary.json")).read_text())
+    assert s["fmus_digest"] and s["key"] == rows(out)[0]["key"]
+    assert len(json.loads((folder / pilot.CACHE).read_text())) == 1
+    p = study_cli(*args, tmpdir=tmp)
+    assert p.returncode == 0 and "1 cases: 1 on disk, 0 to compute" in p.stdout, p.stdout + p.stderr
+    _retime_first_entry(folder / fmus["controller"].name)
+    p = study_cli(*args, tmpdir=tmp)
+    assert p.returncode == 0 and "1 cases: 0 on disk, 1 to compute" in p.stdout, p.stdout + p.stderr
+    assert float(rows(out)[0]["airgap_max_mm"]) == pytest.approx(g0, rel=1e-12)
+    s1 = json.loads(next((out / "cases").glob("*/summary.json")).read_text())
+    assert s1["fmus_digest"] != s["fmus_digest"]
+    assert len(json.loads((folder / pilot.CACHE).read_text())) == 2
+    assert list(tmp.iterdir()) == []
