@@ -49,7 +49,8 @@ def rows(folder: Path) -> list[dict]:
 
 
 def stamps(out: Path) -> dict:
-    return {p.parent.name: p.stat().st_mtime_ns for p in (out / "cases").glob("*/summary.json")}
+    return {p.parent.name: p.stat().st_mtime_ns for p in (out / "cases").glob("*/summary.json")
+            if p.is_file()}
 
 
 # ------------------------------------------------------------------------------- digests
@@ -249,3 +250,82 @@ def test_a_replaced_fmu_recomputes_the_case_and_the_loop_pilot(fmus, tmp_path):
     assert s1["fmus_digest"] != s["fmus_digest"]
     assert len(json.loads((folder / pilot.CACHE).read_text())) == 2
     assert list(tmp.iterdir()) == []
+
+
+# ------------------------------------------------------------------------- damaged cases
+SIX_X = [100, 110, 120, 130, 140, 150]
+
+
+def _damage(out: Path, keys_: list) -> dict:
+    """Six kinds of damaged summary.json, one per case; the last is a valid summary of
+    another case copied in (its key names the other case)."""
+    good = {"status": "ok", "message": "", **{m: 1.0 for m in study.METRICS},
+            "stability_margins": None}
+    kinds = {"list": b"[]", "utf8": b'{"status": "ok", "message": "\xff\xfe"}', "empty": b"{}",
+             "status only": b'{"status": "ok"}',
+             "abc": json.dumps({**good, "key": keys_[4], "airgap_max_mm": "abc"}).encode(),
+             "copied": json.dumps({**good, "key": keys_[0]}).encode()}
+    for k, (name, blob) in zip(keys_, kinds.items()):
+        d = out / "cases" / k
+        d.mkdir(parents=True, exist_ok=True)
+        (d / "summary.json").write_bytes(blob)
+    return kinds
+
+
+def test_damaged_case_files_are_recomputed_and_a_folder_in_the_way_refused(tmp_path):
+    """Before the first run each of six cases has a damaged summary.json (``[]``, invalid
+    UTF-8, ``{}``, ``{"status": "ok"}``, a metric ``"abc"``, a valid summary of another case):
+    the study computes all six with no traceback and writes valid ones. Then a folder in
+    place of a case's summary.json: refused with its path, exit 2, one line, nothing
+    computed (the other cases' files untouched)."""
+    cfg = tmp_path / "six.toml"
+    cfg.write_text(TINY + f'[study.speed]\nx_values = {SIX_X}\nseries = [{{ label = "both", set = {{}} }}]\n')
+    out = tmp_path / "out"
+    base, over = study.load_config(cfg, [])
+    ks = [c["key"] for c in study.plan("speed", base, over, engine="reference")]
+    assert len(set(ks)) == 6
+    _damage(out, ks)
+    args = ["speed", cfg, "--engine", "reference", "--out", out]
+    p = study_cli(*args)
+    assert p.returncode == 0, p.stdout + p.stderr
+    assert "6 cases: 0 on disk, 6 to compute" in p.stdout and "Traceback" not in p.stderr
+    for k in ks:
+        s = json.loads((out / "cases" / k / "summary.json").read_text())
+        assert s["key"] == k and s["status"] == "ok" and isinstance(s["airgap_max_mm"], float)
+    assert len(rows(out)) == 6
+    before = stamps(out)
+    (out / "cases" / ks[2] / "summary.json").unlink()
+    (out / "cases" / ks[2] / "summary.json").mkdir()
+    p = study_cli(*args)
+    assert p.returncode == 2, p.stdout + p.stderr
+    err = p.stderr.strip().splitlines()
+    assert len(err) == 1 and str(out / "cases" / ks[2] / "summary.json") in err[0], p.stderr
+    assert stamps(out) == {k: t for k, t in before.items() if k != ks[2]}
+
+
+def test_store_serves_only_a_valid_summary_of_its_own_case(tmp_path):
+    """The store's checks on their own: each damaged kind is not served, the same valid
+    summary is served under its own key only and with the FMU digest expected; a damaged
+    energy.csv of a case that keeps one makes the case not done."""
+    out = tmp_path / "out"
+    ks = [f"{i:016x}" for i in range(6)]
+    _damage(out, ks)
+    st = study.Store(out)
+    assert [st.get(k) for k in ks] == [None] * 6
+    good = {"status": "ok", "message": "", **{m: 1.0 for m in study.METRICS}, "key": ks[0]}
+    (out / "cases" / ks[0] / "summary.json").write_text(json.dumps(good))
+    assert st.get(ks[0])["key"] == ks[0]
+    st.expect[ks[0]] = "abc"
+    assert st.get(ks[0]) is None                       # computed with other FMU files
+    st.expect[ks[0]] = None
+    assert st.get(ks[0]) is not None
+    contact = {"status": "contact", "message": "car 1 magnet 1 touched the rail", "key": ks[1]}
+    (out / "cases" / ks[1] / "summary.json").write_text(json.dumps(contact))
+    assert st.get(ks[1])["status"] == "contact"
+    s = study.Session(out, need_fmus=False)
+    case = {"key": ks[0], "engine": "reference", "timeseries": ["energy"], "config": {}}
+    for blob in (b"", b"time_s,E_K_J\nabc,1\n", b"h\n1,2,3,4,5,6\n1,2,3\n"):
+        (out / "cases" / ks[0] / "energy.csv").write_bytes(blob)
+        assert s.done(case) is None, blob
+    (out / "cases" / ks[0] / "energy.csv").write_text("h\n0,1,2,3,4,5\n0.01,1,2,3,4,5\n")
+    assert s.done(case) is not None
