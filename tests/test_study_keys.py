@@ -329,3 +329,65 @@ def test_store_serves_only_a_valid_summary_of_its_own_case(tmp_path):
         assert s.done(case) is None, blob
     (out / "cases" / ks[0] / "energy.csv").write_text("h\n0,1,2,3,4,5\n0.01,1,2,3,4,5\n")
     assert s.done(case) is not None
+
+
+# ------------------------------------------------------------------------------ contact
+def test_a_contact_only_study_exits_0_and_a_case_not_computed_exits_1(tmp_path):
+    """A girder far too soft at 300 km/h: a magnet touches the rail. A study of that case
+    alone is a result (exit 0): status contact in results.csv, its own section in report.md,
+    a cross in the figure (which a study without an ok case would not have), the count on
+    stdout. With a case that cannot be computed (a roughness file that does not exist) the
+    study exits 1, that case failed; the contact case is not recomputed (not a failure,
+    even with --retry-failed)."""
+    soft = '{ label = "too soft", set = { "guideway.deflection_ratio" = 150 } }'
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(TINY + f"[study.speed]\nx_values = [300]\nseries = [{soft}]\n")
+    out, tmp = tmp_path / "out", tmp_path / "tmp"
+    tmp.mkdir()
+    p = study_cli("speed", cfg, "--engine", "reference", "--out", out, tmpdir=tmp)
+    assert p.returncode == 0, p.stdout + p.stderr
+    assert "0 failed, 1 ended in contact" in p.stdout
+    r = rows(out)
+    assert [x["status"] for x in r] == ["contact"] and "touched the rail" in r[0]["message"]
+    assert float(r[0]["airgap_max_mm"]) > 9.0          # up to the contact: about z_0 = 10 mm
+    rep = (out / "report.md").read_text()
+    assert "1 cases (0 ok, 1 ended in contact, 0 failed)" in rep
+    assert "## Cases that ended in contact" in rep and "## Failed cases" not in rep
+    assert (out / "fig6.png").stat().st_size > 10_000
+    cfg.write_text(TINY + f"[study.speed]\nx_values = [300]\nseries = [{soft}, "
+                   '{ label = "no file", set = { "roughness.file" = "/nonexistent/r.csv" } }]\n')
+    p = study_cli("speed", cfg, "--engine", "reference", "--out", out, "--retry-failed", tmpdir=tmp)
+    assert p.returncode == 1, p.stdout + p.stderr
+    assert "2 cases: 1 on disk, 1 to compute" in p.stdout
+    assert {x["series"]: x["status"] for x in rows(out)} == {"too soft": "contact", "no file": "failed"}
+    rep = (out / "report.md").read_text()
+    assert "## Failed cases" in rep and "/nonexistent/r.csv" in rep
+    assert list(tmp.iterdir()) == []
+
+
+# ---------------------------------------------------------------------------- interrupt
+def test_an_interrupted_study_leaves_nothing_in_tmpdir(fmus, tmp_path):
+    """SIGINT while the worker is inside a co-simulation case (its FMUs extracted): exit 130,
+    and the TMPDIR set for the command is empty afterwards (no extracted FMU copies, no
+    dask-scratch-space/, no scratch folder of the command)."""
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(TINY + "[study.speed]\nx_values = [40, 50, 60]\n"
+                   'series = [{ label = "both", set = {} }]\n')
+    out, tmp = tmp_path / "out", tmp_path / "tmp"
+    tmp.mkdir()
+    env = dict(os.environ, PYTHONPATH=str(ROOT), TMPDIR=str(tmp))
+    proc = subprocess.Popen([sys.executable, "-m", "orchestrator", "study", "speed", str(cfg),
+                             "--fmus", str(fmus["vehicle"].parent), "--out", str(out),
+                             "--workers", "1", "--no-progress"], cwd=ROOT, env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    t0 = time.monotonic()
+    while not list(tmp.glob("**/maglev-fmu-*")):
+        assert proc.poll() is None, proc.communicate()
+        assert time.monotonic() - t0 < 120, "no FMU was extracted"
+        time.sleep(0.05)
+    assert list(tmp.glob("maglev-study-*/**/maglev-fmu-*")), list(tmp.rglob("*"))[:10]
+    time.sleep(0.5)                                     # inside the case
+    proc.send_signal(signal.SIGINT)
+    stdout, stderr = proc.communicate(timeout=90)
+    assert proc.returncode == 130, stdout + stderr
+    assert list(tmp.iterdir()) == []
