@@ -113,9 +113,9 @@ def test_study_interrupted_resumes_on_a_two_worker_local_cluster(fmus, cluster, 
     once): its process gets SIGTERM once two cases are on disk; it exits 130 with one line and
     the finished cases stay. Then the same command on its own LocalCluster of 2 worker
     processes: it computes only the missing cases and leaves the finished files untouched,
-    records the failure with its message and finishes the others, writes one row and one
-    summary.json per case, the figure and the report, and exits 1 (a case failed), with no
-    traceback from the workers' exit."""
+    records the contact (status contact: a result, not a failure) with its message and
+    finishes the others, writes one row and one summary.json per case, the figure and the
+    report, and exits 0 (every case computed), with no traceback from the workers' exit."""
     cfg = tmp_path / "six.toml"
     cfg.write_text(SIX)
     out = tmp_path / "out"
@@ -143,7 +143,7 @@ def test_study_interrupted_resumes_on_a_two_worker_local_cluster(fmus, cluster, 
                                      for v in shipped.values()), shipped
 
     p = run_cli(*args, "--workers", "2")
-    assert p.returncode == 1, p.stdout + p.stderr
+    assert p.returncode == 0, p.stdout + p.stderr
     assert "LocalCluster of 2 worker processes" in p.stdout and "dashboard http" in p.stdout
     assert f"6 cases: {len(before)} on disk, {6 - len(before)} to compute" in p.stdout
     assert "Traceback" not in p.stderr, p.stderr
@@ -151,7 +151,7 @@ def test_study_interrupted_resumes_on_a_two_worker_local_cluster(fmus, cluster, 
     assert len(after) == 6 and all(after[k] == t for k, t in before.items())
     r = {x["series"]: x for x in rows(out)}
     assert [r[k]["status"] for k in ("both", "rigid", "0.5 %", "5 %", "DR 3000")] == ["ok"] * 5
-    assert r["too soft"]["status"] == "failed" and "touched the rail" in r["too soft"]["message"]
+    assert r["too soft"]["status"] == "contact" and "touched the rail" in r["too soft"]["message"]
     # a flexible girder adds to the rigid track's gap at 110 km/h (3.69 mm against 2.24 mm
     # measured), a stiffer one less
     g = {k: float(v["airgap_max_mm"]) for k, v in r.items() if v["status"] == "ok"}
@@ -162,7 +162,7 @@ def test_study_interrupted_resumes_on_a_two_worker_local_cluster(fmus, cluster, 
         assert s["key"] == x["key"] and s["status"] == x["status"]
         assert float(x["config.train.speed_kmh"]) == s["config"]["train"]["speed_kmh"]
     assert (out / "fig6.png").stat().st_size > 10_000
-    assert "Failed cases" in (out / "report.md").read_text()
+    assert "Cases that ended in contact" in (out / "report.md").read_text()
 
 
 def test_solve_closed_form():
