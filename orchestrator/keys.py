@@ -175,8 +175,16 @@ def read_cache(path) -> dict:
     return out if isinstance(out, dict) else {}
 
 
+#: the entries a cache file keeps (the newest): a code change gives every key anew, and
+#: the old entries are never read again
+CACHE_ENTRIES = 256
+
+
 def write_cache(path, cache: dict) -> None:
-    """Write ``cache`` to ``path`` atomically; a folder that cannot be written is left alone."""
+    """Write ``cache`` to ``path`` atomically, its newest :data:`CACHE_ENTRIES` entries
+    (insertion order); a folder that cannot be written is left alone."""
+    if len(cache) > CACHE_ENTRIES:
+        cache = dict(list(cache.items())[-CACHE_ENTRIES:])
     try:
         from maglev.report import atomic_write
         atomic_write(Path(path), lambda fh: json.dump(cache, fh))

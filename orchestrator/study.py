@@ -470,8 +470,9 @@ class Session:
         s = self.store.get(case["key"])
         if s is None or (self.retry_failed and s.get("status") not in RESULTS):
             return None
-        if ("energy" in case.get("timeseries", ()) and s.get("status") == "ok"
-                and self.store.energy(case["key"]) is None):
+        # the energy series comes from the reference (a co-simulation has none to keep)
+        if ("energy" in case.get("timeseries", ()) and case["engine"] == "reference"
+                and s.get("status") == "ok" and self.store.energy(case["key"]) is None):
             return None
         return s
 
