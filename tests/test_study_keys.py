@@ -220,10 +220,11 @@ def _retime_first_entry(fmu: Path) -> None:
 
 
 def test_a_replaced_fmu_recomputes_the_case_and_the_loop_pilot(fmus, tmp_path):
-    """A one-case co-simulation study on a copy of the FMU folder; run again it computes
-    nothing; after the controller FMU is replaced by one of other bytes (at the same size and
-    modification time) it computes the case again, and the loop pilot too (a second entry in
-    the pilot's cache in the FMU folder); the numbers are the same (the same model: 1e-12)."""
+    """A one-case co-simulation study on a copy of the FMU folder; after the controller FMU
+    is replaced by one of other bytes (at the same size and modification time) the rerun
+    computes the case again, and the loop pilot too (a second entry in the pilot's cache in
+    the FMU folder); the numbers are the same (the same model: 1e-12). (That an unchanged
+    co-simulation case is not computed again: tests/test_study.py, the resumed study.)"""
     folder = tmp_path / "fmus"
     folder.mkdir()
     for p in fmus["vehicle"].parent.iterdir():
@@ -240,8 +241,6 @@ def test_a_replaced_fmu_recomputes_the_case_and_the_loop_pilot(fmus, tmp_path):
     s = json.loads(next((out / "cases").glob("*/summary.json")).read_text())
     assert s["fmus_digest"] and s["key"] == rows(out)[0]["key"]
     assert len(json.loads((folder / pilot.CACHE).read_text())) == 1
-    p = study_cli(*args, tmpdir=tmp)
-    assert p.returncode == 0 and "1 cases: 1 on disk, 0 to compute" in p.stdout, p.stdout + p.stderr
     _retime_first_entry(folder / fmus["controller"].name)
     p = study_cli(*args, tmpdir=tmp)
     assert p.returncode == 0 and "1 cases: 0 on disk, 1 to compute" in p.stdout, p.stdout + p.stderr
