@@ -369,6 +369,8 @@ class Session:
         self.fmus_dir, self.need_fmus = Path(fmus_dir), need_fmus
         self.progress, self.retry_failed, self.quiet = progress, retry_failed, quiet
         self.version = project_version()
+        from .keys import code_digest
+        self.code = code_digest()        # what the cases are keyed by (and the workers run)
         self.client = self.cluster = None
         self.fmus_ref = None
         self.fmu_files = None            # {name: path} of the FMUs the cases run with
@@ -516,6 +518,14 @@ class Session:
                 except Exception as e:   # the worker died (KilledWorker) or the task could not run
                     r = {"summary": {"status": "error", "message": f"{type(e).__name__}: {e}",
                                      "config": c["config"]}, "energy": None}
+                got = r["summary"].get("code_digest")
+                if got is not None and got != self.code:
+                    r = {"summary": {"status": "error", "config": c["config"], "message":
+                                     f"the code or libraries the worker ran (digest {got[:16]}) "
+                                     f"are not those this case is keyed by ({self.code[:16]}): "
+                                     f"the worker has another checkout or other versions "
+                                     f"installed, or the sources changed during the study"},
+                         "energy": None}
                 s = self.store.put(c, r, self.version)
                 results[c["key"]] = s
                 bar.update(s.get("status") not in RESULTS)

@@ -24,7 +24,7 @@ from distributed.diagnostics.plugin import WorkerPlugin
 
 from maglev.errors import GapClosedError, MaglevError
 
-from .keys import note_patch
+from .keys import code_digest, note_patch
 
 #: the sample period of the energy time series a case keeps (Fig. 12) [s]
 ENERGY_SAMPLE_S = 0.01
@@ -190,4 +190,7 @@ def run_case(case: dict, fmus_ref: dict | None) -> dict:
     if summary.get("status") != "ok" and not summary.get("message"):
         summary["message"] = "failed"
     summary["wall_time_s"] = time.perf_counter() - wall0
+    # what this worker ran: the command checks it against its own (a worker of a running
+    # cluster may have another checkout or other libraries installed)
+    summary["code_digest"] = code_digest()
     return {"summary": summary, "energy": energy}

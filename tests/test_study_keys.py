@@ -390,3 +390,26 @@ def test_an_interrupted_study_leaves_nothing_in_tmpdir(fmus, tmp_path):
     stdout, stderr = proc.communicate(timeout=90)
     assert proc.returncode == 130, stdout + stderr
     assert list(tmp.iterdir()) == []
+
+
+def test_a_worker_with_other_code_gives_no_result(tmp_path):
+    """A running cluster whose worker has this checkout, and a command whose code differs (a
+    copy with a changed step controller): the case is not stored as a result of the
+    command's code (status error, the two digests in the message, exit 1)."""
+    from distributed import LocalCluster
+    proj = _copy_project(tmp_path / "proj")
+    with open(proj / "orchestrator" / "execution.py", "a") as f:
+        f.write("\n# another checkout\n")
+    cfg = tmp_path / "one.toml"
+    cfg.write_text(TINY + '[study.speed]\nx_values = [300]\nseries = [{ label = "both", set = {} }]\n')
+    out = tmp_path / "out"
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, host="127.0.0.1",
+                      dashboard_address=None, local_directory=str(tmp_path / "scratch")) as cluster:
+        env = dict(os.environ, PYTHONPATH=str(proj))
+        p = subprocess.run([sys.executable, "-m", "orchestrator", "study", "speed", str(cfg),
+                            "--engine", "reference", "--out", str(out), "--no-progress",
+                            "--scheduler", cluster.scheduler_address], cwd=proj, env=env,
+                           capture_output=True, text=True, timeout=300)
+    assert p.returncode == 1, p.stdout + p.stderr
+    r = rows(out)
+    assert r[0]["status"] == "error" and "are not those this case is keyed by" in r[0]["message"]
