@@ -143,7 +143,9 @@ def libcosim_time(sc, fmus, h):
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--fmus", default="build/fmus")
-    ap.add_argument("--methods", default=",".join(ALGORITHMS))
+    ap.add_argument("--methods", default="controlled,loop,gauss-seidel",
+                    help="comma separated (default: the previous default, the default and "
+                         "gauss-seidel at its 4 ms); all: " + ",".join(ALGORITHMS))
     ap.add_argument("--steps", default="", help="extra steps [s] to time, comma separated")
     ap.add_argument("--set", action="append", default=[])
     ap.add_argument("--no-libcosim", action="store_true")
@@ -158,19 +160,22 @@ def main():
     g0, d0 = max_gap(sc, ref), dmf(sc, ref).max()
     print(f"baseline: {T:.2f} s simulated; reference (monolithic, {ref.info['method']}): "
           f"{t_ref:.1f} s wall, max gap {1e3*g0:.4f} mm, DMF {d0:.5f}")
-    print(f"{'method':13s} {'step ms':>8s} {'loop s':>7s} {'x real':>7s} {'call s':>7s} {'steps':>6s} "
-          f"{'calls':>7s} {'us/step FMU':>11s} {'us/step master':>14s} {'gap err':>8s} {'DMF err':>8s}")
+    print(f"{'method':13s} {'step ms':>8s} {'loop s':>7s} {'x real':>7s} {'call s':>7s} {'pilot s':>7s} "
+          f"{'steps':>6s} {'calls':>7s} {'us/step FMU':>11s} {'us/step master':>14s} {'gap err':>8s} "
+          f"{'DMF err':>8s}")
     extra = [float(s) for s in args.steps.split(",") if s]
     for method in args.methods.split(","):
         # the variable-step method at its tolerances (no step), the others at their steps
         variable = ALGORITHMS[method].variable_step
         for h in ([None] if variable else [DEFAULT_STEP[method], *extra]):
-            loops, walls = [], []
+            loops, walls, pilots = [], [], []
             for _ in range(max(args.repeat, 1)):
                 t0 = time.perf_counter()
                 res, m, _ = cosimulate(sc, fmus=fmus, method=method, step=h)
                 walls.append(time.perf_counter() - t0)
                 loops.append(res.info["wall_time_s"])
+                lb = res.info.get("loop_bound")
+                pilots.append(lb.wall_s if lb is not None else 0.0)
                 if res.status != "ok":
                     break
             if res.status != "ok":
@@ -187,7 +192,8 @@ def main():
             n = max(m.n_steps, 1)
             loop = min(loops)
             hs = f"{'median':>4s}{1e3*res.info['step_median_s']:4.1f}" if h is None else f"{1e3*h:8.3f}"
-            print(f"{method:13s} {hs:>8s} {loop:7.3f} {T/loop:7.1f} {min(walls):7.2f} {m.n_steps:6d} "
+            pilot_s = max(pilots)           # the first run's (the later ones are cached)
+            print(f"{method:13s} {hs:>8s} {loop:7.3f} {T/loop:7.1f} {min(walls):7.2f} {pilot_s:7.2f} {m.n_steps:6d} "
                   f"{res.info['fmu_calls']:7d} {1e6*acc['t']/n:11.1f} "
                   f"{1e6*(loop_t-acc['t'])/n:14.1f} {100*eg:+7.3f}% {100*ed:+7.3f}%")
     # libcosim at the default method's step, and at jacobi's, which is its own algorithm

@@ -761,6 +761,7 @@ class LoopCoupled(Controlled):
         self._ki_g = ki["airgap"] if "airgap" in ki else None
         self._ki_gr = ki["airgap_rate"] if "airgap_rate" in ki else None
         self._jac: dict = {}                # (car, h) -> (J, K) ; car -> F
+        self._minv: dict = {}               # (car, h) -> the loop system's inverse
         self._feed: dict = {}
         self._impulse = np.zeros(self.nm)   # the force impulse the guideway has missed
         self._impulse_h = 0.0               # the step it was missed over [s]
@@ -881,6 +882,26 @@ class LoopCoupled(Controlled):
         self._jac[key] = (J, K)
         return J, K
 
+    def _solver(self, k, h, vrate, t, cu, s_vg, y_g, u_c, c_g, i_car, i_ctrl):
+        """The inverse of the loop's linear system for car ``k`` at step ``h`` (probed and
+        cached per car and step size): the slopes' correction is ``Minv @ r``, ``r`` the
+        residual of the Hermite-consistent slopes (voltage, then gap with a controller that
+        can save its state; voltage alone otherwise)."""
+        Minv = self._minv.get((k, h))
+        if Minv is None:
+            F = self._feedthrough(k, y_g)
+            J, K = self._probe(k, t, h, cu, s_vg, y_g, u_c, c_g, i_car, i_ctrl)
+            I3 = np.eye(3)
+            # the slopes as functions of the end values: s = P [u_1, u'_1] + b
+            Pv = np.hstack([I3 / h, -I3 / 6.0 if vrate else np.zeros((3, 3))])
+            Pg = np.hstack([I3 / h, -I3 / 6.0, np.zeros((3, 3))])
+            if i_ctrl is None:
+                M = I3 - Pv @ F @ J
+            else:
+                M = np.block([[I3 - Pv @ F @ J, -Pv @ K], [-Pg @ J, I3]])
+            Minv = self._minv[(k, h)] = np.linalg.inv(M)
+        return Minv
+
     # -- the step -------------------------------------------------------------------------
     def try_step(self, t, h, *, force: bool = False, reject: bool = False) -> StepReport:
         S = self.sys
@@ -899,7 +920,6 @@ class LoopCoupled(Controlled):
         resid = 0.0
         c1 = [None] * nc
         vrate = S.has_vrate
-        I3 = np.eye(3)
         for k in range(nc):
             sl = slice(3 * k, 3 * k + 3)
             i_car = 1 + k
@@ -932,11 +952,7 @@ class LoopCoupled(Controlled):
                 self._step_ctrl(k, t, h, u_c)
                 y_g = self._step_car(k, t, h, cu, s_vg)
                 c_g = self._read_ctrl(k, y_g)
-                F = self._feedthrough(k, y_g)
-                J, K = self._probe(k, t, h, cu, s_vg, y_g, u_c, c_g, i_car, i_ctrl)
-                Pv = np.hstack([I3 / h, -I3 / 6.0 if vrate else np.zeros((3, 3))])
-                Pg = np.hstack([I3 / h, -I3 / 6.0, np.zeros((3, 3))])
-                M = np.block([[I3 - Pv @ F @ J, -Pv @ K], [-Pg @ J, I3]])
+                Minv = self._solver(k, h, vrate, t, cu, s_vg, y_g, u_c, c_g, i_car, i_ctrl)
                 s_v, s_g = s_vg, s_gg
                 y1, c1k = y_g, c_g
                 for it in range(self.MAX_LOOP_ITERATIONS + 1):
@@ -950,7 +966,7 @@ class LoopCoupled(Controlled):
                             resid = max(resid, res)
                             break
                         self.n_loop_iterations += 1
-                    d = np.linalg.solve(M, r)
+                    d = Minv @ r
                     s_v, s_g = s_v + d[:3], s_g + d[3:]
                     S.cars[k].set_state(self._saved[i_car])
                     S.ctrls[k].set_state(self._saved[i_ctrl])
@@ -965,10 +981,7 @@ class LoopCoupled(Controlled):
                 s_g = slope_g(y_g)
                 self._step_ctrl(k, t, h, self._ctrl_inputs_at(k, y_start, s_g))
                 c_g = self._read_ctrl(k, y_g)
-                F = self._feedthrough(k, y_g)
-                J, _ = self._probe(k, t, h, cu, s_vg, y_g, None, None, i_car, None)
-                Pv = np.hstack([I3 / h, -I3 / 6.0 if vrate else np.zeros((3, 3))])
-                M = I3 - Pv @ F @ J
+                Minv = self._solver(k, h, vrate, t, cu, s_vg, y_g, None, None, i_car, None)
                 s_v, y1, c1k = s_vg, y_g, c_g
                 for it in range(self.MAX_LOOP_ITERATIONS + 1):
                     r = slope_v(c1k) - s_v
@@ -981,7 +994,7 @@ class LoopCoupled(Controlled):
                             resid = max(resid, res)
                             break
                         self.n_loop_iterations += 1
-                    s_v = s_v + np.linalg.solve(M, r)
+                    s_v = s_v + Minv @ r
                     S.cars[k].set_state(self._saved[i_car])
                     self.n_state_restores += 1
                     y1 = self._step_car(k, t, h, cu, s_v)

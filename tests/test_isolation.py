@@ -22,6 +22,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from orchestrator.master import DEFAULT_METHOD
+
 SHORT = ["guideway.girders=1", "train.cars=1", "guideway.lead_in_m=20", "guideway.lead_out_m=2",
          "guideway.modes_per_span=2"]
 FIXED = ["--method", "gauss-seidel", "--step", "0.006", "--no-stability-check"]
@@ -123,7 +125,7 @@ def test_a_crash_in_the_loop_pilot_leaves_the_run_to_meet_it(fmus, crashing_fmu,
     assert "instance 'ctrl1' failed at t = 0.09" in line and "fmi2DoStep killed its process " \
         "with SIGSEGV" in line and f"written to {out}" in line
     s, _ = written(out, "failed")
-    assert s["method"] == "controlled" and 0.09 < s["simulated_time_s"] < 0.1
+    assert s["method"] == DEFAULT_METHOD and 0.09 < s["simulated_time_s"] < 0.1
     nothing_left(tmp)
 
 
