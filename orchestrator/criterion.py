@@ -20,7 +20,6 @@ import json
 import math
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
@@ -124,7 +123,11 @@ def cmd_criterion(args) -> int:
     """CLI hook of ``python -m orchestrator criterion``: exit 0 (a probe that failed, a
     magnet touching the rail, counts as beyond the limit and is listed), 2 bad input or no DR
     in range meets the limit, 130 interrupted."""
-    from .study import Session, case_key, install_handlers, load_config, quiet_close, restore_handlers
+    from maglev import interrupt
+    from maglev.errors import Interrupted, OutputError
+    from maglev.report import atomic_write, check_output_dir, json_default
+
+    from .study import case_key, load_config, quiet_close, session_of
 
     if not (0 < args.max_gap_mm <= 100):
         raise ConfigError(f"--max-gap-mm = {args.max_gap_mm:g} mm is out of range; allowed (0, 100] mm")
@@ -142,12 +145,11 @@ def cmd_criterion(args) -> int:
     base = mconfig.merge(base, {"train": {"speed_kmh": args.speed_kmh},
                                 "guideway": {"rigid": False}})
     seeds = [base["roughness"]["seed"]] if args.seeds is None else list(range(1, args.seeds + 1))
-    out = Path(args.out)
-    old = install_handlers()
-    session = Session(out, workers=args.workers, scheduler=args.scheduler, fmus_dir=args.fmus,
-                      progress=False, quiet=False)
+    out = check_output_dir(args.out)             # before the cluster starts or a probe runs
+    session = session_of(args, out, need_fmus=True)
     failures = []
     detail = {}
+    probed: list[dict] = []
     t0 = time.perf_counter()
 
     def gap_of(dr):
@@ -158,6 +160,7 @@ def cmd_criterion(args) -> int:
             cases.append({"key": case_key(cfg, "cosim", session.version), "study": "criterion",
                           "series": f"DR {dr:.6g}", "x": args.speed_kmh, "seed": s,
                           "engine": "cosim", "config": cfg, "timeseries": []})
+        probed.extend(cases)
         res = session.run(cases, announce=False)
         gaps = []
         for c in cases:
@@ -176,34 +179,64 @@ def cmd_criterion(args) -> int:
                  f" {v:.3f} mm" if len(gaps) > 1 else ""), flush=True)
         return v
 
-    try:
-        with session:
-            sol = solve(gap_of, args.max_gap_mm, lo, hi, rtol=0.01)
-    except KeyboardInterrupt:
-        quiet_close(session)
-        print(f"interrupted: the probes run so far are on disk in {out}; rerun to resume",
-              file=sys.stderr)
-        return 130
-    finally:
-        restore_handlers(old)
-    fig = girder_figures(base, sol["dr"])
-    stat = (f"the {args.quantile:g} quantile" if args.quantile is not None else "the mean") \
-        if len(seeds) > 1 else "seed " + str(seeds[0])
-    result = {"max_gap_mm": args.max_gap_mm, "speed_kmh": args.speed_kmh, "seeds": seeds,
-              "statistic": "quantile" if args.quantile is not None else "mean",
-              "quantile": args.quantile, "deflection_ratio": sol["dr"],
-              "deflection_ratio_lower": sol["dr_lo"], **fig,
-              "probes": [{"deflection_ratio": d, "airgap_max_mm": g,
-                          "airgap_max_mm_per_seed": detail.get(d)} for d, g in sol["probes"]],
-              "failed_probes": failures, "wall_time_s": time.perf_counter() - t0}
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "criterion.json").write_text(json.dumps(result, indent=2, default=str) + "\n")
+    with interrupt.deferred():          # a signal is acted upon between two looks (study.POLL_S)
+        try:
+            with session:
+                sol = solve(gap_of, args.max_gap_mm, lo, hi, rtol=0.01)
+        except Interrupted as e:
+            quiet_close(session)
+            print(f"interrupted by {e.signal_name}: the "
+                  f"{session.on_disk(probed)} probe runs finished are on disk in {out}; rerun "
+                  f"the same command to resume", file=sys.stderr)
+            return 130
+        except OutputError as e:
+            if session.store is None:       # before any probe: a refusal (exit 2)
+                raise
+            print(f"error: {e}; the {session.on_disk(probed)} probe runs finished are on disk "
+                  f"in {out}", file=sys.stderr)
+            return 1
+        fig = girder_figures(base, sol["dr"])
+        stat = (f"the {args.quantile:g} quantile" if args.quantile is not None else "the mean") \
+            if len(seeds) > 1 else "seed " + str(seeds[0])
+        result = {"max_gap_mm": args.max_gap_mm, "speed_kmh": args.speed_kmh, "seeds": seeds,
+                  "statistic": "quantile" if args.quantile is not None else "mean",
+                  "quantile": args.quantile, "deflection_ratio": sol["dr"],
+                  "deflection_ratio_lower": sol["dr_lo"], **fig,
+                  "probes": [_probe_entry(d, g, detail.get(d)) for d, g in sol["probes"]],
+                  "failed_probes": failures, "wall_time_s": time.perf_counter() - t0}
+        text = json.dumps(result, indent=2, allow_nan=False, default=json_default) + "\n"
+        try:
+            p = atomic_write(out / "criterion.json", lambda fh: fh.write(text))
+        except OutputError as e:
+            print(f"error: {e}; the probe runs are on disk in {out}; rerun the same command to "
+                  f"write criterion.json (nothing is recomputed)", file=sys.stderr)
+            return 1
     lower = f" (DR {sol['dr_lo']:.0f} exceeds it)" if sol["dr_lo"] else " (the smallest DR allowed)"
     print(f"smallest deflection ratio for a max gap <= {args.max_gap_mm:g} mm at "
           f"{args.speed_kmh:g} km/h ({stat}): DR {sol['dr']:.0f}{lower}; EI {fig['EI_N_m2']:.4g} N m^2, "
           f"first frequency {fig['first_frequency_hz']:.3f} Hz; {len(sol['probes'])} probes")
-    print(f"wrote {out / 'criterion.json'}")
+    print(f"wrote {p}")
+    if interrupt.pending():
+        print(f"interrupted by {interrupt.pending()} while writing; the criterion had finished "
+              f"and {p} is complete", file=sys.stderr)
+        return 130
     return 0
+
+
+#: why a probe's gap is null in criterion.json (JSON has no infinity)
+FAILED_GAP_NOTE = ("null: a run of this probe failed (a magnet touched the rail, see "
+                   "failed_probes); the solver counts it as beyond any gap limit")
+
+
+def _probe_entry(dr: float, gap: float, per_seed) -> dict:
+    """One probe of criterion.json: a gap that is not finite (a failed run) is null, with why."""
+    def num(v):
+        return float(v) if v is not None and math.isfinite(v) else None
+    e = {"deflection_ratio": dr, "airgap_max_mm": num(gap),
+         "airgap_max_mm_per_seed": None if per_seed is None else [num(g) for g in per_seed]}
+    if e["airgap_max_mm"] is None or None in (e["airgap_max_mm_per_seed"] or []):
+        e["note"] = FAILED_GAP_NOTE
+    return e
 
 
 def add_parser(sub) -> None:

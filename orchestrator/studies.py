@@ -26,9 +26,11 @@ set : table
     ``{"TABLE.KEY": value}`` applied to every case of the study.
 series : list of tables
     ``{label, set}``: one line of the figure each, with its own overrides; optionally
-    ``x_values``, the series' own abscissae instead of the study's.
+    ``x_values``, the series' own abscissae instead of the study's (no other key; the
+    labels differ).
 metrics : list of str
-    The summary.json keys plotted (``airgap_max_mm``, ``dmf_max``).
+    The summary.json keys plotted, one panel each (any of :data:`PLOTTABLE`; aggregated in
+    ``aggregate.csv`` and tabulated in ``report.md`` beside the defaults).
 engine : str
     ``"cosim"`` (the default: :func:`orchestrator.run.cosimulate` at its defaults) or
     ``"reference"`` (the monolithic solve; the energy study needs it, since a co-simulation
@@ -181,6 +183,14 @@ ALL = [n for n in STUDIES if n not in ("controllers", "calibrate")]
 
 OVERRIDABLE = ("title", "x_key", "x_label", "x_values", "set", "series", "metrics", "engine")
 ENGINES = ("cosim", "reference")
+#: the keys of a series entry
+SERIES_KEYS = ("label", "set", "x_values")
+#: the summary.json numbers a study's figure can plot (``metrics``): every scalar metric a
+#: case's summary has (``orchestrator.study.METRICS`` but the margins table and the times)
+PLOTTABLE = ("airgap_max_mm", "airgap_max_run_mm", "dmf_max", "midspan_deflection_max_mm",
+             "energy_balance_residual", "voltage_peak_V", "current_peak_A",
+             "heave_accel_peak_m_s2", "ride_awk_rms_max_m_s2", "ride_vdv_max_m_s1_75",
+             "ride_sperling_wz_max")
 
 
 def names() -> list[str]:
@@ -221,7 +231,21 @@ def resolve(name: str, overrides: dict | None = None) -> list[tuple[str, dict]]:
 
 
 def _check(name: str, t: dict) -> None:
+    # every key that is accepted is used (title and metrics reach the figure and report.md,
+    # orchestrator.studyreport), so a value that cannot be used is refused, not ignored
     where = f"study.{name}"
+    for key in ("title", "x_label"):
+        if key in t and (not isinstance(t[key], str) or not t[key].strip()):
+            raise ConfigError(f"{where}.{key} = {t[key]!r}: must be a non-empty string")
+    m = t.get("metrics")
+    if not isinstance(m, list) or not m or not all(isinstance(v, str) for v in m):
+        raise ConfigError(f"{where}.metrics = {m!r}: must be a non-empty list of metric names "
+                          f"from {', '.join(PLOTTABLE)}")
+    for v in m:
+        if v not in PLOTTABLE:
+            raise ConfigError(f"{where}.metrics: unknown metric {v!r}; allowed: {', '.join(PLOTTABLE)}")
+    if len(set(m)) != len(m):
+        raise ConfigError(f"{where}.metrics = {m!r}: a metric is listed twice")
     if not isinstance(t["x_values"], list) or not t["x_values"] or not all(
             isinstance(v, (int, float, str)) and not isinstance(v, bool) for v in t["x_values"]):
         raise ConfigError(f"{where}.x_values must be a non-empty list of numbers")
@@ -231,10 +255,18 @@ def _check(name: str, t: dict) -> None:
         raise ConfigError(f"{where}.set must be a table of TABLE.KEY = value")
     if not isinstance(t["series"], list) or not t["series"]:
         raise ConfigError(f"{where}.series must be a non-empty list of {{label, set}} tables")
+    labels = set()
     for s in t["series"]:
         if not isinstance(s, dict) or not isinstance(s.get("label"), str) or \
-                not isinstance(s.get("set", {}), dict):
+                not s["label"].strip() or not isinstance(s.get("set", {}), dict):
             raise ConfigError(f"{where}.series: every entry must be {{label = \"...\", set = {{...}}}}")
+        for k in s:
+            if k not in SERIES_KEYS:
+                raise ConfigError(f"{where}.series {s['label']!r}: unknown key {k!r}; allowed: "
+                                  f"{', '.join(SERIES_KEYS)}")
+        if s["label"] in labels:     # two series of one label would be one line of the figure
+            raise ConfigError(f"{where}.series: the label {s['label']!r} is used twice")
+        labels.add(s["label"])
         xs = s.get("x_values", t["x_values"])
         if not isinstance(xs, list) or not xs or not all(
                 isinstance(v, (int, float, str)) and not isinstance(v, bool) for v in xs):

@@ -37,7 +37,6 @@ import hashlib
 import io
 import json
 import os
-import signal
 import sys
 import time
 from pathlib import Path
@@ -148,9 +147,10 @@ def _cost(case: dict) -> float:
 
 # ---------------------------------------------------------------------------- the store
 def _atomic_write(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    # maglev.report's: a temporary name in the folder, renamed; removed if the write fails (a
+    # full disk leaves the older file, no 0-byte temporary), an OutputError naming the file
+    from maglev.report import atomic_write
+    atomic_write(path, lambda fh: fh.write(text))
 
 
 class Store:
@@ -175,7 +175,11 @@ class Store:
         summary = dict(result["summary"])
         summary.update(key=case["key"], engine=case["engine"], project_version=version)
         d = self.cases / case["key"]
-        d.mkdir(exist_ok=True)
+        try:
+            d.mkdir(exist_ok=True)
+        except OSError as e:
+            from maglev.errors import OutputError
+            raise OutputError(f"cannot create {d}: {e.strerror or e}") from None
         if result.get("energy") is not None:
             buf = io.StringIO()
             np.savetxt(buf, result["energy"], delimiter=",", fmt="%.9g", comments="",
@@ -230,9 +234,12 @@ def write_csv(path: Path, rows: list[dict]) -> None:
     _atomic_write(path, buf.getvalue())
 
 
-def aggregate(rows: list[dict], metrics=("airgap_max_mm", "dmf_max", "energy_balance_residual",
-                                        "ride_awk_rms_max_m_s2", "ride_vdv_max_m_s1_75",
-                                        "ride_sperling_wz_max")) -> list[dict]:
+#: the metrics aggregate.csv always has (a study's own ``metrics`` are added)
+AGGREGATED = ("airgap_max_mm", "dmf_max", "energy_balance_residual", "ride_awk_rms_max_m_s2",
+              "ride_vdv_max_m_s1_75", "ride_sperling_wz_max")
+
+
+def aggregate(rows: list[dict], metrics=AGGREGATED) -> list[dict]:
     """Per (study, series, x, metric): seeds run, ok, the mean and the 95 % band (2.5 and
     97.5 percentiles, linear interpolation) over the ok cases' values."""
     groups: dict = {}
@@ -288,18 +295,89 @@ def _hms(s: float) -> str:
 
 
 # ------------------------------------------------------------------------------- session
+#: how long a case loop waits between two looks at a pending interrupt [s]
+POLL_S = 0.1
+#: the default of ``--worker-timeout``: how long a ``--scheduler`` without workers is waited for [s]
+WORKER_TIMEOUT_S = 60.0
+#: how long the address of ``--scheduler`` may take to answer as a Dask scheduler [s]
+CONNECT_TIMEOUT_S = 10.0
+
+
+def probe_scheduler(address: str, timeout: float = CONNECT_TIMEOUT_S) -> dict:
+    """Ask ``address`` who it is, within ``timeout`` seconds; returns the scheduler's
+    identity (``{"type": "Scheduler", "workers": {...}, ...}``).
+
+    distributed's own connect waits without a limit for the handshake of a server that
+    accepts the connection but is not a Dask scheduler (an HTTP server, say): this probe
+    bounds the whole exchange, so that ``--scheduler`` fails in bounded time.
+
+    Raises
+    ------
+    ConfigError
+        One line naming ``--scheduler``: nothing answers, or what answers is not a scheduler.
+    """
+    import asyncio
+
+    from distributed.comm import connect
+
+    async def ask():
+        comm = await connect(address, timeout=timeout)
+        try:
+            await comm.write({"op": "identity"})
+            return await comm.read()
+        finally:
+            comm.abort()
+
+    what = f"--scheduler {address}"
+    try:
+        ident = asyncio.run(asyncio.wait_for(ask(), timeout))
+    except (asyncio.TimeoutError, TimeoutError):
+        raise ConfigError(f"{what}: no Dask scheduler answered within {timeout:g} s (the address "
+                          f"accepts connections but does not speak Dask's protocol)") from None
+    except ValueError as e:
+        raise ConfigError(f"{what}: not an address ({e}); give tcp://HOST:PORT") from None
+    except OSError as e:
+        raise ConfigError(f"{what}: no Dask scheduler answers ({type(e).__name__}: {e})") from None
+    except Exception as e:                   # it answered, with something that is not Dask
+        raise ConfigError(f"{what}: the address answers but is not a Dask scheduler "
+                          f"({type(e).__name__}: {e})") from None
+    if not isinstance(ident, dict) or ident.get("type") != "Scheduler":
+        kind = ident.get("type") if isinstance(ident, dict) else type(ident).__name__
+        raise ConfigError(f"{what}: the address answers but is not a Dask scheduler "
+                          f"(it says it is {kind!r})")
+    return ident
+
+
 class Session:
     """A Dask client on a LocalCluster it starts (``workers`` processes, one thread each) or
     on the scheduler at ``scheduler``, the FMUs known to its workers, and the result store.
 
-    Use as a context manager; :meth:`run` computes the cases not yet on disk.
+    Use as a context manager; :meth:`run` computes the cases not yet on disk. Nothing is
+    written before the cluster is up: the store (``OUT/cases``) is created on entering, once
+    the workers are there, so that a refused ``--workers`` or ``--scheduler`` leaves no trace.
+    Inside a :func:`maglev.interrupt.deferred` block an interrupt is acted upon at once after
+    each step of the start and every :data:`POLL_S` while cases run (:class:`Interrupted`).
     """
 
     def __init__(self, out, *, workers: int | None = None, scheduler: str | None = None,
                  fmus_dir="build/fmus", need_fmus: bool = True, progress: bool = False,
-                 retry_failed: bool = False, quiet: bool = False):
-        self.store = Store(out)
+                 retry_failed: bool = False, quiet: bool = False,
+                 worker_timeout: float = WORKER_TIMEOUT_S):
+        if workers is not None and not (1 <= workers <= 256):
+            raise ConfigError(f"--workers = {workers} is out of range; allowed [1, 256]")
+        if scheduler is not None and not str(scheduler).strip():
+            raise ConfigError("--scheduler is empty; give the address of a running Dask scheduler "
+                              "(tcp://HOST:PORT), or leave it out for a LocalCluster")
+        if scheduler is not None and workers is not None:
+            raise ConfigError(f"--workers = {workers} sizes the LocalCluster only; leave it out "
+                              f"with --scheduler (the scheduler's workers do the work)")
+        if not (0 < worker_timeout <= 3600):
+            raise ConfigError(f"--worker-timeout = {worker_timeout:g} s is out of range; "
+                              f"allowed (0, 3600] s")
+        self.out = Path(out)
+        self.store: Store | None = None
         self.workers, self.scheduler = workers, scheduler
+        self.worker_timeout = float(worker_timeout)
         self.fmus_dir, self.need_fmus = Path(fmus_dir), need_fmus
         self.progress, self.retry_failed, self.quiet = progress, retry_failed, quiet
         self.version = project_version()
@@ -313,39 +391,52 @@ class Session:
             print(msg, flush=True)
 
     def __enter__(self):
+        try:
+            return self._start()
+        except BaseException:
+            quiet_close(self)
+            raise
+
+    def _start(self):
         import logging
 
         from distributed import Client, LocalCluster
 
+        from maglev import interrupt
+        from maglev.errors import OutputError
+
         from .workers import HardExit, ShipFMUs
 
-        if self.workers is not None and not (1 <= self.workers <= 256):
-            raise ConfigError(f"--workers = {self.workers} is out of range; allowed [1, 256]")
         paths = None
         if self.need_fmus:
             from .build import fmu_paths
             paths = fmu_paths(self.fmus_dir)        # built once, here, if missing
+        interrupt.check()
         if self.scheduler:
+            ident = probe_scheduler(self.scheduler)
+            interrupt.check()
             try:
-                self.client = Client(self.scheduler, timeout=10)
+                self.client = Client(self.scheduler, timeout=CONNECT_TIMEOUT_S)
             except (OSError, TimeoutError, ValueError) as e:
                 raise ConfigError(f"--scheduler {self.scheduler}: no Dask scheduler answers "
                                   f"({type(e).__name__}: {e})") from None
+            if not ident.get("workers"):
+                self._wait_for_workers()
             where = f"scheduler {self.scheduler}"
         else:
             n = self.workers or os.cpu_count() or 1
-            # Ctrl-C reaches every process of the terminal's group: the workers are spawned
-            # with SIGINT ignored (a disposition a new interpreter keeps), so that this
-            # process alone handles it and closes them, without a traceback from each
-            old_int = signal.signal(signal.SIGINT, signal.SIG_IGN)
-            try:
-                self.cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                                            host="127.0.0.1", dashboard_address="127.0.0.1:0",
-                                            silence_logs=logging.ERROR)
-            finally:
-                signal.signal(signal.SIGINT, old_int)
+            # The workers ignore SIGINT (a Ctrl-C reaches every process of the terminal's
+            # group; this process alone handles it and closes them): the preload
+            # orchestrator.worker_signals. This process's handler stays: an interrupt during
+            # the start is recorded and acted upon as soon as the cluster is up.
+            self.cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                                        host="127.0.0.1", dashboard_address="127.0.0.1:0",
+                                        silence_logs=logging.CRITICAL,
+                                        preload=["orchestrator.worker_signals"])
+            interrupt.check()
             self.client = Client(self.cluster)
             where = f"LocalCluster of {n} worker process{'es' if n > 1 else ''}"
+        interrupt.check()
         self.client.register_plugin(HardExit(), name=HardExit.name)
         if paths is not None:
             if self.cluster is not None:       # same disk: the workers open the files in place
@@ -354,6 +445,11 @@ class Session:
                 plugin = ShipFMUs({k: (Path(v).name, Path(v).read_bytes()) for k, v in paths.items()})
                 self.client.register_plugin(plugin, name=plugin.name)
                 self.fmus_ref = {"digest": plugin.digest}
+        interrupt.check()
+        try:
+            self.store = Store(self.out)
+        except OSError as e:
+            raise OutputError(f"cannot create {self.out / 'cases'}: {e.strerror or e}") from None
         try:
             services = self.client.scheduler_info().get("services", {})
             link = self.client.dashboard_link if "dashboard" in services else None
@@ -362,7 +458,24 @@ class Session:
         self.say(f"dask: {where}, dashboard {link or 'n/a (the scheduler serves none)'}")
         return self
 
+    def _wait_for_workers(self):
+        """Wait up to ``worker_timeout`` for a worker of the scheduler, saying so."""
+        from maglev import interrupt
+
+        print(f"note: scheduler {self.scheduler} has no workers; waiting up to "
+              f"{self.worker_timeout:g} s for one (--worker-timeout)", file=sys.stderr, flush=True)
+        deadline = time.monotonic() + self.worker_timeout
+        while not self.client.scheduler_info().get("workers"):
+            interrupt.check()
+            if time.monotonic() > deadline:
+                raise ConfigError(f"--scheduler {self.scheduler}: no worker joined within "
+                                  f"{self.worker_timeout:g} s (--worker-timeout); start one with "
+                                  f"`dask worker {self.scheduler}`")
+            time.sleep(0.25)
+
     def __exit__(self, *exc):
+        if exc[0] is not None:          # an interrupt or a failure: close without log lines
+            _quiet_logs()
         self.close()
         return False
 
@@ -370,7 +483,7 @@ class Session:
         for obj in (self.client, self.cluster):
             if obj is not None:
                 try:
-                    obj.close(timeout=20) if obj is self.client else obj.close(timeout=20)
+                    obj.close(timeout=20)
                 except Exception:        # closing after an interrupt: nothing left to save
                     pass
         self.client = self.cluster = None
@@ -381,11 +494,22 @@ class Session:
             return None
         return s
 
+    def on_disk(self, cases: list[dict]) -> int:
+        """How many distinct ``cases`` have a result on disk (0 before the store exists)."""
+        if self.store is None:
+            return 0
+        return sum(self.store.get(k) is not None for k in {c["key"] for c in cases})
+
     def run(self, cases: list[dict], on_case=None, announce: bool = True) -> dict:
         """Compute the cases not on disk yet (each key once); returns ``{key: summary}`` of
         all ``cases``. ``on_case(summary)`` is called after each case is written;
-        ``announce`` prints how many are on disk and how many to compute."""
+        ``announce`` prints how many are on disk and how many to compute.
+
+        Raises :class:`~maglev.errors.Interrupted` (inside a deferred block) at the first
+        look after a signal: the cases still running are cancelled, those written stay."""
         from distributed import as_completed
+
+        from maglev import interrupt
 
         from .workers import run_case
 
@@ -410,24 +534,39 @@ class Session:
                                    pure=False, priority=len(order) - i, retries=0)
             futs[f] = c
         bar = Progress(len(todo), self.progress)
+        ac = as_completed(futs)
         try:
-            for f in as_completed(futs):
-                c = futs[f]
-                try:
-                    r = f.result()
-                except Exception as e:   # the worker died (KilledWorker) or the task could not run
-                    r = {"summary": {"status": "error", "message": f"{type(e).__name__}: {e}",
-                                     "config": c["config"]}, "energy": None}
-                s = self.store.put(c, r, self.version)
-                results[c["key"]] = s
-                bar.update(s.get("status") != "ok")
-                if on_case:
-                    on_case(s)
+            # The signal handler only records a signal (maglev.interrupt); this loop looks
+            # at it between two waits of POLL_S. (A handler that raised here, or logged,
+            # could leave the main thread in a Future call while the IO loop waits for a lock
+            # the handler holds: a deadlock.)
+            while not ac.is_empty():
+                interrupt.check()
+                batch = ac.next_batch(block=False)
+                if not batch:
+                    time.sleep(POLL_S)
+                    continue
+                for f in batch:
+                    c = futs[f]
+                    try:
+                        r = f.result()
+                    except Exception as e:   # the worker died (KilledWorker) or the task could not run
+                        r = {"summary": {"status": "error", "message": f"{type(e).__name__}: {e}",
+                                         "config": c["config"]}, "energy": None}
+                    s = self.store.put(c, r, self.version)
+                    results[c["key"]] = s
+                    bar.update(s.get("status") != "ok")
+                    if on_case:
+                        on_case(s)
         finally:
             bar.close()
-            for f in futs:
-                if not f.done():
-                    f.cancel()
+            left = [f for f in futs if not f.done()]
+            if left:
+                _quiet_logs()        # what is cancelled mid-flight is no news to the user
+                try:
+                    self.client.cancel(left)
+                except Exception:
+                    pass
         self.n_computed += len(todo)
         self.compute_wall_s += time.perf_counter() - t0
         return results
@@ -439,29 +578,8 @@ def _quiet_logs():
         logging.getLogger(name).setLevel(logging.CRITICAL + 1)
 
 
-def _on_sigterm(signum, frame):
-    """SIGTERM and SIGINT: silence the cluster's loggers, then stop like Ctrl-C. The
-    interrupt may leave the client's calls half done, and what distributed logs about them
-    (tracebacks of cancelled callbacks in its event-loop thread) is noise beside the one line
-    the user gets; a second signal while closing is ignored."""
-    _quiet_logs()
-    signal.signal(signal.SIGTERM, signal.SIG_IGN)
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    raise KeyboardInterrupt
-
-
-def install_handlers():
-    """:func:`_on_sigterm` for SIGTERM and SIGINT; returns the previous handlers."""
-    return {s: signal.signal(s, _on_sigterm) for s in (signal.SIGTERM, signal.SIGINT)}
-
-
-def restore_handlers(old: dict) -> None:
-    for s, h in old.items():
-        signal.signal(s, h)
-
-
 def quiet_close(session: Session) -> None:
-    """Close the session after an interrupt without the cluster's log lines."""
+    """Close the session after an interrupt or a refusal without the cluster's log lines."""
     _quiet_logs()
     session.close()
 
@@ -505,62 +623,106 @@ def _check_args(args):
         raise ConfigError(f"--check = {args.check} is out of range; allowed [0, 1000]")
 
 
+def check_fmus_option(folder) -> Path:
+    """``--fmus`` checked before anything is computed: not empty, and a folder the missing
+    FMUs can be built into when they are not all there (the FMUs themselves are checked,
+    and built, by :func:`orchestrator.build.fmu_paths` as the session starts)."""
+    from maglev.report import check_output_dir
+
+    from .build import stale_fmus
+
+    if folder is None or not str(folder).strip():
+        raise ConfigError("--fmus is empty; give the folder of the built FMUs")
+    p = Path(folder)
+    if p.exists() and not p.is_dir():
+        raise ConfigError(f"--fmus {str(p)!r} is not a folder (it is a file or a device)")
+    if stale_fmus(p):
+        check_output_dir(p, option="--fmus")
+    return p
+
+
+def session_of(args, out: Path, *, need_fmus: bool, progress: bool = False,
+               retry_failed: bool = False) -> Session:
+    """The :class:`Session` of a command's cluster options (``add_cluster_args``), every one
+    checked before anything starts or is written."""
+    if need_fmus:
+        check_fmus_option(args.fmus)
+    return Session(out, workers=args.workers, scheduler=args.scheduler, fmus_dir=args.fmus,
+                   need_fmus=need_fmus, progress=progress, retry_failed=retry_failed,
+                   worker_timeout=args.worker_timeout)
+
+
+def interrupted_line(session: Session, cases: list[dict], signame: str) -> str:
+    n_keys = len({c["key"] for c in cases})
+    return (f"interrupted by {signame}: {session.on_disk(cases)} of {n_keys} cases are on disk "
+            f"in {session.out}; rerun the same command to compute the rest")
+
+
 def cmd_study(args) -> int:
-    """CLI hook of ``python -m orchestrator study NAME``; exit 0, 1 if a case failed, 2 bad
-    input, 130 interrupted (every finished case stays on disk)."""
+    """CLI hook of ``python -m orchestrator study NAME``; exit 0, 1 if a case failed (or the
+    results could not be written: a full disk), 2 bad input (refused before anything is
+    written), 130 interrupted (every finished case stays on disk)."""
+    from maglev import interrupt
+    from maglev.errors import Interrupted, OutputError
+    from maglev.report import check_output_dir
+
     from .studyreport import write_outputs
 
-    old = install_handlers()
-    try:
-        _check_args(args)
-        base, over = load_config(args.config, args.set)
-        cases = plan(args.name, base, over, seeds=args.seeds, engine=args.engine)
-    except KeyboardInterrupt:
-        print("interrupted before any case started", file=sys.stderr)
-        restore_handlers(old)
-        return 130
-    except BaseException:
-        restore_handlers(old)
-        raise
-    out = Path(args.out or f"results/study/{args.name}")
+    _check_args(args)
+    base, over = load_config(args.config, args.set)
+    cases = plan(args.name, base, over, seeds=args.seeds, engine=args.engine)
+    tables = dict(S.resolve(args.name, over))
+    out = check_output_dir(args.out if args.out is not None else f"results/study/{args.name}")
     progress = (not args.no_progress) and sys.stderr.isatty()
-    session = Session(out, workers=args.workers, scheduler=args.scheduler, fmus_dir=args.fmus,
-                      need_fmus=any(c["engine"] == "cosim" for c in cases) or bool(args.check),
-                      progress=progress, retry_failed=args.retry_failed)
+    session = session_of(args, out, retry_failed=args.retry_failed,
+                         need_fmus=any(c["engine"] == "cosim" for c in cases) or bool(args.check),
+                         progress=progress)
     t0 = time.perf_counter()
-    try:
-        with session:
-            session.say(f"study {args.name}: {len(cases)} rows in {len({c['study'] for c in cases})} "
-                        f"stud{'ies' if len({c['study'] for c in cases}) > 1 else 'y'}, results in {out}")
-            rows_path = out / "results.csv"
+    with interrupt.deferred():          # a signal is acted upon between two looks (POLL_S)
+        try:
+            with session:
+                session.say(f"study {args.name}: {len(cases)} rows in {len(tables)} "
+                            f"stud{'ies' if len(tables) > 1 else 'y'}, results in {out}")
+                rows_path = out / "results.csv"
 
-            def on_case(_s):
-                write_csv(rows_path, rows_of(cases, session.store))
+                def on_case(_s):
+                    write_csv(rows_path, rows_of(cases, session.store))
 
-            results = session.run(cases, on_case=on_case)
-            checks = check(session, cases, results, args.check) if args.check else []
-    except KeyboardInterrupt:
-        quiet_close(session)
-        n = sum(session.store.get(c["key"]) is not None for c in {c["key"]: c for c in cases}.values())
-        print(f"interrupted: {n} of {len({c['key'] for c in cases})} cases are on disk in {out}; "
-              f"rerun the same command to compute the rest", file=sys.stderr)
-        return 130
-    finally:
-        restore_handlers(old)
-    wall = time.perf_counter() - t0
-    rows = rows_of(cases, session.store)
-    write_csv(out / "results.csv", rows)
-    agg = aggregate(rows)
-    write_csv(out / "aggregate.csv", agg)
-    if checks:
-        write_csv(out / "check.csv", checks)
-        for r in checks:
-            e1, e2 = r["airgap_max_mm_rel_error"], r["dmf_max_rel_error"]
-            print(f"check {r['study']} / {r['series']} / x = {r['x']} / seed {r['seed']}: "
-                  f"max gap error {'n/a' if e1 is None else f'{100 * e1:.2f} %'}, "
-                  f"DMF error {'n/a' if e2 is None else f'{100 * e2:.3f} %'}")
-    paths = write_outputs(out, args.name, cases, rows, agg, session.store, checks=checks,
-                          seeds=args.seeds)
+                results = session.run(cases, on_case=on_case)
+                checks = check(session, cases, results, args.check) if args.check else []
+        except Interrupted as e:
+            quiet_close(session)
+            print(interrupted_line(session, cases, e.signal_name),
+                  file=sys.stderr)
+            return 130
+        except OutputError as e:
+            if session.store is None:   # before any case: a refusal (exit 2)
+                raise
+            quiet_close(session)
+            print(f"error: {e}; {session.on_disk(cases)} cases are on disk in {out}",
+                  file=sys.stderr)
+            return 1
+        wall = time.perf_counter() - t0
+        try:
+            rows = rows_of(cases, session.store)
+            write_csv(out / "results.csv", rows)
+            metrics = list(dict.fromkeys([*AGGREGATED, *(m for t in tables.values()
+                                                         for m in t["metrics"])]))
+            agg = aggregate(rows, metrics)
+            write_csv(out / "aggregate.csv", agg)
+            if checks:
+                write_csv(out / "check.csv", checks)
+            paths = write_outputs(out, args.name, cases, rows, agg, session.store, checks=checks,
+                                  seeds=args.seeds, tables=tables)
+        except OutputError as e:        # a full disk: the cases stay, the summary files do not
+            print(f"error: {e}; {session.on_disk(cases)} cases are on disk in {out}; rerun the "
+                  f"same command to write the tables and figures", file=sys.stderr)
+            return 1
+    for r in checks:
+        e1, e2 = r["airgap_max_mm_rel_error"], r["dmf_max_rel_error"]
+        print(f"check {r['study']} / {r['series']} / x = {r['x']} / seed {r['seed']}: "
+              f"max gap error {'n/a' if e1 is None else f'{100 * e1:.2f} %'}, "
+              f"DMF error {'n/a' if e2 is None else f'{100 * e2:.3f} %'}")
     bad = [r for r in rows if r["status"] != "ok"]
     n_keys = len({c["key"] for c in cases})
     rate = (f"; {session.n_computed} computed in {session.compute_wall_s:.1f} s, "
@@ -572,6 +734,10 @@ def cmd_study(args) -> int:
               f"{r['message']}")
     for p in [out / "results.csv", out / "aggregate.csv", *paths]:
         print(f"wrote {p}")
+    if interrupt.pending():
+        print(f"interrupted by {interrupt.pending()} while writing; the study had finished and "
+              f"its complete results are written to {out}", file=sys.stderr)
+        return 130
     return 1 if bad else 0
 
 
@@ -595,5 +761,8 @@ def add_cluster_args(p) -> None:
     p.add_argument("--workers", type=int, help="LocalCluster worker processes (default: cores)")
     p.add_argument("--scheduler", metavar="ADDRESS",
                    help="submit to a running Dask scheduler (tcp://HOST:PORT) instead")
+    p.add_argument("--worker-timeout", type=float, default=WORKER_TIMEOUT_S, metavar="SECONDS",
+                   help=f"with --scheduler: how long to wait for a worker when it has none "
+                        f"(default {WORKER_TIMEOUT_S:g} s)")
     p.add_argument("--fmus", default="build/fmus", help="folder of the built FMUs (built if missing)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")

@@ -17,6 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
+from maglev.report import atomic_write
+
 from . import studies as S
 
 GAP_LIMIT_MM = 4.0
@@ -77,8 +79,10 @@ def plot_study(path: Path, study: str, table: dict, agg: list[dict], seeds) -> b
     band = f"\nmean of {seeds} roughness seeds, 95 % band" if seeds and seeds > 1 else ""
     fig.suptitle(table["title"] + band, fontsize=10)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    try:
+        atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"), mode="path")
+    finally:
+        plt.close(fig)
     return True
 
 
@@ -105,8 +109,10 @@ def plot_energy(path: Path, energy: np.ndarray, title: str) -> None:
         a.grid(alpha=0.3)
     fig.suptitle(title, fontsize=10)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    try:
+        atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"), mode="path")
+    finally:
+        plt.close(fig)
 
 
 # ------------------------------------------------------------------------------ findings
@@ -409,7 +415,13 @@ def findings(agg: list[dict], rows: list[dict], energy: np.ndarray | None) -> li
     return out
 
 
-def write_report(path: Path, name: str, rows, agg, found, figures, checks, seeds) -> None:
+def write_report(path: Path, name: str, rows, agg, found, figures, checks, seeds,
+                 tables: dict | None = None, tail=()) -> None:
+    """``report.md`` (atomically): the findings, the failed cases, the check against the
+    reference, the figures and, per study, its title, the metrics its figure plots and its
+    aggregate table; ``tail`` (lines) at the end. ``tables``: the study tables as run
+    (``[study.NAME]`` overrides applied; default :data:`orchestrator.studies.STUDIES`)."""
+    tables = tables or S.STUDIES
     n_ok = sum(r["status"] == "ok" for r in rows)
     lines = [f"# Study `{name}`", "",
              f"{len(rows)} cases ({n_ok} ok, {len(rows) - n_ok} failed)"
@@ -448,23 +460,39 @@ def write_report(path: Path, name: str, rows, agg, found, figures, checks, seeds
         lines += ["", "## Figures", ""] + [f"![{p.stem}]({p.name})" for p in figures]
     lines += ["", "## Tables", ""]
     for study in dict.fromkeys(r["study"] for r in agg):
-        lines += [f"### {study}", "", "| series | x | metric | seeds ok | mean | 95 % band |",
-                  "|---|---|---|---|---|---|"]
-        for r in agg:
-            if r["study"] == study:
-                lines.append(f"| {r['series']} | {r['x']} | {r['metric']} | {r['n_ok']}/{r['n']} | "
-                             f"{_fmt(r['mean'], '{:.4g}')} | {_fmt(r['band_lo'], '{:.4g}')}-"
-                             f"{_fmt(r['band_hi'], '{:.4g}')} |")
+        t = tables.get(study, {})
+        head = [f"### {study}: {t['title']}" if t.get("title") else f"### {study}", ""]
+        if t.get("metrics"):
+            have = {r["metric"] for r in agg if r["study"] == study and r["mean"] is not None}
+            head += ["Plotted: " + ", ".join(f"`{m}`" + ("" if m in have else " (no value in any "
+                                                          "ok case: not drawn)")
+                                             for m in t["metrics"]) + ".", ""]
+        # the plotted metrics first, in the table's order
+        order = {m: i for i, m in enumerate(t.get("metrics", []))}
+        lines += head + ["| series | x | metric | seeds ok | mean | 95 % band |",
+                         "|---|---|---|---|---|---|"]
+        for r in sorted((r for r in agg if r["study"] == study),
+                        key=lambda r: order.get(r["metric"], len(order))):
+            lines.append(f"| {r['series']} | {r['x']} | {r['metric']} | {r['n_ok']}/{r['n']} | "
+                         f"{_fmt(r['mean'], '{:.4g}')} | {_fmt(r['band_lo'], '{:.4g}')}-"
+                         f"{_fmt(r['band_hi'], '{:.4g}')} |")
         lines.append("")
-    path.write_text("\n".join(lines) + "\n")
+    lines += list(tail)
+    text = "\n".join(lines) + "\n"
+    atomic_write(path, lambda fh: fh.write(text))
 
 
-def write_outputs(out: Path, name: str, cases, rows, agg, store, checks=(), seeds=None) -> list[Path]:
-    """The figures of the studies in ``cases`` and ``report.md``; returns their paths."""
+def write_outputs(out: Path, name: str, cases, rows, agg, store, checks=(), seeds=None,
+                  tables: dict | None = None) -> list[Path]:
+    """The figures of the studies in ``cases`` and ``report.md``; returns their paths.
+    ``tables``: ``{study: table}`` as run (:func:`orchestrator.studies.resolve`, the
+    ``[study.NAME]`` overrides applied: their ``title`` and ``metrics`` are the figure's);
+    default the tables of :data:`orchestrator.studies.STUDIES`."""
+    tables = dict(tables or {})
     paths = []
     energy = None
     for study in dict.fromkeys(c["study"] for c in cases):
-        table = S.STUDIES[study]
+        table = tables.setdefault(study, S.STUDIES[study])
         # the table as the cases were planned (overrides included): series labels from the rows
         labels = list(dict.fromkeys(c["series"] for c in cases if c["study"] == study))
         table = dict(table, series=[{"label": l} for l in labels])
@@ -481,10 +509,10 @@ def write_outputs(out: Path, name: str, cases, rows, agg, store, checks=(), seed
             paths.append(p)
     found = findings(agg, rows, energy)
     rp = out / "report.md"
-    write_report(rp, name, rows, agg, found, paths, list(checks), seeds)
+    tail = []
     if any(c["study"] == "calibrate" for c in cases):
         from .calibration import evaluate, markdown
-        with rp.open("a") as fh:     # the calibration targets (issue 10, item 5), judged
-            fh.write("\n".join(["", "## Calibration targets (docs/studies.md)", "",
-                                 *markdown(evaluate(rows)), ""]) + "\n")
+        # the calibration targets (issue 10, item 5), judged
+        tail = ["", "## Calibration targets (docs/studies.md)", "", *markdown(evaluate(rows))]
+    write_report(rp, name, rows, agg, found, paths, list(checks), seeds, tables=tables, tail=tail)
     return [*paths, rp]
