@@ -57,13 +57,19 @@ COLUMNS = (
 
 
 def _floats(text, name):
+    """The numbers of a comma-separated option; an empty option or an empty item is refused
+    (not replaced by the defaults, not dropped)."""
+    if not text.strip():
+        raise ConfigError(f"{name} is empty; give comma-separated numbers, e.g. {name} 80,110 "
+                          f"(or leave {name} out for the defaults)")
+    items = [v.strip() for v in text.split(",")]
+    if "" in items:
+        raise ConfigError(f"{name} {text!r}: item {items.index('') + 1} is empty; give "
+                          f"comma-separated numbers, e.g. {name} 80,110")
     try:
-        vals = tuple(float(v) for v in text.split(",") if v.strip())
+        return tuple(float(v) for v in items)
     except ValueError:
         raise ConfigError(f"{name} {text!r}: expected comma-separated numbers") from None
-    if not vals:
-        raise ConfigError(f"{name} {text!r}: give at least one value")
-    return vals
 
 
 def compare(cfg_path=None, sets=(), *, speeds=SPEEDS_KMH, deflection_ratios=DEFLECTION_RATIOS,
@@ -185,9 +191,9 @@ def cmd_compare(args) -> int:
 
     from .build import fmu_paths
 
-    speeds = _floats(args.speeds, "--speeds") if args.speeds else SPEEDS_KMH
-    drs = (_floats(args.deflection_ratios, "--deflection-ratios") if args.deflection_ratios
-           else DEFLECTION_RATIOS)
+    speeds = _floats(args.speeds, "--speeds") if args.speeds is not None else SPEEDS_KMH
+    drs = (_floats(args.deflection_ratios, "--deflection-ratios")
+           if args.deflection_ratios is not None else DEFLECTION_RATIOS)
     from maglev import config
     config.load(args.config, args.set)           # a bad file or key: exit 2 before any run
     for v in speeds:
@@ -195,7 +201,8 @@ def cmd_compare(args) -> int:
     for dr in drs:
         config.load(None, [f"guideway.deflection_ratio={dr!r}"])
     out = check_output_dir(args.out)             # before any building or computing
-    paths = fmu_paths(args.fmus)
+    from .study import check_fmus_option
+    paths = fmu_paths(check_fmus_option(args.fmus))
 
     def log(msg):
         print(msg, file=sys.stderr)

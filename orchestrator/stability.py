@@ -730,6 +730,8 @@ def cmd_stability(args) -> int:
         methods = (args.method,)
     _resolve_controller(cfg, args.controller)
     out = check_output_dir(args.out)
+    if not str(args.fmus).strip():      # refused even where unused: an empty option is a slip
+        raise ConfigError("--fmus is empty; give the folder of the built FMUs")
     foreign = cfg["controller"]["kind"] not in config.CONTROLLER_KINDS
     paths = fmu_paths(args.fmus) if foreign else None
     t0 = time.perf_counter()

@@ -332,8 +332,11 @@ def probe_scheduler(address: str, timeout: float = CONNECT_TIMEOUT_S) -> dict:
     try:
         ident = asyncio.run(asyncio.wait_for(ask(), timeout))
     except (asyncio.TimeoutError, TimeoutError):
-        raise ConfigError(f"{what}: no Dask scheduler answered within {timeout:g} s (the address "
-                          f"accepts connections but does not speak Dask's protocol)") from None
+        if not _accepts(address):
+            raise ConfigError(f"{what}: nothing answers at that address within {timeout:g} s") \
+                from None
+        raise ConfigError(f"{what}: the address accepts connections but is not a Dask scheduler "
+                          f"(no answer in its protocol within {timeout:g} s)") from None
     except ValueError as e:
         raise ConfigError(f"{what}: not an address ({e}); give tcp://HOST:PORT") from None
     except OSError as e:
@@ -346,6 +349,18 @@ def probe_scheduler(address: str, timeout: float = CONNECT_TIMEOUT_S) -> dict:
         raise ConfigError(f"{what}: the address answers but is not a Dask scheduler "
                           f"(it says it is {kind!r})")
     return ident
+
+
+def _accepts(address: str) -> bool:
+    """Whether a TCP connection to ``address`` opens (within 2 s)."""
+    import socket
+
+    from distributed.comm import get_address_host_port
+    try:
+        with socket.create_connection(get_address_host_port(address), timeout=2):
+            return True
+    except (OSError, ValueError):
+        return False
 
 
 class Session:
@@ -403,7 +418,7 @@ class Session:
         from distributed import Client, LocalCluster
 
         from maglev import interrupt
-        from maglev.errors import OutputError
+        from maglev.errors import Interrupted, OutputError
 
         from .workers import HardExit, ShipFMUs
 
@@ -429,10 +444,17 @@ class Session:
             # group; this process alone handles it and closes them): the preload
             # orchestrator.worker_signals. This process's handler stays: an interrupt during
             # the start is recorded and acted upon as soon as the cluster is up.
-            self.cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                                        host="127.0.0.1", dashboard_address="127.0.0.1:0",
-                                        silence_logs=logging.CRITICAL,
-                                        preload=["orchestrator.worker_signals"])
+            try:
+                self.cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                                            host="127.0.0.1", dashboard_address="127.0.0.1:0",
+                                            silence_logs=logging.CRITICAL,
+                                            preload=["orchestrator.worker_signals"])
+            except Exception:
+                # a Ctrl-C at the terminal in the first second of a worker's start (before its
+                # preload) ends that worker, and the cluster fails to start: an interrupt
+                if interrupt.pending():
+                    raise Interrupted(interrupt.pending()) from None
+                raise
             interrupt.check()
             self.client = Client(self.cluster)
             where = f"LocalCluster of {n} worker process{'es' if n > 1 else ''}"
