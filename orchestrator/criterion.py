@@ -224,7 +224,7 @@ def cmd_criterion(args) -> int:
 
 
 #: why a probe's gap is null in criterion.json (JSON has no infinity)
-FAILED_GAP_NOTE = ("null: a run of this probe failed (a magnet touched the rail, see "
+FAILED_GAP_NOTE = ("null: a run of this probe failed (its gap left the model's range: see "
                    "failed_probes); the solver counts it as beyond any gap limit")
 
 

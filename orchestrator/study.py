@@ -721,7 +721,8 @@ def cmd_study(args) -> int:
             if session.store is None:   # before any case: a refusal (exit 2)
                 raise
             quiet_close(session)
-            print(f"error: {e}; {session.on_disk(cases)} cases are on disk in {out}",
+            print(f"error: {e}; {session.on_disk(cases)} of {len({c['key'] for c in cases})} "
+                  f"cases are on disk in {out}; rerun the same command to compute the rest",
                   file=sys.stderr)
             return 1
         wall = time.perf_counter() - t0

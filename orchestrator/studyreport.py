@@ -79,8 +79,12 @@ def plot_study(path: Path, study: str, table: dict, agg: list[dict], seeds) -> b
     band = f"\nmean of {seeds} roughness seeds, 95 % band" if seeds and seeds > 1 else ""
     fig.suptitle(table["title"] + band, fontsize=10)
     fig.tight_layout()
+    # the title and the metrics drawn are also the PNG's text fields (a reader, or a test,
+    # sees what the figure shows without looking at it)
+    meta = {"Title": table["title"], "Description": "metrics: " + ", ".join(metrics)}
     try:
-        atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"), mode="path")
+        atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png", metadata=meta),
+                     mode="path")
     finally:
         plt.close(fig)
     return True
@@ -110,7 +114,8 @@ def plot_energy(path: Path, energy: np.ndarray, title: str) -> None:
     fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     try:
-        atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"), mode="path")
+        atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png",
+                                                   metadata={"Title": title}), mode="path")
     finally:
         plt.close(fig)
 
