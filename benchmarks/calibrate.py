@@ -98,7 +98,9 @@ def main() -> int:
             c["key"] = study.case_key(c["config"], f"{how} {json.dumps(patch, sort_keys=True)}",
                                       study.project_version())
     out = Path(args.out or f"results/calibrate/{tag}")
-    with study.Session(out, workers=args.workers, scheduler=args.scheduler, fmus_dir=args.fmus,
+    # --workers sizes the LocalCluster only (Session refuses it beside a scheduler)
+    workers = None if args.scheduler else args.workers
+    with study.Session(out, workers=workers, scheduler=args.scheduler, fmus_dir=args.fmus,
                        need_fmus=not patch and args.engine == "cosim", quiet=True) as session:
         session.run(cases)
         rows = study.rows_of(cases, session.store)

@@ -131,7 +131,7 @@ def test_study_interrupted_resumes_on_a_two_worker_local_cluster(fmus, cluster, 
     proc.send_signal(signal.SIGTERM)
     stdout, stderr = proc.communicate(timeout=60)
     assert proc.returncode == 130, stdout + stderr
-    assert len(stderr.strip().splitlines()) == 1 and stderr.startswith("interrupted: "), stderr
+    assert len(stderr.strip().splitlines()) == 1 and stderr.startswith("interrupted by SIGTERM: "), stderr
     before = _on_disk(out)
     assert 2 <= len(before) < 6, "the study finished before the interrupt: nothing to resume"
     # the workers got the FMUs once each, into their own folder, not the test's
