@@ -28,6 +28,14 @@ Results (``--out DIR``)
 A case that fails (a magnet touches the rail, an FMU error) is recorded with status
 ``failed`` (``error`` for an unexpected exception) and its message; the study goes on. A
 failed case is not rerun on resume unless ``--retry-failed``.
+
+Faults (docs/faults.md): every option (``--out``, ``--fmus``, ``--workers``, ``--scheduler``,
+``--worker-timeout``) is checked before the cluster starts, and ``OUT/cases`` is created only
+once it is up, so a refusal (exit 2) writes nothing; ``--scheduler`` is probed within a bounded
+time (:func:`probe_scheduler`). Signals are only recorded (:mod:`maglev.interrupt`) and acted
+upon between two polls of the case loop (:data:`POLL_S`) and after each step of the start.
+Every file is written by :func:`maglev.report.atomic_write`: a full disk is one line, exit 1,
+the cases written kept and no temporary file left.
 """
 
 from __future__ import annotations

@@ -247,6 +247,12 @@ def test_scheduler_that_is_not_dask_fails_in_bounded_time(fmus, tmp_path):
     finally:
         http.terminate()
         http.wait(30)
+    # the same port with nothing behind it (a scheduler that died): refused, nothing created
+    p = cli("study", "speed", str(cfg), "--out", str(out), "--fmus", str(fmus["vehicle"].parent),
+            "--scheduler", f"tcp://127.0.0.1:{port}", timeout=120)
+    assert p.returncode == 2, p.stdout + p.stderr
+    one_line(p.stderr, f"--scheduler tcp://127.0.0.1:{port}", "answers")
+    assert not out.exists()
 
 
 def test_scheduler_without_workers_says_so_and_gives_up(fmus, tmp_path):
@@ -323,7 +329,7 @@ def test_interrupts_mid_study_keep_the_finished_cases_then_it_completes(fmus, tm
             proc.send_signal(sig)
         stdout, stderr = proc.communicate(timeout=120)
         assert proc.returncode == 130, stdout + stderr
-        one_line(stderr, f"interrupted by {signal.Signals(sig).name}: ", f"of 3 cases are on disk")
+        one_line(stderr, f"interrupted by {signal.Signals(sig).name}: ", "of 3 cases are on disk")
         now = on_disk(out)
         assert all(now[k] == t for k, t in kept.items())
         kept = now
