@@ -179,6 +179,7 @@ def cmd_criterion(args) -> int:
                  f" {v:.3f} mm" if len(gaps) > 1 else ""), flush=True)
         return v
 
+    session.prepare()                   # a build, if needed: an interrupt stops it at once
     with interrupt.deferred():          # a signal is acted upon between two looks (study.POLL_S)
         try:
             with session:

@@ -406,12 +406,21 @@ class Session:
         self.version = project_version()
         self.client = self.cluster = None
         self.fmus_ref = None
+        self._paths = None
         self.n_computed = 0              # cases computed by run(), and the time it took [s]
         self.compute_wall_s = 0.0
 
     def say(self, msg: str):
         if not self.quiet:
             print(msg, flush=True)
+
+    def prepare(self) -> None:
+        """Build the FMUs if they are missing (or check them), before the session starts: a
+        command calls it outside its deferred block, so that an interrupt stops a build at
+        once, as ``build`` does (each FMU is written whole or not at all)."""
+        if self.need_fmus and self._paths is None:
+            from .build import fmu_paths
+            self._paths = fmu_paths(self.fmus_dir)
 
     def __enter__(self):
         try:
@@ -430,10 +439,8 @@ class Session:
 
         from .workers import HardExit, ShipFMUs
 
-        paths = None
-        if self.need_fmus:
-            from .build import fmu_paths
-            paths = fmu_paths(self.fmus_dir)        # built once, here, if missing
+        self.prepare()                  # built once, here, if missing (and not yet prepared)
+        paths = self._paths
         interrupt.check()
         if self.scheduler:
             ident = probe_scheduler(self.scheduler)
@@ -707,6 +714,7 @@ def cmd_study(args) -> int:
     session = session_of(args, out, retry_failed=args.retry_failed,
                          need_fmus=any(c["engine"] == "cosim" for c in cases) or bool(args.check),
                          progress=progress)
+    session.prepare()                   # a build, if needed: an interrupt stops it at once
     t0 = time.perf_counter()
     with interrupt.deferred():          # a signal is acted upon between two looks (POLL_S)
         try:
