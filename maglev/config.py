@@ -193,8 +193,17 @@ def parse_set(items) -> dict:
     return over
 
 
+def check_config_path(path) -> None:
+    """Refuse an empty CONFIG argument (``Path("")`` is ``"."``: the message would name a
+    folder instead of the empty argument)."""
+    if path is not None and not str(path).strip():
+        raise ConfigError("the configuration file (CONFIG) is empty; give a TOML file, or "
+                          "leave it out for the paper's baseline")
+
+
 def read_toml(path) -> dict:
     """The tables of a TOML file; :class:`ConfigError` (one line) if it is missing or invalid."""
+    check_config_path(path)
     p = Path(path)
     if not p.is_file():
         raise ConfigError(f"configuration file {str(p)!r} not found")
@@ -213,6 +222,7 @@ def load(path: str | Path | None = None, sets=None, *, own_tables=()) -> dict:
     against the directory of the TOML file.
     """
     cfg = defaults()
+    check_config_path(path)
     if path is not None:
         p = Path(path)
         data = {k: v for k, v in read_toml(p).items() if k not in own_tables}

@@ -97,6 +97,7 @@ def load_config(path, sets) -> tuple[dict, dict]:
     ``[study]`` table, which is this command's."""
     if path is None:
         return mconfig.load(None, sets), {}
+    mconfig.check_config_path(path)
     p = Path(path)
     over = mconfig.read_toml(p).get("study", {})
     if not isinstance(over, dict):

@@ -184,6 +184,11 @@ def refusals(tmp_path, fmus_dir):
         (["compare-controllers", "--out", o, "--fmus", ""], "--fmus is empty"),
         (["compare-controllers", "--out", o, "--fmus", "/etc/passwd"], "--fmus '/etc/passwd'"),
         (["stability", "--out", o, "--fmus", ""], "--fmus is empty"),
+        # an empty CONFIG argument is not the folder "." (Path("") is ".")
+        (["study", "speed", "", "--out", o, "--fmus", f], "(CONFIG) is empty"),
+        (["criterion", "", "--max-gap-mm", "4", "--speed-kmh", "110", "--out", o, "--fmus", f],
+         "(CONFIG) is empty"),
+        (["compare-controllers", "", "--out", o, "--fmus", f], "(CONFIG) is empty"),
     ]
 
 
