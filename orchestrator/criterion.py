@@ -186,15 +186,16 @@ def cmd_criterion(args) -> int:
                 sol = solve(gap_of, args.max_gap_mm, lo, hi, rtol=0.01)
         except Interrupted as e:
             quiet_close(session)
-            print(f"interrupted by {e.signal_name}: the "
-                  f"{session.on_disk(probed)} probe runs finished are on disk in {out}; rerun "
-                  f"the same command to resume", file=sys.stderr)
+            n = session.on_disk(probed)
+            print(f"interrupted by {e.signal_name}: {n} finished probe run{'s' if n != 1 else ''} "
+                  f"on disk in {out}; rerun the same command to resume", file=sys.stderr)
             return 130
         except OutputError as e:
             if session.store is None:       # before any probe: a refusal (exit 2)
                 raise
-            print(f"error: {e}; the {session.on_disk(probed)} probe runs finished are on disk "
-                  f"in {out}", file=sys.stderr)
+            n = session.on_disk(probed)
+            print(f"error: {e}; {n} finished probe run{'s' if n != 1 else ''} on disk in {out}; "
+                  f"rerun the same command to resume", file=sys.stderr)
             return 1
         fig = girder_figures(base, sol["dr"])
         stat = (f"the {args.quantile:g} quantile" if args.quantile is not None else "the mean") \
