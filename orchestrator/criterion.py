@@ -127,7 +127,7 @@ def cmd_criterion(args) -> int:
     from maglev.errors import Interrupted, OutputError
     from maglev.report import atomic_write, check_output_dir, json_default
 
-    from .study import case_key, load_config, quiet_close, session_of
+    from .study import WorkersLost, case_key, load_config, quiet_close, session_of
 
     if not (0 < args.max_gap_mm <= 100):
         raise ConfigError(f"--max-gap-mm = {args.max_gap_mm:g} mm is out of range; allowed (0, 100] mm")
@@ -190,7 +190,7 @@ def cmd_criterion(args) -> int:
             print(f"interrupted by {e.signal_name}: {n} finished probe run{'s' if n != 1 else ''} "
                   f"on disk in {out}; rerun the same command to resume", file=sys.stderr)
             return 130
-        except OutputError as e:
+        except (OutputError, WorkersLost) as e:
             if session.store is None:       # before any probe: a refusal (exit 2)
                 raise
             n = session.on_disk(probed)

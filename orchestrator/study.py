@@ -52,7 +52,7 @@ from pathlib import Path
 import numpy as np
 
 from maglev import config as mconfig
-from maglev.errors import ConfigError
+from maglev.errors import ConfigError, SimulationError
 
 from . import studies as S
 
@@ -578,10 +578,13 @@ class Session:
             # at it between two waits of POLL_S. (A handler that raised here, or logged,
             # could leave the main thread in a Future call while the IO loop waits for a lock
             # the handler holds: a deadlock.)
+            watch = _WorkerWatch(self) if self.scheduler else None
             while not ac.is_empty():
                 interrupt.check()
                 batch = ac.next_batch(block=False)
                 if not batch:
+                    if watch is not None:
+                        watch.check()
                     time.sleep(POLL_S)
                     continue
                 for f in batch:
@@ -608,6 +611,45 @@ class Session:
         self.n_computed += len(todo)
         self.compute_wall_s += time.perf_counter() - t0
         return results
+
+
+class WorkersLost(SimulationError):
+    """The ``--scheduler`` cluster has had no worker for ``--worker-timeout`` seconds while
+    cases were waiting (the study stops midway: exit 1, the cases written stay)."""
+
+
+class _WorkerWatch:
+    """While cases wait on a ``--scheduler`` cluster: a note when its last worker has left,
+    :class:`WorkersLost` when none has come back within ``worker_timeout`` (a cluster whose
+    workers all left would otherwise be waited for without end or word)."""
+
+    EVERY_S = 1.0                   # how often the scheduler is asked [s]
+
+    def __init__(self, session: Session):
+        self.session = session
+        self.next = time.monotonic() + self.EVERY_S
+        self.gone_since = None
+
+    def check(self) -> None:
+        now = time.monotonic()
+        if now < self.next:
+            return
+        self.next = now + self.EVERY_S
+        s = self.session
+        try:
+            n = len(s.client.scheduler_info().get("workers", {}))
+        except Exception:           # the scheduler itself is gone: as good as no worker
+            n = 0
+        if n:
+            self.gone_since = None
+            return
+        if self.gone_since is None:
+            self.gone_since = now
+            print(f"note: scheduler {s.scheduler} has no workers left; waiting up to "
+                  f"{s.worker_timeout:g} s for one (--worker-timeout)", file=sys.stderr, flush=True)
+        elif now - self.gone_since > s.worker_timeout:
+            raise WorkersLost(f"--scheduler {s.scheduler}: no worker for {s.worker_timeout:g} s "
+                              f"(--worker-timeout) while cases were waiting")
 
 
 def _quiet_logs():
@@ -734,7 +776,7 @@ def cmd_study(args) -> int:
             print(interrupted_line(session, cases, e.signal_name),
                   file=sys.stderr)
             return 130
-        except OutputError as e:
+        except (OutputError, WorkersLost) as e:
             if session.store is None:   # before any case: a refusal (exit 2)
                 raise
             quiet_close(session)

@@ -280,6 +280,32 @@ def test_scheduler_without_workers_says_so_and_gives_up(fmus, tmp_path):
     assert not out.exists()
 
 
+def test_scheduler_whose_workers_all_leave_mid_study_stops_with_a_line(fmus, tmp_path):
+    """The only worker of the ``--scheduler`` cluster leaves once a case is on disk: a note
+    says so, and after ``--worker-timeout`` the study stops with one error line (exit 1:
+    stopped midway), the finished cases kept, instead of waiting for ever."""
+    from distributed import LocalCluster
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(TITLED)
+    out = tmp_path / "o"
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, host="127.0.0.1",
+                      dashboard_address="127.0.0.1:0") as c:
+        proc = popen("study", "speed", str(cfg), "--out", str(out), "--fmus",
+                     str(fmus["vehicle"].parent), "--scheduler", c.scheduler_address,
+                     "--worker-timeout", "2", "--no-progress")
+        wait_for(lambda: len(on_disk(out) if (out / "cases").is_dir() else {}) >= 1, proc,
+                 what="a case on disk")
+        c.scale(0)
+        stdout, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 1, stdout + stderr
+    assert "Traceback" not in stderr
+    *notes, err = stderr.strip().splitlines()
+    assert notes and all(n.startswith("note: ") and "no workers left" in n for n in notes), stderr
+    assert err.startswith("error: --scheduler ") and "no worker for 2 s" in err, stderr
+    n = len(on_disk(out))
+    assert 1 <= n < 3 and f"{n} of 3 cases are on disk" in err
+
+
 # ------------------------------------------------------------------------------ interrupts
 def _workers_started(pid: int) -> bool:
     import psutil
