@@ -281,6 +281,19 @@ def write_design_table(path=DESIGN_TABLE, loads=("empty", "normal", "full"),
     return path
 
 
+def design_table_is_current(path=DESIGN_TABLE, loads=("empty", "normal", "full"),
+                            presets=tuple(PRESETS)) -> bool:
+    """Whether ``path`` holds a design for every load and preset of this version's default
+    parameters (the keys of :func:`_design_problem`; no python-control needed to tell)."""
+    try:
+        with open(path, encoding="utf-8") as f:
+            stored = json.load(f).get("designs", {})
+    except (OSError, ValueError, AttributeError):
+        return False
+    return all(_design_problem(VehicleParams.for_load(load), LQGWeights.preset(p))[1] in stored
+               for load in loads for p in presets)
+
+
 @dataclass
 class LinearController:
     """Any linear levitation controller of one car as continuous state space.
