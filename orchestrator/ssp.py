@@ -8,7 +8,7 @@
   (kind ``parameter``/``input``/``output``, type ``ssc:Real``/``Integer``/``Boolean``/``String``,
   the SI unit of a Real where it has one, defined in ``ssd:Units``) and the parameter values of
   the run (:func:`maglev.components.component_parameters`) as one ``ssd:ParameterBinding`` with an
-  inline ``ssv:ParameterSet``; ``ssd:Connections`` are the list of
+  inline ``ssv:ParameterSet``, named :data:`PARAMETER_SET` in every component; ``ssd:Connections`` are the list of
   :func:`orchestrator.connections.connections` for the run's cars, the same that
   :mod:`orchestrator.system` connects; ``ssd:DefaultExperiment`` runs from 0 to
   ``sc.t_end`` and carries an OSP annotation (``osp:FixedStepAlgorithm``) with the step, which
@@ -34,7 +34,7 @@ from maglev.errors import ConfigError, OutputError, ParameterError
 
 from .connections import connections
 
-__all__ = ["NS", "SSD_NAME", "connections", "component_table", "build_ssd", "export_ssp",
+__all__ = ["NS", "SSD_NAME", "PARAMETER_SET", "connections", "component_table", "build_ssd", "export_ssp",
            "cmd_export_ssp"]
 
 #: XML namespaces of SSP 1.0 (and the OSP annotation); the prefixes are the standard's own,
@@ -46,6 +46,12 @@ NS = {
     "osp": "http://opensimulationplatform.com/SSP/OSPAnnotations",
 }
 SSD_NAME = "SystemStructure.ssd"
+#: the name of every component's parameter set. One name for all: a host that applies the
+#: sets by name (Ecos: ``init(parameter_set=...)``, nothing without one) then applies the
+#: whole run's with one call; with a name per component it could apply one component's only
+#: and leave the others at their FMU defaults (car 2 on car 1's start position, without a
+#: word). libcosim applies every binding whatever its name (bit-identical runs, tested).
+PARAMETER_SET = "run"
 SSP_VERSION = "1.0"
 OSP_ANNOTATION = "com.opensimulationplatform"
 #: fixed step of the OSP annotation when the run does not give one [s]: a plain fixed-step
@@ -222,7 +228,7 @@ def build_ssd(sc, fmu_files: dict, *, step_size: float | None = None,
                                 type="application/x-ssp-parameter-set")
         values = ET.SubElement(binding, _q("ssd", "ParameterValues"))
         pset = ET.SubElement(values, _q("ssv", "ParameterSet"), version=SSP_VERSION,
-                             name=f"{inst}_parameters")
+                             name=PARAMETER_SET)
         plist = ET.SubElement(pset, _q("ssv", "Parameters"))
         set_units = []
         for p in ports:
