@@ -30,6 +30,7 @@ from pythonfmu import (Boolean, DefaultExperiment, Fmi2Causality, Fmi2Slave, Fmi
 from pythonfmu.enums import Fmi2Status
 
 from maglev.components.fmi import FmuAdapter, annotate_model_description
+from maglev.components.ports import V_DEFAULT, X_END_DEFAULT, X_START_DEFAULT
 
 __all__ = ["Fmi2Slave", "slave", "register_ports"]
 
@@ -45,8 +46,16 @@ _PINNED = []
 
 #: modelDescription attributes common to the four FMUs
 AUTHOR, VERSION, LICENSE = "maglev-cosim", "0.1.0", "MIT"
-#: the default experiment of every FMU (start 0 s, stop 10 s, step 1 ms)
-DEFAULT_EXPERIMENT = dict(start_time=0.0, stop_time=10.0, step_size=1e-3)
+#: [m] how far the baseline's roughness profile reaches beyond the front magnet's last
+#: position (maglev.scenario.build: x_end = line + lead-out + train length + 1 m)
+END_MARGIN = 1.0
+#: [s] the end of the baseline run that the FMUs' start values make (the last magnet
+#: lead_out_m past the last girder, 9.914 s; tests/test_fmus.py checks it against
+#: maglev.scenario): a stop of 10 s took the front magnet past the guideway's roughness_end
+#: (181.7 m) at 9.946 s, and the guideway refused the step (fmi2Discard)
+STOP_TIME = (X_END_DEFAULT - END_MARGIN - X_START_DEFAULT) / V_DEFAULT
+#: the default experiment of every FMU: the baseline run, 0 to STOP_TIME, step 1 ms
+DEFAULT_EXPERIMENT = dict(start_time=0.0, stop_time=STOP_TIME, step_size=1e-3)
 
 
 def register_ports(slave, adapter) -> None:
