@@ -45,6 +45,15 @@ class GapOpenedError(GapError):
     is not valid there."""
 
 
+def fixed_or_g(value: float, digits: int = 2) -> str:
+    """``value`` with ``digits`` decimals while that is short (below 1e6 in magnitude), else
+    in %g style: a value of 1e300 from a broken FMU prints as ``1e+300``, not 300 digits."""
+    v = float(value)
+    if math.isfinite(v) and abs(v) < 1e6:
+        return f"{v:.{digits}f}"
+    return f"{v:.4g}"
+
+
 def gap_error(magnet: int, t: float, x: float, dz: float, car: int | None = None) -> GapError:
     """The failure of a magnet whose gap fluctuation reached the nominal gap, with its message
     (the one place that builds it).
@@ -69,7 +78,7 @@ def gap_error(magnet: int, t: float, x: float, dz: float, car: int | None = None
         -10.00 mm)"``, or ``"... opened beyond twice the nominal gap at ..."``.
     """
     who = f"magnet {magnet}" if car is None else f"car {car} magnet {magnet}"
-    where = f"at t = {t:.4f} s, x = {x:.2f} m (gap fluctuation {1e3 * dz:.2f} mm)"
+    where = f"at t = {t:.4f} s, x = {x:.2f} m (gap fluctuation {fixed_or_g(1e3 * dz)} mm)"
     if dz < 0:
         return GapClosedError(f"{who} touched the rail {where}")
     return GapOpenedError(f"{who} opened beyond twice the nominal gap {where}")

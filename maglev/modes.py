@@ -526,6 +526,9 @@ def static_influence(modes: ModeSet, s_load, s_eval) -> np.ndarray:
 # modal-data files
 # --------------------------------------------------------------------------------------------
 
+#: [m] the least spacing of the samples of a modal-data file (a micrometre: far below any
+#: measured or computed shape's)
+SAMPLE_DX_MIN_M = 1e-6
 _KEY_RE = re.compile(r"^#\s*([A-Za-z_][A-Za-z0-9_]*)\s*=\s*(.*?)\s*$")
 _KEYS = ("mass_per_length_kg_m", "span_m", "n_spans")
 
@@ -589,7 +592,8 @@ def read_modes_file(path, span_m=None, n_spans=None, mass_per_length=None) -> Mo
         return v
 
     try:
-        with open(name, encoding="utf-8") as fh:
+        # utf-8-sig: a byte order mark (spreadsheet exports) is no part of the first line
+        with open(name, encoding="utf-8-sig") as fh:
             lines = fh.readlines()
     except OSError as e:
         raise fail(f"cannot be read ({e.strerror or e})") from None
@@ -648,6 +652,11 @@ def read_modes_file(path, span_m=None, n_spans=None, mass_per_length=None) -> Mo
     if (dx <= 0.0).any():
         k = int(np.nonzero(dx <= 0.0)[0][0]) + 1
         raise fail(f"x = {x[k]:g} m does not increase", row_lines[k])
+    if (dx < SAMPLE_DX_MIN_M).any():
+        # a spline through samples 1e-300 m apart overflows (numpy warned, the shape was NaN)
+        k = int(np.nonzero(dx < SAMPLE_DX_MIN_M)[0][0]) + 1
+        raise fail(f"x = {x[k]:.10g} m is {dx[k - 1]:.3g} m after the previous sample; "
+                   f"allowed a spacing >= {SAMPLE_DX_MIN_M:g} m", row_lines[k])
     x = x - x[0]
     length = float(x[-1])
     shapes = data[:, 1:]

@@ -32,7 +32,7 @@ from .errors import DataFileError, ParameterError, check_choice, check_int, chec
 __all__ = [
     "LEVELS_M", "PSD_SHAPES", "RoughnessProfile", "SpectralSum", "zero_profile", "psd",
     "synthetic_profile", "profile_from_csv", "read_profile_csv", "write_profile_csv",
-    "make_profile", "smootherstep",
+    "FILE_POINTS_MAX", "make_profile", "smootherstep",
 ]
 
 #: Peak ``|z_r|`` [m] over the stretch the train runs on, per named level (paper section 4:
@@ -46,6 +46,22 @@ LEVEL_FILE = "file"
 #: (the paper's levels are 2.1 to 6.1 mm against a 10 mm nominal gap); a peak beyond 0.1 m is
 #: almost surely a file written in mm (1000x) or corrupt, and would only end in a closed gap.
 FILE_PEAK_MAX_M = 0.1
+
+#: Most data points of a roughness file: 1 cm spacing over 2 km, 25 cm over 50 km, where a
+#: run covers a few hundred metres. The file is parsed in Python and splined through every
+#: point: 10 million points took minutes and 5.5 GB with nothing printed; 1 million took 13 s
+#: to read on the shared 2-core machine, this limit 3 s at most, and the file beyond it is
+#: refused at its first extra point.
+FILE_POINTS_MAX = 200_000
+#: [m] the range of a file's x_m and the least spacing of its points: a spline through points
+#: 1e-300 m apart, or over x of 1e300 m, overflows (scipy warned and the profile was NaN);
+#: 10,000 km and a micrometre are far beyond any measured track
+FILE_X_MAX_M = 1e7
+FILE_DX_MIN_M = 1e-6
+#: [m] the largest |z_m| of a file (as given it must stay within FILE_PEAK_MAX_M; a file
+#: rescaled by a level may be in any unit up to nanometres): the spline of values near 1e308
+#: overflows
+FILE_Z_MAX_M = 1e9
 
 #: FRA PSD break frequencies [cycles/m] and the frequency above which "fra-white" is flat.
 #: FRA_WHITE_ABOVE is calibrated (docs/model.md, "Calibration"): 0.18 cycles/m (white below
@@ -659,12 +675,18 @@ def read_profile_csv(path) -> tuple[np.ndarray, np.ndarray]:
     name = os.fspath(path)
     where = f"roughness file {name}"
     try:
-        with open(name, encoding="utf-8") as fh:
-            lines = fh.read().splitlines()
+        # line by line, so that memory stays bounded and a file beyond the limit is refused
+        # at its first extra point; utf-8-sig: a byte order mark (spreadsheet exports) is
+        # no part of the first line
+        with open(name, encoding="utf-8-sig") as fh:
+            return _parse_profile_lines(fh, where)
     except FileNotFoundError:
         raise DataFileError(f"{where}: not found") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise DataFileError(f"{where}: cannot be read ({exc.__class__.__name__})") from None
+
+
+def _parse_profile_lines(lines, where):
     xs: list[float] = []
     zs: list[float] = []
     seen_row = False
@@ -692,6 +714,21 @@ def read_profile_csv(path) -> tuple[np.ndarray, np.ndarray]:
         if xs and not vals[0] > xs[-1]:
             raise DataFileError(f"{where}: line {lineno}: x_m = {vals[0]:g} does not increase "
                                 f"(previous x_m = {xs[-1]:g})")
+        if not abs(vals[1]) <= FILE_Z_MAX_M:
+            raise DataFileError(f"{where}: line {lineno}: z_m = {vals[1]:g} m is out of range; "
+                                f"allowed [-{FILE_Z_MAX_M:g}, {FILE_Z_MAX_M:g}] m (as given at "
+                                f"most {FILE_PEAK_MAX_M:g} m)")
+        if not abs(vals[0]) <= FILE_X_MAX_M:
+            raise DataFileError(f"{where}: line {lineno}: x_m = {vals[0]:g} m is out of range; "
+                                f"allowed [-{FILE_X_MAX_M:g}, {FILE_X_MAX_M:g}] m")
+        if xs and vals[0] - xs[-1] < FILE_DX_MIN_M:
+            raise DataFileError(f"{where}: line {lineno}: x_m = {vals[0]:.10g} is "
+                                f"{vals[0] - xs[-1]:.3g} m after the previous point; allowed a "
+                                f"spacing >= {FILE_DX_MIN_M:g} m")
+        if len(xs) == FILE_POINTS_MAX:
+            raise DataFileError(f"{where}: line {lineno}: more than {FILE_POINTS_MAX:,} data "
+                                f"points; allowed at most {FILE_POINTS_MAX:,} (cut it to the "
+                                f"run's stretch or resample it)")
         xs.append(vals[0])
         zs.append(vals[1])
     if len(xs) < 4:

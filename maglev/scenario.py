@@ -13,6 +13,7 @@ bounce, 0.64 Hz, damping ratio about 0.3) decays by e^-5 in 3 s, the time left a
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -27,6 +28,11 @@ from .roughness import run_profile
 LEAD_IN_TIME_S = 4.0
 LEAD_IN_MIN_M = 40.0
 FADE_FRACTION = 0.25
+#: [s] the longest run: 1,000,000 samples of 1 ms (the reference's default sample period,
+#: jacobi's step; the fixed-step runs allow 1,000,000 steps). A crawling train is refused
+#: with the speed that covers its stretch in this time: at 1e-6 km/h the baseline would have
+#: run 1.1e12 s, and the run's arrays would have taken 179 GiB
+RUN_TIME_MAX_S = 1000.0
 
 
 @dataclass
@@ -99,8 +105,37 @@ class Scenario:
         return self.line.static_midspan_envelope(self.offsets, self.magnet_forces_static(), xf)
 
 
-def build(cfg: dict) -> Scenario:
-    """Resolve a configuration (see :mod:`maglev.config`) into a :class:`Scenario`."""
+def _check_run_time(V: float, lead_in_cfg: float, rest_m: float) -> None:
+    """Refuse a speed ``V`` [m/s] at which the run (lead-in, then ``rest_m``: the girders, the
+    lead-out and the train's length) lasts beyond :data:`RUN_TIME_MAX_S`, naming the lowest
+    speed that fits (with an automatic lead-in, ``max(40 m, 4 s of travel)``, at that speed)."""
+    lead_in = lead_in_cfg or max(LEAD_IN_MIN_M, V * LEAD_IN_TIME_S)
+    t_run = (lead_in + rest_m) / V
+    if t_run <= RUN_TIME_MAX_S:
+        return
+    if lead_in_cfg:
+        v_min = (lead_in_cfg + rest_m) / RUN_TIME_MAX_S
+    else:
+        v_min = (LEAD_IN_MIN_M + rest_m) / RUN_TIME_MAX_S
+        if v_min * LEAD_IN_TIME_S > LEAD_IN_MIN_M:      # the lead-in grows with the speed
+            v_min = rest_m / (RUN_TIME_MAX_S - LEAD_IN_TIME_S)
+    kmh = v_min * 3.6
+    digits = 10 ** (math.floor(math.log10(kmh)) - 2)
+    kmh = math.ceil(kmh / digits * (1 - 1e-12)) * digits         # 3 digits, rounded up
+    raise ParameterError(
+        f"train.speed_kmh = {V * 3.6:g} km/h is too slow for the run: {lead_in + rest_m:.1f} m "
+        f"(lead-in, girders, lead-out and the train) would take {t_run:.3g} s; allowed >= "
+        f"{kmh:.3g} km/h on this line (a run lasts at most {RUN_TIME_MAX_S:g} s, 1,000,000 "
+        f"samples of 1 ms)")
+
+
+def build(cfg: dict, *, standing: bool = False) -> Scenario:
+    """Resolve a configuration (see :mod:`maglev.config`) into a :class:`Scenario`.
+
+    ``standing=True``: a train that stands for an analysis (the frozen loops of
+    :mod:`orchestrator.stability`, at a creeping speed), not a run; its run time is not
+    bounded by :data:`RUN_TIME_MAX_S`.
+    """
     from .config import resolve
     resolve(cfg)
     t, g, r, c = cfg["train"], cfg["guideway"], cfg["roughness"], cfg["controller"]
@@ -118,6 +153,8 @@ def build(cfg: dict) -> Scenario:
     if lead_in < 10.0:
         raise ParameterError(f"guideway.lead_in_m = {lead_in:g} m is too short; allowed >= 10 m (0 = auto)")
     lead_out = g["lead_out_m"]
+    if not standing:
+        _check_run_time(V, g["lead_in_m"], line.total_length + lead_out + train.length_m)
     off = train.magnet_offsets()
     off = off - off.max()
     x0 = -lead_in

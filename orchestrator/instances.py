@@ -368,8 +368,6 @@ class FMUInstance:
         ptr = buf.ctypes.data_as(ctypes.POINTER(ctypes.c_double))
         comp, c_set, c_get = self._comp, self._c_set, self._c_get
 
-        isfinite = math.isfinite
-
         def setter(values):
             buf[:n] = values
             self.calls += 1
@@ -383,9 +381,9 @@ class FMUInstance:
             if status > 1:
                 self._transfer_failed("fmi2GetReal", names, status)
             v = buf[:n].copy()
-            # one dot product tells all values are finite (a NaN or inf makes it non-finite;
-            # values beyond 1e154 overflow it and are then checked one by one)
-            if not isfinite(v.dot(v)):
+            # the largest and the smallest tell all values are usable (a NaN propagates to
+            # both; a product or a sum of the values could overflow, and numpy would warn)
+            if not (-VALUE_MAX <= v.min() and v.max() <= VALUE_MAX):
                 _check_finite(self.name, self.t, names, v)
             return v
 
@@ -459,13 +457,24 @@ class FMUInstance:
 _STATUS = {1: "warning", 2: "discard", 3: "error", 4: "fatal", 5: "pending"}
 
 
+#: the largest magnitude of a value an FMU may give: no signal of the model comes near it
+#: (forces 1e5 N, their rates 1e8 N/s), and its square stays finite; beyond it (a controller
+#: FMU returning 1e300) the next FMU's arithmetic overflows
+VALUE_MAX = 1e150
+
+
 def _check_finite(instance: str, t: float, names, values) -> None:
-    """Raise StepError naming the first variable of ``names`` whose value is NaN or inf."""
-    bad = np.nonzero(~np.isfinite(values))[0]
+    """Raise StepError naming the first variable of ``names`` whose value is NaN, inf or
+    beyond :data:`VALUE_MAX` in magnitude."""
+    v = np.asarray(values, dtype=float)
+    bad = np.nonzero(~(np.abs(np.nan_to_num(v, nan=np.inf)) <= VALUE_MAX))[0]
     if bad.size:
         i = int(bad[0])
         more = f" (and {bad.size - 1} more)" if bad.size > 1 else ""
-        raise StepError(instance, t, f"{names[i]} = {float(values[i])!r} is not finite{more}")
+        x = float(v[i])
+        why = ("is not finite" if not np.isfinite(x) else
+               f"is not finite in practice (beyond {VALUE_MAX:g} in magnitude)")
+        raise StepError(instance, t, f"{names[i]} = {x:.6g} {why}{more}")
 
 
 _INT32 = (-2 ** 31, 2 ** 31 - 1)
@@ -566,7 +575,7 @@ class ComponentInstance:
         def getter():
             self.calls += 1
             v = c.output_vector()[out_idx].copy()
-            if not math.isfinite(v.dot(v)):
+            if not (-VALUE_MAX <= v.min() and v.max() <= VALUE_MAX):
                 _check_finite(self.name, self.t, names, v)
             return v
 

@@ -46,7 +46,8 @@ def check_step(sc, method: str, h: float, controller_period: float = 0.0) -> int
     t_end = sc.t_end
     n = int(math.floor(t_end / h + 1e-9))
     if n > MAX_STEPS:
-        raise ParameterError(f"--step / cosim.step_s = {h:g} s would take {n:,} steps for the "
+        count = f"{n:,}" if n < 10 ** 15 else f"{float(n):.4g}"    # not 300 digits
+        raise ParameterError(f"--step / cosim.step_s = {h:g} s would take {count} steps for the "
                              f"{t_end:.4g} s run; allowed at most {MAX_STEPS:,} steps "
                              f"(a step >= {t_end / MAX_STEPS:.3g} s)")
     if n < 1:

@@ -284,8 +284,10 @@ def perturbation_norms(master, n_steps: int, seed: int = 0, n_sub: int = 1):
                     out.append(snap.vector())
             except (StepError, SimulationError) as e:
                 # a perturbation grown until a gap left its range, or a value overflowed:
-                # the growth is read from the steps before
-                if isinstance(e, StepError) and "is not finite" not in e.cause:
+                # the growth is read from the steps before. Not so a value that is not
+                # finite without any perturbation: the FMU returned it, nothing grew
+                if isinstance(e, StepError) and ("is not finite" not in e.cause
+                                                 or not delta.any()):
                     raise
             runs.append(out)
     finally:
@@ -413,7 +415,7 @@ class Loop:
             raise ConfigError("a foreign controller FMU is analysed through FMI only")
         if self.mode == "fmi" and fmus is None:
             raise ConfigError("the FMI analysis needs the built FMUs (fmus=...)")
-        sc = scenario.build(self.cfg)
+        sc = scenario.build(self.cfg, standing=loop in LOOPS)
         self.position = None
         if loop == "car-guideway":
             self.position = default_position(sc) if position is None else float(position)
@@ -759,6 +761,11 @@ def cmd_stability(args) -> int:
 
 #: the cache of the checks of ``run --step`` (in the FMUs' folder): growth by loop, method, step
 CHECK_CACHE = "stability-check-cache.json"
+#: the most iterations per step of ``iterative`` that the check of ``run --step`` runs: its
+#: cost grows with them (at 6 ms on the shared 2-core machine: gauss-seidel 2 s, iterative
+#: at the default 10 iterations 21 s, at 40 iterations 87 s, at 1000 it took minutes);
+#: beyond it the check is skipped with a note
+CHECK_MAX_ITERATIONS = 10
 
 
 def _check_key(cfg, loop, method, h, fmus) -> str:
@@ -774,7 +781,11 @@ def _check_key(cfg, loop, method, h, fmus) -> str:
 def check_step_stability(cfg, method: str, h: float, *, fmus, controller_fmu=None,
                          cache_dir=None) -> str | None:
     """The warning of ``run --step``: one line if the step ``h`` is unstable for ``method``
-    in the car-controller loop or for the moving train on the girders, else None.
+    in the car-controller loop or for the moving train on the girders, else None; or one
+    ``note:`` line when the check is not made: ``iterative`` beyond
+    :data:`CHECK_MAX_ITERATIONS` iterations per step, or an FMU that returns a value that is
+    not finite in the unperturbed co-simulation (no sign of instability: the run meets it
+    and says so).
 
     Through FMI only (the run's FMUs, so a foreign controller is checked the same way and no
     design is repeated in process): the growth per step of a perturbation in each loop at ``h``
@@ -785,16 +796,23 @@ def check_step_stability(cfg, method: str, h: float, *, fmus, controller_fmu=Non
     """
     from pathlib import Path
 
+    from .instances import StepError
     from .keys import read_cache, write_cache
 
+    n_it = int(cfg["cosim"]["max_iterations"])
+    if method == "iterative" and n_it > CHECK_MAX_ITERATIONS:
+        return (f"note: --step {h:g} s is not checked for stability: the check would repeat "
+                f"each step of iterative cosim.max_iterations = {n_it} times, and it runs up "
+                f"to {CHECK_MAX_ITERATIONS} (python -m orchestrator stability --method "
+                f"iterative computes the limit)")
     cache, path = {}, None
     if cache_dir is not None:
         path = Path(cache_dir) / CHECK_CACHE
         cache = read_cache(path)
-    found = []
+    found, notes = [], []
     changed = False
     for loop in ("car-controller", "moving"):
-        if loop == "moving" and (cfg["guideway"]["rigid"] or found):
+        if loop == "moving" and (cfg["guideway"]["rigid"] or found or notes):
             continue
         key = _check_key(cfg, loop, method, h, fmus)
         g = cache.get(key)
@@ -807,6 +825,13 @@ def check_step_stability(cfg, method: str, h: float, *, fmus, controller_fmu=Non
                     L.close()
             except Interrupted:
                 raise
+            except StepError as e:
+                if "is not finite" in e.cause:
+                    # the unperturbed co-simulation met it: the FMU returned it, nothing grew
+                    notes.append(f"note: the stability check of --step {h:g} s stopped in "
+                                 f"the {loop} loop: {e} (the FMU returned it without any "
+                                 f"perturbation, no sign of an unstable step)")
+                continue
             except Exception:
                 # an FMU that fails here fails the run too, which says why: no warning
                 continue
@@ -819,6 +844,8 @@ def check_step_stability(cfg, method: str, h: float, *, fmus, controller_fmu=Non
             found.append(f"{what} (a perturbation grows {how})")
     if changed and path is not None:
         write_cache(path, cache)
+    if notes:
+        return notes[0]
     if not found:
         return None
     return (f"warning: --step {h:g} s is beyond the largest stable step of {method} for "
