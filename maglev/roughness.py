@@ -716,8 +716,9 @@ def _parse_profile_lines(lines, where):
                                 f"(previous x_m = {xs[-1]:g})")
         if not abs(vals[1]) <= FILE_Z_MAX_M:
             raise DataFileError(f"{where}: line {lineno}: z_m = {vals[1]:g} m is out of range; "
-                                f"allowed [-{FILE_Z_MAX_M:g}, {FILE_Z_MAX_M:g}] m (as given at "
-                                f"most {FILE_PEAK_MAX_M:g} m)")
+                                f"allowed <= {FILE_PEAK_MAX_M:g} m as given, |z_m| <= "
+                                f"{FILE_Z_MAX_M:g} m with roughness.level set to rescale it "
+                                f"(z_m is in metres)")
         if not abs(vals[0]) <= FILE_X_MAX_M:
             raise DataFileError(f"{where}: line {lineno}: x_m = {vals[0]:g} m is out of range; "
                                 f"allowed [-{FILE_X_MAX_M:g}, {FILE_X_MAX_M:g}] m")

@@ -156,7 +156,7 @@ def test_a_controller_returning_huge_voltages(tmp_path, fmus, huge_fmu, value):
 @pytest.mark.parametrize("rows, words", [
     ([(-200, 0), (0, 1e-3), (1e-300, 0), (100, 1e-3), (300, 0)], ("line 4", "spacing >= 1e-06 m")),
     ([(-1e300, 0), (0, 1e-3), (100, 0), (1e300, 1e-3)], ("line 2", "x_m = -1e+300 m is out of range")),
-    ([(-200, 1.7e308), (0, -1.7e308), (100, 1.7e308), (300, 0)], ("line 2", "z_m = 1.7e+308 m")),
+    ([(-200, 1.7e308), (0, -1.7e308), (100, 1.7e308), (300, 0)], ("line 2", "z_m = 1.7e+308 m is out of range")),
 ])
 def test_roughness_files_whose_spline_overflows_are_refused(tmp_path, rows, words):
     """Points 1e-300 m apart, x of 1e300 m, z near the largest double: scipy's spline
