@@ -294,7 +294,18 @@ def perturbation_norms(master, n_steps: int, seed: int = 0, n_sub: int = 1):
         snap.restore(s0)
         snap.free(s0)
     n = min(len(runs[0]), len(runs[1]))
-    return np.array([np.linalg.norm((runs[1][k] - runs[0][k]) / d) for k in range(n)])
+    return np.array([_norm((runs[1][k] - runs[0][k]) / d) for k in range(n)])
+
+
+def _norm(v) -> float:
+    """The 2-norm of ``v`` scaled by its largest entry first: a perturbation grown to 1e156
+    (an unstable step, before a value leaves the usable range) squares beyond the largest
+    double, where ``np.linalg.norm`` gives inf with a RuntimeWarning."""
+    m = float(np.abs(v).max()) if v.size else 0.0
+    if m == 0.0 or not math.isfinite(m):
+        return m
+    w = v / m
+    return m * math.sqrt(float(w.dot(w)))
 
 
 def growth_rate(norms, first: int, last: int) -> float:

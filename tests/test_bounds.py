@@ -230,3 +230,18 @@ def test_a_modal_file_with_a_bom_is_read(tmp_path):
     a, b = read_modes_file(f), read_modes_file(g)
     s = np.linspace(0.0, 25.0, 26)
     assert np.array_equal(a.phi(s), b.phi(s)) and np.array_equal(a.omega, b.omega)
+
+
+def test_a_perturbation_grown_huge_gives_no_runtime_warning(fmus):
+    """At 0.1 s jacobi's car-controller loop grows a perturbation by orders of magnitude per
+    step, up to 1e156 in the scaled norm before a value leaves the usable range: its norm
+    squared overflowed in np.linalg.norm (a RuntimeWarning on the user's terminal). The check
+    warns, and nothing else is said."""
+    assert st._norm(np.array([1e156, -1e156, 1.0])) == pytest.approx(1e156 * 2 ** 0.5)
+    assert st._norm(np.zeros(3)) == 0.0
+    cfg = config.load(None, SHORT)
+    with warnings.catch_warnings(record=True) as seen:
+        warnings.simplefilter("always")
+        line = st.check_step_stability(cfg, "jacobi", 0.1, fmus=fmus)
+    assert [str(w.message) for w in seen if issubclass(w.category, RuntimeWarning)] == []
+    assert line.startswith("warning: --step 0.1 s is beyond the largest stable step of jacobi")
