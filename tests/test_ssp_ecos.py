@@ -69,6 +69,10 @@ def run_ecos(spec: dict, tmp_path: Path) -> dict:
     spec_file, out_file = tmp_path / "ecos_spec.json", tmp_path / "ecos_out.json"
     spec_file.write_text(json.dumps(spec))
     env = dict(os.environ)
+    # Ecos unpacks the package into an ecos_ssp_* folder of the temporary folder and leaves
+    # it there (measured: 3 MB a run): the test's own
+    (tmp_path / "tmp").mkdir(exist_ok=True)
+    env["TMPDIR"] = str(tmp_path / "tmp")
     env["LD_LIBRARY_PATH"] = os.pathsep.join(
         [str(lib)] + [p for p in env.get("LD_LIBRARY_PATH", "").split(os.pathsep) if p])
     r = subprocess.run([sys.executable, str(RUNNER), str(spec_file), str(out_file)], env=env,
