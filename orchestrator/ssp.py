@@ -172,6 +172,21 @@ def _units_element(tag_prefix: str, parent, units) -> None:
         ET.SubElement(unit, _q("ssc", "BaseUnit"), {k: str(v) for k, v in UNITS[u].items()})
 
 
+def annotation_step(sc, step_size: float | None = None) -> float:
+    """The step of the OSP annotation [s]: ``step_size``, else ``cosim.step_s``, else
+    :data:`DEFAULT_STEP`; refused (ParameterError) unless it gives the run as a fixed-step
+    run would (:func:`orchestrator.run.check_step`: at most 1,000,000 steps, the last whole
+    one past the girders; 1e-300 s used to be written as it was)."""
+    from .run import check_step
+
+    cfg_step = float(sc.config.get("cosim", {}).get("step_s", 0.0) or 0.0)
+    h = float(step_size or cfg_step or DEFAULT_STEP)
+    if not (h > 0 and math.isfinite(h)):
+        raise ParameterError(f"step_size = {step_size!r} s must be > 0")
+    check_step(sc, "jacobi", h)
+    return h
+
+
 def build_ssd(sc, fmu_files: dict, *, step_size: float | None = None,
               name: str = "MaglevTrainOnGuideway") -> ET.ElementTree:
     """The SystemStructureDescription of the run as an ElementTree (nothing written).
@@ -189,10 +204,7 @@ def build_ssd(sc, fmu_files: dict, *, step_size: float | None = None,
         Name of the system structure and of its system.
     """
     table = component_table(sc)
-    cfg_step = float(sc.config.get("cosim", {}).get("step_s", 0.0) or 0.0)
-    h = float(step_size or cfg_step or DEFAULT_STEP)
-    if not (h > 0 and math.isfinite(h)):
-        raise ParameterError(f"step_size = {step_size!r} s must be > 0")
+    h = annotation_step(sc, step_size)
     t_end = float(sc.t_end)
 
     root = ET.Element(_q("ssd", "SystemStructureDescription"), {
@@ -351,6 +363,7 @@ def cmd_export_ssp(args) -> int:
         raise ConfigError("--fmus is empty; give the folder of the built FMUs")
     folder = Path(fmus_arg)
     sc = scenario.build(cfg)                 # light: which FMUs the system needs
+    annotation_step(sc)                      # before any building
     kinds = {kind for _, kind, _ in component_table(sc)}
     needed = [k for k in FMUS if k in kinds]           # (a foreign controller is no build's)
     if stale_fmus(folder, needed):

@@ -245,3 +245,13 @@ def test_a_perturbation_grown_huge_gives_no_runtime_warning(fmus):
         line = st.check_step_stability(cfg, "jacobi", 0.1, fmus=fmus)
     assert [str(w.message) for w in seen if issubclass(w.category, RuntimeWarning)] == []
     assert line.startswith("warning: --step 0.1 s is beyond the largest stable step of jacobi")
+
+
+def test_export_ssp_refuses_a_step_that_cannot_give_the_run(tmp_path):
+    """cosim.step_s = 1e-300 s went into the OSP annotation as it was (a host would take
+    9.9e300 steps); refused like run's step, before any FMU is built, one line."""
+    line = refused(cli("export-ssp", "--set", "cosim.step_s=1e-300", "--fmus", tmp_path / "f",
+                       "--out", tmp_path / "s.ssp"), "cosim.step_s = 1e-300 s",
+                   "9.914e+300 steps", "at most 1,000,000")
+    assert len(line) < 200
+    assert not (tmp_path / "f").exists() and not (tmp_path / "s.ssp").exists()
