@@ -83,6 +83,10 @@ from .errors import DataFileError, ParameterError, check_int, check_range
 #: stiff span is near 20 kHz (f grows as n^2); far beyond that omega^2 overflows (a 1e300 Hz
 #: mode) and such a mode carries nothing a train can excite.
 MODE_FREQUENCY_MAX_HZ = 1e5
+#: Lowest mode frequency a modal-data file may give [Hz]: a period of 17 minutes, far below any
+#: girder's first mode (Hz); at 1e-300 Hz omega^2 underflows to zero and the modal stiffness
+#: divides by it (numpy warned, the deflections were NaN).
+MODE_FREQUENCY_MIN_HZ = 1e-3
 
 __all__ = [
     "ModeSet",
@@ -632,10 +636,11 @@ def read_modes_file(path, span_m=None, n_spans=None, mass_per_length=None) -> Mo
             if bad.size:
                 raise fail(f"frequency of {header[1 + bad[0]]} = {freq[bad[0]]:g} Hz "
                            "must be > 0", lineno)
-            bad = np.nonzero(freq > MODE_FREQUENCY_MAX_HZ)[0]
+            bad = np.nonzero((freq > MODE_FREQUENCY_MAX_HZ) | (freq < MODE_FREQUENCY_MIN_HZ))[0]
             if bad.size:
                 raise fail(f"frequency of {header[1 + bad[0]]} = {freq[bad[0]]:g} Hz is out of "
-                           f"range; allowed (0, {MODE_FREQUENCY_MAX_HZ:g}] Hz", lineno)
+                           f"range; allowed [{MODE_FREQUENCY_MIN_HZ:g}, "
+                           f"{MODE_FREQUENCY_MAX_HZ:g}] Hz", lineno)
             continue
         rows.append([number(f, lineno, "value") for f in fields])
         row_lines.append(lineno)

@@ -255,3 +255,16 @@ def test_export_ssp_refuses_a_step_that_cannot_give_the_run(tmp_path):
                    "9.914e+300 steps", "at most 1,000,000")
     assert len(line) < 200
     assert not (tmp_path / "f").exists() and not (tmp_path / "s.ssp").exists()
+
+
+def test_a_mode_too_slow_is_refused(tmp_path):
+    """A mode of 1e-300 Hz: omega^2 underflowed to zero and the modal stiffness divided by it
+    (numpy's RuntimeWarnings, NaN deflections); refused with the range, exit 2."""
+    f = _modal_file(tmp_path)
+    lines = f.read_text().splitlines()
+    i = next(k for k, ln in enumerate(lines) if ln.startswith("frequency_hz"))
+    lines[i] = "frequency_hz,1e-300," + ",".join(lines[i].split(",")[2:])
+    f.write_text("\n".join(lines) + "\n")
+    refused(cli("reference", "--set", f"guideway.modes_file='{f}'", *sum(
+        (["--set", s] for s in SHORT), []), "--out", tmp_path / "o"),
+        "m.csv", f"line {i + 1}", "mode_1 = 1e-300 Hz is out of range; allowed [0.001, 100000] Hz")

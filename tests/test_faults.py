@@ -439,7 +439,7 @@ def test_modal_data_that_cannot_work(tmp_path):
     hot = lines.copy()
     hot[i] = "frequency_hz,1e300," + ",".join(lines[i].split(",")[2:])
     (tmp_path / "hot.csv").write_text("\n".join(hot) + "\n")
-    with pytest.raises(DataFileError, match=r"1e\+300 Hz is out of range; allowed \(0, 100000\] Hz"):
+    with pytest.raises(DataFileError, match=r"1e\+300 Hz is out of range; allowed \[0.001, 100000\] Hz"):
         read_modes_file(tmp_path / "hot.csv")
     # shapes given at 1e300: normalised to the same modes (they used to overflow to zero)
     big = lines[: i + 1] + [",".join([r.split(",")[0]] + [f"{1e300 * float(v):.17g}" for v in
