@@ -24,7 +24,7 @@ Three sources of modes, all returned as a :class:`ModeSet`:
 
 Modal-data file format
 ----------------------
-A plain-text CSV file (UTF-8), written by :func:`write_modes_file` and read by
+A plain-text CSV file (UTF-8; a byte order mark at its start is accepted), written by :func:`write_modes_file` and read by
 :func:`read_modes_file`::
 
     # maglev modal data: mass-normalised bending modes of one girder
@@ -45,9 +45,11 @@ A plain-text CSV file (UTF-8), written by :func:`write_modes_file` and read by
 * The first data line is the header: ``x_m`` (or ``x``) followed by one name per mode (the
   names are only used in messages; ``mode_1 ... mode_n`` by convention).
 * The second data line starts with ``frequency_hz`` followed by the natural frequency of each
-  mode [Hz], all > 0. Modes out of ascending order are sorted by frequency.
+  mode [Hz], each in [MODE_FREQUENCY_MIN_HZ, MODE_FREQUENCY_MAX_HZ] (1e-3 .. 1e5 Hz). Modes
+  out of ascending order are sorted by frequency.
 * Every further line is ``x, phi_1(x), ..., phi_n(x)``: the position along the girder [m],
-  strictly increasing, from the girder start to its end, and the shape values. At least 4 rows.
+  strictly increasing by at least SAMPLE_DX_MIN_M (1 um), from the girder start to its end,
+  and the shape values. At least 4 rows.
   If the first ``x`` is not 0 (an export in track coordinates), the samples are shifted so that
   the girder starts at ``s = 0``; the girder length is ``x_last - x_first``.
 * Shapes may be in any scale (displacements from an FE export are fine): each is re-normalised

@@ -659,7 +659,9 @@ def read_profile_csv(path) -> tuple[np.ndarray, np.ndarray]:
 
     Format: one point per line, ``x_m,z_m`` (track coordinate [m], z_r [m] positive
     downward); an optional header line whose entries are not numbers; blank lines and lines
-    starting with '#' (or the part of a line after '#') are ignored.
+    starting with '#' (or the part of a line after '#') are ignored; a UTF-8 byte order mark at
+    the start is accepted. At most :data:`FILE_POINTS_MAX` points, |x_m| <=
+    :data:`FILE_X_MAX_M`, a spacing >= :data:`FILE_DX_MIN_M`, |z_m| <= :data:`FILE_Z_MAX_M`.
 
     Returns
     -------
