@@ -24,7 +24,7 @@ Three sources of modes, all returned as a :class:`ModeSet`:
 
 Modal-data file format
 ----------------------
-A plain-text CSV file (UTF-8), written by :func:`write_modes_file` and read by
+A plain-text CSV file (UTF-8; a byte order mark at its start is accepted), written by :func:`write_modes_file` and read by
 :func:`read_modes_file`::
 
     # maglev modal data: mass-normalised bending modes of one girder
@@ -45,9 +45,11 @@ A plain-text CSV file (UTF-8), written by :func:`write_modes_file` and read by
 * The first data line is the header: ``x_m`` (or ``x``) followed by one name per mode (the
   names are only used in messages; ``mode_1 ... mode_n`` by convention).
 * The second data line starts with ``frequency_hz`` followed by the natural frequency of each
-  mode [Hz], all > 0. Modes out of ascending order are sorted by frequency.
+  mode [Hz], each in [MODE_FREQUENCY_MIN_HZ, MODE_FREQUENCY_MAX_HZ] (1e-3 .. 1e5 Hz). Modes
+  out of ascending order are sorted by frequency.
 * Every further line is ``x, phi_1(x), ..., phi_n(x)``: the position along the girder [m],
-  strictly increasing, from the girder start to its end, and the shape values. At least 4 rows.
+  strictly increasing by at least SAMPLE_DX_MIN_M (1 um), from the girder start to its end,
+  and the shape values. At least 4 rows.
   If the first ``x`` is not 0 (an export in track coordinates), the samples are shifted so that
   the girder starts at ``s = 0``; the girder length is ``x_last - x_first``.
 * Shapes may be in any scale (displacements from an FE export are fine): each is re-normalised
@@ -81,6 +83,10 @@ from .splines import hermite_coefficients
 #: stiff span is near 20 kHz (f grows as n^2); far beyond that omega^2 overflows (a 1e300 Hz
 #: mode) and such a mode carries nothing a train can excite.
 MODE_FREQUENCY_MAX_HZ = 1e5
+#: Lowest mode frequency a modal-data file may give [Hz]: a period of 17 minutes, far below any
+#: girder's first mode (Hz); at 1e-300 Hz omega^2 underflows to zero and the modal stiffness
+#: divides by it (numpy warned, the deflections were NaN).
+MODE_FREQUENCY_MIN_HZ = 1e-3
 
 __all__ = [
     "ModeSet",
@@ -526,6 +532,9 @@ def static_influence(modes: ModeSet, s_load, s_eval) -> np.ndarray:
 # modal-data files
 # --------------------------------------------------------------------------------------------
 
+#: [m] the least spacing of the samples of a modal-data file (a micrometre: far below any
+#: measured or computed shape's)
+SAMPLE_DX_MIN_M = 1e-6
 _KEY_RE = re.compile(r"^#\s*([A-Za-z_][A-Za-z0-9_]*)\s*=\s*(.*?)\s*$")
 _KEYS = ("mass_per_length_kg_m", "span_m", "n_spans")
 
@@ -589,7 +598,8 @@ def read_modes_file(path, span_m=None, n_spans=None, mass_per_length=None) -> Mo
         return v
 
     try:
-        with open(name, encoding="utf-8") as fh:
+        # utf-8-sig: a byte order mark (spreadsheet exports) is no part of the first line
+        with open(name, encoding="utf-8-sig") as fh:
             lines = fh.readlines()
     except OSError as e:
         raise fail(f"cannot be read ({e.strerror or e})") from None
@@ -628,10 +638,11 @@ def read_modes_file(path, span_m=None, n_spans=None, mass_per_length=None) -> Mo
             if bad.size:
                 raise fail(f"frequency of {header[1 + bad[0]]} = {freq[bad[0]]:g} Hz "
                            "must be > 0", lineno)
-            bad = np.nonzero(freq > MODE_FREQUENCY_MAX_HZ)[0]
+            bad = np.nonzero((freq > MODE_FREQUENCY_MAX_HZ) | (freq < MODE_FREQUENCY_MIN_HZ))[0]
             if bad.size:
                 raise fail(f"frequency of {header[1 + bad[0]]} = {freq[bad[0]]:g} Hz is out of "
-                           f"range; allowed (0, {MODE_FREQUENCY_MAX_HZ:g}] Hz", lineno)
+                           f"range; allowed [{MODE_FREQUENCY_MIN_HZ:g}, "
+                           f"{MODE_FREQUENCY_MAX_HZ:g}] Hz", lineno)
             continue
         rows.append([number(f, lineno, "value") for f in fields])
         row_lines.append(lineno)
@@ -648,6 +659,11 @@ def read_modes_file(path, span_m=None, n_spans=None, mass_per_length=None) -> Mo
     if (dx <= 0.0).any():
         k = int(np.nonzero(dx <= 0.0)[0][0]) + 1
         raise fail(f"x = {x[k]:g} m does not increase", row_lines[k])
+    if (dx < SAMPLE_DX_MIN_M).any():
+        # a spline through samples 1e-300 m apart overflows (numpy warned, the shape was NaN)
+        k = int(np.nonzero(dx < SAMPLE_DX_MIN_M)[0][0]) + 1
+        raise fail(f"x = {x[k]:.10g} m is {dx[k - 1]:.3g} m after the previous sample; "
+                   f"allowed a spacing >= {SAMPLE_DX_MIN_M:g} m", row_lines[k])
     x = x - x[0]
     length = float(x[-1])
     shapes = data[:, 1:]

@@ -322,6 +322,7 @@ def test_store_serves_only_a_valid_summary_of_its_own_case(tmp_path):
     (out / "cases" / ks[1] / "summary.json").write_text(json.dumps(contact))
     assert st.get(ks[1])["status"] == "contact"
     s = study.Session(out, need_fmus=False)
+    s.store = st                    # (a session makes its store once its cluster is up)
     case = {"key": ks[0], "engine": "reference", "timeseries": ["energy"], "config": {}}
     for blob in (b"", b"time_s,E_K_J\nabc,1\n", b"h\n1,2,3,4,5,6\n1,2,3\n"):
         (out / "cases" / ks[0] / "energy.csv").write_bytes(blob)
