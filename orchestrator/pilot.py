@@ -135,7 +135,13 @@ def _pilot_gap(sc, h: float, t_end: float, *, fmus, controller_fmu, controller_p
         system.terminate()
     if res.status != "ok" or not np.all(np.isfinite(res.gap)):
         return None
-    return res.gap
+    # the samples on the grid k h (a variable-step execution held at h splits its last
+    # remainder into two half steps, and a sum of steps drifts by rounding)
+    k = np.rint(res.time / h)
+    on = np.abs(res.time - k * h) <= 1e-6 * h
+    g, k = res.gap[on], k[on]
+    n = int(np.argmax(k != np.arange(len(k)))) if np.any(k != np.arange(len(k))) else len(k)
+    return g[:n]
 
 
 def _estimate(g, h0, t_fade, rtol):

@@ -408,7 +408,8 @@ series = [{ label = "both", set = {} }, { label = "rigid", set = { "guideway.rig
         assert not [q for q in files if q.name.startswith(".") or q.stat().st_size == 0], files
         for q in files:
             if q.name == "summary.json":
-                assert json.loads(q.read_text())["status"] == "ok"
+                got = json.loads(q.read_text())
+                assert got["status"] == "ok", got.get("message")
 
 
 # ------------------------------------------------------------------------------ criterion
