@@ -30,6 +30,13 @@ from pathlib import Path
 
 from .errors import ConfigError, ParameterError, check_choice, check_range
 
+#: the longest line: girders, spans per girder, and spans in all (the guideway FMU declares
+#: MAX_SPANS midspan outputs; reading its modelDescription costs about 0.07 ms per variable,
+#: so the count is what a line of 500 simple spans needs, not 500 x 3)
+MAX_GIRDERS = 500
+MAX_SPANS_PER_GIRDER = 3
+MAX_SPANS = 600
+
 # key: (default, type, check[, sentinel]) ; check is (lo, hi[, "open-lo"]) for numbers, a tuple
 # of choices for strings; sentinel is (value, meaning): the one value outside the range that
 # stands for an automatic choice
@@ -44,8 +51,8 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "magnet": ("linear", str, ("linear", "nonlinear")),
     },
     "guideway": {
-        "girders": (6, int, (1, 20)),             # the guideway FMU has 60 midspan outputs
-        "spans_per_girder": (1, int, (1, 3)),
+        "girders": (6, int, (1, MAX_GIRDERS)),    # and girders * spans_per_girder <= MAX_SPANS
+        "spans_per_girder": (1, int, (1, MAX_SPANS_PER_GIRDER)),
         "span_m": (25.0, float, (5.0, 200.0)),
         "deflection_ratio": (1500.0, float, (100.0, 20000.0)),
         "damping_ratio": (0.01, float, (0.0, 0.5)),
@@ -234,6 +241,13 @@ def resolve(cfg: dict) -> dict:
     ``roughness.level`` not set: ``"file"`` (the file as given) when ``roughness.file`` is set,
     else ``"normal"``. ``"file"`` without a file is refused. Idempotent.
     """
+    g = cfg["guideway"]
+    n = g["girders"] * g["spans_per_girder"]
+    if n > MAX_SPANS:
+        raise ConfigError(f"guideway.girders * guideway.spans_per_girder = {g['girders']} * "
+                          f"{g['spans_per_girder']} = {n} spans exceeds {MAX_SPANS} (the guideway "
+                          f"FMU's midspan outputs); allowed girders <= "
+                          f"{MAX_SPANS // g['spans_per_girder']} of {g['spans_per_girder']} spans")
     r = cfg["roughness"]
     if r["level"] == "":
         r["level"] = "file" if r["file"] else "normal"

@@ -47,7 +47,11 @@ class GuidewayLine:
         self.stiffness = self.omega ** 2
         self.damping = 2.0 * self.damping_ratio * self.omega
         self._mid = self.midspan_positions()
-        self._Phi_mid = self.Phi(self._mid) if self.n_q else np.zeros((len(self._mid), 0))
+        # one girder's mode shapes at its midspans (n_spans, n_modes): the girders are
+        # independent, so the line's midspan map is block diagonal (never stored dense: it
+        # would be n_girders^2 n_spans n_modes numbers)
+        self._mid_local = (self.modes.phi_dphi(self.modes.midspan_positions())[0]
+                           if self.n_q else np.zeros((self.n_spans, 0)))
 
     @property
     def rigid(self) -> bool:
@@ -95,7 +99,12 @@ class GuidewayLine:
 
     def midspan_deflection(self, q) -> np.ndarray:
         """Deflection at every span's midspan [m] for modal coordinates ``q`` ((n_q,) or (n_q, k))."""
-        return self._Phi_mid @ q
+        q = np.asarray(q, dtype=float)
+        if self.n_q == 0:
+            return np.zeros((len(self._mid),) + q.shape[1:])
+        Q = q.reshape((self.n_girders, self.n_modes) + q.shape[1:])
+        mid = np.einsum("sl,gl...->gs...", self._mid_local, Q)
+        return mid.reshape((len(self._mid),) + q.shape[1:])
 
     def girder_of_span(self) -> np.ndarray:
         return np.repeat(np.arange(self.n_girders), self.n_spans)
@@ -110,15 +119,27 @@ class GuidewayLine:
         """
         if self.n_q == 0:
             return np.zeros(len(self._mid))
-        env = np.zeros(len(self._mid))
+        ns = self.n_spans
+        env = np.zeros((self.n_girders, ns))
         offsets = np.asarray(offsets)
         forces = np.asarray(forces)
+        nj = len(offsets)
+        # influence of a unit force at s on the midspans of its own girder (n_modes -> spans):
+        # the girders are independent, so each force loads only the girder it stands on
+        infl = self._mid_local / self.modes.omega ** 2
         for chunk in np.array_split(np.asarray(x_front), max(1, len(x_front) // 2000)):
             xs = (chunk[:, None] + offsets[None, :]).ravel()
-            Phi = self.Phi(xs).reshape(len(chunk), len(offsets), -1)
-            Q = np.einsum("kjn,j->nk", Phi, forces) / self.stiffness[:, None]
-            env = np.maximum(env, np.abs(self._Phi_mid @ Q).max(axis=1))
-        return env
+            g, s, on = self.locate(xs)
+            p = self.modes.phi_dphi(np.where(on, s, -1.0))[0]          # 0 off the girders
+            d = (p @ infl.T) * np.tile(forces, len(chunk))[:, None]      # (k nj, ns)
+            # the forces on one girder at one instant add up: one row per (instant, girder)
+            key = np.repeat(np.arange(len(chunk)), nj) * self.n_girders + np.clip(
+                g, 0, self.n_girders - 1)
+            uk, inv = np.unique(key[on], return_inverse=True)
+            tot = np.zeros((uk.size, ns))
+            np.add.at(tot, inv, d[on])
+            np.maximum.at(env, uk % self.n_girders, np.abs(tot))
+        return env.ravel()
 
 
 def build_line(girder, n_girders: int, *, rigid: bool, modes_file: str = "",

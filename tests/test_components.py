@@ -381,8 +381,8 @@ def test_guideway_unused_ports_rigid_and_errors():
     with pytest.raises(SimulationError, match=r"port 7 .*beyond roughness_end = 150"):
         g.do_step(0.011, 1e-3)
     np.testing.assert_array_equal(g.q, q)
-    with pytest.raises(ParameterError, match="exceeds the 60 midspan outputs"):
-        _guideway(girders=21, spans_per_girder=3)
+    with pytest.raises(ParameterError, match=f"exceeds the {MAX_SPANS} midspan outputs"):
+        _guideway(girders=MAX_SPANS // 3 + 1, spans_per_girder=3)
     with pytest.raises(ParameterError, match="unknown parameter 'span_m'"):
         _guideway(span_m=30.0)
     # rigid ground: the surface is the roughness alone

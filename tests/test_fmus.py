@@ -372,11 +372,11 @@ def test_several_instances_in_one_process(unzipped):
 
 
 def test_bad_parameter_fails_initialisation_clearly(unzipped):
-    sl = Slave(unzipped, "guideway", params={"girders": 21, "spans_per_girder": 3})
+    sl = Slave(unzipped, "guideway", params={"girders": 201, "spans_per_girder": 3})
     with pytest.raises(FMICallException):
         sl.s.exitInitializationMode()
     text = " ".join(m for _, m in sl.messages)
-    assert "exceeds the 60 midspan outputs" in text
+    assert "603 spans exceeds the 600 midspan outputs" in text
 
 
 def test_step_beyond_roughness_end_is_discarded(unzipped):

@@ -15,6 +15,9 @@ from .ports import (FADE_DEFAULT, MAX_GIRDERS, MAX_SPANS, MAX_SPANS_PER_GIRDER, 
 #: accuracy, and 10^4 times the round-off of x = x_0 + V t at x ~ 300 m)
 POSITION_MATCH = 1e-10
 _UNUSED_HALF = UNUSED_POSITION / 2          # below it a port is unused
+#: the free girders' reference time moves on when the fastest mode has decayed by e^-REBASE
+#: since it (|c| then stays within e^REBASE of the amplitude at T_ref: no overflow)
+REBASE = 30.0
 
 
 class GuidewayComponent(Component):
@@ -41,6 +44,18 @@ class GuidewayComponent(Component):
     speed V over the step), integrated exactly per mode (vectorised 2x2 blocks). A port beyond
     ``roughness_end`` makes :meth:`do_step` raise :class:`~maglev.errors.SimulationError`
     naming the port and x.
+
+    Cost independent of the line's length: only the girders some port is on at the start or
+    the end of a step (the *active* ones, a handful) are stepped, and the mode shapes are
+    evaluated only at the ports, for the girder each port is on. Every other girder is in free
+    vibration, kept exactly as complex modal amplitudes ``c`` with ``q(t) = Re(c e^(lambda (t
+    - T_ref)))``, ``lambda = -zeta w + i w sqrt(1 - zeta^2)`` (the exact exponential of the
+    mode over any elapsed time), so it costs nothing until it is needed: when a port arrives
+    its ``(q, q')`` are taken from ``c`` at that time, when the last port leaves they go back
+    into ``c``. The midspan outputs of all the free girders are one real product
+    ``[Re c, Im c] @ [Re W; -Im W]`` with ``W = Phi_mid^T e^(lambda (t - T_ref))``, over the
+    girders the train has left (those ahead are exactly at rest), computed when the outputs
+    are read.
     """
 
     MODEL_NAME = "MaglevGuideway"
@@ -101,13 +116,13 @@ class GuidewayComponent(Component):
         from ..roughness import run_profile
 
         p, name = self.params, self.MODEL_NAME
-        ng = check_int(f"{name}.girders", p["girders"], 1, None)
+        ng = check_int(f"{name}.girders", p["girders"], 1, MAX_GIRDERS)
         ns = check_int(f"{name}.spans_per_girder", p["spans_per_girder"], 1, MAX_SPANS_PER_GIRDER)
         if ng * ns > MAX_SPANS:
             raise ParameterError(
                 f"{name}: girders * spans_per_girder = {ng} * {ns} = {ng * ns} spans exceeds the "
-                f"{MAX_SPANS} midspan outputs of this FMU (at most {MAX_GIRDERS} girders of "
-                f"{MAX_SPANS_PER_GIRDER} spans)")
+                f"{MAX_SPANS} midspan outputs of this FMU (at most {MAX_SPANS // ns} girders of "
+                f"{ns} spans)")
         m = p["mass_per_length"]
         girder = GirderParams(span_m=p["span_length"], n_spans=ns,
                               deflection_ratio=p["deflection_ratio"],
@@ -125,23 +140,99 @@ class GuidewayComponent(Component):
                                      file=p["roughness_file"] or None, x_start=x0, x_end=x1,
                                      fade_in_m=p["fade_in_length"], psd_shape=p["roughness_psd"])
         self.x_end = float(x1)
-        nq = self.line.n_q
-        # columns: q, q' (the state), then the step's Q(0) and Q' (one batched product)
-        self._Z = np.zeros((nq, 4))
-        self.zeta = float(girder.damping_ratio)
+        ln = self.line
+        n = ln.n_modes
         self._n_mid = ng * ns
-        self._inv_Lg = 1.0 / self.line.girder_length
-        self._mode_index = np.arange(self.line.n_modes)
-        self._port_rows = np.arange(N_PORTS)[:, None]
+        self._Lg = ln.girder_length
+        self._inv_Lg = 1.0 / ln.girder_length
+        self._ng = ng
+        self._ns = ns
         self._loc = None
+        # the active girders (sorted indices) and their [q, q'] at self.t, (n_act, n, 2)
+        self._act = np.zeros(0, dtype=np.intp)
+        self._Za = np.zeros((0, n, 2))
+        # the free girders' amplitudes [Re c | Im c] (n_girders, 2 n) at T_ref; never changed
+        # in place (a new array on every change), so that a saved state can share it; rows of
+        # girders outside [lo, hi) are zero (never loaded, or loaded and at rest again)
+        self._C = np.zeros((ng, 2 * n))
+        self._T_ref = self.t
+        self._lohi = (0, 0)
+        if n:
+            self._mid_shapes = ln.modes.phi_dphi(ln.modes.midspan_positions())[0].T   # (n, ns)
+        self.zeta = float(girder.damping_ratio)
+        self._set_lambda()
 
-    # mode shapes under the ports: for port k on girder g, the n modes of that girder are the
-    # columns cols[k] = g n + (0..n-1) of the line's Phi; off the girders the shapes are zero
+    def _set_lambda(self):
+        """The modes' eigenvalues lambda = sigma + i w_d for the current damping ratio."""
+        w = self.line.modes.omega if self.line.n_q else np.zeros(0)
+        self._w = np.asarray(w, dtype=float)
+        self._sigma = -self.zeta * self._w
+        self._wd = self._w * np.sqrt(1.0 - self.zeta ** 2)
+        self._lam = self._sigma + 1j * self._wd
+        # T_ref is moved on (and c rescaled) before |e^(lambda (t - T_ref))| leaves
+        # [e^-REBASE, 1], far from overflow and underflow (|c| grows as e^(-sigma (t_free - T_ref)))
+        self._rebase_dt = REBASE / (-self._sigma).max() if self.zeta > 0.0 and w.size else np.inf
+
+    # --- the free girders ----------------------------------------------------------------
+    def _growth(self, t):
+        """e^(lambda (t - T_ref)), (n,) complex."""
+        return np.exp(self._lam * (t - self._T_ref))
+
+    def _free_state(self, idx, t):
+        """(q, q') (len(idx), n) each, of the free girders ``idx`` at time ``t``."""
+        n = self._w.size
+        C = self._C[idx]
+        w = (C[:, :n] + 1j * C[:, n:]) * self._growth(t)
+        return w.real, (self._lam * w).real
+
+    def _encode(self, q, qd, t):
+        """[Re c | Im c] of girders in the state (q, q') at time ``t`` (the inverse of
+        :meth:`_free_state`): c' = q + i (sigma q - q') / w_d is the amplitude at t."""
+        w = (q + 1j * ((self._sigma * q - qd) / self._wd)) / self._growth(t)
+        return np.concatenate([w.real, w.imag], axis=-1)
+
+    def _rebase(self, t):
+        """Move T_ref to ``t``: c <- c e^(lambda (t - T_ref)); amplitudes below 1e-250 (a
+        mode decayed by e^-560 and more) become 0 so that no subnormal numbers slow the
+        products down."""
+        n = self._w.size
+        lo, hi = self._lohi
+        C = self._C.copy()
+        w = (C[lo:hi, :n] + 1j * C[lo:hi, n:]) * self._growth(t)
+        C[lo:hi, :n], C[lo:hi, n:] = w.real, w.imag
+        C[lo:hi][np.abs(C[lo:hi]) < 1e-250] = 0.0
+        self._C, self._T_ref = C, t
+
+    def _regroup(self, need, t):
+        """Make ``need`` (sorted girder indices) the active set at time ``t``: the girders
+        leaving it go into free vibration, those joining it are taken from it."""
+        act, Za = self._act, self._Za
+        keep = np.isin(act, need)
+        join = need[~np.isin(need, act)]
+        C = self._C
+        if join.size or not keep.all():
+            C = C.copy()
+        Z = np.empty((need.size, self._w.size, 2))
+        if keep.any():
+            Z[np.searchsorted(need, act[keep])] = Za[keep]
+        if join.size:
+            q, qd = self._free_state(join, t)
+            k = np.searchsorted(need, join)
+            Z[k, :, 0], Z[k, :, 1] = q, qd
+            C[join] = 0.0
+        if not keep.all():
+            leave = act[~keep]
+            C[leave] = self._encode(Za[~keep, :, 0], Za[~keep, :, 1], t)
+            lo, hi = self._lohi
+            a, b = int(leave[0]), int(leave[-1]) + 1
+            self._lohi = (a, b) if hi == lo else (min(lo, a), max(hi, b))
+        self._C, self._act, self._Za = C, need, Z
+
+    # --- mode shapes under the ports ---------------------------------------------------------
     def _local(self, x):
-        """(P, dP), each (n_ports, n_q), for positions ``x``: row k holds the mode shapes
-        (slopes) of the girder under port k in that girder's columns of the line's modal
-        coordinates, zero elsewhere and off the girders; so ``P q`` is the deflection under
-        the ports and ``P^T F`` the modal force.
+        """(girder, on, p, dp) for the port positions ``x``: the index of the girder under
+        each port (clipped to the line), whether the port is on a girder, and the mode shapes
+        and slopes of that girder there, (n_ports, n), zero for a port off the girders.
 
         Cached for the last positions evaluated: positions within ``POSITION_MATCH`` of them
         reuse the evaluation. In a step the shapes are needed at x and x + V h, for the
@@ -153,23 +244,16 @@ class GuidewayComponent(Component):
             return loc[1]
         ln = self.line
         gi = np.floor(x * self._inv_Lg)
-        s = x - gi * ln.girder_length                 # in [0, L_g): no masking in the shapes
-        on = ((gi >= 0.0) & (gi < ln.n_girders))[:, None]
+        s = x - gi * self._Lg                         # in [0, L_g): no masking in the shapes
+        on = (gi >= 0.0) & (gi < self._ng)
         p, dp = ln.modes.phi_dphi_on(s)
-        p = p * on
-        dp = dp * on
-        gc = np.minimum(np.maximum(gi, 0.0), ln.n_girders - 1.0).astype(np.intp)
-        cols = gc[:, None] * ln.n_modes + self._mode_index
-        P = np.zeros((x.size, ln.n_q))
-        dP = np.zeros((x.size, ln.n_q))
-        rows = self._port_rows[:x.size]
-        P[rows, cols] = p
-        dP[rows, cols] = dp
-        self._loc = (x.copy(), (P, dP))
+        onf = on[:, None]
+        g = np.minimum(np.maximum(gi, 0.0), self._ng - 1.0).astype(np.intp)
+        self._loc = (x.copy(), (g, on, p * onf, dp * onf))
         return self._loc[1]
 
     def _make_step(self, h):
-        w = self.line.omega
+        w = self._w
         n = w.size
         A = np.zeros((n, 2, 2))
         A[:, 0, 1] = 1.0
@@ -181,23 +265,23 @@ class GuidewayComponent(Component):
         # [q, q']+ = Ad [q, q'] + G0 Q0 + G1 Qs per mode: one (2, 4) block on [q, q', Q0, Qs]
         return np.concatenate([Ad, G0, G1], axis=2)
 
+    def _full(self, col):
+        """q (col 0) or q' (col 1) of the whole line at self.t, (n_q,), girder by girder."""
+        n = self._w.size
+        out = self._free_state(np.arange(self._ng), self.t)[col]
+        out[self._act] = self._Za[:, :, col]
+        return out.reshape(self._ng * n)
+
     @property
     def q(self) -> np.ndarray:
-        """Modal coordinates q [sqrt(kg) m] (a view)."""
-        return self._Z[:, 0]
-
-    @q.setter
-    def q(self, value):
-        self._Z[:, 0] = value
+        """Modal coordinates q [sqrt(kg) m] of the whole line at the component's time (a
+        new array)."""
+        return self._full(0) if self.line.n_q else np.zeros(0)
 
     @property
     def qd(self) -> np.ndarray:
-        """Modal velocities q' (a view)."""
-        return self._Z[:, 1]
-
-    @qd.setter
-    def qd(self, value):
-        self._Z[:, 1] = value
+        """Modal velocities q' of the whole line at the component's time (a new array)."""
+        return self._full(1) if self.line.n_q else np.zeros(0)
 
     def _inputs_now(self):
         # the forces along their rates (base class); a port moves at the train speed from where
@@ -217,10 +301,6 @@ class GuidewayComponent(Component):
         pos += (pos > _UNUSED_HALF) * (self.V * dt)
         return u
 
-    def _modal_force(self, x, F):
-        """Q = Phi(x)^T F (n_q,)."""
-        return F @ self._local(x)[0]
-
     def _advance(self, t, h):
         u = self.u
         F, Fr, x = u[0:12], u[12:24], u[24:36]
@@ -232,28 +312,65 @@ class GuidewayComponent(Component):
                 f"the step from t = {t:.6g} s, beyond roughness_end = {self.x_end:g} m")
         if self.line.n_q == 0:
             return
-        Z = self._Z
-        Q0 = Z[:, 2]
-        Q0[:] = self._modal_force(x, F)
-        np.subtract(self._modal_force(x1, F + Fr * h), Q0, out=Z[:, 3])
-        Z[:, 3] /= h
+        g0, on0, p0, _ = self._local(x)
+        g1, on1, p1, _ = self._local(x1)
+        need = np.unique(np.concatenate([g0[on0], g1[on1]]))
+        if t - self._T_ref > self._rebase_dt:
+            self._rebase(t)
+        act = self._act
+        if need.size != act.size or (need != act).any():
+            self._regroup(need, t)
+        Za = self._Za
+        na = need.size
+        if na == 0:
+            return
+        # modal forces per active girder: the ports' one-hot rows select their girder
+        s0 = np.searchsorted(need, g0)
+        s1 = np.searchsorted(need, g1)
+        Q0 = _gather_sum(s0, on0, p0 * F[:, None], na)
+        Q1 = _gather_sum(s1, on1, p1 * (F + Fr * h)[:, None], na)
+        Y = np.empty((na, self._w.size, 4))
+        Y[:, :, 0:2] = Za
+        Y[:, :, 2] = Q0
+        np.subtract(Q1, Q0, out=Y[:, :, 3])
+        Y[:, :, 3] /= h
         M = self._cache.get_or_make(h, self._make_step)
-        Z[:, 0:2] = np.matmul(M, Z[:, :, None])[:, :, 0]
+        self._Za = np.matmul(M, Y[:, :, :, None])[:, :, :, 0]
 
     def _outputs(self):
         x = self.u[24:36]
         out = np.zeros(2 * N_PORTS + MAX_SPANS)
         zr, zs = self.roughness.z_slope_array(x)
-        if self.line.n_q:
-            P, dP = self._local(x)
-            Z = self._Z
-            w = P @ Z[:, 0:2]                   # deflection and its time rate under the ports
-            out[0:12] = w[:, 0] + zr
-            out[12:24] = w[:, 1] + self.V * (dP @ Z[:, 0] + zs)
-            out[24:24 + self._n_mid] = self.line.midspan_deflection(Z[:, 0])
-        else:
+        if not self.line.n_q:
             out[0:12] = zr
             out[12:24] = self.V * zs
+            return out
+        g, on, p, dp = self._local(x)
+        act, Za = self._act, self._Za
+        na = act.size
+        slot = np.minimum(np.searchsorted(act, g), max(na - 1, 0))
+        is_act = on & (act[slot] == g) if na else np.zeros(on.shape, dtype=bool)
+        if na:
+            q, qd = Za[slot, :, 0], Za[slot, :, 1]
+        if not (is_act == on).all():        # a port on a free girder (set there, not stepped)
+            fq, fqd = self._free_state(g, self.t)
+            if na:
+                q, qd = np.where(is_act[:, None], q, fq), np.where(is_act[:, None], qd, fqd)
+            else:
+                q, qd = fq, fqd
+        elif not na:
+            q = qd = np.zeros_like(p)
+        # (p and dp are zero for ports off the girders)
+        out[0:12] = np.einsum("kn,kn->k", p, q) + zr
+        out[12:24] = np.einsum("kn,kn->k", p, qd) + self.V * (np.einsum("kn,kn->k", dp, q) + zs)
+        mid = out[24:24 + self._n_mid].reshape(self._ng, self._ns)
+        lo, hi = self._lohi
+        Phm = self._mid_shapes
+        if hi > lo:
+            W = Phm * self._growth(self.t)[:, None]
+            mid[lo:hi] = self._C[lo:hi] @ np.concatenate([W.real, -W.imag])
+        if na:
+            mid[act] = Za[:, :, 0] @ Phm
         return out
 
     def midspan(self) -> np.ndarray:
@@ -265,22 +382,43 @@ class GuidewayComponent(Component):
             self.V = check_range(f"{self.MODEL_NAME}.speed", value, 0.0, 500.0 / 3.6,
                                  unit="m/s", lo_open=True)
         else:
-            self.zeta = check_range(f"{self.MODEL_NAME}.damping_ratio", value, 0.0, 0.5)
+            zeta = check_range(f"{self.MODEL_NAME}.damping_ratio", value, 0.0, 0.5)
+            if self.line.n_q:
+                # the free girders' amplitudes are those of the old eigenvalues: re-encoded
+                lo, hi = self._lohi
+                idx = np.arange(lo, hi)
+                q, qd = self._free_state(idx, self.t)
+                self.zeta = zeta
+                self._set_lambda()
+                self._T_ref = self.t
+                C = self._C.copy()
+                C[idx] = self._encode(q, qd, self.t)
+                C[self._act] = 0.0
+                self._C = C
+            self.zeta = zeta
+            self._set_lambda()
             self._cache.clear()
         self.params[name] = value
 
     def _state(self):
-        # the shape cache too: a restored instance must reuse exactly what it would have
-        return {"q": self.q.copy(), "qd": self.qd.copy(), "V": self.V, "zeta": self.zeta,
-                "loc": self._loc}
+        # the shape cache too: a restored instance must reuse exactly what it would have;
+        # _C, _act and the cache are never changed in place (shared, not copied)
+        return {"Za": self._Za, "act": self._act, "C": self._C, "T_ref": self._T_ref,
+                "lohi": self._lohi, "V": self.V, "zeta": self.zeta, "loc": self._loc}
 
     def _restore(self, s):
-        self.q = np.array(s["q"], dtype=float)
-        self.qd = np.array(s["qd"], dtype=float)
+        self._Za, self._act, self._C = s["Za"], s["act"], s["C"]
+        self._T_ref, self._lohi = s["T_ref"], s["lohi"]
         self._loc = s["loc"]
         self.V = s["V"]
         if s["zeta"] != self.zeta:
             self.zeta = s["zeta"]
             self.params["damping_ratio"] = s["zeta"]
+            self._set_lambda()
             self._cache.clear()
 
+
+def _gather_sum(slot, on, rows, na):
+    """sum over the ports on each active girder of their rows: (na, n) from (n_ports, n)."""
+    O = (slot[None, :] == np.arange(na)[:, None]) & on[None, :]
+    return O.astype(float) @ rows

@@ -9,14 +9,17 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .. import config as _config
 from ..errors import ParameterError, check_choice, check_int, check_range
 from ..parameters import LOAD_CASES, OperatingPoint, VehicleParams
 
 N_MAGNETS = 3                 #: magnets per car
 N_PORTS = 12                  #: magnet ports of the guideway (4 cars x 3 magnets)
-MAX_GIRDERS = 20              #: build-time maximum of girders with midspan outputs ...
-MAX_SPANS_PER_GIRDER = 3      #: ... and of spans per girder
-MAX_SPANS = 60                #: midspan outputs of the guideway (girders * spans <= 60)
+# build-time maxima of girders, spans per girder and spans (the guideway's midspan outputs:
+# girders * spans <= MAX_SPANS), from the configuration's ranges
+MAX_GIRDERS = _config.MAX_GIRDERS
+MAX_SPANS_PER_GIRDER = _config.MAX_SPANS_PER_GIRDER
+MAX_SPANS = _config.MAX_SPANS
 UNUSED_POSITION = -1.0e6      #: position of an unused guideway port [m] (zero surface, no force)
 MAGNET_MODELS = ("linear", "nonlinear")   #: the vehicle's ``magnet`` parameter
 

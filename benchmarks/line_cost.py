@@ -1,0 +1,101 @@
+"""Benchmark of the co-simulation's cost per step against the length of the line (not a test).
+
+For each number of girders, the baseline (2 cars, 25 m simple spans, normal roughness,
+110 km/h) is run through the FMUs with one fixed-step method (default gauss-seidel at 4 ms)
+over the same simulated time (default 10 s: lead-in and the first girders, the same work on
+every line but the girders' count), the runs of all line lengths interleaved, ``--repeat``
+times. Printed per line: steps, CPU microseconds per step of the stepping loop (min and
+median over the repeats; ``time.process_time``, the loop alone, the FMUs' loading excluded)
+and the ratio of the median to the first line's. ``--full N`` also runs the whole line of N
+girders once (the per-step cost with every girder behind the train vibrating) and prints its
+peak memory (``ru_maxrss`` of this process: the FMUs and the recorded signals included).
+
+Usage: ``python benchmarks/line_cost.py [--girders 1,6,20,200,500] [--repeat 5] [--t-end 10]
+[--method gauss-seidel] [--step 0.004] [--fmus build/fmus] [--full 500]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+
+for _v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_v, "1")
+
+import resource
+import statistics
+import subprocess
+import time
+from pathlib import Path
+
+from maglev import config, scenario
+from orchestrator.build import fmu_paths
+from orchestrator.master import make_master
+from orchestrator.run import method_options
+from orchestrator.system import CosimSystem
+
+
+def loop_cost(n_girders: int, fmus: dict, method: str, step: float, t_end: float | None):
+    """(steps, CPU seconds of the loop, simulated seconds) of one run."""
+    cfg = config.load(None, [f"guideway.girders={n_girders}"])
+    sc = scenario.build(cfg)
+    t1 = sc.t_end if t_end is None else min(t_end, sc.t_end)
+    system = CosimSystem(sc, fmus)
+    try:
+        m = make_master(method, system, step, **method_options(method, cfg["cosim"]))
+        c0 = time.process_time()
+        res = m.run(t1)
+        cpu = time.process_time() - c0
+    finally:
+        system.terminate()
+    if res.status != "ok":
+        raise SystemExit(f"{n_girders} girders: {res.status}: {res.message}")
+    return m.n_steps, cpu, t1
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--girders", default="1,6,20,200,500")
+    ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--t-end", type=float, default=10.0)
+    ap.add_argument("--method", default="gauss-seidel")
+    ap.add_argument("--step", type=float, default=0.004)
+    ap.add_argument("--fmus", default="build/fmus")
+    ap.add_argument("--full", type=int, default=0,
+                    help="also run the whole line of this many girders once (in a subprocess)")
+    ap.add_argument("--one", type=int, default=0, help=argparse.SUPPRESS)
+    a = ap.parse_args(argv)
+    fmus = fmu_paths(Path(a.fmus), names=("vehicle", "guideway", "controller"))
+    if a.one:
+        n, cpu, t1 = loop_cost(a.one, fmus, a.method, a.step, None)
+        rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+        print(f"whole line of {a.one} girders: {t1:.1f} s simulated, {n} steps, "
+              f"{1e6 * cpu / n:.0f} us per step, loop CPU {cpu:.1f} s, peak memory {rss:.0f} MB")
+        return 0
+    lines = [int(s) for s in a.girders.split(",")]
+    print(os.popen("uptime").read().strip())
+    cost = {n: [] for n in lines}
+    steps = {}
+    for r in range(a.repeat):
+        for n in lines:
+            k, cpu, _ = loop_cost(n, fmus, a.method, a.step, a.t_end)
+            steps[n] = k
+            cost[n].append(1e6 * cpu / k)
+    base = statistics.median(cost[lines[0]])
+    print(f"{a.method} {1e3 * a.step:g} ms, {a.t_end:g} s simulated, {a.repeat} interleaved runs")
+    print("| girders | steps | us/step min | us/step median | median / first |")
+    print("|---|---|---|---|---|")
+    for n in lines:
+        med = statistics.median(cost[n])
+        print(f"| {n} | {steps[n]} | {min(cost[n]):.0f} | {med:.0f} | {med / base:.2f} |")
+    print(os.popen("uptime").read().strip())
+    if a.full:
+        out = subprocess.run([os.sys.executable, __file__, "--one", str(a.full), "--fmus", a.fmus,
+                              "--method", a.method, "--step", str(a.step)],
+                             capture_output=True, text=True)
+        print(out.stdout.strip() or out.stderr.strip())
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
