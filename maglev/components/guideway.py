@@ -157,8 +157,10 @@ class GuidewayComponent(Component):
         self._C = np.zeros((ng, 2 * n))
         self._T_ref = self.t
         self._lohi = (0, 0)
+        self._rest = np.zeros((N_PORTS, n, 2))
         if n:
             self._mid_shapes = ln.modes.phi_dphi(ln.modes.midspan_positions())[0].T   # (n, ns)
+            self._mid_shapes2 = np.vstack([self._mid_shapes, self._mid_shapes])
         self.zeta = float(girder.damping_ratio)
         self._set_lambda()
 
@@ -169,6 +171,10 @@ class GuidewayComponent(Component):
         self._sigma = -self.zeta * self._w
         self._wd = self._w * np.sqrt(1.0 - self.zeta ** 2)
         self._lam = self._sigma + 1j * self._wd
+        # [Re e, -Im e] = e^(sigma d) cos(w_d d + [0, pi/2]) for the midspans' product
+        self._sigma2 = np.tile(self._sigma, 2)
+        self._wd2 = np.tile(self._wd, 2)
+        self._shift2 = np.repeat([0.0, 0.5 * np.pi], self._w.size)
         # T_ref is moved on (and c rescaled) before |e^(lambda (t - T_ref))| leaves
         # [e^-REBASE, 1], far from overflow and underflow (|c| grows as e^(-sigma (t_free - T_ref)))
         self._rebase_dt = REBASE / (-self._sigma).max() if self.zeta > 0.0 and w.size else np.inf
@@ -230,9 +236,8 @@ class GuidewayComponent(Component):
 
     # --- mode shapes under the ports ---------------------------------------------------------
     def _local(self, x):
-        """(girder, on, p, dp) for the port positions ``x``: the index of the girder under
-        each port (clipped to the line), whether the port is on a girder, and the mode shapes
-        and slopes of that girder there, (n_ports, n), zero for a port off the girders.
+        """:class:`_Ports` for the port positions ``x``: the girder under each port, whether
+        it is on one, the mode shapes and slopes there.
 
         Cached for the last positions evaluated: positions within ``POSITION_MATCH`` of them
         reuse the evaluation. In a step the shapes are needed at x and x + V h, for the
@@ -247,9 +252,13 @@ class GuidewayComponent(Component):
         s = x - gi * self._Lg                         # in [0, L_g): no masking in the shapes
         on = (gi >= 0.0) & (gi < self._ng)
         p, dp = ln.modes.phi_dphi_on(s)
+        PD = np.empty((x.size, 2, p.shape[1]))
         onf = on[:, None]
+        np.multiply(p, onf, out=PD[:, 0])
+        np.multiply(dp, onf, out=PD[:, 1])
         g = np.minimum(np.maximum(gi, 0.0), self._ng - 1.0).astype(np.intp)
-        self._loc = (x.copy(), (g, on, p * onf, dp * onf))
+        prev = None if loc is None else loc[1]
+        self._loc = (x.copy(), _Ports(g, on, PD, prev))
         return self._loc[1]
 
     def _make_step(self, h):
@@ -312,25 +321,23 @@ class GuidewayComponent(Component):
                 f"the step from t = {t:.6g} s, beyond roughness_end = {self.x_end:g} m")
         if self.line.n_q == 0:
             return
-        g0, on0, p0, _ = self._local(x)
-        g1, on1, p1, _ = self._local(x1)
-        need = np.unique(np.concatenate([g0[on0], g1[on1]]))
+        P0, P1 = self._local(x), self._local(x1)
+        need = P0.girders
+        if P1.girders is not need:
+            need = _sorted_union(need, P1.girders)
         if t - self._T_ref > self._rebase_dt:
             self._rebase(t)
         act = self._act
         if need.size != act.size or (need != act).any():
             self._regroup(need, t)
-        Za = self._Za
-        na = need.size
+        na = self._act.size
         if na == 0:
             return
-        # modal forces per active girder: the ports' one-hot rows select their girder
-        s0 = np.searchsorted(need, g0)
-        s1 = np.searchsorted(need, g1)
-        Q0 = _gather_sum(s0, on0, p0 * F[:, None], na)
-        Q1 = _gather_sum(s1, on1, p1 * (F + Fr * h)[:, None], na)
+        # modal forces per active girder: each port's row of shapes goes to its girder's
+        Q0 = P0.select(self._act) @ (P0.PD[:, 0] * F[:, None])
+        Q1 = P1.select(self._act) @ (P1.PD[:, 0] * (F + Fr * h)[:, None])
         Y = np.empty((na, self._w.size, 4))
-        Y[:, :, 0:2] = Za
+        Y[:, :, 0:2] = self._Za
         Y[:, :, 2] = Q0
         np.subtract(Q1, Q0, out=Y[:, :, 3])
         Y[:, :, 3] /= h
@@ -345,31 +352,31 @@ class GuidewayComponent(Component):
             out[0:12] = zr
             out[12:24] = self.V * zs
             return out
-        g, on, p, dp = self._local(x)
+        P = self._local(x)
         act, Za = self._act, self._Za
-        na = act.size
-        slot = np.minimum(np.searchsorted(act, g), max(na - 1, 0))
-        is_act = on & (act[slot] == g) if na else np.zeros(on.shape, dtype=bool)
-        if na:
-            q, qd = Za[slot, :, 0], Za[slot, :, 1]
-        if not (is_act == on).all():        # a port on a free girder (set there, not stepped)
-            fq, fqd = self._free_state(g, self.t)
-            if na:
-                q, qd = np.where(is_act[:, None], q, fq), np.where(is_act[:, None], qd, fqd)
-            else:
-                q, qd = fq, fqd
-        elif not na:
-            q = qd = np.zeros_like(p)
-        # (p and dp are zero for ports off the girders)
-        out[0:12] = np.einsum("kn,kn->k", p, q) + zr
-        out[12:24] = np.einsum("kn,kn->k", p, qd) + self.V * (np.einsum("kn,kn->k", dp, q) + zs)
+        slot, all_active = P.slots(act)
+        if all_active:
+            # (ports, n, [q, q']); no port on a girder: any rows (the shapes are zero)
+            Zp = Za[slot] if act.size else self._rest
+        else:                               # a port on a free girder (set there, not stepped)
+            Zp = np.stack(self._free_state(P.g, self.t), axis=2)
+            if act.size:
+                is_act = P.on & (act[slot] == P.g)
+                Zp[is_act] = Za[slot[is_act]]
+        # [[p q, p q'], [dp q, dp q']] per port (p and dp are zero for ports off the girders)
+        R = np.matmul(P.PD, Zp)
+        out[0:12] = R[:, 0, 0] + zr
+        out[12:24] = R[:, 0, 1] + self.V * (R[:, 1, 0] + zs)
         mid = out[24:24 + self._n_mid].reshape(self._ng, self._ns)
         lo, hi = self._lohi
         Phm = self._mid_shapes
         if hi > lo:
-            W = Phm * self._growth(self.t)[:, None]
-            mid[lo:hi] = self._C[lo:hi] @ np.concatenate([W.real, -W.imag])
-        if na:
+            # Re(c e Phm) = [Re c | Im c] @ [Re e Phm; -Im e Phm], e = e^(lambda (t - T_ref))
+            d = self.t - self._T_ref
+            e = np.exp(self._sigma2 * d)
+            e *= np.cos(self._wd2 * d + self._shift2)
+            mid[lo:hi] = self._C[lo:hi] @ (self._mid_shapes2 * e[:, None])
+        if act.size:
             mid[act] = Za[:, :, 0] @ Phm
         return out
 
@@ -418,7 +425,50 @@ class GuidewayComponent(Component):
             self._cache.clear()
 
 
-def _gather_sum(slot, on, rows, na):
-    """sum over the ports on each active girder of their rows: (na, n) from (n_ports, n)."""
-    O = (slot[None, :] == np.arange(na)[:, None]) & on[None, :]
-    return O.astype(float) @ rows
+def _sorted_union(a, b):
+    """The sorted union of two short sorted index arrays."""
+    if a.size == b.size and (a == b).all():
+        return a
+    return np.array(sorted(set(a.tolist()) | set(b.tolist())), dtype=np.intp)
+
+
+class _Ports:
+    """The ports at some positions: ``g`` the girder under each (clipped to the line), ``on``
+    whether it is on one, ``PD`` (n_ports, 2, n) the shapes and slopes of that girder there
+    (zero for a port off the girders), ``girders`` the sorted girders some port is on; and,
+    per active set, the matrices that gather the ports' rows girder by girder (a pure
+    function of the positions and the set, memoised: it is the same every step between two
+    girder crossings)."""
+
+    __slots__ = ("g", "on", "PD", "girders", "_memo")
+
+    def __init__(self, g, on, PD, prev=None):
+        self.g, self.on, self.PD = g, on, PD
+        if prev is not None and (g == prev.g).all() and (on == prev.on).all():
+            # the same ports on the same girders as the last positions (the common case
+            # between two girder crossings): the same girders and gathers
+            self.girders, self._memo = prev.girders, prev._memo
+        else:
+            self.girders = np.array(sorted(set(g[on].tolist())), dtype=np.intp)
+            self._memo = {}
+
+    def _entry(self, act):
+        key = act.tobytes()
+        e = self._memo.get(key)
+        if e is None:
+            na = act.size
+            slot = np.minimum(np.searchsorted(act, self.g), max(na - 1, 0))
+            hit = self.on & (act[slot] == self.g) if na else np.zeros_like(self.on)
+            O = ((slot[None, :] == np.arange(na)[:, None]) & hit[None, :]).astype(float)
+            e = self._memo[key] = (slot, bool((hit == self.on).all()), O)
+        return e
+
+    def select(self, act):
+        """(n_act, n_ports): 1 where a port is on the active girder of that row."""
+        return self._entry(act)[2]
+
+    def slots(self, act):
+        """(the row of each port's girder in ``act``, whether every port on a girder is on an
+        active one: true too when no port is on a girder)."""
+        e = self._entry(act)
+        return e[0], e[1]

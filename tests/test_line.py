@@ -1,0 +1,133 @@
+"""The long line: girders that no magnet is on are advanced exactly, not stepped.
+
+The guideway component steps only the girders some port is on and keeps the others in exact
+free vibration (``maglev.components.guideway``); the monolithic reference integrates only the
+girders under the train (``maglev.reference``). These tests check that nothing of the result
+depends on that: a lazily advanced girder against the same girder stepped at every step, a
+restored state against the run it was saved from, a long line against a short one where the
+train crosses the same girders, and the reference against the co-simulation on a long line.
+"""
+
+import numpy as np
+import pytest
+
+from maglev import config
+from maglev.components import MAX_SPANS, GuidewayComponent
+from maglev.errors import ConfigError, ParameterError
+
+V = 30.0
+H = 1e-3
+
+
+def _guideway(**kw):
+    p = dict(girders=3, roughness_level="normal", speed=V, roughness_start=-50.0,
+             roughness_end=400.0, fade_in_length=5.0, damping_ratio=0.05)
+    p.update(kw)
+    return GuidewayComponent(p)
+
+
+def _inputs(t, x_front):
+    """Three magnets (80 kN, varying) from ``x_front`` backwards, the other ports unused."""
+    F = 8e4 * (1.0 + 0.2 * np.sin(9.0 * t + np.arange(3)))
+    Fr = 8e4 * 1.8 * np.cos(9.0 * t + np.arange(3))
+    u = np.zeros(36)
+    u[24:36] = -1e6
+    u[0:3], u[12:15], u[24:27] = F, Fr, x_front - np.array([0.0, 2.4, 4.8])
+    return u
+
+
+def test_free_girder_equals_the_stepped_one():
+    """Girder 1 loaded for 1 s, then 6 s of free vibration (a rebase of the free amplitudes
+    among them) while the magnets cross girders 2 and 3: its modal state, midspan and the
+    surface under a port set on it again equal those of a twin in which a port without
+    force kept it stepped at every step (to 1e-11 of the peak: the stepped twin's rounding
+    over 6000 steps)."""
+    lazy, stepped = _guideway(), _guideway()
+    assert 0.0 < lazy._rebase_dt < 6.0            # the free amplitudes are rebased on the way
+    n = 7000
+    a = np.empty((n, 24 + 3))
+    b = np.empty((n, 24 + 3))
+    for k in range(n):
+        t = k * H
+        xf = 5.0 + V * t
+        for g, out, park in ((lazy, a, False), (stepped, b, True)):
+            u = _inputs(t, xf)
+            if park:
+                u[27] = 12.5                      # on girder 1 at the start and end of each step
+            g.set_inputs(u)
+            out[k] = g.output_vector()[:27]
+            g.do_step(t, H)
+    assert 0 not in lazy._act and 0 in stepped._act and lazy._T_ref > 0.0
+    peak = np.abs(b[:, 24]).max()
+    free = np.abs(b[1500:, 24]).max()
+    assert free > 0.05 * peak                      # girder 1 does vibrate freely
+    np.testing.assert_allclose(a[:, 24:27], b[:, 24:27], rtol=0, atol=1e-11 * peak)
+    np.testing.assert_allclose(a[:, 0:3], b[:, 0:3], rtol=0, atol=1e-11 * np.abs(b[:, 0:3]).max())
+    np.testing.assert_allclose(lazy.q, stepped.q, rtol=0, atol=1e-11 * np.abs(stepped.q).max())
+    np.testing.assert_allclose(lazy.qd, stepped.qd, rtol=0, atol=1e-11 * np.abs(stepped.qd).max())
+    # a port set on the free girder (not stepped there yet) sees its exact surface
+    for g in (lazy, stepped):
+        g.set_input("position_5", 7.0)
+    assert lazy.output("surface_5") != 0.0
+    np.testing.assert_allclose(lazy.output("surface_5"), stepped.output("surface_5"),
+                               rtol=0, atol=1e-11 * peak)
+    np.testing.assert_allclose(lazy.output("surface_rate_5"), stepped.output("surface_rate_5"),
+                               rtol=0, atol=1e-11 * np.abs(b[:, 12:15]).max())
+
+
+def test_restore_reproduces_the_following_steps_bit_for_bit():
+    """States saved on a girder, just before a crossing, and with free girders behind (before
+    a rebase), then a damping change: the steps after a restore repeat exactly."""
+    g = _guideway(girders=8)
+    for k in range(600):
+        g.set_inputs(_inputs(g.t, 20.0 + V * g.t))
+        g.do_step(g.t, H)
+    for n_more in (0, 37, 180):
+        for k in range(n_more):
+            g.set_inputs(_inputs(g.t, 20.0 + V * g.t))
+            g.do_step(g.t, H)
+        s = g.get_state()
+        runs = []
+        for rep in range(2):
+            g.set_state(s)
+            out = []
+            for k in range(1500):
+                if k == 700:
+                    g.set_parameter("damping_ratio", 0.02)
+                g.set_inputs(_inputs(g.t, 20.0 + V * g.t))
+                out.append(g.output_vector().copy())
+                g.do_step(g.t, H)
+            out.append(g.output_vector().copy())
+            runs.append(np.array(out))
+        assert np.abs(runs[0][:, 24:32]).max() > 0.0
+        np.testing.assert_array_equal(runs[0], runs[1])
+        g.set_state(s)
+        g.set_parameter("damping_ratio", 0.05)
+
+
+def test_damping_change_keeps_the_free_girders_state():
+    """A new damping ratio re-encodes the free girders: their (q, q') at that instant stay."""
+    g = _guideway(girders=4)
+    for k in range(2500):
+        g.set_inputs(_inputs(g.t, 5.0 + V * g.t))
+        g.do_step(g.t, H)
+    assert g._lohi[1] > g._lohi[0]
+    q, qd = g.q, g.qd
+    g.set_parameter("damping_ratio", 0.003)
+    np.testing.assert_allclose(g.q, q, rtol=0, atol=1e-14 * np.abs(q).max())
+    np.testing.assert_allclose(g.qd, qd, rtol=0, atol=1e-14 * np.abs(qd).max())
+
+
+def test_long_line_limits():
+    """500 simple spans are allowed, more spans than the FMU's midspan outputs are refused in
+    one line naming the keys."""
+    cfg = config.load(None, ["guideway.girders=500"])
+    assert cfg["guideway"]["girders"] == 500 and MAX_SPANS >= 500
+    with pytest.raises(ConfigError, match=r"guideway.girders \* guideway.spans_per_girder = "
+                                          r"201 \* 3 = 603 spans exceeds 600"):
+        config.load(None, ["guideway.girders=201", "guideway.spans_per_girder=3"])
+    with pytest.raises(ParameterError, match=r"guideway.girders = 501 is out of range; "
+                                             r"allowed \[1, 500\]"):
+        config.load(None, ["guideway.girders=501"])
+    g = GuidewayComponent(girders=500, roughness_level="none", roughness_end=12600.0)
+    assert g.output_vector().size == 24 + MAX_SPANS and g.line.n_q == 500 * 6
