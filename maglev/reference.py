@@ -374,10 +374,10 @@ def _mode_breaks(sc):
     return np.concatenate([sup, (np.arange(sc.line.n_girders)[:, None] * L + x[None, :]).ravel()])
 
 
-def piece_grid(sc, t_end, h_max):
-    """Steps of the fixed-step method: the pieces between the times at which some magnet
-    crosses a break of the roughness or of the mode shapes (the supports among them), cut into
-    equal steps of at most ``h_max`` [s].
+def piece_grid(sc, t_end, h_max, t_start=0.0):
+    """Steps of the fixed-step method from ``t_start`` to ``t_end`` [s]: the pieces between the
+    times at which some magnet crosses a break of the roughness or of the mode shapes (the
+    supports among them), cut into equal steps of at most ``h_max`` [s].
 
     Returns
     -------
@@ -390,10 +390,10 @@ def piece_grid(sc, t_end, h_max):
     rb = _roughness_breaks(sc.roughness)
     X = np.concatenate([rb, _mode_breaks(sc)])
     V, x0 = sc.V, sc.x_front0
-    lo, hi = x0 + sc.offsets.min(), x0 + sc.offsets.max() + V * t_end
+    lo, hi = x0 + sc.offsets.min() + V * t_start, x0 + sc.offsets.max() + V * t_end
     X = np.unique(X[(X > lo) & (X < hi)])
     tk = ((X[None, :] - x0 - sc.offsets[:, None]) / V).ravel()
-    tb = np.unique(np.concatenate([[0.0, t_end], tk[(tk > 0.0) & (tk < t_end)]]))
+    tb = np.unique(np.concatenate([[t_start, t_end], tk[(tk > t_start) & (tk < t_end)]]))
     # breaks closer than 1e-9 s are one (a sliver step would be harmless but wasted)
     tb = tb[np.concatenate([[True], np.diff(tb) > 1e-9])]
     tb[-1] = t_end
@@ -412,16 +412,18 @@ def piece_grid(sc, t_end, h_max):
     return start, h, jump
 
 
-def _solve_pieces(sysm, sc, t_out, t_end, h_max, chunk=64):
-    """Dormand-Prince 5(4) at fixed steps on the pieces of :func:`piece_grid`, the samples
-    from its dense output (see :func:`solve_reference`).
+def _solve_pieces(sysm, sc, t_out, t_end, h_max, chunk=64, t_start=0.0, Y0=None):
+    """Dormand-Prince 5(4) at fixed steps on the pieces of :func:`piece_grid` from
+    ``t_start`` (state ``Y0``, default rest) to ``t_end``, the samples ``t_out`` (within that
+    interval) from its dense output (see :func:`solve_reference`).
 
-    Returns (t, Y at the samples, failure or None, right-hand side evaluations, steps done).
+    Returns (t, Y at the samples, failure or None, right-hand side evaluations, steps done,
+    the state at the end of the last step done).
     """
     A, b, c, P = _dp5()
     ns = 7                                  # six stages and the FSAL one (the next first)
     bE = np.append(b, 0.0)
-    start, h, jump = piece_grid(sc, t_end, h_max)
+    start, h, jump = piece_grid(sc, t_end, h_max, t_start)
     nstep = start.size
     nm, nq = 3 * sysm.nc, sysm.nq
     V = sc.V
@@ -433,7 +435,7 @@ def _solve_pieces(sysm, sc, t_out, t_end, h_max, chunk=64):
     linear = not sysm.nonlinear
     A0 = sysm.constant_matrix() if linear else None
     bufs = None
-    Y = np.zeros(sysm.n)
+    Y = np.zeros(sysm.n) if Y0 is None else np.array(Y0, dtype=float)
     Yend = np.empty((sysm.n, nstep + 1))
     Yend[:, 0] = Y
     nk = ny if linear else sysm.n
@@ -537,7 +539,180 @@ def _solve_pieces(sysm, sc, t_out, t_end, h_max, chunk=64):
         Y = Yend[:, s1].copy()
         done = s1
     ok = sample_step < done
-    return t_out[ok], Ys[:, ok], failed, n_rhs, done
+    return t_out[ok], Ys[:, ok], failed, n_rhs, done, Yend[:, done]
+
+
+class _LineWindow:
+    """``k`` consecutive girders of a line, from girder ``g0`` (settable): the modal model of
+    only these, their coordinates in order; the shapes of every other girder are zero.
+
+    The interface of :class:`~maglev.guideway.GuidewayLine` that the reference uses; what
+    describes the whole line (its girders, modes, length: the pieces' breaks) is the line's.
+    """
+
+    def __init__(self, line, k: int):
+        self.line, self.k, self.g0 = line, int(k), 0
+        self.modes, self.n_modes = line.modes, line.n_modes
+        self.n_girders, self.girder_length = line.n_girders, line.girder_length
+        self.n_spans, self.rigid = line.n_spans, False
+        self.n_q = self.k * line.n_modes
+        self.omega = np.tile(line.modes.omega, self.k)
+        self.stiffness = self.omega ** 2
+        self.damping = 2.0 * line.damping_ratio * self.omega
+        self._mid = line.modes.phi_dphi(line.modes.midspan_positions())[0]    # (ns, n)
+
+    def Phi_dPhi(self, x):
+        x = np.atleast_1d(np.asarray(x, dtype=float))
+        L = self.girder_length
+        # a point off the window is mapped to its nearest girder, outside [0, L]: zero shapes
+        g = np.floor(x / L).astype(np.intp) - self.g0
+        np.clip(g, 0, self.k - 1, out=g)
+        p, dp = self.modes.phi_dphi(x - (g + self.g0) * L)
+        n, m = x.size, self.n_modes
+        Phi = np.zeros((n, self.k, m))
+        dPhi = np.zeros((n, self.k, m))
+        ar = np.arange(n)
+        Phi[ar, g] = p
+        dPhi[ar, g] = dp
+        return Phi.reshape(n, -1), dPhi.reshape(n, -1)
+
+    def Phi(self, x):
+        return self.Phi_dPhi(x)[0]
+
+    def midspan_deflection(self, q):
+        """Midspans of the window's girders (k n_spans, ...) for its coordinates ``q``."""
+        q = np.asarray(q, dtype=float)
+        Q = q.reshape((self.k, self.n_modes) + q.shape[1:])
+        return np.einsum("sl,gl...->gs...", self._mid, Q).reshape((-1,) + q.shape[1:])
+
+
+class _WindowScenario:
+    """A scenario whose line is a :class:`_LineWindow` (everything else the scenario's)."""
+
+    def __init__(self, sc, window):
+        self._sc, self.line = sc, window
+
+    def __getattr__(self, name):
+        return getattr(self._sc, name)
+
+
+def girder_windows(sc, t_end):
+    """The intervals between the instants at which some magnet crosses a girder's end, and
+    the girders some magnet is on in each: ``[(t0, t1, g0, k), ...]`` covering ``[0, t_end]``
+    [s] (girders ``g0 .. g0 + k - 1``; ``k = 0``: no magnet on a girder)."""
+    L, G, V = sc.line.girder_length, sc.line.n_girders, sc.V
+    ends = np.arange(G + 1) * L
+    tc = ((ends[None, :] - sc.x_front0 - sc.offsets[:, None]) / V).ravel()
+    tb = np.unique(np.concatenate([[0.0, t_end], tc[(tc > 0.0) & (tc < t_end)]]))
+    tb = tb[np.concatenate([[True], np.diff(tb) > 1e-9])]
+    tb[-1] = t_end
+    out = []
+    for t0, t1 in zip(tb[:-1], tb[1:]):
+        x = sc.positions(0.5 * (t0 + t1))
+        g = np.floor(x / L)
+        g = g[(g >= 0) & (g < G)]
+        if g.size:
+            out.append((t0, t1, int(g.min()), int(g.max() - g.min()) + 1))
+        else:
+            out.append((t0, t1, 0, 0))
+    return out
+
+
+def free_vibration(q, qd, omega, zeta, dt):
+    """Exact free vibration of the modes ``q'' + 2 zeta w q' + w^2 q = 0`` over ``dt`` [s].
+
+    ``q``, ``qd`` (..., n) at time 0, ``omega`` (n,) [rad/s], ``zeta`` < 1, ``dt`` broadcast
+    against ``q[..., 0]``: the state (q, q') at ``dt``."""
+    sigma = -zeta * omega
+    wd = omega * np.sqrt(1.0 - zeta * zeta)
+    dt = np.asarray(dt, dtype=float)[..., None]
+    e = np.exp(sigma * dt)
+    c, s = np.cos(wd * dt), np.sin(wd * dt)
+    q1 = e * (q * c + (qd - sigma * q) / wd * s)
+    qd1 = e * (qd * c + (sigma * qd - omega ** 2 * q) / wd * s)
+    return q1, qd1
+
+
+def _concat_results(parts, ns):
+    """One :class:`RunResult` of consecutive pieces (their samples in order)."""
+    if not parts:
+        return None
+    kw = {}
+    for name, v in parts[0].__dict__.items():
+        if isinstance(v, np.ndarray):
+            kw[name] = np.concatenate([getattr(p, name) for p in parts], axis=0)
+        else:
+            kw[name] = v
+    return RunResult(**kw)
+
+
+def _solve_windows(sysm, sc, t_out, t_end, h_max):
+    """:func:`_solve_pieces` window by window (:func:`girder_windows`): only the girders under
+    the train are in the ODE; every other girder is in free vibration, advanced exactly
+    (:func:`free_vibration`) from when the last magnet left it to when one arrives again and
+    to every sample of its midspans. Returns (RunResult, failure or None, right-hand side
+    evaluations, steps)."""
+    line = sc.line
+    G, n, ns = line.n_girders, line.n_modes, line.n_spans
+    omega, zeta = np.asarray(line.modes.omega), line.damping_ratio
+    Phm = line.modes.phi_dphi(line.modes.midspan_positions())[0]          # (ns, n)
+    q = np.zeros((G, n))
+    qd = np.zeros((G, n))
+    t_free = np.zeros(G)                      # when each girder's (q, q') hold
+    loaded = np.zeros(G, dtype=bool)          # has moved (the others are exactly at rest)
+    systems = {}
+    nz = sysm.n - sysm.sl_z.start             # vehicles, controllers, energies
+    Zrest = np.zeros(nz)
+    parts, failed, nfev, steps = [], None, 0, 0
+    windows = girder_windows(sc, t_end)
+    for i, (t0, t1, g0, k) in enumerate(windows):
+        last = i == len(windows) - 1
+        if k not in systems:
+            win = _LineWindow(line, max(k, 1))
+            wsc = _WindowScenario(sc, win)
+            systems[k] = (ReferenceSystem(wsc, sysm.ctrl, "nonlinear" if sysm.nonlinear
+                                          else "linear"), win, wsc)
+        ws, win, wsc = systems[k]
+        win.g0 = g0
+        gw = np.arange(g0, g0 + win.k)
+        Y0 = np.zeros(ws.n)
+        Y0[ws.sl_z.start:] = Zrest
+        if k:
+            back = gw[loaded[gw]]
+            if back.size:                         # loaded before: advanced exactly to t0
+                q[back], qd[back] = free_vibration(q[back], qd[back], omega, zeta,
+                                                   t0 - t_free[back])
+                t_free[back] = t0
+            Y0[ws.sl_q] = q[gw].ravel()
+            Y0[ws.sl_qd] = qd[gw].ravel()
+        # (k = 0: the window's one girder has no magnet on it and stays at rest, unused)
+        sel = (t_out >= t0 - 1e-12) & ((t_out <= t1 + 1e-12) if last else (t_out < t1 - 1e-12))
+        t_arr, Y_arr, failed, n_rhs, done, Y1 = _solve_pieces(ws, wsc, t_out[sel], t1, h_max,
+                                                               t_start=t0, Y0=Y0)
+        nfev += n_rhs
+        steps += done
+        part = ws.outputs(t_arr, Y_arr)
+        mid = np.zeros((t_arr.size, G, ns))
+        free = np.flatnonzero(loaded)
+        if k:
+            mid[:, gw] = part.midspan.reshape(t_arr.size, k, ns)
+            free = free[(free < g0) | (free >= g0 + k)]
+        if free.size and t_arr.size:
+            qs, _ = free_vibration(q[free][:, None], qd[free][:, None], omega, zeta,
+                                   t_arr[None, :] - t_free[free][:, None])   # (f, N, n)
+            mid[:, free] = np.einsum("fkn,sn->kfs", qs, Phm)
+        part.midspan = mid.reshape(t_arr.size, G * ns)
+        parts.append(part)
+        if failed is not None:
+            break
+        Zrest = Y1[ws.sl_z.start:]
+        if k:
+            q[gw] = Y1[ws.sl_q].reshape(win.k, n)
+            qd[gw] = Y1[ws.sl_qd].reshape(win.k, n)
+            t_free[gw] = t1
+            loaded[gw] = True
+    res = _concat_results(parts, G * ns)
+    return res, failed, nfev, steps
 
 
 def _locate_failure(sysm, t0, t1, Y0):
@@ -611,13 +786,18 @@ def solve_reference(sc: Scenario, controller: LinearController | None = None, *,
             w_max = max(float(np.max(sc.line.omega, initial=0.0)),
                         float(np.abs(np.linalg.eigvals(sysm.Azz)).max(initial=0.0)))
             max_step = min(MAX_STEP_S, STEP_OMEGA / w_max) if w_max > 0 else MAX_STEP_S
-        t_arr, Y_arr, failed, nfev, steps = _solve_pieces(sysm, sc, t_out, t_end, max_step)
+        if sc.line.rigid:
+            t_arr, Y_arr, failed, nfev, steps, _ = _solve_pieces(sysm, sc, t_out, t_end,
+                                                                 max_step)
+            res = sysm.outputs(t_arr, Y_arr)
+        else:
+            res, failed, nfev, steps = _solve_windows(sysm, sc, t_out, t_end, max_step)
         info = dict(nfev=nfev, steps=steps, method=f"monolithic {method} (Dormand-Prince 5, "
                     f"fixed steps <= {max_step:.3g} s)", max_step=max_step)
     else:
         t_arr, Y_arr, failed, nfev = _solve_adaptive(sysm, sc, t_out, t_end, method, rtol, atol)
         info = dict(nfev=nfev, method=f"monolithic {method}", rtol=rtol, atol=atol)
-    res = sysm.outputs(t_arr, Y_arr)
+        res = sysm.outputs(t_arr, Y_arr)
     res.info.update(info, wall_time_s=_time.perf_counter() - wall0, t_end=t_end)
     if isinstance(failed, Interrupted):
         res.status = "interrupted"
