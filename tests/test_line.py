@@ -11,9 +11,10 @@ train crosses the same girders, and the reference against the co-simulation on a
 import numpy as np
 import pytest
 
-from maglev import config
+from maglev import config, scenario
 from maglev.components import MAX_SPANS, GuidewayComponent
 from maglev.errors import ConfigError, ParameterError
+from maglev.metrics import dmf
 
 V = 30.0
 H = 1e-3
@@ -131,3 +132,52 @@ def test_long_line_limits():
         config.load(None, ["guideway.girders=501"])
     g = GuidewayComponent(girders=500, roughness_level="none", roughness_end=12600.0)
     assert g.output_vector().size == 24 + MAX_SPANS and g.line.n_q == 500 * 6
+
+
+def _fixed_run(sets, fmus, t_end, h=0.004):
+    """A gauss-seidel run at ``h`` of the FMUs to ``t_end`` [s] (the line may go on)."""
+    from orchestrator.master import make_master
+    from orchestrator.run import method_options
+    from orchestrator.system import CosimSystem
+
+    cfg = config.load(None, sets)
+    sc = scenario.build(cfg)
+    system = CosimSystem(sc, fmus)
+    try:
+        m = make_master("gauss-seidel", system, h, **method_options("gauss-seidel", cfg["cosim"]))
+        res = m.run(sc.t_end if t_end is None else t_end)
+    finally:
+        system.terminate()
+    assert res.status == "ok", res.message
+    return sc, res
+
+
+def test_long_line_repeats_the_short_one_on_its_girders(fmus, tmp_path):
+    """The train (one car) crosses the first girders of a 200-girder line as it crosses the 6
+    of the short line (the same roughness, from one file covering both): up to the instant its
+    front leaves girder 6 every gap is the same, and the midspans of girders 1-5 (which the
+    car has left by then: their free vibration does not depend on what follows) and their
+    DMF are the same over the whole short run (to 1e-9 of the peaks: the order of a sum)."""
+    base = ["train.cars=1", "roughness.level=file"]
+    sc200 = scenario.build(config.load(None, ["guideway.girders=200", "train.cars=1"]))
+    x = np.linspace(sc200.roughness.x0, sc200.roughness.x_end, 20000)
+    f = tmp_path / "rough.csv"
+    f.write_text("x_m,z_m\n" + "\n".join(f"{a!r},{b!r}" for a, b in zip(x.tolist(), sc200.roughness.z(x).tolist())))
+    rough = f'roughness.file="{f}"'
+    sc6, short = _fixed_run(base + [rough, "guideway.girders=6"], fmus, None)
+    _, long = _fixed_run(base + [rough, "guideway.girders=200"], fmus, sc6.t_end)
+    n = short.time.size
+    assert long.time.size == n and long.midspan.shape[1] == 200
+    np.testing.assert_array_equal(long.time, short.time)
+    on6 = short.x_front < 150.0
+    assert on6.sum() > 0.8 * n
+    np.testing.assert_allclose(long.gap[on6], short.gap[on6], rtol=0,
+                               atol=1e-9 * np.abs(short.gap).max())
+    peak = np.abs(short.midspan).max()
+    np.testing.assert_allclose(long.midspan[:, :5], short.midspan[:, :5], rtol=0, atol=1e-9 * peak)
+    assert np.all(long.midspan[long.x_front < 150.0 - 1e-9, 6:] == 0.0)    # girders 7..: at rest
+    d6 = dmf(sc6, short)
+    env = sc6.static_envelope()
+    d200 = np.abs(long.midspan[:, :5]).max(axis=0) / env[:5]
+    np.testing.assert_allclose(d200, d6[:5], rtol=1e-9)
+    assert np.all(d6 > 1.0)
