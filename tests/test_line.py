@@ -181,3 +181,25 @@ def test_long_line_repeats_the_short_one_on_its_girders(fmus, tmp_path):
     d200 = np.abs(long.midspan[:, :5]).max(axis=0) / env[:5]
     np.testing.assert_allclose(d200, d6[:5], rtol=1e-9)
     assert np.all(d6 > 1.0)
+
+
+def test_reference_on_a_long_line_against_the_cosimulation(fmus):
+    """24 girders of 12.5 m (more than the former limit of 20), one car: the reference,
+    integrating only the girders under the car, and the co-simulation at its defaults agree
+    within the acceptance bounds (max gap 0.5 %, DMF of every girder 0.2 %)."""
+    from maglev.metrics import max_gap
+    from maglev.reference import solve_reference
+    from orchestrator.run import cosimulate
+
+    sets = ["guideway.girders=24", "guideway.span_m=12.5", "train.cars=1", "guideway.lead_in_m=20"]
+    sc = scenario.build(config.load(None, sets))
+    ref = solve_reference(sc)
+    res, _, _ = cosimulate(sc, fmus=fmus)
+    assert ref.status == "ok" and res.status == "ok", (ref.message, res.message)
+    g_ref, g_cos = max_gap(sc, ref), max_gap(sc, res)
+    d_ref, d_cos = dmf(sc, ref), dmf(sc, res)
+    print(f"\nmax gap {1e3 * g_ref:.4f} / {1e3 * g_cos:.4f} mm ({g_cos / g_ref - 1:+.3%}), DMF "
+          f"error max {np.abs(d_cos / d_ref - 1).max():.3%}, reference {ref.info['wall_time_s']:.1f} s")
+    assert abs(g_cos / g_ref - 1.0) < 0.005
+    np.testing.assert_allclose(d_cos, d_ref, rtol=0.002)
+    assert np.all(d_ref > 1.0) and ref.midspan.shape[1] == 24
