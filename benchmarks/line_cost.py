@@ -3,10 +3,13 @@
 For each number of girders, the baseline (2 cars, 25 m simple spans, normal roughness,
 110 km/h) is run through the FMUs with one fixed-step method (default gauss-seidel at 4 ms)
 over the same simulated time (default 10 s: lead-in and the first girders, the same work on
-every line but the girders' count), the runs of all line lengths interleaved, ``--repeat``
-times. Printed per line: steps, CPU microseconds per step of the stepping loop (min and
-median over the repeats; ``time.process_time``, the loop alone, the FMUs' loading excluded)
-and the ratio of the median to the first line's. ``--full N`` also runs the whole line of N
+every line but the girders' count). All the lines are stepped in lock step in one process
+(the execution's fixed-step loop: step, gap check, record), ``--chunk`` steps of one, then
+of the next, so that every line is timed under the same load of a shared machine; the whole
+run is repeated ``--repeat`` times. Printed per line: steps, CPU microseconds per step
+(``time.process_time``; min and median over all chunks of all repeats, the FMUs' loading
+excluded) and the ratio of the median to the first line's. ``--whole`` times whole runs
+one after the other instead (the execution's own loop). ``--full N`` also runs the whole line of N
 girders once (the per-step cost with every girder behind the train vibrating) and prints its
 peak memory (``ru_maxrss`` of this process: the FMUs and the recorded signals included).
 
@@ -53,6 +56,44 @@ def loop_cost(n_girders: int, fmus: dict, method: str, step: float, t_end: float
     return m.n_steps, cpu, t1
 
 
+def lockstep(lines, fmus, method, step, t_end, chunk):
+    """Per-step CPU times [us] of every line, chunk by chunk, the lines stepped in turn."""
+    import math
+
+    from orchestrator.recorder import Recorder
+
+    runs = []
+    for n in lines:
+        cfg = config.load(None, [f"guideway.girders={n}"])
+        sc = scenario.build(cfg)
+        system = CosimSystem(sc, fmus)
+        m = make_master(method, system, step, **method_options(method, cfg["cosim"]))
+        t1 = min(t_end, sc.t_end)
+        k = int(math.floor(t1 / step + 1e-9))
+        rec = Recorder(m.signals, k + 1, sc.girder.n_spans)
+        m.initialize()
+        rec.record(0.0)
+        runs.append([n, system, m, rec, k, 0, []])
+    try:
+        while any(r[5] < r[4] for r in runs):
+            for r in runs:
+                n, system, m, rec, k, i, times = r
+                j = min(k, i + chunk)
+                if j == i:
+                    continue
+                c0 = time.process_time()
+                for s in range(i + 1, j + 1):
+                    m.try_step((s - 1) * step, step)
+                    m.check_gaps(s * step)
+                    rec.record(s * step)
+                times.append(1e6 * (time.process_time() - c0) / (j - i))
+                r[5] = j
+    finally:
+        for r in runs:
+            r[1].terminate()
+    return {r[0]: (r[4], r[6]) for r in runs}
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--girders", default="1,6,20,200,500")
@@ -61,6 +102,8 @@ def main(argv=None):
     ap.add_argument("--method", default="gauss-seidel")
     ap.add_argument("--step", type=float, default=0.004)
     ap.add_argument("--fmus", default="build/fmus")
+    ap.add_argument("--chunk", type=int, default=25)
+    ap.add_argument("--whole", action="store_true")
     ap.add_argument("--full", type=int, default=0,
                     help="also run the whole line of this many girders once (in a subprocess)")
     ap.add_argument("--one", type=int, default=0, help=argparse.SUPPRESS)
@@ -77,12 +120,19 @@ def main(argv=None):
     cost = {n: [] for n in lines}
     steps = {}
     for r in range(a.repeat):
-        for n in lines:
-            k, cpu, _ = loop_cost(n, fmus, a.method, a.step, a.t_end)
-            steps[n] = k
-            cost[n].append(1e6 * cpu / k)
+        if a.whole:
+            for n in lines:
+                k, cpu, _ = loop_cost(n, fmus, a.method, a.step, a.t_end)
+                steps[n] = k
+                cost[n].append(1e6 * cpu / k)
+        else:
+            for n, (k, times) in lockstep(lines, fmus, a.method, a.step, a.t_end,
+                                          a.chunk).items():
+                steps[n] = k
+                cost[n] += times
     base = statistics.median(cost[lines[0]])
-    print(f"{a.method} {1e3 * a.step:g} ms, {a.t_end:g} s simulated, {a.repeat} interleaved runs")
+    how = "whole runs in turn" if a.whole else f"in lock step, chunks of {a.chunk} steps"
+    print(f"{a.method} {1e3 * a.step:g} ms, {a.t_end:g} s simulated, {a.repeat} runs, {how}")
     print("| girders | steps | us/step min | us/step median | median / first |")
     print("|---|---|---|---|---|")
     for n in lines:

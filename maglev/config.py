@@ -5,7 +5,8 @@ The same keys serve every command (``reference``, ``run``, ``export-ssp``)::
     [train]      cars, speed_kmh, load ("empty"|"normal"|"full"), car_spacing_m
     [vehicle]    magnet ("linear"|"nonlinear": the magnet linearised at its operating point,
                  or force mu0 N^2 A i^2 / (4 z^2) with the inductance mu0 N^2 A / (2 z))
-    [guideway]   girders, spans_per_girder (1|2|3), span_m, deflection_ratio, damping_ratio,
+    [guideway]   girders (1..500, girders x spans_per_girder <= 600), spans_per_girder (1|2|3),
+                 span_m, deflection_ratio, damping_ratio,
                  rigid (true = firm ground, no deflection), modes_file (optional),
                  modes_per_span, mass_per_length_kg_m (0 = Table 2), lead_in_m (0 = auto),
                  lead_out_m
