@@ -633,13 +633,14 @@ def free_vibration(q, qd, omega, zeta, dt):
     return q1, qd1
 
 
-def _concat_results(parts, ns):
-    """One :class:`RunResult` of consecutive pieces (their samples in order)."""
-    if not parts:
-        return None
+def _concat_results(parts, midspan):
+    """One :class:`RunResult` of consecutive pieces (their samples in order), with the
+    midspans ``midspan`` (already filled, its first rows)."""
     kw = {}
     for name, v in parts[0].__dict__.items():
-        if isinstance(v, np.ndarray):
+        if name == "midspan":
+            kw[name] = midspan[:sum(len(p.time) for p in parts)]
+        elif isinstance(v, np.ndarray):
             kw[name] = np.concatenate([getattr(p, name) for p in parts], axis=0)
         else:
             kw[name] = v
@@ -664,6 +665,10 @@ def _solve_windows(sysm, sc, t_out, t_end, h_max):
     nz = sysm.n - sysm.sl_z.start             # vehicles, controllers, energies
     Zrest = np.zeros(nz)
     parts, failed, nfev, steps = [], None, 0, 0
+    # the midspans of every girder at every sample: filled interval by interval (the one
+    # array of the result that grows with the line: N samples x n_girders n_spans)
+    mid_all = np.zeros((t_out.size, G * ns))
+    row = 0
     windows = girder_windows(sc, t_end)
     for i, (t0, t1, g0, k) in enumerate(windows):
         last = i == len(windows) - 1
@@ -692,7 +697,8 @@ def _solve_windows(sysm, sc, t_out, t_end, h_max):
         nfev += n_rhs
         steps += done
         part = ws.outputs(t_arr, Y_arr)
-        mid = np.zeros((t_arr.size, G, ns))
+        mid = mid_all[row:row + t_arr.size].reshape(t_arr.size, G, ns)
+        row += t_arr.size
         free = np.flatnonzero(loaded)
         if k:
             mid[:, gw] = part.midspan.reshape(t_arr.size, k, ns)
@@ -701,7 +707,7 @@ def _solve_windows(sysm, sc, t_out, t_end, h_max):
             qs, _ = free_vibration(q[free][:, None], qd[free][:, None], omega, zeta,
                                    t_arr[None, :] - t_free[free][:, None])   # (f, N, n)
             mid[:, free] = np.einsum("fkn,sn->kfs", qs, Phm)
-        part.midspan = mid.reshape(t_arr.size, G * ns)
+        part.midspan = None
         parts.append(part)
         if failed is not None:
             break
@@ -711,7 +717,7 @@ def _solve_windows(sysm, sc, t_out, t_end, h_max):
             qd[gw] = Y1[ws.sl_qd].reshape(win.k, n)
             t_free[gw] = t1
             loaded[gw] = True
-    res = _concat_results(parts, G * ns)
+    res = _concat_results(parts, mid_all)
     return res, failed, nfev, steps
 
 
