@@ -271,8 +271,9 @@ class GuidewayComponent(Component):
         B = np.zeros((n, 2, 1))
         B[:, 1, 0] = 1.0
         Ad, G0, G1 = foh_matrices(A, B, h)
-        # [q, q']+ = Ad [q, q'] + G0 Q0 + G1 Qs per mode: one (2, 4) block on [q, q', Q0, Qs]
-        return np.concatenate([Ad, G0, G1], axis=2)
+        # [q, q']+ = Ad [q, q'] + G0 Q0 + G1 (Q1 - Q0) / h per mode: one (2, 4) block on
+        # [q, q', Q0, Q1] (the modal forces at the step's start and end)
+        return np.concatenate([Ad, G0 - G1 / h, G1 / h], axis=2)
 
     def _full(self, col):
         """q (col 0) or q' (col 1) of the whole line at self.t, (n_q,), girder by girder."""
@@ -328,19 +329,18 @@ class GuidewayComponent(Component):
         if t - self._T_ref > self._rebase_dt:
             self._rebase(t)
         act = self._act
-        if need.size != act.size or (need != act).any():
+        if need is not act and (need.size != act.size or (need != act).any()):
             self._regroup(need, t)
-        na = self._act.size
+        act = self._act
+        na = act.size
         if na == 0:
             return
-        # modal forces per active girder: each port's row of shapes goes to its girder's
-        Q0 = P0.select(self._act) @ (P0.PD[:, 0] * F[:, None])
-        Q1 = P1.select(self._act) @ (P1.PD[:, 0] * (F + Fr * h)[:, None])
+        # modal forces per active girder at the step's start and end: each port's row of
+        # shapes goes to its girder's
         Y = np.empty((na, self._w.size, 4))
         Y[:, :, 0:2] = self._Za
-        Y[:, :, 2] = Q0
-        np.subtract(Q1, Q0, out=Y[:, :, 3])
-        Y[:, :, 3] /= h
+        np.matmul(P0.select(act), P0.PD[:, 0] * F[:, None], out=Y[:, :, 2])
+        np.matmul(P1.select(act), P1.PD[:, 0] * (F + Fr * h)[:, None], out=Y[:, :, 3])
         M = self._cache.get_or_make(h, self._make_step)
         self._Za = np.matmul(M, Y[:, :, :, None])[:, :, :, 0]
 
