@@ -32,7 +32,7 @@ from pathlib import Path
 from .errors import ConfigError, ParameterError, check_choice, check_range
 
 #: the longest line: girders, spans per girder, and spans in all (the guideway FMU declares
-#: MAX_SPANS midspan outputs; reading its modelDescription costs about 0.07 ms per variable,
+#: MAX_SPANS midspan outputs; reading its modelDescription costs about 0.05 ms per variable,
 #: so the count is what a line of 500 simple spans needs, not 500 x 3)
 MAX_GIRDERS = 500
 MAX_SPANS_PER_GIRDER = 3
