@@ -203,3 +203,37 @@ def test_reference_on_a_long_line_against_the_cosimulation(fmus):
     assert abs(g_cos / g_ref - 1.0) < 0.005
     np.testing.assert_allclose(d_cos, d_ref, rtol=0.002)
     assert np.all(d_ref > 1.0) and ref.midspan.shape[1] == 24
+
+
+def test_reference_windows_and_free_vibration():
+    """The reference's pieces: the windows tile [0, t_end] and hold exactly the girders some
+    magnet is on (checked at 2000 instants); the free vibration is the exponential of the
+    modes' 2x2 blocks (scipy's expm) to rounding, over 0.1 ms (1e-12) and over 50 s (1e-10:
+    expm's squarings of a phase of up to 44 000 rad)."""
+    from scipy.linalg import expm
+
+    from maglev.reference import free_vibration, girder_windows
+
+    sc = scenario.build(config.load(None, ["guideway.girders=9", "train.cars=3"]))
+    win = girder_windows(sc, sc.t_end)
+    assert win[0][0] == 0.0 and win[-1][1] == sc.t_end
+    assert all(a[1] == b[0] for a, b in zip(win[:-1], win[1:]))
+    L = sc.line.girder_length
+    for t in np.random.default_rng(2).uniform(0.0, sc.t_end, 2000):
+        t0, t1, g0, k = next(w for w in win if w[0] <= t < w[1])
+        g = np.floor(sc.positions(t) / L)
+        g = g[(g >= 0) & (g < 9)]
+        assert set(g.astype(int).tolist()) <= set(range(g0, g0 + k))
+        assert (k == 0) == (g.size == 0) and (not k or {g0, g0 + k - 1} <= set(g.tolist()))
+    w = np.asarray(sc.line.modes.omega)
+    zeta = 0.02
+    rng = np.random.default_rng(5)
+    q, qd = rng.normal(size=(3, w.size)), 50.0 * rng.normal(size=(3, w.size))
+    for dt, tol in ((1e-4, 1e-12), (50.0, 1e-10)):
+        q1, qd1 = free_vibration(q, qd, w, zeta, np.full(3, dt))
+        for l in range(w.size):
+            E = expm(np.array([[0.0, 1.0], [-w[l] ** 2, -2 * zeta * w[l]]]) * dt)
+            want = E @ np.vstack([q[:, l], qd[:, l]])
+            scale = np.exp(-zeta * w[l] * dt) * (np.abs(q[:, l]).max() + np.abs(qd[:, l]).max() / w[l])
+            np.testing.assert_allclose(q1[:, l], want[0], rtol=0, atol=tol * scale + 1e-300)
+            np.testing.assert_allclose(qd1[:, l], want[1], rtol=0, atol=tol * scale * w[l] + 1e-300)
