@@ -28,6 +28,7 @@ for _v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 import resource
 import statistics
 import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -140,7 +141,7 @@ def main(argv=None):
         print(f"| {n} | {steps[n]} | {min(cost[n]):.0f} | {med:.0f} | {med / base:.2f} |")
     print(os.popen("uptime").read().strip())
     if a.full:
-        out = subprocess.run([os.sys.executable, __file__, "--one", str(a.full), "--fmus", a.fmus,
+        out = subprocess.run([sys.executable, __file__, "--one", str(a.full), "--fmus", a.fmus,
                               "--method", a.method, "--step", str(a.step)],
                              capture_output=True, text=True)
         print(out.stdout.strip() or out.stderr.strip())
