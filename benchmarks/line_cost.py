@@ -11,7 +11,8 @@ run is repeated ``--repeat`` times. Printed per line: steps, CPU microseconds pe
 excluded) and the ratio of the median to the first line's. ``--whole`` times whole runs
 one after the other instead (the execution's own loop). ``--full N`` also runs the whole line of N
 girders once (the per-step cost with every girder behind the train vibrating) and prints its
-peak memory (``ru_maxrss`` of this process: the FMUs and the recorded signals included).
+peak memory (``ru_maxrss`` of this process: the FMUs and the recorded signals included), with
+the median cost per step on the first girders (4-10 s) and in the last tenth of the run.
 
 Usage: ``python benchmarks/line_cost.py [--girders 1,6,20,200,500] [--repeat 5] [--t-end 10]
 [--method gauss-seidel] [--step 0.004] [--fmus build/fmus] [--full 500]``
@@ -111,10 +112,17 @@ def main(argv=None):
     a = ap.parse_args(argv)
     fmus = fmu_paths(Path(a.fmus), names=("vehicle", "guideway", "controller"))
     if a.one:
-        n, cpu, t1 = loop_cost(a.one, fmus, a.method, a.step, None)
+        (n, times), = lockstep([a.one], fmus, a.method, a.step, 1e9, a.chunk).values()
         rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-        print(f"whole line of {a.one} girders: {t1:.1f} s simulated, {n} steps, "
-              f"{1e6 * cpu / n:.0f} us per step, loop CPU {cpu:.1f} s, peak memory {rss:.0f} MB")
+        k = len(times)
+        # the chunks from 4 s (the train on the first girders) to 10 s, and the last tenth
+        # of the run (every girder but the last few behind the train, vibrating)
+        c0, c1 = int(4.0 / (a.step * a.chunk)), int(10.0 / (a.step * a.chunk))
+        early = statistics.median(times[c0:c1])
+        late = statistics.median(times[k - k // 10:])
+        print(f"whole line of {a.one} girders: {n} steps, {sum(times) * a.chunk * 1e-6:.1f} s "
+              f"CPU, median us per step {statistics.median(times):.0f} (4-10 s: {early:.0f}, the "
+              f"last tenth: {late:.0f}), peak memory {rss:.0f} MB")
         return 0
     lines = [int(s) for s in a.girders.split(",")]
     print(os.popen("uptime").read().strip())
