@@ -18,6 +18,11 @@ once, so that a stage costs three matrix-vector products. scipy's adaptive solve
 available (``method="RK45"``, the former default, at rtol 1e-8), split at every support
 crossing where the surface slope (and so r_j') jumps.
 
+Only the girders under the train are in the ODE of ``"pieces"`` (:func:`girder_windows`: the
+run is cut where some magnet crosses a girder's end); every other girder is in free vibration
+and advanced exactly (:func:`free_vibration`) to when a magnet arrives and to the samples of
+its midspans, so the cost per simulated second does not grow with the line.
+
 With ``vehicle.magnet = "nonlinear"`` the magnets' force and current equations are the exact
 ones (:meth:`ReferenceSystem.magnet_remainder`, in the physical current and gap; the vehicle
 FMU integrates the same equations in the flux), added to the linear block.
