@@ -730,7 +730,12 @@ class LoopCoupled(Controlled):
         #: the cubic through its ends, which must follow the shortest roughness wavelength
         #: (maglev.roughness.WAVELENGTH_MIN_M, read now) in WAVELENGTH_STEPS steps
         self.roughness_step = self.roughness_step_bound(system.sc)
-        self.max_step = max(min(self.max_step, self.roughness_step), self.min_step)
+        #: and the girders: the guideway takes the forces along their rates at t_k, so its
+        #: slowest mode must take GIRDER_STEPS steps a period (the DMF's error is second
+        #: order in h f_1: 24 girders of 12.5 m, f_1 = 9.0 Hz, at 6 ms 0.49 %, at 4 ms 0.13 %)
+        self.girder_step = self.girder_step_bound(system.sc)
+        self.max_step = max(min(self.max_step, self.roughness_step, self.girder_step),
+                            self.min_step)
         self.n_rejected = self.n_state_saves = self.n_state_restores = 0
         self.n_loop_iterations = 0          # re-steps of a car beyond the first (nonlinear)
         self.n_probes = 0                   # perturbed steps that measured the Jacobians
@@ -1060,6 +1065,18 @@ class LoopCoupled(Controlled):
 
     #: steps per shortest roughness wavelength at the train speed (the largest step)
     WAVELENGTH_STEPS = 4.0
+    #: steps per period of the girders' slowest mode (the largest step)
+    GIRDER_STEPS = 30.0
+
+    @classmethod
+    def girder_step_bound(cls, sc) -> float:
+        """The largest step [s] the girders allow: ``1 / (GIRDER_STEPS f_1)``, ``f_1`` the
+        line's lowest modal frequency (inf on rigid track)."""
+        if sc.line.rigid:
+            return math.inf
+        w = np.asarray(sc.line.omega, dtype=float)
+        w = w[w > 0.0]
+        return 2.0 * math.pi / (cls.GIRDER_STEPS * float(w.min())) if w.size else math.inf
 
     @classmethod
     def roughness_step_bound(cls, sc) -> float:

@@ -75,7 +75,8 @@ def test_the_run_takes_the_bound_and_reports_it(method):
     sc = scenario.build(config.load(None, SHORT + [f"cosim.method={method}"]))
     res, m, _ = cosimulate(sc, in_process=True)
     lb = res.info["loop_bound"]
-    cap = cls.roughness_step_bound(sc) if hasattr(cls, "roughness_step_bound") else math.inf
+    cap = (min(cls.roughness_step_bound(sc), cls.girder_step_bound(sc))
+           if hasattr(cls, "roughness_step_bound") else math.inf)
     assert lb.step_s is not None and m.max_step == min(lb.step_s, cap)
     assert np.diff(res.time).max() <= m.max_step * (1 + 1e-12)
     s = cosim_summary(sc, res, m, 1.0, 1.0)
