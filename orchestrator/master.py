@@ -354,7 +354,10 @@ class GaussSeidel(Master):
 class Iterative(Master):
     name = "iterative"
     order = 2
-    default_step = 0.010
+    # the largest 1 ms step meeting max-gap error < 1 % and DMF error < 0.5 % on the
+    # baseline at the calibrated defaults (6 ms: 1.17 %, 5 ms: 0.75 %, 4 ms: 0.50 %); it was
+    # 10 ms (0.87 %) with the softer pre-calibration preset
+    default_step = 0.005
     options = {"tolerance": 1e-6, "max_iterations": 10}
     #: largest scaled change of the interface signals in the last iteration of any step
     max_final_change = 0.0

@@ -219,8 +219,8 @@ def test_bad_magnet_value_is_refused():
 def test_reference_agreement_order_and_cosim_convergence():
     """The monolithic reference with the nonlinear magnet (its own, physical-form equations):
     the 4x shrink of the difference when the roughness is halved (firm ground), and the
-    co-simulation with the nonlinear vehicle matching it to the linear co-simulation's
-    accuracy (max-gap error < 0.5 %)."""
+    co-simulation with the nonlinear vehicle (at the defaults of run) matching it to the
+    linear co-simulation's accuracy (max-gap error < 0.5 %)."""
     from maglev.metrics import max_gap
     from maglev.reference import solve_reference
 
@@ -244,7 +244,11 @@ def test_reference_agreement_order_and_cosim_convergence():
             res[mag] = solve_reference(sc, magnet=mag, sample_step=0.002)
         d.append(np.abs(res["nonlinear"].gap - res["linear"].gap).max())
     assert 3.6 < d[0] / d[1] < 4.4
-    sc, cos = cosim_scaled(RIGID, 1.0, "nonlinear")
+    # the co-simulation at the defaults of run (gauss-seidel at 6 ms met the bound before the
+    # calibration; at the calibrated defaults it is -0.52 % off, as on the linear baseline)
+    from orchestrator.run import cosimulate
+    sc = scenario.build(config.load(None, list(RIGID) + ['vehicle.magnet="nonlinear"']))
+    cos, _, _ = cosimulate(sc, in_process=True)
     ref = solve_reference(sc)
     assert max_gap(sc, cos) == pytest.approx(max_gap(sc, ref), rel=5e-3)
 

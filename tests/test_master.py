@@ -99,8 +99,8 @@ def test_default_step_is_the_largest_meeting_the_bounds(reference_cache):
                                     pytest.param("multirate", marks=pytest.mark.slow)])
 def test_every_method_meets_the_bounds_at_its_default_step(method, reference_cache):
     """The other methods at their default steps (docs/orchestrator.md): max-gap error below
-    1 % and DMF error below 0.5 % (measured: jacobi 1 ms 0.50 % / 0.02 %, iterative 10 ms
-    0.87 % / 0.21 %, multirate 0.5 ms 0.59 % / 0.05 %); the multirate one, below the
+    1 % and DMF error below 0.5 % (measured: jacobi 1 ms 0.50 % / 0.02 %, iterative 5 ms
+    0.75 % / 0.01 % (at the calibrated defaults), multirate 0.5 ms 0.59 % / 0.05 %); the multirate one, below the
     reference's 1 ms samples, is compared at those samples."""
     sc, ref = reference_cache()
     r = study(sc, ref, method, [DEFAULT_STEP[method]])[0]

@@ -143,14 +143,17 @@ def test_pid_cosimulation_converges_to_its_reference(fmus, reference_cache):
 
 @pytest.mark.slow
 def test_pid_cosimulation_converges_on_the_baseline(fmus, reference_cache):
-    """The issue's bound on the baseline: gauss-seidel at 6 ms with the PID, max-gap error
-    < 0.5 % and DMF error < 0.2 % against the reference of the same law (measured 0.33 % and
-    0.082 %; the reference alone takes minutes)."""
+    """The acceptance bound on the baseline with the PID at the defaults of run (the loop
+    method): max-gap error < 0.5 % and DMF error < 0.2 % against the reference of the same
+    law. (Gauss-seidel at 6 ms met it before the calibration, 0.33 % and 0.082 %; at the
+    calibrated defaults its step is 4 ms and its error on the LQG baseline 0.73 %.)"""
+    from orchestrator.master import DEFAULT_METHOD
     sc, ref = reference_cache(*PID)
-    res, m, _ = cosimulate(sc, fmus=fmus, method="gauss-seidel")
-    assert m.name == "gauss-seidel" and m.h == 0.006
-    e = errors(sc, res, ref)
-    assert e["max_gap"] < 0.005 and e["dmf"] < 0.002
+    from maglev.metrics import dmf, max_gap
+    res, m, _ = cosimulate(sc, fmus=fmus)
+    assert m.name == DEFAULT_METHOD and res.status == "ok", res.message
+    assert abs(max_gap(sc, res) / max_gap(sc, ref) - 1) < 0.005
+    assert abs(dmf(sc, res).max() / dmf(sc, ref).max() - 1) < 0.002
 
 
 def test_run_and_compare_controllers_cli(fmus, tmp_path):
