@@ -527,6 +527,11 @@ class Controlled(GaussSeidel):
                  min_step: float = 1e-5, max_step: float = 0.05, **kw):
         super().__init__(system, h, **kw)
         self._require_fmu_state("rolls back rejected steps", "use --step H (a fixed step)")
+        self._setup_control(rtol, atol, min_step, max_step)
+
+    def _setup_control(self, rtol, atol, min_step, max_step):
+        """The step control's settings, counters, the supports (the events) and the scales of
+        the estimate (shared with :class:`LoopCoupled`)."""
         self.rtol, self.atol = float(rtol), float(atol)
         self.min_step, self.max_step = float(min_step), float(max_step)
         self.n_rejected = 0
@@ -534,7 +539,7 @@ class Controlled(GaussSeidel):
         self.n_state_restores = 0
         self._saved = None
         self._c = [None] * self.nc                  # each controller's outputs at t_k
-        sc = system.sc
+        sc = self.sys.sc
         self._V = sc.V
         if sc.line.rigid:
             self._supports = np.zeros(0)
@@ -579,12 +584,7 @@ class Controlled(GaussSeidel):
         S = self.sys
         nm, nc = self.nm, self.nc
         insts = S.instances
-        if self._saved is None:
-            self._saved = [i.get_state() for i in insts]
-            self.n_state_saves += len(insts)
-        start = [a.copy() for a in self._store]
-        start_a = self._r_start.copy()
-        start_y = list(self._ctrl_y)
+        start, start_a, start_y = self._save_start(insts)
         c0 = self._c
         # the extrapolations the FMUs are given over the step
         v_lin = np.concatenate([c[self._ko_v] for c in c0])
@@ -627,7 +627,19 @@ class Controlled(GaussSeidel):
                 self._take_voltages(k, c1[k])
             self.n_steps += 1
             return StepReport(True, err, order)
-        # rollback: every FMU to its saved state, the store to the step's start
+        self._roll_back(insts, start, start_a, start_y)
+        return StepReport(False, err, order)
+
+    def _save_start(self, insts):
+        """Save the states of ``insts`` (once per step: a retry reuses them) and return the
+        store at the step's start ``(store copies, surface and rate, controllers' inputs)``."""
+        if self._saved is None:
+            self._saved = [i.get_state() for i in insts]
+            self.n_state_saves += len(insts)
+        return [a.copy() for a in self._store], self._r_start.copy(), list(self._ctrl_y)
+
+    def _roll_back(self, insts, start, start_a, start_y):
+        """Every FMU of ``insts`` to its saved state, the store to the step's start."""
         for inst, s in zip(insts, self._saved):
             inst.set_state(s)
         self.n_state_restores += len(insts)
@@ -636,7 +648,6 @@ class Controlled(GaussSeidel):
         self._r_start[:] = start_a
         self._ctrl_y = start_y
         self.n_rejected += 1
-        return StepReport(False, err, order)
 
     def release(self):
         """Free a state still saved (a run that stops between a rejection and its retry)."""
@@ -727,8 +738,7 @@ class LoopCoupled(Controlled):
                                      f"but {Path(inst.path).name} ({inst.name}) declares "
                                      f"canGetAndSetFMUstate = false")
         o = {**self.options, **{k: v for k, v in kw.items() if k in self.options}}
-        self.rtol, self.atol = float(o["rtol"]), float(o["atol"])
-        self.min_step, self.max_step = float(o["min_step"]), float(o["max_step"])
+        self._setup_control(o["rtol"], o["atol"], o["min_step"], o["max_step"])
         #: the largest step the roughness allows: the surface under a magnet over a step is
         #: the cubic through its ends, which must follow the shortest roughness wavelength
         #: (maglev.roughness.WAVELENGTH_MIN_M, read now) in WAVELENGTH_STEPS steps
@@ -739,27 +749,12 @@ class LoopCoupled(Controlled):
         self.girder_step = self.girder_step_bound(system.sc)
         self.max_step = max(min(self.max_step, self.roughness_step, self.girder_step),
                             self.min_step)
-        self.n_rejected = self.n_state_saves = self.n_state_restores = 0
         self.n_loop_iterations = 0          # re-steps of a car beyond the first (nonlinear)
         self.n_probes = 0                   # perturbed steps that measured the Jacobians
         self.n_over_tolerance = 0           # accepted steps above the tolerance (no rollback)
         #: the largest residual of the solved slopes after a car's last re-step, as a fraction
         #: of the estimate's scale (rounding for linear FMUs; the nonlinear magnet's remainder)
         self.max_loop_residual = 0.0
-        self._saved = None
-        self._c = [None] * self.nc
-        sc = system.sc
-        self._V = sc.V
-        if sc.line.rigid:
-            self._supports = np.zeros(0)
-        else:
-            n_sup = sc.line.n_girders * sc.girder.n_spans + 1
-            self._supports = np.arange(n_sup) * sc.girder.span_m
-        self._L0 = float(np.max(sc.op.L0))
-        self._abs = self.atol * np.concatenate([self.i0, self.F0, np.full(self.nm, self.z0)])
-        self._nom = np.concatenate([self.i0, self.F0, np.full(self.nm, self.z0)])
-        self._store = [self._gw_u, self.r, self.rd, self.mid, self.gap, self.gapd, self.cur,
-                       self.v, self.vr, self._hpa]
         self.ctrl_stateful = all(getattr(c, "can_get_and_set_state", True) for c in system.ctrls)
         self._rollback = self.ctrl_stateful
         # the state-saving instances: all of them, or without the controllers
@@ -915,12 +910,7 @@ class LoopCoupled(Controlled):
         S = self.sys
         nm, nc = self.nm, self.nc
         insts = self._saving
-        if self._saved is None:
-            self._saved = [i.get_state() for i in insts]
-            self.n_state_saves += len(insts)
-        start = [a.copy() for a in self._store]
-        start_a = self._r_start.copy()
-        start_y = list(self._ctrl_y)
+        start, start_a, start_y = self._save_start(insts)
         F_pred = self.F + h * self.Fr
         F0, Fr0 = self.F.copy(), self.Fr.copy()
         o, acc, jerk = self._guideway_step_carried(t, h)
@@ -1056,14 +1046,7 @@ class LoopCoupled(Controlled):
                 self._impulse_h = h
             self.n_steps += 1
             return StepReport(True, err_report, order)
-        for inst, s in zip(insts, self._saved):
-            inst.set_state(s)
-        self.n_state_restores += len(insts)
-        for dst, src in zip(self._store, start):
-            dst[...] = src
-        self._r_start[:] = start_a
-        self._ctrl_y = start_y
-        self.n_rejected += 1
+        self._roll_back(insts, start, start_a, start_y)
         return StepReport(False, err_report, order)
 
     #: steps per shortest roughness wavelength at the train speed (the largest step)
