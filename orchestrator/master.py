@@ -295,14 +295,20 @@ class GaussSeidel(Master):
         super().initialize()
         self._r_start = np.concatenate([self.r, self.rd])   # the surface and its rate at t_k
 
-    def _guideway_step(self, t, h, cubic: bool):
+    def _guideway_step(self, t, h, cubic: bool, force_offset=None):
         """The guideway's step and outputs; the surface under every magnet over the step as
         the cubic through its values and rates at t_k and t_k+1 (Hermite, ``cubic``; else a
-        line): ``r0 + d0 tau + acc tau^2 / 2 + jerk tau^3 / 6``. Returns ``(o, acc, jerk)``."""
+        line): ``r0 + d0 tau + acc tau^2 / 2 + jerk tau^3 / 6``. ``force_offset`` [N] is
+        added to every force over the step. Returns ``(o, acc, jerk)``."""
         S = self.sys
         # the forces at t_k along their rates, the positions at t_k (which it moves at the
         # train speed), so its outputs are at the magnets' places at t_k+1
-        S.gw_in.set(self._gw_u)
+        if force_offset is None:
+            S.gw_in.set(self._gw_u)
+        else:
+            u = self._gw_u.copy()
+            u[self._gi[1]] += force_offset
+            S.gw_in.set(u)
         S.guideway.do_step(t, h)
         o = S.gw_out.get()
         nm = self.nm
@@ -618,17 +624,22 @@ class Controlled(GaussSeidel):
         if not (g.min() > 0.0 and g.max() < 2.0 * self.z0) or not math.isfinite(err):
             err = math.inf
         if (err <= 1.0 or force) and not reject:
-            for inst, s in zip(insts, self._saved):
-                inst.free_state(s)
-            self._saved = None
-            self._take_guideway_step(o)
-            self._c = c1
-            for k in range(nc):
-                self._take_voltages(k, c1[k])
-            self.n_steps += 1
+            self._accept(insts, o, c1)
             return StepReport(True, err, order)
         self._roll_back(insts, start, start_a, start_y)
         return StepReport(False, err, order)
+
+    def _accept(self, insts, o, c1):
+        """Accept the step: free the saved states, take the guideway's outputs ``o`` and the
+        controllers' outputs ``c1`` at t_k+1."""
+        for inst, s in zip(insts, self._saved):
+            inst.free_state(s)
+        self._saved = None
+        self._take_guideway_step(o)
+        self._c = c1
+        for k in range(self.nc):
+            self._take_voltages(k, c1[k])
+        self.n_steps += 1
 
     def _save_start(self, insts):
         """Save the states of ``insts`` (once per step: a retry reuses them) and return the
@@ -693,15 +704,17 @@ class LoopCoupled(Controlled):
     tolerance (at most ``MAX_LOOP_ITERATIONS`` re-steps; what is left enters the estimate).
 
     The guideway takes the forces along their rates at t_k and gives the surface under the
-    magnets as the Hermite cubic over the step, as in gauss-seidel.
+    magnets as the Hermite cubic over the step, as in gauss-seidel; the impulse that its
+    extrapolated forces missed (against the Hermite cubic of the forces) is added to the next
+    step's forces.
 
     Estimate (scaled as :class:`Controlled`'s): the force defect ``|F_1 - F_0 - h F'_0|``
     (the guideway's input), and per loop the distance of the solved line's end from the
     consistent end value, ``h |u'_0 - u'_1| / 6`` (the cubic's curvature that the line does
     not follow: the difference from the secant coupling, which ends on ``u_1``) for the gap
     and, as the current error it drives through the coil, ``h |v'_0 - v'_1| / 6 * h / (2
-    L_0)`` for the voltage; for a controller without voltage rates the curvature comes from
-    two consecutive secants. Order 2 (force, gap), 3 (current).
+    L_0)`` for the voltage (a controller without voltage rates has the secant, whose shape
+    error the loop pilot bounds). Order 2 (force, gap), 3 (current).
 
     A controller FMU that cannot save its state (``canGetAndSetFMUstate = false``) is
     stepped once per step: the car first with the guessed voltage slope (its state saved),
@@ -726,7 +739,6 @@ class LoopCoupled(Controlled):
     LOOP_TOL = 0.05
     MAX_LOOP_ITERATIONS = 3
     NO_ROLLBACK_SAFETY = 2.0
-    FORCE_WEIGHT = 1.0
 
     def __init__(self, system, h, **kw):
         # the cars and the guideway must save their state; a controller may not
@@ -769,9 +781,6 @@ class LoopCoupled(Controlled):
         self._impulse = np.zeros(self.nm)   # the force impulse the guideway has missed
         self._impulse_h = 0.0               # the step it was missed over [s]
         self._carry = np.zeros(self.nm)
-        self._prev_sv = [None] * self.nc    # the last accepted voltage slopes (no voltage rates)
-        self._s_v_now = [None] * self.nc
-        self._prev_h = None
 
     def release(self):
         if self._saved is not None:
@@ -800,13 +809,6 @@ class LoopCoupled(Controlled):
         v = c[self._ko_v]
         vr = c[self._ko_vr] if self.sys.has_vrate else np.zeros(3)
         return np.concatenate([v, vr])
-
-    def _ctrl_inputs(self, y, s_g):
-        """The controller's inputs from the car's outputs ``y``, its gap slope ``s_g``."""
-        u = y[self.sys.ctrl_src].copy()
-        if self._ki_gr is not None and s_g is not None:
-            u[self._ki_gr] = s_g
-        return u
 
     def _step_car(self, k, t, h, cu, s_v):
         S = self.sys
@@ -913,7 +915,10 @@ class LoopCoupled(Controlled):
         start, start_a, start_y = self._save_start(insts)
         F_pred = self.F + h * self.Fr
         F0, Fr0 = self.F.copy(), self.Fr.copy()
-        o, acc, jerk = self._guideway_step_carried(t, h)
+        # the impulse the guideway missed so far, spread over at least the step it was missed
+        # in (never a large force over a short step)
+        self._carry = self._impulse / max(h, self._impulse_h)
+        o, acc, jerk = self._guideway_step(t, h, True, self._carry)
         nm_err = np.zeros((2, nm))                  # gap and current measures per magnet
         resid = 0.0
         c1 = [None] * nc
@@ -1007,8 +1012,7 @@ class LoopCoupled(Controlled):
                 nm_err[1, sl] = h * dvr / 6.0 * (0.5 * h / self._L0)
             # (without voltage rates the voltage's line is the secant between consistent
             # values: its shape error is the loop's, which the pilot bounds)
-            self._s_v_now[k] = s_v
-        d_f = np.abs(self.F - F_pred) * self.FORCE_WEIGHT
+        d_f = np.abs(self.F - F_pred)
         scale = self._abs + self.rtol * np.abs(np.concatenate([self.cur, self.F, self.gap])
                                                - self._nom)
         ratio = np.concatenate([nm_err[1], d_f, nm_err[0]]) / scale
@@ -1026,25 +1030,13 @@ class LoopCoupled(Controlled):
         else:
             err_report = err
         if (err <= 1.0 or force) and not reject:
-            for inst, s in zip(insts, self._saved):
-                inst.free_state(s)
-            self._saved = None
-            self._take_guideway_step(o)
-            self._c = c1
-            for k in range(nc):
-                self._take_voltages(k, c1[k])
-            self._prev_sv = list(self._s_v_now)
-            self._prev_h = h
-            if self.IMPULSE_CARRY:
-                # the impulse the guideway missed: the Hermite cubic's integral of the forces
-                # minus the line's it was given (carried into the next step's force)
-                # (delivered over at least the step it was missed in: never a large force
-                # over a short step)
-                got = 0.5 * h * (F0 + self.F) + self.IMPULSE_RATES * h * h / 12.0 * (Fr0 - self.Fr)
-                given = h * (F0 + self._carry) + 0.5 * h * h * Fr0
-                self._impulse = self._impulse - self._carry * h + (got - given + self._carry * h)
-                self._impulse_h = h
-            self.n_steps += 1
+            self._accept(insts, o, c1)
+            # the impulse still missing: the Hermite cubic's integral of the forces over the
+            # step minus that of the line the guideway was given (carry included)
+            got = 0.5 * h * (F0 + self.F) + h * h / 12.0 * (Fr0 - self.Fr)
+            given = h * (F0 + self._carry) + 0.5 * h * h * Fr0
+            self._impulse = self._impulse + got - given
+            self._impulse_h = h
             return StepReport(True, err_report, order)
         self._roll_back(insts, start, start_a, start_y)
         return StepReport(False, err_report, order)
@@ -1072,25 +1064,6 @@ class LoopCoupled(Controlled):
         if sc.config["roughness"].get("level") == "none" or sc.V <= 0.0:
             return math.inf
         return roughness.WAVELENGTH_MIN_M / (cls.WAVELENGTH_STEPS * sc.V)
-
-    #: whether the impulse the guideway's extrapolated forces missed over a step is added to
-    #: the next step's forces (momentum kept over the exchange)
-    IMPULSE_CARRY = True
-    IMPULSE_RATES = 1.0
-
-    def _guideway_step_carried(self, t, h):
-        """:meth:`_guideway_step` with the last step's missed impulse spread over this one."""
-        S = self.sys
-        self._carry = (self._impulse / max(h, self._impulse_h)) if self.IMPULSE_CARRY else 0.0
-        u = self._gw_u.copy()
-        u[self._gi[1]] += self._carry
-        S.gw_in.set(u)
-        S.guideway.do_step(t, h)
-        o = S.gw_out.get()
-        nm = self.nm
-        a = self._r_start
-        acc, jerk = hermite_derivatives(a[:nm], a[nm:], o[self._go_r], o[self._go_rd], h)
-        return o, acc, jerk
 
     def _ctrl_inputs_at(self, k, y_start, s_g):
         """The controller's inputs at t_k (``y_start``, from its car's outputs there) with the
