@@ -219,10 +219,16 @@ def test_sigint_during_build_leaves_no_partial_fmu(tmp_path):
     assert p.returncode in (0, 130), err
     if p.returncode == 130:
         one_line(err, "interrupted by SIGINT")
+    from orchestrator.build import STAMP
     left = sorted(f.name for f in out.iterdir())
-    assert not [f for f in left if f.startswith(".") or f.endswith(".part")], left
+    # the build's stamp (written atomically once the FMUs are packed, so a signal that lands
+    # after them finds it) is the one dot file allowed, and it is whole JSON
+    assert not [f for f in left if f != STAMP and (f.startswith(".") or f.endswith(".part"))], left
+    if STAMP in left:
+        json.loads((out / STAMP).read_text())
     for f in left:                      # every FMU there is whole
-        assert zipfile.ZipFile(out / f).testzip() is None
+        if f != STAMP:
+            assert zipfile.ZipFile(out / f).testzip() is None
 
 
 # -- 3. non-finite values and failing transfers -----------------------------------------------
