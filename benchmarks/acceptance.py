@@ -133,7 +133,7 @@ def meets_bounds(e, sample_s=0.001) -> bool:
 def run_case(name, cache, fmus, pd_fmu, sets=(), **kw):
     """One case at the defaults of ``run`` (and ``sets``); ``pd_fmu``: {"pd": FMU with state
     support, "pd-stateless": without}."""
-    from orchestrator.run import cosimulate
+    from orchestrator.cosim.run import cosimulate
 
     sc = case_scenario(name, sets)
     ref = reference(name, cache)
@@ -147,7 +147,7 @@ def run_case(name, cache, fmus, pd_fmu, sets=(), **kw):
 
 
 def main(argv=None) -> int:
-    from orchestrator.build import fmu_paths
+    from orchestrator.fmu.build import fmu_paths
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cache", default="results/acceptance")

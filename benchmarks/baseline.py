@@ -34,10 +34,10 @@ from maglev import config, scenario
 from maglev.metrics import dmf, max_gap
 from maglev.reference import solve_reference
 from maglev.results import RunResult
-from orchestrator import instances
-from orchestrator.build import fmu_paths
-from orchestrator.master import ALGORITHMS, DEFAULT_FIXED_METHOD, DEFAULT_STEP
-from orchestrator.run import cosimulate
+from orchestrator.cosim import instances
+from orchestrator.fmu.build import fmu_paths
+from orchestrator.cosim.master import ALGORITHMS, DEFAULT_FIXED_METHOD, DEFAULT_STEP
+from orchestrator.cosim.run import cosimulate
 
 
 def timed_fmu_calls():
@@ -89,15 +89,15 @@ def libcosim_time(sc, fmus, h):
         from libcosimpy.CosimExecution import CosimExecution
         from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
         from libcosimpy.CosimObserver import CosimObserver
-        from orchestrator.ssp import export_ssp
+        from orchestrator.fmu.ssp import export_ssp
     except ImportError as e:
         return None, f"libcosim not available ({e})"
     import tempfile
 
-    from orchestrator.instances import loadable_path
+    from orchestrator.cosim.instances import loadable_path
     if not loadable_path(tempfile.gettempdir()):
         # libcosim unzips the FMUs into TMPDIR itself, and pythonfmu's fmi2Instantiate
-        # crashes (SIGSEGV) on such a folder (orchestrator.instances.extraction_root)
+        # crashes (SIGSEGV) on such a folder (orchestrator.cosim.instances.extraction_root)
         return None, (f"libcosim skipped: TMPDIR {tempfile.gettempdir()!r} has characters "
                       f"other than ASCII letters, digits, _ . - / (libcosim would crash in "
                       f"fmi2Instantiate); set TMPDIR to such a folder")

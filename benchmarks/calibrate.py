@@ -4,9 +4,9 @@
                                    [--quick] [--seeds N] [--engine cosim|reference]
                                    [--workers N] [--scheduler ADDRESS] [--out DIR]
 
-Runs the cases of the ``calibrate`` study (orchestrator/studies.py) on Dask with the study
-machinery (:class:`orchestrator.study.Session`, results per case on disk, a rerun reuses
-them) and prints the targets of :mod:`orchestrator.calibration` as a table.
+Runs the cases of the ``calibrate`` study (orchestrator/studies/cases.py) on Dask with the study
+machinery (:class:`orchestrator.studies.study.Session`, results per case on disk, a rerun reuses
+them) and prints the targets of :mod:`orchestrator.studies.calibration` as a table.
 
 Without ``--patch`` the cases are the ``calibrate`` study's at the defaults (the FMUs, as
 ``python -m orchestrator study calibrate`` runs them). A candidate is a set of module
@@ -16,7 +16,7 @@ constants of the physics, e.g. ``--patch maglev.roughness.FRA_WHITE_ABOVE=0.2 --
 ``maglev`` and do not see the constants) on the workers, with the constants set for the case
 and restored after it. ``--quick`` runs fewer cases (rigid track at 20, 60 and 120 km/h, the
 DMF case at 40 km/h only) for a first look. ``--seeds N`` runs every case over the roughness
-seeds 1..N and judges the gap targets on the means (:mod:`orchestrator.calibration`);
+seeds 1..N and judges the gap targets on the means (:mod:`orchestrator.studies.calibration`);
 ``--engine reference`` runs the monolithic reference instead of the co-simulation (a
 candidate's constants are set for it the same way): about 25 s of 2 cores per candidate and
 seed, against 2-4 minutes of one core with the co-simulation (``--quick``: half). Not a test.
@@ -55,7 +55,7 @@ def _patch(items) -> dict:
 
 
 def main() -> int:
-    from orchestrator import calibration, study
+    from orchestrator.studies import calibration, study
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--patch", action="append", default=[], metavar="maglev.MODULE.NAME=VALUE")

@@ -34,10 +34,10 @@ import time
 from pathlib import Path
 
 from maglev import config, scenario
-from orchestrator.build import fmu_paths
-from orchestrator.master import make_master
-from orchestrator.run import method_options
-from orchestrator.system import CosimSystem
+from orchestrator.fmu.build import fmu_paths
+from orchestrator.cosim.master import make_master
+from orchestrator.cosim.run import method_options
+from orchestrator.cosim.system import CosimSystem
 
 
 def loop_cost(n_girders: int, fmus: dict, method: str, step: float, t_end: float | None):
@@ -62,7 +62,7 @@ def lockstep(lines, fmus, method, step, t_end, chunk):
     """Per-step CPU times [us] of every line, chunk by chunk, the lines stepped in turn."""
     import math
 
-    from orchestrator.recorder import Recorder
+    from orchestrator.cosim.recorder import Recorder
 
     runs = []
     for n in lines:

@@ -9,10 +9,10 @@ counted), best of ``--repeat`` rounds, in microseconds:
   value-reference lists pythonfmu passes (the master's transfer vectors): ``set_many`` +
   ``do_step`` + ``get_many``; ``get_state`` and ``set_state``;
 - ``fmu``: each FMU of the baseline through fmpy and the host's port groups
-  (:mod:`orchestrator.instances`), pythonfmu's dispatch included: set + ``fmi2DoStep`` + get,
+  (:mod:`orchestrator.cosim.instances`), pythonfmu's dispatch included: set + ``fmi2DoStep`` + get,
   ``fmi2GetFMUstate`` + ``fmi2FreeFMUstate``, ``fmi2SetFMUstate``;
 - ``guideway input group``: the guideway set with only the 3 n_cars used ports against all
-  36 inputs (``orchestrator.system``), + step + get.
+  36 inputs (``orchestrator.cosim.system``), + step + get.
 
 Usage: ``python benchmarks/transfers.py [--fmus build/fmus] [--repeat 7]``; run it on the
 trees to compare, interleaved, and compare the minima.
@@ -44,7 +44,7 @@ def best(f, n, repeat):
 def components(repeat):
     from maglev.components import ControllerComponent, PIDControllerComponent, VehicleComponent
     from maglev.components.fmi import FmuAdapter
-    from orchestrator.connections import CAR, CTRL, layout
+    from orchestrator.cosim.connections import CAR, CTRL, layout
 
     rows = []
     for name, cls in (("vehicle", VehicleComponent), ("lqg", ControllerComponent),
@@ -84,9 +84,9 @@ def components(repeat):
 
 def fmus(folder, repeat):
     from maglev import config, scenario
-    from orchestrator.build import fmu_paths
-    from orchestrator.master import make_master
-    from orchestrator.system import CosimSystem
+    from orchestrator.fmu.build import fmu_paths
+    from orchestrator.cosim.master import make_master
+    from orchestrator.cosim.system import CosimSystem
 
     sc = scenario.build(config.load(None, []))
     S = CosimSystem(sc, fmu_paths(folder))

@@ -31,9 +31,9 @@ STEPS = (0.0015, 0.002, 0.003, 0.004, 0.006)
 
 
 def main(argv=None) -> int:
-    from orchestrator import pilot
-    from orchestrator.build import fmu_paths
-    from orchestrator.run import cosimulate
+    from orchestrator.cosim import pilot
+    from orchestrator.fmu.build import fmu_paths
+    from orchestrator.cosim.run import cosimulate
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cache", default="results/acceptance")

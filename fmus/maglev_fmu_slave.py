@@ -15,7 +15,7 @@ the script's source for a line ``class Name(Fmi2Slave):``; with a script that ha
 declares ``class Name(Fmi2Slave)`` literally, and :func:`slave` adds the methods to that very
 class (nothing between it and ``Fmi2Slave``).
 
-:func:`orchestrator.build.build_fmus` ships this file in every FMU's ``resources/`` beside the
+:func:`orchestrator.fmu.build.build_fmus` ships this file in every FMU's ``resources/`` beside the
 script and the ``maglev`` package, where pythonfmu's binary puts ``resources/`` first on the
 path before it imports the script; the build puts ``fmus/`` there (``Fmi2Slave`` is re-exported
 here, so that a script needs two imports).

@@ -133,7 +133,7 @@ def build(cfg: dict, *, standing: bool = False) -> Scenario:
     """Resolve a configuration (see :mod:`maglev.config`) into a :class:`Scenario`.
 
     ``standing=True``: a train that stands for an analysis (the frozen loops of
-    :mod:`orchestrator.stability`, at a creeping speed), not a run; its run time is not
+    :mod:`orchestrator.analysis.stability`, at a creeping speed), not a run; its run time is not
     bounded by :data:`RUN_TIME_MAX_S`.
     """
     from .config import resolve

@@ -16,7 +16,7 @@ from .cli import main  # noqa: E402
 if __name__ == "__main__":
     code = main()
     # the extracted FMU copies of this run (os._exit skips the atexit hook that removes them)
-    _inst = sys.modules.get("orchestrator.instances")
+    _inst = sys.modules.get("orchestrator.cosim.instances")
     if _inst is not None:
         _inst.remove_extracted()
     # Leave without the interpreter's teardown once everything is written and printed: with

@@ -21,14 +21,14 @@ def pytest_unconfigure(config):
     glibc aborted the teardown ("corrupted double-linked list", exit 134); the same was seen
     at the exit of a plain script of four co-simulations, with no FMU error. (pythonfmu also
     releases a slave's Python objects twice after the slave raised, which
-    ``orchestrator.instances`` avoids.) The tests check the FMUs' results, not how the
+    ``orchestrator.cosim.instances`` avoids.) The tests check the FMUs' results, not how the
     libraries unload, so the process ends here with pytest's exit status, as
     ``python -m orchestrator`` does. ``MAGLEV_TEST_TEARDOWN=1`` keeps the normal teardown.
     """
     if os.environ.get("MAGLEV_TEST_TEARDOWN") == "1" or "session" not in _SESSION:
         return
     status = int(_SESSION["session"].exitstatus)
-    inst = sys.modules.get("orchestrator.instances")
+    inst = sys.modules.get("orchestrator.cosim.instances")
     if inst is not None:            # the extracted FMU copies (os._exit skips atexit)
         inst.remove_extracted()
     sys.stdout.flush()
@@ -42,9 +42,9 @@ def fmus(tmp_path_factory):
 
     Returns ``{"vehicle": path, "guideway": path, "controller": path, "pid": path}``
     (``pathlib.Path`` of the ``.fmu`` files; "controller" is the LQG), built by
-    :func:`orchestrator.build.build_fmus` from the working tree.
+    :func:`orchestrator.fmu.build.build_fmus` from the working tree.
     """
-    from orchestrator.build import build_fmus
+    from orchestrator.fmu.build import build_fmus
 
     out = tmp_path_factory.mktemp("fmus")
     paths = build_fmus(out)

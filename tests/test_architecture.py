@@ -7,8 +7,10 @@ project's modules import each other without cycles.
 """
 
 import ast
+import os
 import re
 import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -54,7 +56,7 @@ def _top(names):
 def test_the_module_table_is_read():
     # the checks below would pass vacuously on an empty table
     assert {"maglev.reference", "maglev.components.vehicle", "orchestrator.cli"} <= set(MODULES)
-    assert "orchestrator.master" in _imports(MODULES["orchestrator.run"])
+    assert "orchestrator.cosim.master" in _imports(MODULES["orchestrator.cosim.run"])
 
 
 @pytest.mark.parametrize("name", sorted(n for n in MODULES if n.startswith("maglev")))
@@ -114,7 +116,7 @@ def test_no_tracked_file_names_a_path_outside_the_repository():
     assert not hits, "\n".join(hits)
 
 
-#: cycles allowed by name (none: run.py takes ``finish`` from orchestrator.outcome)
+#: cycles allowed by name (none: run.py takes ``finish`` from orchestrator.cosim.outcome)
 KNOWN_CYCLE_EDGES: set = set()
 
 
@@ -157,3 +159,19 @@ def test_no_import_cycles():
     for a, b in KNOWN_CYCLE_EDGES:
         graph[a].discard(b)
     assert _cycles(graph) == []
+
+
+def test_the_cosim_package_imports_neither_dask_nor_matplotlib():
+    """``orchestrator.cosim`` with every module in it (one co-simulation, in a script or a
+    notebook) loads neither Dask nor matplotlib: a figure's module is imported where it is
+    drawn, a cluster only by the studies. In a fresh interpreter, so that nothing another test
+    imported counts."""
+    code = ("import importlib, pkgutil, sys, orchestrator.cosim as c\n"
+            "for m in pkgutil.iter_modules(c.__path__):\n"
+            "    importlib.import_module('orchestrator.cosim.' + m.name)\n"
+            "print(sorted({k.split('.')[0] for k in sys.modules} & "
+            "{'dask', 'distributed', 'matplotlib'}))\n")
+    p = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True,
+                       timeout=120, env=dict(os.environ, PYTHONPATH=str(ROOT)))
+    assert p.returncode == 0, p.stderr
+    assert p.stdout.strip() == "[]", p.stdout

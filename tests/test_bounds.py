@@ -22,7 +22,7 @@ import pytest
 
 from maglev import config, roughness, scenario
 from maglev.errors import DataFileError, ParameterError, fixed_or_g, gap_error
-from orchestrator import stability as st
+from orchestrator.analysis import stability as st
 
 SHORT = ["guideway.girders=1", "guideway.lead_in_m=20", "train.cars=1"]
 

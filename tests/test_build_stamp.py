@@ -6,8 +6,8 @@ import shutil
 import pytest
 
 from maglev.errors import ConfigError
-from orchestrator.build import FMUS, STAMP, source_digest, stale_fmus
-from orchestrator.build import fmu_paths
+from orchestrator.fmu.build import FMUS, STAMP, source_digest, stale_fmus
+from orchestrator.fmu.build import fmu_paths
 
 
 @pytest.fixture
@@ -44,7 +44,7 @@ def test_unstamped_fmus_elsewhere_are_used_as_they_are(copied):
 
 
 def test_the_digest_follows_the_sources(monkeypatch, tmp_path):
-    import orchestrator.build as b
+    import orchestrator.fmu.build as b
     d0 = source_digest()
     fake = tmp_path / "maglev"
     shutil.copytree(b.MAGLEV_DIR, fake, ignore=shutil.ignore_patterns("__pycache__"))

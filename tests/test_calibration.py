@@ -12,9 +12,10 @@ import pytest
 
 from maglev import config
 from maglev import roughness
-from orchestrator import calibration, studies
-from orchestrator.study import plan, project_version
-from orchestrator.workers import _patched
+from orchestrator.studies import calibration
+from orchestrator.studies import cases as studies
+from orchestrator.studies.study import plan, project_version
+from orchestrator.studies.workers import _patched
 
 
 def _row(series, x, gap, dmf=None, status="ok"):

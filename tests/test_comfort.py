@@ -120,7 +120,7 @@ def test_summary_has_ride_comfort_of_reference_and_cosim(reference_cache):
     against the reference's 1 ms one). The baseline's reference is the session's shared one
     (tests/test_master.py solves it anyway), so this test adds about 2 s to the suite."""
     from maglev.metrics import summarize
-    from orchestrator.run import cosimulate
+    from orchestrator.cosim.run import cosimulate
 
     sc, ref = reference_cache()
     cos, _, _ = cosimulate(sc, in_process=True, method="gauss-seidel")  # its fixed 6 ms

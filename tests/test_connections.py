@@ -1,4 +1,4 @@
-"""The connections as data (orchestrator/connections.py): the SSP export writes the list, the
+"""The connections as data (orchestrator/cosim/connections.py): the SSP export writes the list, the
 system's port groups and the master's positions are built from the same table, and changing
 the table is the one place a connection is defined; a foreign controller that declares only
 some of the contract is connected as it declares."""
@@ -6,9 +6,9 @@ some of the contract is connected as it declares."""
 import pytest
 
 from maglev import config, scenario
-from orchestrator import connections as cn
-from orchestrator.ssp import NS, build_ssd
-from orchestrator.system import CosimSystem
+from orchestrator.cosim import connections as cn
+from orchestrator.fmu.ssp import NS, build_ssd
+from orchestrator.cosim.system import CosimSystem
 
 TWO_CARS = ["guideway.girders=1", "guideway.lead_in_m=10", "guideway.lead_out_m=2",
             "train.cars=2"]

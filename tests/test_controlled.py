@@ -14,9 +14,9 @@ import pytest
 from maglev import config, scenario
 from maglev.metrics import max_gap
 from maglev.reference import solve_reference
-from orchestrator.master import ALGORITHMS, make_master
-from orchestrator.run import cosimulate, cosim_summary
-from orchestrator.system import CosimSystem
+from orchestrator.cosim.master import ALGORITHMS, make_master
+from orchestrator.cosim.run import cosimulate, cosim_summary
+from orchestrator.cosim.system import CosimSystem
 
 SHORT = ["guideway.girders=1", "guideway.lead_in_m=10", "guideway.lead_out_m=2", "train.cars=1"]
 ROOT = Path(__file__).resolve().parents[1]

@@ -219,7 +219,7 @@ def test_sigint_during_build_leaves_no_partial_fmu(tmp_path):
     assert p.returncode in (0, 130), err
     if p.returncode == 130:
         one_line(err, "interrupted by SIGINT")
-    from orchestrator.build import STAMP
+    from orchestrator.fmu.build import STAMP
     left = sorted(f.name for f in out.iterdir())
     # the build's stamp (written atomically once the FMUs are packed, so a signal that lands
     # after them finds it) is the one dot file allowed, and it is whole JSON
@@ -358,7 +358,7 @@ def _malformed(tmp_path, good: Path):
 
 
 def test_malformed_fmus_are_refused_naming_file_and_cause(tmp_path, faulty_fmu):
-    from orchestrator.instances import check_fmu_file
+    from orchestrator.cosim.instances import check_fmu_file
     for cause, path in _malformed(tmp_path, faulty_fmu).items():
         with pytest.raises(FMUError) as e:
             check_fmu_file(path, what="--controller FMU")
@@ -390,7 +390,7 @@ def test_fmu_failing_its_initialisation_is_exit_2_with_its_reason(tmp_path, fmus
                        "--controller", faulty_fmu, "--fmus", fmus_dir(fmus), "--out", tmp_path / "o")
     assert code == 2
     one_line(err, "FaultyController.fmu", "fmi2ExitInitializationMode", "calibration table missing")
-    from orchestrator.instances import check_fmu
+    from orchestrator.cosim.instances import check_fmu
     monkeypatch.setenv("FAULTY_CONTROLLER_SETUP_FAILS", "1")   # read by the FMU itself
     with pytest.raises(FMUError, match="fmi2SetupExperiment.*no licence for this experiment"):
         check_fmu(faulty_fmu)
@@ -402,14 +402,14 @@ def test_fmu_failing_its_initialisation_is_exit_2_with_its_reason(tmp_path, fmus
                                          ("true", "declares it Real"), ("nan", "not a finite"),
                                          ("inf", "not a finite")])
 def test_foreign_real_parameter_types(tmp_path, pd_fmu, value, words):
-    from orchestrator.instances import FMUInstance
+    from orchestrator.cosim.instances import FMUInstance
     cfg = config.load(None, [f"controller.parameters.kp={value}"])
     with pytest.raises(ParameterError, match=words):
         FMUInstance(pd_fmu, "ctrl1", cfg["controller"]["parameters"])
 
 
 def test_foreign_integer_parameter_type(faulty_fmu):
-    from orchestrator.instances import FMUInstance
+    from orchestrator.cosim.instances import FMUInstance
     for v, words in ((1.5, "whole number"), (2 ** 40, "32-bit"), (True, "whole number")):
         with pytest.raises(ParameterError, match=words):
             FMUInstance(faulty_fmu, "ctrl1", {"fault": v})
@@ -417,7 +417,7 @@ def test_foreign_integer_parameter_type(faulty_fmu):
 
 # -- 7. numbers that cannot work ---------------------------------------------------------------
 def test_step_bounds_name_the_number_of_steps():
-    from orchestrator.run import check_step
+    from orchestrator.cosim.run import check_step
     sc = scenario.build(config.load(None, []))
     with pytest.raises(ParameterError, match=r"would take 9,913,818 steps .* at most 1,000,000"):
         check_step(sc, "gauss-seidel", 1e-6)
@@ -484,7 +484,7 @@ def test_messages_name_the_real_unit_and_range():
 
 # -- 9. extracted FMUs --------------------------------------------------------------------------
 def test_extraction_is_cached_per_file_and_removed(tmp_path, faulty_fmu):
-    from orchestrator.instances import extracted, remove_extracted
+    from orchestrator.cosim.instances import extracted, remove_extracted
     copy = tmp_path / "copy.fmu"
     shutil.copy(faulty_fmu, copy)
     a = extracted(copy)

@@ -1,6 +1,6 @@
 """The lowest fmpy that pyproject.toml allows runs the FMUs the way the master does.
 
-orchestrator.instances calls the FMI C functions of the library fmpy loaded (the public
+orchestrator.cosim.instances calls the FMI C functions of the library fmpy loaded (the public
 ``FMU2Slave.dll``, typed by fmpy) and fmpy's public API for the rest; pyproject.toml's lower
 bound (0.3.20) is the lowest version the slow test below has run the FMUs with.
 """
@@ -31,7 +31,7 @@ def test_the_bound_is_one_the_code_can_use():
 
 @pytest.mark.slow  # installs fmpy at the bound from the package index (about 20 s)
 def test_the_lowest_fmpy_allowed_steps_an_fmu(fmus, tmp_path):
-    """A vehicle FMU through orchestrator.instances.FMUInstance with fmpy at the bound: its
+    """A vehicle FMU through orchestrator.cosim.instances.FMUInstance with fmpy at the bound: its
     outputs after two steps equal the component's bit for bit (the same model behind both),
     and a step redone from a saved state (fmi2GetFMUstate / fmi2SetFMUstate) gives the same
     outputs again bit for bit."""
@@ -47,7 +47,7 @@ def test_the_lowest_fmpy_allowed_steps_an_fmu(fmus, tmp_path):
         sys.path.insert(0, {str(target)!r})
         import fmpy
         assert fmpy.__version__ == {bound!r}, fmpy.__version__
-        from orchestrator.instances import FMUInstance
+        from orchestrator.cosim.instances import FMUInstance
         from maglev.components.vehicle import VehicleComponent
         inst = FMUInstance({str(fmus["vehicle"])!r}, "car1")
         comp = VehicleComponent()

@@ -1,11 +1,11 @@
-"""The two kinds of instance a master steps (orchestrator.instances) behave the same on a
+"""The two kinds of instance a master steps (orchestrator.cosim.instances) behave the same on a
 closed gap, and the gap failures carry their kind as a type (maglev.errors.gap_error)."""
 
 import numpy as np
 
 from maglev.components.vehicle import VehicleComponent
 from maglev.errors import GapClosedError, GapError, GapOpenedError, SimulationError, gap_error
-from orchestrator.instances import ComponentInstance, FMUInstance
+from orchestrator.cosim.instances import ComponentInstance, FMUInstance
 
 
 def test_gap_error_carries_the_kind_and_builds_the_message():

@@ -1,6 +1,6 @@
 """FMUs that crash or hang their host, and paths an FMU cannot be loaded from (issue 19, items
-7 and 8): ``orchestrator.isolation`` runs the FMUs in a supervised child process, and
-``orchestrator.instances`` extracts them under an ASCII-only folder.
+7 and 8): ``orchestrator.cosim.isolation`` runs the FMUs in a supervised child process, and
+``orchestrator.cosim.instances`` extracts them under an ASCII-only folder.
 
 The misbehaving FMU is real: ``tests/foreign/crashing_controller_fmu.py`` built with plain
 pythonfmu, whose step aborts, reads address 0, calls ``os._exit(3)``, sleeps for an hour or
@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from orchestrator.master import DEFAULT_METHOD
+from orchestrator.cosim.master import DEFAULT_METHOD
 
 SHORT = ["guideway.girders=1", "train.cars=1", "guideway.lead_in_m=20", "guideway.lead_out_m=2",
          "guideway.modes_per_span=2"]
@@ -261,7 +261,7 @@ def test_non_ascii_tmpdir_fmu_folder_controller_and_out(fmus, tmp_path):
 def test_extraction_root_and_folder_names_are_ascii(tmp_path, monkeypatch, crashing_fmu):
     import tempfile
 
-    from orchestrator.instances import (extracted, extraction_root, loadable_path,
+    from orchestrator.cosim.instances import (extracted, extraction_root, loadable_path,
                                         remove_extracted)
     bad = tmp_path / "x é"
     bad.mkdir()
@@ -293,8 +293,8 @@ def test_stability_with_a_controller_that_raises_names_its_error(fmus, failing_f
 
 # -- the supervisor itself ---------------------------------------------------------------------
 def test_call_hands_back_values_exceptions_and_exits():
-    from orchestrator import isolation
-    from orchestrator.instances import StepError
+    from orchestrator.cosim import isolation
+    from orchestrator.cosim.instances import StepError
 
     assert isolation.call(lambda: (os.getpid(), np.arange(3)), timeout_s=10)[0] != os.getpid()
 

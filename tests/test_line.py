@@ -136,9 +136,9 @@ def test_long_line_limits():
 
 def _fixed_run(sets, fmus, t_end, h=0.004):
     """A gauss-seidel run at ``h`` of the FMUs to ``t_end`` [s] (the line may go on)."""
-    from orchestrator.master import make_master
-    from orchestrator.run import method_options
-    from orchestrator.system import CosimSystem
+    from orchestrator.cosim.master import make_master
+    from orchestrator.cosim.run import method_options
+    from orchestrator.cosim.system import CosimSystem
 
     cfg = config.load(None, sets)
     sc = scenario.build(cfg)
@@ -189,7 +189,7 @@ def test_reference_on_a_long_line_against_the_cosimulation(fmus):
     within the acceptance bounds (max gap 0.5 %, DMF of every girder 0.2 %)."""
     from maglev.metrics import max_gap
     from maglev.reference import solve_reference
-    from orchestrator.run import cosimulate
+    from orchestrator.cosim.run import cosimulate
 
     sets = ["guideway.girders=24", "guideway.span_m=12.5", "train.cars=1", "guideway.lead_in_m=20"]
     sc = scenario.build(config.load(None, sets))

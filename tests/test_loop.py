@@ -14,9 +14,9 @@ from maglev import config, scenario
 from maglev.components import ControllerComponent, VehicleComponent
 from maglev.metrics import max_gap
 from maglev.reference import solve_reference
-from orchestrator.master import ALGORITHMS, LoopCoupled, make_master
-from orchestrator.run import cosimulate
-from orchestrator.system import CosimSystem
+from orchestrator.cosim.master import ALGORITHMS, LoopCoupled, make_master
+from orchestrator.cosim.run import cosimulate
+from orchestrator.cosim.system import CosimSystem
 
 SHORT = ["guideway.girders=1", "guideway.lead_in_m=10", "guideway.lead_out_m=2", "train.cars=1"]
 
@@ -147,7 +147,7 @@ def test_a_controller_without_state_support_runs_at_the_defaults(fmus, stateless
     rolls nothing back (no rejected step, no controller state saved), and the run matches the
     monolithic reference of the same law within the acceptance bound (0.5 %); the controlled
     method refuses it."""
-    from orchestrator.instances import FMUInstance
+    from orchestrator.cosim.instances import FMUInstance
     from test_run_cli import pd_law
     assert not FMUInstance(stateless_pd, "probe").can_get_and_set_state
     sc = scenario.build(config.load(None, SHORT))

@@ -150,8 +150,8 @@ class _Scaled:
 def cosim_scaled(sets, scale, magnet, fmus=None):
     """In-process co-simulation (gauss-seidel, 6 ms; the FMUs' components) with the guideway's
     roughness scaled by ``scale``."""
-    from orchestrator.master import make_master
-    from orchestrator.system import CosimSystem
+    from orchestrator.cosim.master import make_master
+    from orchestrator.cosim.system import CosimSystem
 
     sc = scenario.build(config.load(None, list(sets) + [f'vehicle.magnet="{magnet}"']))
     system = CosimSystem(sc, fmus)
@@ -190,7 +190,7 @@ def test_nonlinear_fmu_is_the_component(fmus):
     sc, a = cosim_scaled(sets, 1.0, "nonlinear", fmus=fmus)
     _, b = cosim_scaled(sets, 1.0, "nonlinear")
     _, c = cosim_scaled(sets, 1.0, "linear")
-    from orchestrator.ssp import component_table
+    from orchestrator.fmu.ssp import component_table
     assert component_parameters(sc)["vehicle"][0]["magnet"] == "nonlinear"
     # the SSP export binds the same parameter set
     assert {i: p for i, _, p in component_table(sc)}["car1"]["magnet"] == "nonlinear"
@@ -246,7 +246,7 @@ def test_reference_agreement_order_and_cosim_convergence():
     assert 3.6 < d[0] / d[1] < 4.4
     # the co-simulation at the defaults of run (gauss-seidel at 6 ms met the bound before the
     # calibration; at the calibrated defaults it is -0.52 % off, as on the linear baseline)
-    from orchestrator.run import cosimulate
+    from orchestrator.cosim.run import cosimulate
     sc = scenario.build(config.load(None, list(RIGID) + ['vehicle.magnet="nonlinear"']))
     cos, _, _ = cosimulate(sc, in_process=True)
     ref = solve_reference(sc)

@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 
 from maglev import config, scenario
-from orchestrator.convergence import errors, observed_orders, study
-from orchestrator.master import DEFAULT_FIXED_METHOD, DEFAULT_STEP
-from orchestrator.run import cosimulate
+from orchestrator.analysis.convergence import errors, observed_orders, study
+from orchestrator.cosim.master import DEFAULT_FIXED_METHOD, DEFAULT_STEP
+from orchestrator.cosim.run import cosimulate
 
 TWO_SPAN = ("guideway.girders=2", "guideway.spans_per_girder=2")
 

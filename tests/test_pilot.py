@@ -1,4 +1,4 @@
-"""The levitation loop's step bound (``orchestrator/pilot.py``): the Richardson estimate on
+"""The levitation loop's step bound (``orchestrator/cosim/pilot.py``): the Richardson estimate on
 histories of known error, and the real pilot of the FMUs against the monolithic reference."""
 
 import math
@@ -9,8 +9,8 @@ import pytest
 from maglev import config, scenario
 from maglev.reference import solve_reference
 from maglev.scenario import FADE_FRACTION
-from orchestrator import pilot
-from orchestrator.run import cosimulate
+from orchestrator.cosim import pilot
+from orchestrator.cosim.run import cosimulate
 
 SHORT = ["guideway.girders=1", "guideway.lead_in_m=10", "guideway.lead_out_m=2", "train.cars=1"]
 
@@ -68,8 +68,8 @@ def test_the_run_takes_the_bound_and_reports_it(method):
     """A variable-step method's largest step is the pilot's bound (the loop method's: within
     the roughness's bound too) and summary.json says so, with the method's own loop_rtol;
     loop_rtol = 0 turns the pilot off."""
-    from orchestrator.master import ALGORITHMS
-    from orchestrator.run import cosim_summary
+    from orchestrator.cosim.master import ALGORITHMS
+    from orchestrator.cosim.run import cosim_summary
 
     cls = ALGORITHMS[method]
     sc = scenario.build(config.load(None, SHORT + [f"cosim.method={method}"]))

@@ -12,8 +12,8 @@ import pytest
 from maglev import config, scenario
 from maglev.controller import LinearController
 from maglev.reference import solve_reference
-from orchestrator.convergence import errors
-from orchestrator.run import cosimulate
+from orchestrator.analysis.convergence import errors
+from orchestrator.cosim.run import cosimulate
 
 SHORT = ["guideway.girders=1", "guideway.lead_in_m=20", "guideway.lead_out_m=2"]
 
@@ -147,7 +147,7 @@ def test_pid_cosimulation_converges_on_the_baseline(fmus, reference_cache):
     method): max-gap error < 0.5 % and DMF error < 0.2 % against the reference of the same
     law. (Gauss-seidel at 6 ms met it before the calibration, 0.33 % and 0.082 %; at the
     calibrated defaults its step is 4 ms and its error on the LQG baseline 0.73 %.)"""
-    from orchestrator.master import DEFAULT_METHOD
+    from orchestrator.cosim.master import DEFAULT_METHOD
     sc, ref = reference_cache(*PID)
     from maglev.metrics import dmf, max_gap
     res, m, _ = cosimulate(sc, fmus=fmus)

@@ -16,7 +16,7 @@ from pythonfmu import Fmi2Slave
 from maglev.components.controller import ControllerComponent, PIDControllerComponent
 from maglev.components.guideway import GuidewayComponent
 from maglev.components.vehicle import VehicleComponent
-from orchestrator.build import FMUS, SLAVE_MODULE
+from orchestrator.fmu.build import FMUS, SLAVE_MODULE
 
 COMPONENTS = {"vehicle": VehicleComponent, "guideway": GuidewayComponent,
               "controller": ControllerComponent, "pid": PIDControllerComponent}

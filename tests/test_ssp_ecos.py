@@ -5,7 +5,7 @@ Ecos applies only the parameter set whose name ``init`` is given (none without a
 package used to give each component's set its own name (``guideway_parameters``,
 ``car1_parameters``, ...): whichever name a user chose, the other components kept their FMU
 defaults, and car 2 started at car 1's default position and ran on top of it (DMF 1.69, no
-warning). Every set is now named :data:`orchestrator.ssp.PARAMETER_SET`.
+warning). Every set is now named :data:`orchestrator.fmu.ssp.PARAMETER_SET`.
 
 ecospy's library links oneTBB (``libtbb.so.12``, the PyPI package ``tbb``, which installs it in
 ``<prefix>/lib`` of the Python environment, not beside ecospy), and the loader reads
@@ -36,7 +36,7 @@ import numpy as np
 import pytest
 
 from maglev import config, scenario
-from orchestrator import ssp
+from orchestrator.fmu import ssp
 
 SETS = ["guideway.girders=1", "guideway.lead_in_m=20"]
 H = 1e-3                                    # the step of all three hosts [s]
@@ -154,7 +154,7 @@ def test_ecos_and_libcosim_run_the_ssp_as_jacobi(sc, fmus, ssp_file, tmp_path):
     the reference than jacobi's (0.037 against 0.058 mm).
     """
     from maglev.reference import solve_reference
-    from orchestrator.run import cosimulate
+    from orchestrator.cosim.run import cosimulate
 
     nc = sc.train.n_cars
     n = int(round(sc.t_end / H))

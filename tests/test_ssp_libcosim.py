@@ -1,4 +1,4 @@
-"""SSP 1.0 export (orchestrator.ssp) and its run in libcosim (libcosimpy), another FMI master.
+"""SSP 1.0 export (orchestrator.fmu.ssp) and its run in libcosim (libcosimpy), another FMI master.
 
 The scenario is short for CI: one girder, a 20 m lead-in, 2 cars (so that two instances of the
 vehicle FMU and two of the controller FMU run in one process): 2.48 s of travel at 110 km/h.
@@ -44,7 +44,7 @@ from maglev import config, scenario
 from maglev.components import (ControllerComponent, GuidewayComponent, VehicleComponent,
                                component_parameters)
 from maglev.errors import ConfigError, ParameterError
-from orchestrator import ssp
+from orchestrator.fmu import ssp
 
 SETS = ["guideway.girders=1", "guideway.lead_in_m=20"]
 NS = ssp.NS
@@ -71,7 +71,7 @@ def built(request, tmp_path_factory):
     try:
         return request.getfixturevalue("fmus")
     except pytest.FixtureLookupError:
-        from orchestrator.build import build_fmus
+        from orchestrator.fmu.build import build_fmus
         return build_fmus(tmp_path_factory.mktemp("fmus"))
 
 
@@ -108,13 +108,13 @@ def reference(sc):
 # --------------------------------------------------------------------------------------------
 
 def _expected_connections(sc):
-    """(start element, start connector, end element, end connector) of orchestrator/system.py.
+    """(start element, start connector, end element, end connector) of orchestrator/cosim/system.py.
 
-    Derived from the port groups of :class:`orchestrator.system.CosimSystem` (in-process
+    Derived from the port groups of :class:`orchestrator.cosim.system.CosimSystem` (in-process
     components, the signals' positions in its layouts) and the data flow of the master's
-    exchange, independently of :func:`orchestrator.connections.connections`.
+    exchange, independently of :func:`orchestrator.cosim.connections.connections`.
     """
-    from orchestrator.system import CosimSystem
+    from orchestrator.cosim.system import CosimSystem
     S = CosimSystem(sc)
     nc = S.nc
     go, gi, co = S.layouts["gw_out"], S.layouts["gw_in"], S.layouts["car_out"]
@@ -223,7 +223,7 @@ def test_ssd_names_every_component_connection_and_parameter(sc, ssd_root, ssp_fi
             got[p.get("name")] = {"Real": float, "Integer": int, "String": str,
                                   "Boolean": lambda s: s == "true"}[t](raw)
         assert got == expected_params[name]          # exact: reals written with repr
-    # connections: exactly those of orchestrator/system.py, output -> input
+    # connections: exactly those of orchestrator/cosim/system.py, output -> input
     links = [(e.get("startElement"), e.get("startConnector"), e.get("endElement"),
               e.get("endConnector")) for e in system.find(q("ssd", "Connections"))]
     expected = _expected_connections(sc)
@@ -291,7 +291,7 @@ def _libcosim():
     pytest.importorskip("libcosimpy")
     import tempfile
 
-    from orchestrator.instances import loadable_path
+    from orchestrator.cosim.instances import loadable_path
     if not loadable_path(tempfile.gettempdir()):
         # libcosim unzips the FMUs into TMPDIR itself: pythonfmu's fmi2Instantiate crashes
         # (SIGSEGV) on such a path, and would take the test session with it
@@ -516,7 +516,7 @@ def test_libcosim_runs_the_pid_system(built, reference_cache, tmp_path):
     gaps agree with the monolithic reference of the PID law as the orchestrator's own jacobi
     does at that step (the same algorithm: their errors agree to 2 %; measured 0.0474 mm
     both, 0.97 % of the peak gap; bound 2 % of the peak)."""
-    from orchestrator.run import cosimulate
+    from orchestrator.cosim.run import cosimulate
 
     Execution, _, _, err = _libcosim()
     # the PID run of tests/test_run_cli.py (one car, one girder): one reference per session

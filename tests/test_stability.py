@@ -1,4 +1,4 @@
-"""Coupling stability (``orchestrator.stability``): the predicted largest stable step against
+"""Coupling stability (``orchestrator.analysis.stability``): the predicted largest stable step against
 real co-simulations of the FMUs just below and just above it, and the spectral radius of the
 map against the growth of a perturbation in the real FMUs' co-simulation."""
 
@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from maglev import config, scenario
-from orchestrator import stability as st
-from orchestrator.run import cosimulate
+from orchestrator.analysis import stability as st
+from orchestrator.cosim.run import cosimulate
 
 #: one car on rigid track (the car-controller loop), one girder: a short run
 RIGID = ["guideway.rigid=true", "train.cars=1", "guideway.girders=1", "guideway.lead_in_m=20",

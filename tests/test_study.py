@@ -18,9 +18,9 @@ from pathlib import Path
 import pytest
 
 from maglev import config
-from orchestrator import studies
-from orchestrator.criterion import solve
-from orchestrator.study import case_key, plan, project_version
+from orchestrator.studies import cases as studies
+from orchestrator.studies.criterion import solve
+from orchestrator.studies.study import case_key, plan, project_version
 
 SHORT = """
 [train]
@@ -199,7 +199,7 @@ def test_criterion_on_a_short_real_case(fmus, cluster, tmp_path):
     # EI = P L^2 DR / 48 with P = 359 kN, L = 25 m
     assert r["EI_N_m2"] == pytest.approx(359e3 * 25.0 ** 2 * dr / 48.0, rel=1e-12)
     from maglev import scenario
-    from orchestrator.run import cosimulate
+    from orchestrator.cosim.run import cosimulate
     from maglev.metrics import max_gap
     c = config.load(cfg, [f"guideway.deflection_ratio={dr!r}", "train.speed_kmh=110.0"])
     sc = scenario.build(c)
@@ -212,7 +212,7 @@ def test_monte_carlo_aggregate_mean_and_band():
     """Four seeds with max gaps 1, 2, 3, 4 mm (one failed seed left out of the statistics): the
     mean is 2.5 mm and the 95 % band the 2.5 / 97.5 percentiles by linear interpolation
     between order statistics, 1 + 0.025 x 3 = 1.075 and 4 - 0.075 = 3.925 mm."""
-    from orchestrator.study import aggregate
+    from orchestrator.studies.study import aggregate
     rows = [{"study": "s", "series": "a", "x": 110, "seed": i + 1, "status": "ok",
              "airgap_max_mm": g, "dmf_max": 1.0} for i, g in enumerate([3.0, 1.0, 4.0, 2.0])]
     rows.append({"study": "s", "series": "a", "x": 110, "seed": 5, "status": "failed",

@@ -416,7 +416,7 @@ series = [{ label = "both", set = {} }, { label = "rigid", set = { "guideway.rig
 def test_criterion_json_entry_of_a_failed_probe_is_null_with_why():
     """A failed probe's gap is infinite for the solver; in criterion.json it is null with a
     note (strict JSON: no ``Infinity``)."""
-    from orchestrator.criterion import FAILED_GAP_NOTE, _probe_entry
+    from orchestrator.studies.criterion import FAILED_GAP_NOTE, _probe_entry
     e = _probe_entry(600.0, math.inf, [math.inf, 3.5])
     text = json.dumps(e, allow_nan=False)
     assert json.loads(text) == {"deflection_ratio": 600.0, "airgap_max_mm": None,

@@ -1,4 +1,4 @@
-"""Nothing stale: the digest of what decides a result (orchestrator/keys.py) in every cache
+"""Nothing stale: the digest of what decides a result (orchestrator/fmu/keys.py) in every cache
 key, the study store's checks of what it serves, the status of a contact, no scratch left.
 
 The studies here are tiny (one car, two girders, two modes, 20 m lead-in) and run the
@@ -19,7 +19,10 @@ from pathlib import Path
 import pytest
 
 from maglev import config
-from orchestrator import keys, pilot, stability, study, workers
+from orchestrator.analysis import stability
+from orchestrator.cosim import pilot
+from orchestrator.fmu import keys
+from orchestrator.studies import study, workers
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -59,11 +62,14 @@ def test_code_digest_covers_the_run_path_and_changes_with_it(tmp_path, monkeypat
     the pilot, the connections, the recorder, the workers, the stability check), the command
     line and reports are not; a change to any of them gives a new digest, a change to the
     command line does not; the dependency versions are part of it."""
-    names = {p.name for p in keys.code_files() if p.parent.name == "orchestrator"}
-    for n in ("execution.py", "pilot.py", "connections.py", "recorder.py", "workers.py",
-              "master.py", "system.py", "instances.py", "run.py", "stability.py", "keys.py"):
+    names = {p.relative_to(ROOT / "orchestrator").as_posix() for p in keys.code_files()
+             if "orchestrator" in p.parts}
+    for n in ("cosim/execution.py", "cosim/pilot.py", "cosim/connections.py",
+              "cosim/recorder.py", "studies/workers.py", "cosim/master.py", "cosim/system.py",
+              "cosim/instances.py", "cosim/run.py", "analysis/stability.py", "fmu/keys.py"):
         assert n in names, n
-    assert not names & set(keys.NOT_ON_RUN_PATH)
+    assert not any(n.startswith("cli/") for n in names)
+    assert all(keys.on_run_path(n) for n in names)
     assert set(keys.dependency_versions()) == {"python", *keys.DEPENDENCIES}
     assert all(keys.dependency_versions()[d] for d in keys.DEPENDENCIES)
     for d in ("maglev", "fmus", "orchestrator"):
@@ -71,10 +77,10 @@ def test_code_digest_covers_the_run_path_and_changes_with_it(tmp_path, monkeypat
     monkeypatch.setattr(keys, "ROOT", tmp_path)
     d0 = keys.code_digest()
     assert d0 == keys.code_digest()
-    with open(tmp_path / "orchestrator" / "cli.py", "a") as f:
+    with open(tmp_path / "orchestrator" / "cli" / "__init__.py", "a") as f:
         f.write("\n# the command line decides no number\n")
     assert keys.code_digest() == d0
-    for f in ("orchestrator/execution.py", "orchestrator/pilot.py", "orchestrator/workers.py",
+    for f in ("orchestrator/cosim/execution.py", "orchestrator/cosim/pilot.py", "orchestrator/studies/workers.py",
               "maglev/roughness.py", "fmus/maglev_fmu_slave.py"):
         before = keys.code_digest()
         with open(tmp_path / f, "a") as fh:
@@ -89,14 +95,14 @@ def test_a_case_never_imports_the_modules_left_out_of_the_digest():
     code = f"""
 import sys
 from maglev import config
-from orchestrator import keys
-from orchestrator.workers import run_case
+from orchestrator.fmu import keys
+from orchestrator.studies.workers import run_case
 cfg = config.load(None, {TINY_SETS!r})
 for engine in ("cosim", "reference"):
     r = run_case({{"config": cfg, "engine": engine, "in_process": True}}, None)
     assert r["summary"]["status"] == "ok", r["summary"]
 left = [m for m in sys.modules if m.startswith("orchestrator.")
-        and m.split(".")[1] + ".py" in keys.NOT_ON_RUN_PATH]
+        and not keys.on_run_path(getattr(sys.modules[m], "__file__", "").split("/orchestrator/")[-1])]
 print("LEFT", left)
 """
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
@@ -181,7 +187,7 @@ def _copy_project(dest: Path) -> Path:
 def test_study_resumed_recomputes_after_a_code_change_and_nothing_else(tmp_path):
     """A copy of the project runs a one-case study (the reference); run again unchanged it
     computes nothing and leaves the file alone; after a change to the step controller
-    (orchestrator/execution.py, not part of the old key) it computes the case again, with
+    (orchestrator/cosim/execution.py, not part of the old key) it computes the case again, with
     the same numbers (a comment changes no number: 1e-12). No study leaves anything in its
     TMPDIR (no dask-scratch-space/)."""
     proj = _copy_project(tmp_path / "proj")
@@ -198,7 +204,7 @@ def test_study_resumed_recomputes_after_a_code_change_and_nothing_else(tmp_path)
     p = study_cli(*args, pythonpath=proj, tmpdir=tmp)
     assert p.returncode == 0 and "1 cases: 1 on disk, 0 to compute" in p.stdout, p.stdout + p.stderr
     assert stamps(out) == first
-    with open(proj / "orchestrator" / "execution.py", "a") as f:
+    with open(proj / "orchestrator" / "cosim" / "execution.py", "a") as f:
         f.write("\n# a change to the step controller\n")
     p = study_cli(*args, pythonpath=proj, tmpdir=tmp)
     assert p.returncode == 0 and "1 cases: 0 on disk, 1 to compute" in p.stdout, p.stdout + p.stderr
@@ -399,7 +405,7 @@ def test_a_worker_with_other_code_gives_no_result(tmp_path):
     command's code (status error, the two digests in the message, exit 1)."""
     from distributed import LocalCluster
     proj = _copy_project(tmp_path / "proj")
-    with open(proj / "orchestrator" / "execution.py", "a") as f:
+    with open(proj / "orchestrator" / "cosim" / "execution.py", "a") as f:
         f.write("\n# another checkout\n")
     cfg = tmp_path / "one.toml"
     cfg.write_text(TINY + '[study.speed]\nx_values = [300]\nseries = [{ label = "both", set = {} }]\n')

@@ -2,7 +2,7 @@
 reason is measured (the girder-only DMF is computed from the case's configuration), not a
 fixed sentence."""
 
-from orchestrator import studyreport as R
+from orchestrator.studies import studyreport as R
 
 
 def _agg(study, series_values, metric="airgap_max_mm"):

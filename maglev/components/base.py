@@ -321,7 +321,7 @@ class Component:
         if self._out is not None:
             # the outputs as they are (a fused step's, which a recomputation gives but for
             # the last bits), valid with exactly these arrays: a state whose arrays were
-            # replaced (a perturbed copy, orchestrator.stability) recomputes them
+            # replaced (a perturbed copy, orchestrator.analysis.stability) recomputes them
             s["out"] = (self._out, u, keys, [s[k] for k in keys])
         s["t"], s["n_steps"], s["u_set"], s["t_set"] = self.t, self.n_steps, u, self.t_set.copy()
         s["t_all"], s["status"], s["message"] = self._t_all, self.status, self.message

@@ -264,7 +264,7 @@ def perturbation_norms(master, n_steps: int, seed: int = 0, n_sub: int = 1):
     instance is raised (it is no answer about the coupling)."""
     from maglev import interrupt
 
-    from .instances import StepError
+    from ..cosim.instances import StepError
 
     snap = _Snapshot(master, components=False)
     s0 = snap.save()
@@ -401,7 +401,7 @@ class Loop:
     loop : str
         ``"car-controller"``, ``"car-guideway"`` (standing) or ``"moving"``.
     fmus : dict, optional
-        The built FMUs (:func:`orchestrator.build.fmu_paths`); needed for ``mode="fmi"``.
+        The built FMUs (:func:`orchestrator.fmu.build.fmu_paths`); needed for ``mode="fmi"``.
     controller_fmu : path, optional
         A foreign controller FMU (then ``mode`` is ``"fmi"``).
     position : float, optional
@@ -415,7 +415,7 @@ class Loop:
     def __init__(self, cfg, loop, *, fmus=None, controller_fmu=None, position=None, mode=None):
         from maglev import scenario
 
-        from .system import CosimSystem
+        from ..cosim.system import CosimSystem
 
         if loop not in LOOPS + ("moving",):
             raise ParameterError(f"loop = {loop!r}; allowed {', '.join(LOOPS)}, moving")
@@ -444,7 +444,7 @@ class Loop:
         self._live = {}
 
     def master(self, method, h):
-        from .master import ALGORITHMS, make_master
+        from ..cosim.master import ALGORITHMS, make_master
         cs = self.cfg["cosim"]
         kw = dict(controller_period=cs["controller_period_s"], max_iterations=cs["max_iterations"],
                   tolerance=0.0 if method == "iterative" else cs["tolerance"])
@@ -711,7 +711,7 @@ def _resolve_controller(cfg, controller):
 
     from maglev import config
 
-    from .instances import check_fmu_file
+    from ..cosim.instances import check_fmu_file
     if controller is None:
         return
     if not controller.strip():
@@ -730,8 +730,8 @@ def cmd_stability(args) -> int:
     from maglev import config, interrupt
     from maglev.report import atomic_write, check_output_dir, json_default
 
-    from .master import ALGORITHMS
-    from .build import fmu_paths
+    from ..cosim.master import ALGORITHMS
+    from ..fmu.build import fmu_paths
 
     cfg = config.load(args.config, args.set)
     methods = METHODS
@@ -760,7 +760,7 @@ def cmd_stability(args) -> int:
         else:                           # a foreign FMU may crash or hang: in a child
             from maglev.errors import FMUError, Interrupted, SimulationError
 
-            from . import isolation
+            from ..cosim import isolation
             try:
                 res = isolation.call(lambda: analyze(cfg, methods=methods, fmus=paths,
                                                      progress=progress),
@@ -799,9 +799,9 @@ CHECK_MAX_ITERATIONS = 10
 def _check_key(cfg, loop, method, h, fmus, controller_fmu=None) -> str:
     """What the growth of ``loop`` at ``h`` depends on: the loop's configuration (no
     roughness, no output settings), the method, the step, and
-    :func:`orchestrator.keys.result_digest`'s code (this module, the masters, ...), FMU
+    :func:`orchestrator.fmu.keys.result_digest`'s code (this module, the masters, ...), FMU
     bytes, library versions and patched constants."""
-    from .keys import result_digest
+    from ..fmu.keys import result_digest
 
     c = loop_config(cfg, loop)
     c.pop("output", None)
@@ -827,8 +827,8 @@ def check_step_stability(cfg, method: str, h: float, *, fmus, controller_fmu=Non
     """
     from pathlib import Path
 
-    from .instances import StepError
-    from .keys import read_cache, write_cache
+    from ..cosim.instances import StepError
+    from ..fmu.keys import read_cache, write_cache
 
     n_it = int(cfg["cosim"]["max_iterations"])
     if method == "iterative" and n_it > CHECK_MAX_ITERATIONS:

@@ -7,9 +7,9 @@ run         co-simulation of the FMUs (builds them first if they are missing)
 build       build the four FMUs into a folder
 export-ssp  write the system as an SSP 1.0 file
 compare-controllers  LQG paper, LQG robust and PID side by side over speeds and deflection ratios
-study       run a parametric study of the paper on Dask (``orchestrator.study``)
-criterion   smallest deflection ratio for a max-gap limit (``orchestrator.criterion``)
-stability   coupling stability of the fixed-step masters (``orchestrator.stability``)
+study       run a parametric study of the paper on Dask (``orchestrator.studies.study``)
+criterion   smallest deflection ratio for a max-gap limit (``orchestrator.studies.criterion``)
+stability   coupling stability of the fixed-step masters (``orchestrator.analysis.stability``)
 
 Exit codes: 0 success, 1 the run failed midway (results so far are written), 2 bad input
 (one line naming the parameter, file or FMU and the cause), 130 interrupted (SIGINT or SIGTERM;
@@ -33,7 +33,7 @@ import time
 from maglev import interrupt
 from maglev.errors import Interrupted, MaglevError, SimulationError
 
-from .outcome import EXIT_INTERRUPTED, finish
+from ..cosim.outcome import EXIT_INTERRUPTED, finish
 
 __all__ = ["main", "build_parser", "COMMANDS", "EXIT_INTERRUPTED", "finish"]
 
@@ -47,9 +47,11 @@ def _common(p: argparse.ArgumentParser, out_default: str):
 
 #: commands whose parsers live in their own modules (imported only when they are the command,
 #: or for the full help: a short ``run`` then never pays for them)
-_MODULE_COMMANDS = {"study": "run a parametric study of the paper on Dask",
-                    "criterion": "smallest deflection ratio for a max-gap limit at a speed",
-                    "stability": "coupling stability: spectral radius against the step"}
+_MODULE_COMMANDS = {"study": ("studies.study", "run a parametric study of the paper on Dask"),
+                    "criterion": ("studies.criterion",
+                                  "smallest deflection ratio for a max-gap limit at a speed"),
+                    "stability": ("analysis.stability",
+                                  "coupling stability: spectral radius against the step")}
 
 
 def build_parser(argv=None) -> argparse.ArgumentParser:
@@ -91,9 +93,9 @@ def build_parser(argv=None) -> argparse.ArgumentParser:
     p.add_argument("--fmus", default="build/fmus", help="folder of the built FMUs (built if missing)")
     argv = sys.argv[1:] if argv is None else list(argv)
     command = next((a for a in argv if not a.startswith("-")), None)
-    for name, text in _MODULE_COMMANDS.items():
+    for name, (module, text) in _MODULE_COMMANDS.items():
         if command is None or command == name:
-            importlib.import_module(f"orchestrator.{name}").add_parser(sub)
+            importlib.import_module(f"orchestrator.{module}").add_parser(sub)
         else:
             sub.add_parser(name, help=text)
     return ap
@@ -126,13 +128,13 @@ def _deferred(module: str, function: str):
     return command
 
 
-COMMANDS = {"reference": cmd_reference, "run": _deferred("run", "cmd_run"),
-            "build": _deferred("build", "cmd_build"),
-            "export-ssp": _deferred("ssp", "cmd_export_ssp"),
-            "compare-controllers": _deferred("compare", "cmd_compare"),
-            "study": _deferred("study", "cmd_study"),
-            "criterion": _deferred("criterion", "cmd_criterion"),
-            "stability": _deferred("stability", "cmd_stability")}
+COMMANDS = {"reference": cmd_reference, "run": _deferred("cosim.run", "cmd_run"),
+            "build": _deferred("fmu.build", "cmd_build"),
+            "export-ssp": _deferred("fmu.ssp", "cmd_export_ssp"),
+            "compare-controllers": _deferred("analysis.compare", "cmd_compare"),
+            "study": _deferred("studies.study", "cmd_study"),
+            "criterion": _deferred("studies.criterion", "cmd_criterion"),
+            "stability": _deferred("analysis.stability", "cmd_stability")}
 
 
 def main(argv=None) -> int:

@@ -62,7 +62,7 @@ class Recorder:
     @classmethod
     def from_arrays(cls, arrays: dict, n: int, store: SignalStore, spans_per_girder: int):
         """A recorder over ``arrays`` (by the names of :meth:`shapes`) holding ``n`` samples:
-        for a result recorded elsewhere (:mod:`orchestrator.isolation`); ``store`` needs only
+        for a result recorded elsewhere (:mod:`orchestrator.cosim.isolation`); ``store`` needs only
         ``z0``, ``i0``, ``v0``."""
         rec = cls.__new__(cls)
         rec.s, rec.n, rec.spans = store, int(n), spans_per_girder

@@ -9,8 +9,8 @@
   the SI unit of a Real where it has one, defined in ``ssd:Units``) and the parameter values of
   the run (:func:`maglev.components.component_parameters`) as one ``ssd:ParameterBinding`` with an
   inline ``ssv:ParameterSet``, named :data:`PARAMETER_SET` in every component; ``ssd:Connections`` are the list of
-  :func:`orchestrator.connections.connections` for the run's cars, the same that
-  :mod:`orchestrator.system` connects; ``ssd:DefaultExperiment`` runs from 0 to
+  :func:`orchestrator.cosim.connections.connections` for the run's cars, the same that
+  :mod:`orchestrator.cosim.system` connects; ``ssd:DefaultExperiment`` runs from 0 to
   ``sc.t_end`` and carries an OSP annotation (``osp:FixedStepAlgorithm``) with the step, which
   libcosim/OSP uses and other tools ignore.
 * ``resources/``: the three FMUs (instances of the same FMU share the file).
@@ -32,7 +32,7 @@ from xml.etree import ElementTree as ET
 
 from maglev.errors import ConfigError, OutputError, ParameterError
 
-from .connections import connections
+from ..cosim.connections import connections
 
 __all__ = ["NS", "SSD_NAME", "PARAMETER_SET", "connections", "component_table", "build_ssd", "export_ssp",
            "cmd_export_ssp"]
@@ -117,7 +117,7 @@ def _ports(kind):
 
 def _check_fmu(kind: str, path: Path) -> None:
     """The FMU at ``path`` declares every port of its component with the same causality and type."""
-    from .instances import check_fmu_file
+    from ..cosim.instances import check_fmu_file
     md = check_fmu_file(path, what=f"{kind} FMU")
     have = {v.name: v for v in md.modelVariables}
     for p in _ports(kind):
@@ -175,9 +175,9 @@ def _units_element(tag_prefix: str, parent, units) -> None:
 def annotation_step(sc, step_size: float | None = None) -> float:
     """The step of the OSP annotation [s]: ``step_size``, else ``cosim.step_s``, else
     :data:`DEFAULT_STEP`; refused (ParameterError) unless it gives the run as a fixed-step
-    run would (:func:`orchestrator.run.check_step`: at most 1,000,000 steps, the last whole
+    run would (:func:`orchestrator.cosim.run.check_step`: at most 1,000,000 steps, the last whole
     one past the girders; 1e-300 s used to be written as it was)."""
-    from .run import check_step
+    from ..cosim.run import check_step
 
     cfg_step = float(sc.config.get("cosim", {}).get("step_s", 0.0) or 0.0)
     h = float(step_size or cfg_step or DEFAULT_STEP)
@@ -283,7 +283,7 @@ def export_ssp(sc, fmus: dict, out_path, *, step_size: float | None = None) -> P
     sc : maglev.scenario.Scenario
     fmus : dict
         ``{"vehicle": path, "guideway": path, "controller": path}`` of the built FMUs
-        (:func:`orchestrator.build.build_fmus`); each is checked to declare the ports of its
+        (:func:`orchestrator.fmu.build.build_fmus`); each is checked to declare the ports of its
         component and copied into ``resources/`` under its own file name.
     out_path : str or Path
         The ``.ssp`` file to write (its folder is created).

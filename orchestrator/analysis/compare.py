@@ -85,12 +85,12 @@ def compare(cfg_path=None, sets=(), *, speeds=SPEEDS_KMH, deflection_ratios=DEFL
     speeds, deflection_ratios : sequences of float
         The grid [km/h], [-].
     fmus : dict
-        The built FMUs (:func:`orchestrator.build.fmu_paths`).
+        The built FMUs (:func:`orchestrator.fmu.build.fmu_paths`).
     """
     from maglev import config, scenario
     from maglev.metrics import summarize
 
-    from .run import cosimulate
+    from ..cosim.run import cosimulate
 
     rows = []
     for dr in deflection_ratios:
@@ -187,7 +187,7 @@ def cmd_compare(args) -> int:
     from maglev.errors import Interrupted
     from maglev.report import check_output_dir
 
-    from .build import fmu_paths
+    from ..fmu.build import fmu_paths
 
     speeds = _floats(args.speeds, "--speeds") if args.speeds is not None else SPEEDS_KMH
     drs = (_floats(args.deflection_ratios, "--deflection-ratios")
@@ -199,7 +199,7 @@ def cmd_compare(args) -> int:
     for dr in drs:
         config.load(None, [f"guideway.deflection_ratio={dr!r}"])
     out = check_output_dir(args.out)             # before any building or computing
-    from .study import check_fmus_option
+    from ..studies.study import check_fmus_option
     paths = fmu_paths(check_fmus_option(args.fmus))
 
     def log(msg):

@@ -1,7 +1,7 @@
 """The execution of a co-simulation: the clock, the observers and the failure handling.
 
-An :class:`Execution` drives an algorithm of :mod:`orchestrator.master` (which only steps
-and exchanges, and reports each step with a :class:`~orchestrator.master.StepReport`) from
+An :class:`Execution` drives an algorithm of :mod:`orchestrator.cosim.master` (which only steps
+and exchanges, and reports each step with a :class:`~orchestrator.cosim.master.StepReport`) from
 t = 0 to the end of the run, every method through the same calls (``initialize()``, then
 ``try_step(t, h)``; the gap check ``check_gaps(t)`` after each accepted step):
 
@@ -11,7 +11,7 @@ t = 0 to the end of the run, every method through the same calls (``initialize()
   crossing a girder support or joint) and on ``t_end``, and a rejected step (rolled back by
   the algorithm) is retried smaller.
 
-After every accepted step the observers (:class:`~orchestrator.recorder.Recorder`, the
+After every accepted step the observers (:class:`~orchestrator.cosim.recorder.Recorder`, the
 progress bar) read the algorithm's signal store. A failure (an FMU error, a gap that closes)
 or an interrupt (:mod:`maglev.interrupt`, checked between two steps) ends the run with the
 samples so far and ``status`` ``"failed"`` or ``"interrupted"``.

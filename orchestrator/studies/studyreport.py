@@ -19,7 +19,7 @@ import numpy as np
 
 from maglev.report import atomic_write
 
-from . import studies as S
+from . import cases as S
 
 GAP_LIMIT_MM = 4.0
 DESIGN_SPEED_KMH = 110.0
@@ -440,7 +440,7 @@ def write_report(path: Path, name: str, rows, agg, found, figures, checks, seeds
     """``report.md`` (atomically): the findings, the failed cases, the check against the
     reference, the figures and, per study, its title, the metrics its figure plots and its
     aggregate table; ``tail`` (lines) at the end. ``tables``: the study tables as run
-    (``[study.NAME]`` overrides applied; default :data:`orchestrator.studies.STUDIES`)."""
+    (``[study.NAME]`` overrides applied; default :data:`orchestrator.studies.cases.STUDIES`)."""
     tables = tables or S.STUDIES
     n_ok = sum(r["status"] == "ok" for r in rows)
     n_contact = sum(r["status"] == "contact" for r in rows)
@@ -516,9 +516,9 @@ def write_report(path: Path, name: str, rows, agg, found, figures, checks, seeds
 def write_outputs(out: Path, name: str, cases, rows, agg, store, checks=(), seeds=None,
                   tables: dict | None = None) -> list[Path]:
     """The figures of the studies in ``cases`` and ``report.md``; returns their paths.
-    ``tables``: ``{study: table}`` as run (:func:`orchestrator.studies.resolve`, the
+    ``tables``: ``{study: table}`` as run (:func:`orchestrator.studies.cases.resolve`, the
     ``[study.NAME]`` overrides applied: their ``title`` and ``metrics`` are the figure's);
-    default the tables of :data:`orchestrator.studies.STUDIES`."""
+    default the tables of :data:`orchestrator.studies.cases.STUDIES`."""
     tables = dict(tables or {})
     paths = []
     energy = None

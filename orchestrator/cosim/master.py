@@ -1,17 +1,17 @@
 """Master algorithms: fixed-step co-simulation of the train, its controllers and the guideway.
 
-Every method works on a :class:`~orchestrator.system.CosimSystem` and follows the stepper
+Every method works on a :class:`~orchestrator.cosim.system.CosimSystem` and follows the stepper
 contract of scipy.integrate: ``Master(system, h, ...)``, ``initialize()``, then ``try_step(t,
 h)``, one step of any size reported with a :class:`StepReport`; ``status`` ("running",
 "finished", "failed"), counters ``n_steps``, ``n_iterations``, ``n_cap_hits``. The execution
-(:class:`~orchestrator.execution.Execution`, through ``run(t_end)``, which returns a
+(:class:`~orchestrator.cosim.execution.Execution`, through ``run(t_end)``, which returns a
 :class:`~maglev.results.RunResult`) drives every method so: it owns the clock (a fixed
 step's time is ``k * h`` with an integer step count ``k``), checks the gaps after each
 accepted step and handles the failures. ``step()`` is ``try_step(k h, h)`` and the gap
 check, for the analyses that step a master outside an execution.
 
 The signals' positions in the transfer vectors (one per FMU and direction) come from the
-system's layouts (:mod:`orchestrator.connections`); nothing here names a port.
+system's layouts (:mod:`orchestrator.cosim.connections`); nothing here names a port.
 
 Once, before the loop (``initialize``), the outputs are read and the inputs set in the order of
 the data flow, so that the direct feedthrough of the FMUs is resolved exactly at t = 0::
@@ -51,7 +51,7 @@ order it steps the FMUs, decides its order (``docs/orchestrator.md``):
     Gauss-seidel's exchange with an error estimate per step from the interface values at
     t_k+1, rollback of a rejected step through fmi2GetFMUstate / fmi2SetFMUstate, and steps
     that end before a magnet reaches a girder support (:class:`Controlled`); the clock and
-    the step controller are the execution's (:mod:`orchestrator.execution`).
+    the step controller are the execution's (:mod:`orchestrator.cosim.execution`).
 ``rates = False`` (any method) holds the voltages and forces constant over the step and the
 surface along its rate at t_k (the classic zero-order-hold coupling), first order whatever the
 iteration.
@@ -83,7 +83,7 @@ class Master:
     default_step = 0.006
     #: whether the execution chooses the step (from the error estimate of ``try_step``)
     variable_step = False
-    #: the coupling whose loop pilot bounds the step (orchestrator/pilot.py), or None, and
+    #: the coupling whose loop pilot bounds the step (orchestrator/cosim/pilot.py), or None, and
     #: the pilot's peak-gap error (``cosim.loop_rtol``'s default)
     pilot_method = None
     pilot_rtol = 0.0
@@ -117,7 +117,7 @@ class Master:
         # [surface, its rate, voltage, its slope, the surface's second and third derivatives]
         z = np.zeros
         # the positions of every signal in the transfer vectors, from the system's layouts
-        # (orchestrator.connections): guideway inputs gi and outputs go, car inputs ci and
+        # (orchestrator.cosim.connections): guideway inputs gi and outputs go, car inputs ci and
         # outputs co, controller outputs ko
         L = system.layouts
         gi, go, ci, co, ko = (L[k] for k in ("gw_in", "gw_out", "car_in", "car_out", "ctrl_out"))
@@ -251,7 +251,7 @@ class Master:
             raise gap_error(mag + 1, t, self.pos[m], dz[m], car=car + 1)
 
     def run(self, t_end: float) -> RunResult:
-        """Step to ``t_end`` with :class:`~orchestrator.execution.Execution` (which owns the
+        """Step to ``t_end`` with :class:`~orchestrator.cosim.execution.Execution` (which owns the
         clock, the recorder and the failure handling); see there."""
         from .execution import Execution
         return Execution(self, t_end, progress=self.progress).run()
@@ -261,7 +261,7 @@ class Master:
         """One communication step from ``t`` [s] of size ``h`` [s]: every algorithm's one
         entry point, called by the execution (which owns the clock, the gap check and the
         failure handling). A fixed-step method always accepts the step (it has no error
-        estimate); a failing FMU raises :class:`~orchestrator.instances.StepError`."""
+        estimate); a failing FMU raises :class:`~orchestrator.cosim.instances.StepError`."""
         self._advance(t, h)
         self.n_steps += 1
         return StepReport(True)
@@ -730,7 +730,7 @@ class LoopCoupled(Controlled):
     default_step = 0.004
     variable_step = True
     options = {"rtol": 0.1, "atol": 0.01, "min_step": 1e-5, "max_step": 0.05}
-    #: the levitation loop's pilot (orchestrator/pilot.py) runs this method's own exchange
+    #: the levitation loop's pilot (orchestrator/cosim/pilot.py) runs this method's own exchange
     pilot_method = "loop"
     #: half of controlled's: the pilot sees the loop on rigid track, and the girders add to
     #: its error (one car on the baseline line: -0.49 % at 0.004, -0.17 % at 0.002)

@@ -1,9 +1,9 @@
 """``python -m orchestrator study NAME``: run a parametric study's cases on Dask, per case on disk.
 
-The cases of a study (:mod:`orchestrator.studies`) run on a dask.distributed cluster: by
+The cases of a study (:mod:`orchestrator.studies.cases`) run on a dask.distributed cluster: by
 default a LocalCluster of worker processes (one thread each, as many as cores, ``--workers``)
 that the command starts and stops; ``--scheduler tcp://HOST:PORT`` submits to a running one.
-Each case is one run of :func:`orchestrator.run.cosimulate` at its defaults (``--engine
+Each case is one run of :func:`orchestrator.cosim.run.cosimulate` at its defaults (``--engine
 reference``: the monolithic reference). The FMUs are built once by the command; a LocalCluster's
 workers read them where they are, a remote cluster's workers get their bytes once each
 (:class:`ShipFMUs`, a worker plugin that writes them into the worker's local directory).
@@ -14,7 +14,7 @@ Results (``--out DIR``)
     One per case, written (to a temporary name, then renamed) as soon as the case finishes.
     KEY is a hash of the resolved configuration, the engine and the project's version
     (:func:`project_version`: the digest of the code on the run path and the dependency
-    versions, :mod:`orchestrator.keys`); the summary carries its KEY and the digest of the
+    versions, :mod:`orchestrator.fmu.keys`); the summary carries its KEY and the digest of the
     FMU files' bytes it was computed with. A rerun skips every case on disk whose summary is
     valid and names its KEY and FMUs (:class:`Store`): an interrupted study resumes where it
     stopped, a changed code or FMU, a damaged or copied-in summary is computed again.
@@ -26,7 +26,7 @@ Results (``--out DIR``)
     Per study, series, x value and metric: the number of seeds, the mean and the 95 % band
     (2.5 and 97.5 percentiles over the roughness realisations).
 ``figN.png``, ``report.md``
-    :mod:`orchestrator.studyreport`.
+    :mod:`orchestrator.studies.studyreport`.
 
 A case in which a magnet touches the rail is a result of that case: status ``contact``, with
 its metrics up to the contact and the message. A case that could not be computed (an FMU
@@ -63,9 +63,9 @@ import numpy as np
 from maglev import config as mconfig
 from maglev.errors import ConfigError, SimulationError
 
-from . import studies as S
+from . import cases as S
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 #: the summary.json keys tabulated in results.csv when a case has them
 METRICS = ("airgap_max_mm", "airgap_max_run_mm", "dmf_max", "midspan_deflection_max_mm",
@@ -77,9 +77,9 @@ METRICS = ("airgap_max_mm", "airgap_max_run_mm", "dmf_max", "midspan_deflection_
 # ----------------------------------------------------------------------------------- cases
 def project_version() -> str:
     """The project's version as the case keys see it: the package version and the digest of
-    everything in the code that decides a case's numbers (:func:`orchestrator.keys.code_digest`:
+    everything in the code that decides a case's numbers (:func:`orchestrator.fmu.keys.code_digest`:
     the physics, the slave scripts, the orchestrator's run path, the dependency versions)."""
-    from .keys import code_digest
+    from ..fmu.keys import code_digest
     try:
         from importlib.metadata import version
         v = version("maglev-cosim")
@@ -197,7 +197,7 @@ class Store:
     A stored case is served (:meth:`get`) only if it is this case's own result: a valid
     summary (:func:`_valid_summary`: a damaged file, or one copied in from another case, is
     not) computed with the FMU files' bytes expected for it (``expect``: KEY -> the
-    :func:`orchestrator.keys.fmu_digest` of the files the case runs with, None for none,
+    :func:`orchestrator.fmu.keys.fmu_digest` of the files the case runs with, None for none,
     filled by :meth:`Session.run`). Anything else counts as not on disk: it is computed
     again and replaced.
     """
@@ -471,7 +471,7 @@ class Session:
         self.fmus_dir, self.need_fmus = Path(fmus_dir), need_fmus
         self.progress, self.retry_failed, self.quiet = progress, retry_failed, quiet
         self.version = project_version()
-        from .keys import code_digest
+        from ..fmu.keys import code_digest
         self.code = code_digest()        # what the cases are keyed by (and the workers run)
         self.client = self.cluster = None
         self.fmus_ref = None
@@ -490,7 +490,7 @@ class Session:
         command calls it outside its deferred block, so that an interrupt stops a build at
         once, as ``build`` does (each FMU is written whole or not at all)."""
         if self.need_fmus and self._paths is None:
-            from .build import fmu_paths
+            from ..fmu.build import fmu_paths
             self._paths = fmu_paths(self.fmus_dir)
 
     def __enter__(self):
@@ -532,13 +532,13 @@ class Session:
             self._scratch = tempfile.mkdtemp(prefix="maglev-study-")
             # The workers ignore SIGINT (a Ctrl-C reaches every process of the terminal's
             # group; this process alone handles it and closes them): the preload
-            # orchestrator.worker_signals. This process's handler stays: an interrupt during
+            # orchestrator.studies.worker_signals. This process's handler stays: an interrupt during
             # the start is recorded and acted upon as soon as the cluster is up.
             try:
                 self.cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
                                             host="127.0.0.1", dashboard_address="127.0.0.1:0",
                                             silence_logs=logging.CRITICAL,
-                                            preload=["orchestrator.worker_signals"],
+                                            preload=["orchestrator.studies.worker_signals"],
                                             local_directory=self._scratch,
                                             scheduler_kwargs={"local_directory": self._scratch})
             except Exception:
@@ -616,7 +616,7 @@ class Session:
         resume, so that a replaced or mended FMU gives a new result."""
         if case["engine"] != "cosim" or case.get("in_process"):
             return None
-        from .keys import fmu_digest
+        from ..fmu.keys import fmu_digest
         return fmu_digest(self.fmu_files or {}, case["config"]["controller"]["kind"])
 
     def done(self, case: dict) -> dict | None:
@@ -817,10 +817,10 @@ def _check_args(args):
 def check_fmus_option(folder) -> Path:
     """``--fmus`` checked before anything is computed: not empty, and a folder the missing
     FMUs can be built into when they are not all there (the FMUs themselves are checked,
-    and built, by :func:`orchestrator.build.fmu_paths` as the session starts)."""
+    and built, by :func:`orchestrator.fmu.build.fmu_paths` as the session starts)."""
     from maglev.report import check_output_dir
 
-    from .build import stale_fmus
+    from ..fmu.build import stale_fmus
 
     if folder is None or not str(folder).strip():
         raise ConfigError("--fmus is empty; give the folder of the built FMUs")

@@ -23,7 +23,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 MAGLEV_DIR = ROOT / "maglev"
 #: the shared slave factory every script uses (``fmus/maglev_fmu_slave.py``), shipped beside it
 SLAVE_MODULE = ROOT / "fmus" / "maglev_fmu_slave.py"
@@ -233,7 +233,7 @@ def cmd_build(args) -> int:
     return 0
 
 
-if __name__ == "__main__":          # python -m orchestrator.build [OUT]
+if __name__ == "__main__":          # python -m orchestrator.fmu.build [OUT]
     import argparse
     ap = argparse.ArgumentParser(description="Build the maglev FMUs")
     ap.add_argument("--out", default="build/fmus")

@@ -8,7 +8,7 @@ call runs). :func:`call` therefore runs a function that loads and steps FMUs in 
 for it, while the parent only supervises:
 
 - the child's FMU instances write, at the entry of every FMI call, a marker (instance,
-  function, simulated time: :data:`orchestrator.instances.MARK`) into memory shared with the
+  function, simulated time: :data:`orchestrator.cosim.instances.MARK`) into memory shared with the
   parent, and the run's recorder keeps its samples in files the parent can read
   (:class:`SharedRecorder`);
 - the parent waits for the child and reads the marker every :data:`POLL_S`: a marker that stays
@@ -118,7 +118,7 @@ def call(fn, *, timeout_s: float, grace_s: float = GRACE_S, extract=()):
     grace_s : float
         How long after a forwarded interrupt the child may stay inside one FMU call [s].
     extract : iterable of paths
-        FMU files to extract here first (:func:`~orchestrator.instances.extracted`): the
+        FMU files to extract here first (:func:`~orchestrator.cosim.instances.extracted`): the
         child uses these copies, which outlive it; what it extracts itself goes into the
         call's own folder, removed when the call ends.
 
@@ -270,7 +270,7 @@ class _Pickler(pickle.Pickler):
 
 
 class SharedRecorder(Recorder):
-    """A :class:`~orchestrator.recorder.Recorder` whose arrays live in files mapped into
+    """A :class:`~orchestrator.cosim.recorder.Recorder` whose arrays live in files mapped into
     memory (``rec-GEN.bin`` in the call's folder, one array after the other, grown by
     doubling into a new generation), with its layout in ``rec.json`` and the number of
     samples in the shared area: after a crash the parent reads the samples up to the last one

@@ -3,7 +3,7 @@
 The ``paper`` controller preset and the default roughness are calibrated so that the defaults
 (seed 1) reproduce the paper's quantitative statements (section 4; docs/model.md,
 "Calibration"). Four targets, each measured on the cases of the ``calibrate`` study
-(:data:`orchestrator.studies.STUDIES`):
+(:data:`orchestrator.studies.cases.STUDIES`):
 
 1. ``flat``: on rigid rough track the max gap over 20-120 km/h varies by at most a factor 1.5
    (max / min) -- the paper: "on rigid rough track the gap does not depend on speed";

@@ -1,6 +1,6 @@
 """The levitation loop's own step bound: a Richardson pilot of the car and its controller.
 
-Why: the controlled method's estimate (:class:`~orchestrator.master.Controlled`) measures
+Why: the controlled method's estimate (:class:`~orchestrator.cosim.master.Controlled`) measures
 each step's local defect of the exchanged signals. That follows the signals' curvature, which
 grows with the speed (rough track passes faster), but the max-gap error of a co-simulation is
 mostly the exchange's phase error in the levitation loop near its crossover (about 3 Hz for the
@@ -41,7 +41,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .keys import read_cache, result_digest, write_cache
+from ..fmu.keys import read_cache, result_digest, write_cache
 
 #: the first (largest) pilot step [s]
 H0 = 0.006
@@ -171,7 +171,7 @@ def _key(cfg, rtol, h0, window_s, fmus, controller_fmu, controller_parameters,
     """What the bound depends on: the pilot's configuration (no output or method settings),
     its arguments and constants (read now, so that a changed constant gives a new key), the
     controller's parameters, the coupling it measures, and
-    :func:`orchestrator.keys.result_digest`'s code, FMU bytes, library versions and patched
+    :func:`orchestrator.fmu.keys.result_digest`'s code, FMU bytes, library versions and patched
     constants."""
     c = pilot_config(cfg)
     for k in ("output", "cosim"):
@@ -195,7 +195,7 @@ def loop_bound(cfg: dict, *, fmus: dict, rtol: float, controller_fmu=None,
     cfg : dict
         The run's resolved configuration (:func:`maglev.config.load`).
     fmus : dict
-        The FMU paths (:func:`orchestrator.build.fmu_paths`).
+        The FMU paths (:func:`orchestrator.fmu.build.fmu_paths`).
     rtol : float
         Relative peak-gap error aimed at [-], e.g. 0.004.
     controller_fmu, controller_parameters

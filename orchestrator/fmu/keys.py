@@ -27,13 +27,15 @@ import json
 import sys
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 #: the modules of ``orchestrator/`` that no computed number depends on: the command line,
 #: the study tables, the planning and reports of studies and criteria, the SSP export and the
-#: convergence tables (tests/test_study_keys.py checks that a case never imports them)
-NOT_ON_RUN_PATH = ("__main__.py", "cli.py", "study.py", "studies.py", "studyreport.py",
-                   "criterion.py", "compare.py", "calibration.py", "ssp.py", "convergence.py")
+#: convergence tables (tests/test_study_keys.py checks that a case never imports them); paths
+#: below ``orchestrator/``, a folder standing for everything in it
+NOT_ON_RUN_PATH = ("__main__.py", "cli", "studies/study.py", "studies/cases.py",
+                   "studies/studyreport.py", "studies/criterion.py", "analysis/compare.py",
+                   "studies/calibration.py", "fmu/ssp.py", "analysis/convergence.py")
 
 #: the libraries whose version can change a result
 DEPENDENCIES = ("numpy", "scipy", "control", "fmpy", "pythonfmu")
@@ -47,9 +49,15 @@ _patched: dict[str, str] = {}            # "maglev.MODULE.NAME" -> repr of its o
 def code_files() -> list[Path]:
     """The source files that decide a result (see the module docstring), sorted."""
     files = sorted((ROOT / "maglev").rglob("*.py")) + sorted((ROOT / "fmus").rglob("*.py"))
-    files += sorted(p for p in (ROOT / "orchestrator").glob("*.py")
-                    if p.name not in NOT_ON_RUN_PATH)
+    files += sorted(p for p in (ROOT / "orchestrator").rglob("*.py")
+                    if on_run_path(p.relative_to(ROOT / "orchestrator").as_posix()))
     return files
+
+
+def on_run_path(path: str) -> bool:
+    """Whether the file ``path`` (below ``orchestrator/``, e.g. ``"cosim/run.py"``) can decide
+    a result, i.e. is not one of :data:`NOT_ON_RUN_PATH` nor inside one of its folders."""
+    return not any(path == p or path.startswith(p + "/") for p in NOT_ON_RUN_PATH)
 
 
 def file_digest(path) -> str | None:
@@ -131,7 +139,7 @@ def fmu_digest(fmus: dict, controller_kind: str | None = None, controller_fmu=No
 
 def note_patch(dotted: str, original) -> None:
     """Record that the module constant ``dotted`` (``maglev.MODULE.NAME``) is set in this
-    process, with the value it had before (:func:`orchestrator.workers._patched` calls it)."""
+    process, with the value it had before (:func:`orchestrator.studies.workers._patched` calls it)."""
     _patched.setdefault(dotted, repr(original))
 
 

@@ -265,7 +265,7 @@ _CALL.update({"fmi2Set": 3, "getFMUstate": 9, "setFMUstate": 10, "freeFMUstate":
               "terminate": 12})
 #: the marker: (code, simulated time [s], the instance's call count), written at the entry of
 #: every FMI call (``MARK.pack_into``, one C call: about 0.1 us) into the buffer of
-#: :func:`install_call_marker`; a supervisor (:mod:`orchestrator.isolation`) reads it to name
+#: :func:`install_call_marker`; a supervisor (:mod:`orchestrator.cosim.isolation`) reads it to name
 #: the FMU, the function and the time of a call that crashed or hangs
 MARK = struct.Struct("ddd")
 _marker = {"buf": bytearray(MARK.size), "slots": {}, "on_slot": None}

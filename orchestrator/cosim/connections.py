@@ -16,12 +16,12 @@ Everything else is built from the table, so that it is the one place a connectio
 
 - :func:`connections`, the list of ``(from_instance, from_variable, to_instance,
   to_variable)`` of a run (its cars, the ports its controller declares), which the SSP export
-  writes (:mod:`orchestrator.ssp`) and :class:`orchestrator.system.CosimSystem` checks its
+  writes (:mod:`orchestrator.fmu.ssp`) and :class:`orchestrator.cosim.system.CosimSystem` checks its
   port groups against;
 - :func:`layout`, the transfer vector of one instance's inputs or outputs (one FMI call each):
   its variable names and the slice of every signal in it, which the port groups of
-  :mod:`orchestrator.system` and the positions the master algorithms read and write
-  (:mod:`orchestrator.master`) come from;
+  :mod:`orchestrator.cosim.system` and the positions the master algorithms read and write
+  (:mod:`orchestrator.cosim.master`) come from;
 - the controller contract (:data:`CONTRACT_INPUTS`, :data:`CONTRACT_OUTPUTS`,
   ``docs/fmus.md`` §8).
 

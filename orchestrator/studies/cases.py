@@ -32,7 +32,7 @@ metrics : list of str
     The summary.json keys plotted, one panel each (any of :data:`PLOTTABLE`; aggregated in
     ``aggregate.csv`` and tabulated in ``report.md`` beside the defaults).
 engine : str
-    ``"cosim"`` (the default: :func:`orchestrator.run.cosimulate` at its defaults) or
+    ``"cosim"`` (the default: :func:`orchestrator.cosim.run.cosimulate` at its defaults) or
     ``"reference"`` (the monolithic solve; the energy study needs it, since a co-simulation
     does not integrate the bogie energies).
 timeseries : list of str
@@ -137,7 +137,7 @@ STUDIES: dict[str, dict] = {
     },
     "calibrate": {
         # the cases that decide the four calibration targets of issue 10 (item 5) at the
-        # defaults; orchestrator.calibration judges them (docs/studies.md, "Calibration")
+        # defaults; orchestrator.studies.calibration judges them (docs/studies.md, "Calibration")
         "title": "Calibration: the cases behind the four targets (rigid flatness, crossover, "
                  "DR for 4 mm at 110 km/h, DMF)",
         "figure": "fig_calibrate",
@@ -186,7 +186,7 @@ ENGINES = ("cosim", "reference")
 #: the keys of a series entry
 SERIES_KEYS = ("label", "set", "x_values")
 #: the summary.json numbers a study's figure can plot (``metrics``): every scalar metric a
-#: case's summary has (``orchestrator.study.METRICS`` but the margins table and the times)
+#: case's summary has (``orchestrator.studies.study.METRICS`` but the margins table and the times)
 PLOTTABLE = ("airgap_max_mm", "airgap_max_run_mm", "dmf_max", "midspan_deflection_max_mm",
              "energy_balance_residual", "voltage_peak_V", "current_peak_A",
              "heave_accel_peak_m_s2", "ride_awk_rms_max_m_s2", "ride_vdv_max_m_s1_75",
@@ -232,7 +232,7 @@ def resolve(name: str, overrides: dict | None = None) -> list[tuple[str, dict]]:
 
 def _check(name: str, t: dict) -> None:
     # every key that is accepted is used (title and metrics reach the figure and report.md,
-    # orchestrator.studyreport), so a value that cannot be used is refused, not ignored
+    # orchestrator.studies.studyreport), so a value that cannot be used is refused, not ignored
     where = f"study.{name}"
     for key in ("title", "x_label"):
         if key in t and (not isinstance(t[key], str) or not t[key].strip()):

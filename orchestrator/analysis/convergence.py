@@ -41,7 +41,7 @@ def errors(sc, res, ref) -> dict:
 
 def study(sc, ref, method: str, steps, *, in_process: bool = True, fmus=None, **kw) -> list[dict]:
     """Errors of ``method`` at each step (a list of dicts with ``step`` and the errors)."""
-    from .run import cosimulate
+    from ..cosim.run import cosimulate
     out = []
     for h in steps:
         res, m, _ = cosimulate(sc, method=method, step=h, in_process=in_process, fmus=fmus, **kw)

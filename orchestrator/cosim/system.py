@@ -1,7 +1,7 @@
 """The co-simulated system: instances of the three FMUs for a scenario, and their connections.
 
 Roles: one ``guideway``, per car k a ``car{k}`` (vehicle) and a ``ctrl{k}`` (controller). The
-connections are data (:mod:`orchestrator.connections`): the run's list (``connections``, the
+connections are data (:mod:`orchestrator.cosim.connections`): the run's list (``connections``, the
 one the SSP export writes) and, from the same table, one transfer vector per instance and
 direction (``layouts``: the variable names and each signal's slice), resolved once, before
 the loop, into port groups (one FMI call each). The controller's part follows what it

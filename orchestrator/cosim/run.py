@@ -19,7 +19,7 @@ from pathlib import Path
 
 from maglev.errors import ConfigError, Interrupted, ParameterError
 
-from .build import fmu_paths
+from ..fmu.build import fmu_paths
 from .master import ALGORITHMS, DEFAULT_FIXED_METHOD, DEFAULT_STEP, make_master
 
 
@@ -73,7 +73,7 @@ def resolve_method(cs: dict, method=None, step=None) -> tuple[str, float]:
     ``cosim.method`` / ``cosim.step_s``.
 
     A fixed step (``step`` or ``cosim.step_s`` > 0) with the configured ``controlled`` method
-    runs the fixed-step :data:`~orchestrator.master.DEFAULT_FIXED_METHOD` (``--step H`` alone
+    runs the fixed-step :data:`~orchestrator.cosim.master.DEFAULT_FIXED_METHOD` (``--step H`` alone
     is a fixed-step gauss-seidel run, as before the controlled default); an explicit
     ``controlled`` with a step is refused (it chooses its own steps).
 
@@ -101,7 +101,7 @@ def resolve_method(cs: dict, method=None, step=None) -> tuple[str, float]:
 
 
 def method_options(method: str, cs: dict) -> dict:
-    """The options ``method`` takes (:attr:`~orchestrator.master.Master.options`), from the
+    """The options ``method`` takes (:attr:`~orchestrator.cosim.master.Master.options`), from the
     ``[cosim]`` table."""
     key = {"tolerance": "tolerance", "max_iterations": "max_iterations",
            "controller_period": "controller_period_s", "rtol": "rtol", "atol": "atol",
@@ -149,7 +149,7 @@ def cosimulate(sc, *, fmus=None, controller_fmu=None, method=None, step=None, pr
     initialise raises :class:`~maglev.errors.FMUError`.
 
     ``isolate=True`` runs it all (the loop pilot, loading, stepping) in a child process
-    (:mod:`orchestrator.isolation`): an FMU that crashes the process, or stays in one call
+    (:mod:`orchestrator.cosim.isolation`): an FMU that crashes the process, or stays in one call
     longer than ``cosim.fmu_timeout_s``, fails the run with a message naming the instance, its
     file, the FMI function and the time, and the samples up to then; an interrupt the child
     cannot act upon (an FMU call that does not return) keeps them too. Then ``master`` is a
@@ -172,7 +172,7 @@ def cosimulate(sc, *, fmus=None, controller_fmu=None, method=None, step=None, pr
     cls = ALGORITHMS[method]
     loop_rtol = cls.pilot_rtol if cs["loop_rtol"] < 0 else cs["loop_rtol"]
     if cls.variable_step and loop_rtol > 0.0 and cls.pilot_method:
-        # the levitation loop's own bound (orchestrator/pilot.py: what the step's estimate
+        # the levitation loop's own bound (orchestrator/cosim/pilot.py: what the step's estimate
         # does not see); measured before the FMUs of the run are loaded
         from . import isolation
         from .pilot import LoopBound, loop_bound
@@ -327,7 +327,7 @@ def cmd_run(args) -> int:
     from maglev import config, interrupt, scenario
     from maglev.report import check_output_dir
 
-    from .build import stale_fmus
+    from ..fmu.build import stale_fmus
     from .instances import check_fmu_file
 
     cfg = config.load(args.config, args.set)
@@ -376,7 +376,7 @@ def cmd_run(args) -> int:
     with interrupt.deferred():     # signals act between steps, never inside an FMU's call
         if args.step is not None and not getattr(args, "no_stability_check", False):
             from . import isolation
-            from .stability import check_step_stability    # (docs/stability.md: about 1 s)
+            from ..analysis.stability import check_step_stability    # (docs/stability.md: about 1 s)
             tc = time.perf_counter()
             try:                        # its FMUs in a child too: one may crash or hang
                 warning = isolation.call(

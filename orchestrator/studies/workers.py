@@ -1,11 +1,11 @@
 """What runs on a study's Dask workers: one case, and the worker plugins.
 
-:func:`run_case` runs one case of :mod:`orchestrator.study` (a co-simulation at the defaults
-of :func:`orchestrator.run.cosimulate`, or the monolithic reference) and never raises for a
+:func:`run_case` runs one case of :mod:`orchestrator.studies.study` (a co-simulation at the defaults
+of :func:`orchestrator.cosim.run.cosimulate`, or the monolithic reference) and never raises for a
 case that fails. :class:`ShipFMUs` writes the FMUs' bytes once into a worker's local
 directory (for a cluster whose workers may be on another machine); :class:`HardExit` ends a
 worker process with ``os._exit`` (pythonfmu 0.7 corrupts the heap at interpreter teardown).
-Kept apart from :mod:`orchestrator.study` so that the command line does not import
+Kept apart from :mod:`orchestrator.studies.study` so that the command line does not import
 dask.distributed for the other commands.
 """
 
@@ -24,7 +24,7 @@ from distributed.diagnostics.plugin import WorkerPlugin
 
 from maglev.errors import GapClosedError, MaglevError
 
-from .keys import code_digest, note_patch
+from ..fmu.keys import code_digest, note_patch
 
 #: the sample period of the energy time series a case keeps (Fig. 12) [s]
 ENERGY_SAMPLE_S = 0.01
@@ -109,7 +109,7 @@ def _worker_fmus(ref: dict) -> dict:
 
 def _patched(patch: dict):
     """Set module constants ``{"maglev.MODULE.NAME": value}`` in this process; returns the
-    undo function. A calibration candidate (:mod:`orchestrator.calibration`) is a set of
+    undo function. A calibration candidate (:mod:`orchestrator.studies.calibration`) is a set of
     such constants, run in process (the FMUs carry their own copy of ``maglev``)."""
     import importlib
     old = []
@@ -164,7 +164,7 @@ def run_case(case: dict, fmus_ref: dict | None) -> dict:
             summary = summarize(sc, res, time.perf_counter() - wall0)
             summary["method"] = "monolithic"
         else:
-            from .run import cosimulate, cosim_summary
+            from ..cosim.run import cosimulate, cosim_summary
             t0 = time.perf_counter()
             in_process = bool(case.get("in_process"))
             # the FMUs in a supervised child: one that crashes or hangs fails this case
