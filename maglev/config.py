@@ -12,7 +12,8 @@ The same keys serve every command (``reference``, ``run``, ``export-ssp``)::
                  lead_out_m
     [roughness]  level ("file"|"none"|"fair"|"normal"|"poor"; default "file" when a file is
                  given, else "normal"), seed, file (CSV x_m,z_m; optional), psd ("fra-white"|"fra")
-    [controller] kind ("lqg"|"pid"|path of a controller FMU), preset ("paper"|"robust"),
+    [controller] kind (a shipped controller of maglev.control.registry, default the LQG, or
+                 the path of a controller FMU), preset ("paper"|"robust": the LQG's),
                  softness (-1 = the preset's), parameters (table: the PID's gains by name,
                  or a foreign controller FMU's parameters)
     [cosim]      method, step_s, rtol, atol, min_step_s, max_step_s, loop_rtol, controller_period_s,
@@ -29,6 +30,7 @@ import copy
 import tomllib
 from pathlib import Path
 
+from .control.registry import CONTROLLERS, DEFAULT_KIND, FOREIGN_KIND, allowed_text
 from .errors import ConfigError, ParameterError, check_choice, check_range
 
 #: the longest line: girders, spans per girder, and spans in all (the guideway FMU declares
@@ -72,7 +74,7 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "psd": ("fra-white", str, ("fra-white", "fra")),
     },
     "controller": {
-        "kind": ("lqg", str, None),                 # "lqg" | "pid" | path of a controller FMU
+        "kind": (DEFAULT_KIND, str, None),          # a registry kind | a controller FMU's path
         "preset": ("paper", str, ("paper", "robust")),
         "softness": (-1.0, float, (0.0, 1.0), (-1.0, "the preset's")),
         "parameters": ({}, dict, None),
@@ -272,12 +274,14 @@ def resolve(cfg: dict) -> dict:
     return cfg
 
 
-#: the controllers shipped, by name; any other ``controller.kind`` is a controller FMU's path
-CONTROLLER_KINDS = ("lqg", "pid")
+#: the kinds of the shipped controllers (a live view of :data:`maglev.control.registry.CONTROLLERS`);
+#: any other ``controller.kind`` is a controller FMU's path
+CONTROLLER_KINDS = CONTROLLERS.keys()
 
 
 def controller_kind(cfg: dict) -> str:
-    """``"lqg"``, ``"pid"`` or ``"fmu"`` (a foreign controller FMU at ``controller.kind``).
+    """A shipped controller's kind (:mod:`maglev.control.registry`) or ``"fmu"`` (a foreign
+    controller FMU at ``controller.kind``).
 
     Raises
     ------
@@ -289,6 +293,6 @@ def controller_kind(cfg: dict) -> str:
         return k
     p = Path(k)
     if p.suffix.lower() != ".fmu" or not p.is_file():
-        raise ConfigError(f"controller.kind = {k!r}: allowed \"lqg\", \"pid\" or the path of "
+        raise ConfigError(f"controller.kind = {k!r}: allowed {allowed_text()} or the path of "
                           f"an existing controller .fmu file")
-    return "fmu"
+    return FOREIGN_KIND

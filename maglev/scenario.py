@@ -18,11 +18,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .controller import LinearController, LQGWeights, design_lqg, lqg_as_linear
-from .errors import ConfigError, ParameterError
+from .control.registry import DEFAULT_KIND, is_shipped
+from .control.registry import get as get_controller
+from .controller import LinearController, LQGWeights
+from .errors import ParameterError
 from .guideway import GuidewayLine, build_line
 from .parameters import GirderParams, OperatingPoint, TrainParams, VehicleParams
-from .pid import GAIN_NAMES, PIDGains
 from .roughness import run_profile
 
 LEAD_IN_TIME_S = 4.0
@@ -47,19 +48,20 @@ class Scenario:
     lead_out_m: float
     offsets: np.ndarray = field(repr=False)   # magnet offsets behind the front magnet [m]
     op: OperatingPoint = field(repr=False, default=None)
-    controller_kind: str = "lqg"              # "lqg" | "pid" | "fmu" (maglev.config.controller_kind)
-    pid_gains: PIDGains | None = None         # the PID's gains when controller_kind == "pid"
+    #: a shipped controller's kind (maglev.control.registry) or "fmu" (maglev.config.controller_kind)
+    controller_kind: str = DEFAULT_KIND
+    #: what its spec's ``settings`` made of ``[controller.parameters]`` (the PID's gains; None
+    #: for the LQG, whose design is ``weights``, and for a foreign FMU)
+    controller_settings: object = None
 
     def controller_law(self) -> LinearController | None:
         """The control law of every car as a linear system (for the monolithic reference and
-        the stability margins): the LQG of ``weights`` or the PID of ``pid_gains``, designed
-        for the run's car; None for a foreign controller FMU (its law is unknown)."""
-        if self.controller_kind == "lqg":
-            return lqg_as_linear(design_lqg(self.train.car, self.weights))
-        if self.controller_kind == "pid":
-            from .pid import pid_law
-            return pid_law(self.pid_gains, self.train.car)
-        return None
+        the stability margins), its registry spec's ``law`` designed for the run's car (the
+        LQG of ``weights``, the PID of its gains); None for a foreign controller FMU (its law
+        is unknown)."""
+        if not is_shipped(self.controller_kind):
+            return None
+        return get_controller(self.controller_kind).law(self)
 
     @property
     def V(self) -> float:
@@ -166,20 +168,11 @@ def build(cfg: dict, *, standing: bool = False) -> Scenario:
     weights = (LQGWeights.preset(c["preset"]) if softness < 0 else LQGWeights.from_softness(softness))
     from .config import controller_kind
     kind = controller_kind(cfg)
-    params = c["parameters"]
-    gains = None
-    if kind == "pid":
-        unknown = sorted(set(params) - set(GAIN_NAMES))
-        if unknown:
-            raise ConfigError(f"controller.parameters.{unknown[0]}: the PID has no such gain; "
-                              f"its gains: {', '.join(GAIN_NAMES)}")
-        gains = PIDGains(**params)
-    elif kind == "lqg" and params:
-        raise ConfigError("[controller.parameters] are for controller.kind = \"pid\" or a "
-                          "controller FMU; the LQG takes controller.preset and softness")
+    # a foreign FMU's parameters are its own: set as given, checked by the FMU
+    settings = (get_controller(kind).settings(c["parameters"]) if is_shipped(kind) else None)
     sc = Scenario(config=cfg, train=train, girder=girder, line=line, roughness=profile,
                   weights=weights, lead_in_m=lead_in, lead_out_m=lead_out, offsets=off,
-                  controller_kind=kind, pid_gains=gains)
+                  controller_kind=kind, controller_settings=settings)
     sc.op = OperatingPoint.of(car)
     return sc
 

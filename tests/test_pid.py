@@ -154,8 +154,8 @@ def test_unstable_loop_and_foreign_controller_have_no_margins():
 def test_controller_kind_and_gains_from_the_configuration(tmp_path):
     sc = scenario.build(config.load(None, ['controller.kind="pid"',
                                            "controller.parameters.kp=1900"]))
-    assert sc.controller_kind == "pid" and sc.pid_gains.kp == 1900.0
-    assert sc.pid_gains.kd == PIDGains().kd
+    assert sc.controller_kind == "pid" and sc.controller_settings.kp == 1900.0
+    assert sc.controller_settings.kd == PIDGains().kd
     with pytest.raises(ConfigError, match="controller.parameters.kq"):
         scenario.build(config.load(None, ['controller.kind="pid"', "controller.parameters.kq=1"]))
     with pytest.raises(ParameterError, match="controller.parameters.tau_a"):

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from ..control.registry import get as get_controller
+from ..control.registry import is_shipped
 from ..errors import ParameterError
 from ..parameters import LOAD_CASES
 from .ports import N_MAGNETS, N_PORTS, car_dict
@@ -18,8 +20,9 @@ def component_parameters(sc) -> dict:
         set the same values and the components reproduce the scenario (the same girders and
         roughness as :func:`maglev.scenario.build`, magnet positions
         ``x_front0 + V t + offsets``). The controller's are those of the run's
-        ``controller.kind``: the LQG's, the PID's (the car and its gains) or a foreign FMU's
-        ``[controller.parameters]``.
+        ``controller.kind``: for a shipped controller the car's and those of its registry
+        spec's ``parameters`` (:mod:`maglev.control.registry`: the LQG's preset and weights,
+        the PID's gains), for a foreign FMU its ``[controller.parameters]``.
     """
     cfg = sc.config
     g, r, c, t = cfg["guideway"], cfg["roughness"], cfg["controller"], cfg["train"]
@@ -51,14 +54,9 @@ def component_parameters(sc) -> dict:
         v["initial_position"] = float(sc.x_front0 + sc.offsets[N_MAGNETS * k] - a1)
         v["magnet"] = str(cfg.get("vehicle", {}).get("magnet", "linear"))
         vehicles.append(v)
-    w = sc.weights
-    ctrl = dict(base)
-    if sc.controller_kind == "pid":                 # the PID FMU: the car and the gains
-        ctrl.update(sc.pid_gains.as_dict())
-    elif sc.controller_kind == "fmu":               # a foreign FMU: its own parameters only
+    if is_shipped(sc.controller_kind):              # the car and the controller's own
+        ctrl = {**base, **get_controller(sc.controller_kind).parameters(sc)}
+    else:                                           # a foreign FMU: its own parameters only
         ctrl = dict(c["parameters"])
-    else:
-        ctrl.update(preset=str(c["preset"]), softness=float(c["softness"]),
-                    gap_ref=float(w.gap_ref), accel_ref=float(w.accel_ref))
     return {"guideway": guideway, "vehicle": vehicles,
             "controller": [dict(ctrl) for _ in range(nc)]}

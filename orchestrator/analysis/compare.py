@@ -1,6 +1,7 @@
 """``python -m orchestrator compare-controllers``: the shipped controllers side by side.
 
-Co-simulates every controller of :data:`CONTROLLERS` (LQG ``paper``, LQG ``robust``, PID)
+Co-simulates every controller of :data:`CONTROLLERS` (the registry's series: LQG ``paper``,
+LQG ``robust``, PID)
 on every case of the grid (speeds x deflection ratios, :data:`SPEEDS_KMH` and
 :data:`DEFLECTION_RATIOS` by default, ``--speeds`` / ``--deflection-ratios`` to change
 them) at the configured method and step, on the configuration given (``CONFIG``,
@@ -19,19 +20,19 @@ otherwise. Exit code 0, or 1 if a run failed (its row says why; the others are w
 from __future__ import annotations
 
 import csv
+import json
 import sys
 import time
 from pathlib import Path
 
+from maglev.control import registry as controllers
 from maglev.errors import ConfigError
 from maglev.report import atomic_write
 
-#: the controllers compared: (label, configuration overrides)
-CONTROLLERS = (
-    ("LQG paper", ["controller.kind=\"lqg\"", "controller.preset=\"paper\""]),
-    ("LQG robust", ["controller.kind=\"lqg\"", "controller.preset=\"robust\""]),
-    ("PID", ["controller.kind=\"pid\""]),
-)
+#: the controllers compared: (label, configuration overrides as ``--set`` items), every
+#: shipped controller's series (:func:`maglev.control.registry.comparison_series`)
+CONTROLLERS = tuple((label, [f"{k}={json.dumps(v)}" for k, v in over.items()])
+                    for label, over in controllers.comparison_series())
 #: the default grid: train speeds [km/h] and girder deflection ratios
 SPEEDS_KMH = (80.0, 110.0, 150.0)
 DEFLECTION_RATIOS = (1000.0, 1500.0)

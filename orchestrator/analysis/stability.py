@@ -46,6 +46,7 @@ import time
 
 import numpy as np
 
+from maglev.control import registry as controllers
 from maglev.errors import ConfigError, Interrupted, ParameterError, SimulationError
 
 #: the fixed-step methods analysed by default
@@ -422,7 +423,7 @@ class Loop:
         self.loop = loop
         self.cfg = loop_config(cfg, loop)
         kind = self.cfg["controller"]["kind"]
-        if controller_fmu is None and kind not in ("lqg", "pid"):
+        if controller_fmu is None and not controllers.is_shipped(kind):
             controller_fmu = kind
         self.mode = mode or ("fmi" if controller_fmu is not None else "matrix")
         if self.mode == "matrix" and controller_fmu is not None:
@@ -773,8 +774,7 @@ def cmd_stability(args) -> int:
                     raise FMUError(c.fmu_message) from None
                 raise SimulationError(f"{c}; nothing written") from None
         res["controller"] = cfg["controller"]["kind"] if foreign else (
-            f"{cfg['controller']['kind']}" + (f" ({cfg['controller']['preset']})"
-                                              if cfg["controller"]["kind"] == "lqg" else ""))
+            controllers.get(cfg["controller"]["kind"]).short_name(cfg["controller"]))
         res["wall_time_s"] = time.perf_counter() - t0
         res["config"] = cfg
         print(table(res))

@@ -281,12 +281,12 @@ def _isolated(sc, *, method, step, **kw):
 
 
 def controller_name(sc) -> str:
-    """The ``controller`` entry of ``summary.json``: the FMU that controlled the cars."""
-    kind = sc.controller_kind
-    if kind == "pid":
-        return "MaglevPIDController (PID)"
-    if kind == "lqg":
-        return f"MaglevLQGController (LQG, preset {sc.config['controller']['preset']})"
+    """The ``controller`` entry of ``summary.json``: the FMU that controlled the cars (a
+    shipped controller's :meth:`~maglev.control.registry.ControllerSpec.summary_name`, a
+    foreign FMU's path)."""
+    from maglev.control import registry
+    if registry.is_shipped(sc.controller_kind):
+        return registry.get(sc.controller_kind).summary_name(sc.config["controller"])
     return sc.config["controller"]["kind"]
 
 

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from maglev.control import registry as controllers
 from maglev.errors import ConfigError
 
 from .connections import (CAR, CONTRACT_INPUTS, CONTRACT_OUTPUTS, CTRL, GUIDEWAY, N_MAG,
@@ -31,12 +32,13 @@ class CosimSystem:
     ----------
     sc : maglev.scenario.Scenario
     fmus : dict or None
-        ``{"vehicle": path, "guideway": path, "controller": path, "pid": path}`` (the LQG
-        and the PID controller FMUs); None runs the plain-Python components in process (the
-        same models without FMI, for direct tests).
+        The built FMUs by key (:func:`orchestrator.fmu.build.fmu_paths`: ``"vehicle"``,
+        ``"guideway"`` and each shipped controller's ``fmu_key``, :mod:`maglev.control.registry`);
+        None runs the plain-Python components in process (the same models without FMI, for
+        direct tests).
     controller_fmu : path, optional
         A foreign controller FMU for every car (the contract of docs/fmus.md §8); default: the one of
-        the scenario's ``controller.kind`` (the LQG, the PID or a controller FMU's path).
+        the scenario's ``controller.kind`` (a shipped controller's or a controller FMU's path).
     controller_parameters : dict, optional
         Its parameters by name (``[controller.parameters]`` of the configuration).
     """
@@ -58,10 +60,9 @@ class CosimSystem:
             controller_fmu = sc.config["controller"]["kind"]
         self.controller_kind = kind
         if fmus is None and kind != "fmu":
-            from maglev.components import (ControllerComponent, GuidewayComponent,
-                                           PIDControllerComponent, VehicleComponent)
+            from maglev.components import GuidewayComponent, VehicleComponent
             from .instances import ComponentInstance
-            ccls = PIDControllerComponent if kind == "pid" else ControllerComponent
+            ccls = controllers.get(kind).component_class()
             self.guideway = ComponentInstance(GuidewayComponent(params["guideway"]), "guideway")
             self.cars = [ComponentInstance(VehicleComponent(p), f"car{k+1}")
                          for k, p in enumerate(params["vehicle"])]
@@ -70,9 +71,9 @@ class CosimSystem:
         else:
             from maglev import interrupt
             from .instances import FMUInstance, check_fmu_file, extracted
-            ctrl_key = "pid" if kind == "pid" else "controller"
             files = {k: fmus[k] for k in ("guideway", "vehicle")}
-            files["controller"] = controller_fmu if kind == "fmu" else fmus[ctrl_key]
+            files["controller"] = (controller_fmu if kind == "fmu"
+                                   else fmus[controllers.get(kind).fmu_key])
             what = {k: f"{k} FMU" for k in files}
             if kind == "fmu":
                 what["controller"] = "--controller FMU"

@@ -23,17 +23,19 @@ import sys
 import tempfile
 from pathlib import Path
 
+from maglev.control import registry as controllers
+
 ROOT = Path(__file__).resolve().parents[2]
 MAGLEV_DIR = ROOT / "maglev"
 #: the shared slave factory every script uses (``fmus/maglev_fmu_slave.py``), shipped beside it
 SLAVE_MODULE = ROOT / "fmus" / "maglev_fmu_slave.py"
 
-#: name -> (slave script, model identifier)
+#: name -> (slave script, model identifier): the vehicle, the guideway and every shipped
+#: controller of :mod:`maglev.control.registry` (by its ``fmu_key``)
 FMUS = {
     "vehicle": (ROOT / "fmus" / "vehicle" / "vehicle_fmu.py", "MaglevVehicle"),
     "guideway": (ROOT / "fmus" / "guideway" / "guideway_fmu.py", "MaglevGuideway"),
-    "controller": (ROOT / "fmus" / "controller" / "controller_fmu.py", "MaglevLQGController"),
-    "pid": (ROOT / "fmus" / "pid" / "pid_fmu.py", "MaglevPIDController"),
+    **{s.fmu_key: (ROOT / s.slave_script, s.model_name) for s in controllers.CONTROLLERS.values()},
 }
 
 #: CoSimulation capability flags written into every modelDescription
@@ -118,8 +120,8 @@ def build_fmus(out_dir=DEFAULT_DIR, names=None, **options) -> dict:
     out_dir : str or Path
         Destination folder (created if missing); existing FMUs are overwritten.
     names : iterable of str, optional
-        A subset of ``"vehicle"``, ``"guideway"``, ``"controller"`` (the LQG), ``"pid"``
-        (default: all four).
+        A subset of the keys of :data:`FMUS` (``"vehicle"``, ``"guideway"``, ``"controller"``
+        (the LQG), ``"pid"``; default: all).
     **options
         Overrides of :data:`OPTIONS` (e.g. ``needsExecutionTool=True`` for a host that wants it).
 
@@ -186,8 +188,8 @@ def build_fmus(out_dir=DEFAULT_DIR, names=None, **options) -> dict:
 
 
 def fmu_paths(folder, build_if_missing: bool = True, names=None) -> dict:
-    """Paths of the FMUs in ``folder`` by name (``"vehicle"``, ``"guideway"``,
-    ``"controller"``, ``"pid"``), those of ``names`` (default: all four) (re)built there first
+    """Paths of the FMUs in ``folder`` by name (the keys of :data:`FMUS`: ``"vehicle"``,
+    ``"guideway"``, ``"controller"``, ``"pid"``), those of ``names`` (default: all) (re)built there first
     if missing or built from other sources than this checkout's (:func:`stale_fmus`).
 
     Raises

@@ -27,6 +27,8 @@ import json
 import sys
 from pathlib import Path
 
+from maglev.control import registry as controllers
+
 ROOT = Path(__file__).resolve().parents[2]
 
 #: the modules of ``orchestrator/`` that no computed number depends on: the command line,
@@ -122,7 +124,7 @@ def fmu_files(fmus: dict, controller_kind: str | None = None, controller_fmu=Non
     files = {str(v) for v in (fmus or {}).values()}
     if controller_fmu is not None:
         files.add(str(controller_fmu))
-    elif controller_kind is not None and controller_kind not in ("lqg", "pid"):
+    elif controller_kind is not None and not controllers.is_shipped(controller_kind):
         files.add(str(controller_kind))
     return sorted(files)
 

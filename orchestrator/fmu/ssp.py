@@ -30,6 +30,7 @@ import zipfile
 from pathlib import Path
 from xml.etree import ElementTree as ET
 
+from maglev.control import registry as controllers
 from maglev.errors import ConfigError, OutputError, ParameterError
 
 from ..cosim.connections import connections
@@ -75,8 +76,8 @@ def _q(prefix: str, tag: str) -> str:
 def component_table(sc) -> list[tuple[str, str, dict]]:
     """``[(instance name, FMU kind, parameter dict), ...]`` of the run, guideway first.
 
-    FMU kind is ``"guideway"``, ``"vehicle"``, ``"controller"`` (the LQG) or ``"pid"`` (the
-    keys of ``fmus``), the controllers' after the run's ``controller.kind``.
+    FMU kind is ``"guideway"``, ``"vehicle"`` or, for the controllers, the ``fmu_key`` of the
+    run's ``controller.kind`` in :mod:`maglev.control.registry` (the keys of ``fmus``).
 
     Raises
     ------
@@ -85,29 +86,24 @@ def component_table(sc) -> list[tuple[str, str, dict]]:
         project's own FMUs only.
     """
     from maglev.components.mapping import component_parameters
-    if sc.controller_kind == "fmu":
-        raise ConfigError("export-ssp: controller.kind must be \"lqg\" or \"pid\" (a foreign "
-                          "controller FMU is not exported)")
+    if not controllers.is_shipped(sc.controller_kind):
+        raise ConfigError(f"export-ssp: controller.kind must be one of "
+                          f"{controllers.allowed_text()} (a foreign controller FMU is not "
+                          f"exported)")
     p = component_parameters(sc)
     nc = sc.train.n_cars
-    ctrl = "pid" if sc.controller_kind == "pid" else "controller"
+    ctrl = controllers.get(sc.controller_kind).fmu_key
     return ([("guideway", "guideway", p["guideway"])]
             + [(f"car{k + 1}", "vehicle", p["vehicle"][k]) for k in range(nc)]
             + [(f"ctrl{k + 1}", ctrl, p["controller"][k]) for k in range(nc)])
 
 
-_CLASSES = None
-
-
 def _classes():
-    global _CLASSES
-    if _CLASSES is None:
-        from maglev.components.controller import ControllerComponent, PIDControllerComponent
-        from maglev.components.guideway import GuidewayComponent
-        from maglev.components.vehicle import VehicleComponent
-        _CLASSES = {"guideway": GuidewayComponent, "vehicle": VehicleComponent,
-                    "controller": ControllerComponent, "pid": PIDControllerComponent}
-    return _CLASSES
+    """The component class of every FMU kind (read now: the registry may have grown)."""
+    from maglev.components.guideway import GuidewayComponent
+    from maglev.components.vehicle import VehicleComponent
+    return {"guideway": GuidewayComponent, "vehicle": VehicleComponent,
+            **{s.fmu_key: s.component_class() for s in controllers.CONTROLLERS.values()}}
 
 
 def _ports(kind):
@@ -212,7 +208,7 @@ def build_ssd(sc, fmu_files: dict, *, step_size: float | None = None,
         "description": (f"Maglev train of {sc.train.n_cars} car(s) at {sc.V * 3.6:g} km/h on "
                         f"{sc.line.n_girders} girder(s) of {sc.girder.n_spans} x "
                         f"{sc.girder.span_m:g} m: guideway, vehicle and "
-                        f"{'PID' if sc.controller_kind == 'pid' else 'LQG'} controller FMUs")})
+                        f"{controllers.get(sc.controller_kind).label} controller FMUs")})
     system = ET.SubElement(root, _q("ssd", "System"), name=name,
                            description="guideway, car1..carN (vehicle), ctrl1..ctrlN (controller)")
     elements = ET.SubElement(system, _q("ssd", "Elements"))

@@ -46,6 +46,7 @@ from __future__ import annotations
 
 import copy
 
+from maglev.control import registry as controllers
 from maglev.errors import ConfigError
 
 #: The speeds of Figs. 6 and 7 [km/h]: the paper's 20-120 km/h range.
@@ -164,14 +165,11 @@ STUDIES: dict[str, dict] = {
         "figure": "fig_controllers",
         "x_key": "train.speed_kmh", "x_label": "speed [km/h]", "x_values": [40, 80, 110],
         "set": {},
-        # the PID takes no preset: LQG paper, LQG robust and PID, each on two girders
+        # every shipped controller's series (the registry's: LQG paper, LQG robust, PID),
+        # each on two girders
         "series": [{"label": f"{label} DR {dr}",
                     "set": {**over, "guideway.deflection_ratio": float(dr)}}
-                   for label, over in (("LQG paper", {"controller.kind": "lqg",
-                                                      "controller.preset": "paper"}),
-                                       ("LQG robust", {"controller.kind": "lqg",
-                                                       "controller.preset": "robust"}),
-                                       ("PID", {"controller.kind": "pid"}))
+                   for label, over in controllers.comparison_series()
                    for dr in (1000, 2000)],
         "metrics": ["airgap_max_mm", "dmf_max", "ride_awk_rms_max_m_s2"],
     },
