@@ -68,6 +68,10 @@ class ControllerSpec:
         The controller's series in the controller comparisons (``compare-controllers``, the
         ``controllers`` study): ``(label, {dotted key: value})``, the kind set by the
         registry; default one series of the label at the defaults.
+    prepare : callable or None
+        ``prepare()``: what the build computes into the ``maglev`` package before it packs
+        any FMU (the LQG's design table, :func:`maglev.controller.write_design_table`); it
+        may raise OSError (a read-only package), which the build passes over.
     """
 
     kind: str
@@ -81,6 +85,7 @@ class ControllerSpec:
     law: Callable[[object], object]
     variant_key: str | None = None
     comparisons: tuple = field(default=())
+    prepare: Callable[[], None] | None = None
 
     def component_class(self):
         """The component class (imported now)."""
@@ -179,6 +184,12 @@ def _lqg_law(sc):
     return lqg_as_linear(design_lqg(sc.train.car, sc.weights))
 
 
+def _lqg_prepare() -> None:
+    from ..controller import DESIGN_TABLE, design_table_is_current, write_design_table
+    if not design_table_is_current(DESIGN_TABLE):
+        write_design_table(DESIGN_TABLE)
+
+
 def _pid_settings(parameters: dict):
     from ..errors import ConfigError
     from ..pid import GAIN_NAMES, PIDGains
@@ -203,7 +214,8 @@ DEFAULT_KIND = register(ControllerSpec(
     kind="lqg", label="LQG", component="maglev.components.controller:ControllerComponent",
     fmu_key="controller", model_name="MaglevLQGController",
     slave_script="fmus/controller/controller_fmu.py",
-    settings=_lqg_settings, parameters=_lqg_parameters, law=_lqg_law, variant_key="preset",
+    settings=_lqg_settings, parameters=_lqg_parameters, law=_lqg_law, prepare=_lqg_prepare,
+    variant_key="preset",
     comparisons=(("LQG paper", {"controller.preset": "paper"}),
                  ("LQG robust", {"controller.preset": "robust"})))).kind
 

@@ -1,10 +1,11 @@
-"""Build the four FMUs (pythonfmu 0.7) with the ``maglev`` package in their resources.
+"""Build the FMUs (pythonfmu 0.7) with the ``maglev`` package in their resources.
 
 ``build_fmus(out_dir)`` writes ``MaglevVehicle.fmu``, ``MaglevGuideway.fmu``,
 ``MaglevLQGController.fmu`` and ``MaglevPIDController.fmu``. Each FMU carries its slave script,
 the shared slave module ``fmus/maglev_fmu_slave.py``, pythonfmu's Python part and a copy of the
 ``maglev`` package in ``resources/``, so that a host needs only a Python with numpy, scipy and
-python-control (see ``docs/fmus.md``). Before packing any FMU, the LQG is designed for the
+python-control (see ``docs/fmus.md``). Before packing any FMU, every shipped controller's
+``prepare`` runs (:mod:`maglev.control.registry`): the LQG is designed for the
 default parameters (every load, both presets) into ``maglev/lqg_designs.json``
 (:func:`maglev.controller.write_design_table`) unless that table is current, so that every FMU
 of a build carries the same resources and a controller instance with those parameters starts
@@ -145,17 +146,18 @@ def build_fmus(out_dir=DEFAULT_DIR, names=None, **options) -> dict:
     unknown = [n for n in names if n not in FMUS]
     if unknown:
         raise ValueError(f"unknown FMU name(s) {unknown}; valid: {', '.join(FMUS)}")
-    # the LQG designed here for the FMU's defaults (every load, both presets) and packed with
-    # maglev into every FMU, not only the controller's: the FMUs of one build carry the same
-    # resources whatever is built first (a host that loads the vehicle first would otherwise
-    # meet a package without the table), and a controller instance (and the run's own
-    # summary) starts without importing python-control unless its parameters differ
-    from maglev.controller import DESIGN_TABLE, design_table_is_current, write_design_table
-    if not design_table_is_current(DESIGN_TABLE):
-        try:
-            write_design_table(DESIGN_TABLE)
-        except OSError:
-            pass        # a read-only package: the FMUs design at initialisation, as before
+    # what a controller precomputes (the LQG: designed for the FMU's defaults, every load,
+    # both presets) is packed with maglev into every FMU, not only the controller's: the FMUs
+    # of one build carry the same resources whatever is built first (a host that loads the
+    # vehicle first would otherwise meet a package without the table), and a controller
+    # instance (and the run's own summary) starts without importing python-control unless
+    # its parameters differ
+    for spec in controllers.CONTROLLERS.values():
+        if spec.prepare is not None:
+            try:
+                spec.prepare()
+            except OSError:
+                pass    # a read-only package: the FMUs design at initialisation, as before
     paths = {}
     for name in names:
         script, ident = FMUS[name]
