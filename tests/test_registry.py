@@ -100,6 +100,7 @@ def _scenario(kind):
 
 
 def test_a_registered_controller_flows_through_config_scenario_and_components(toy):
+    assert "toy" in config.CONTROLLER_KINDS                  # what run/stability --controller check
     with pytest.raises(ConfigError, match='"toy"'):          # named among the allowed kinds
         config.controller_kind(config.load(None, ['controller.kind="nothing"']))
     sc, ref = _scenario("toy"), _scenario("lqg")
