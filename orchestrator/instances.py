@@ -391,6 +391,13 @@ class FMUInstance:
         self._c_get = lib.fmi2GetReal
         self._c_step = lib.fmi2DoStep
         self._comp = self.fmu.component
+        # the state functions the same way (fmpy's getFMUstate / setFMUstate / freeFMUstate
+        # add two Python frames and an argtypes check to each: about a third of a state
+        # call's cost through pythonfmu; measured, docs/orchestrator.md "Speed")
+        self._c_state = tuple(_RAW_STATE(ctypes.cast(getattr(lib, f), ctypes.c_void_p).value)
+                              for f in ("fmi2GetFMUstate", "fmi2SetFMUstate",
+                                        "fmi2FreeFMUstate"))
+        self._c_comp = ctypes.c_void_p(self._comp)
         self._mark_idle()
 
     def _mark(self, call: int, t: float | None = None):
@@ -569,18 +576,34 @@ class FMUInstance:
             raise StepError(self.name, self.t, f"{function} refused: the instance reported an "
                             f"error before{self._last_message()}")
 
+    def _state_call(self, i: int, arg):
+        """fmi2GetFMUstate (``i`` 0), fmi2SetFMUstate (1) or fmi2FreeFMUstate (2) with ``arg``
+        (a pointer to the state handle, the handle, a pointer to it), one C call."""
+        self.calls += 1
+        MARK.pack_into(self._mbuf, 0, self._mcode + 9 + i, self.t, self.calls)
+        status = self._c_state[i](self._c_comp, arg)
+        if status > 1:
+            self._note_status(status)
+            raise StepError(self.name, self.t, f"{CALLS[9 + i]} returned "
+                            f"{_STATUS.get(status, status)}{self._last_message()}")
+
     def get_state(self):
+        """A new FMU state (fmi2GetFMUstate into a NULL handle: pythonfmu 0.7 makes a new
+        state object at every call and would drop the one a non-NULL handle held without
+        releasing it, so a state buffer is never reused)."""
         self._refuse_if_failed("fmi2GetFMUstate")
-        return self._call(self.fmu.getFMUstate)
+        s = ctypes.c_void_p()
+        self._state_call(0, ctypes.byref(s))
+        return s
 
     def set_state(self, s):
         self._refuse_if_failed("fmi2SetFMUstate")
-        self._call(self.fmu.setFMUstate, s)
+        self._state_call(1, s)
 
     def free_state(self, s):
         if self.failed:                 # a released instance: nothing of it left to free
             return
-        self._call(self.fmu.freeFMUstate, s)
+        self._state_call(2, ctypes.byref(s))
 
     def terminate(self):
         """Terminate and free the instance; an instance that reported an error is left alone.
@@ -608,6 +631,9 @@ _STATUS = {1: "warning", 2: "discard", 3: "error", 4: "fatal", 5: "pending"}
 #: with ctypes objects of the exact types: (fmi2Component, const fmi2ValueReference[],
 #: size_t, fmi2Real[])
 _RAW_CALL = ctypes.CFUNCTYPE(ctypes.c_int)
+#: fmi2GetFMUstate / fmi2SetFMUstate / fmi2FreeFMUstate the same way: (fmi2Component,
+#: fmi2FMUstate* or fmi2FMUstate)
+_RAW_STATE = ctypes.CFUNCTYPE(ctypes.c_int)
 
 
 #: the largest magnitude of a value an FMU may give: no signal of the model comes near it

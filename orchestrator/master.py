@@ -559,6 +559,9 @@ class Controlled(GaussSeidel):
         self._nom = np.concatenate([self.i0, self.F0, np.full(self.nm, self.z0)])
         self._store = [self._gw_u, self.r, self.rd, self.mid, self.gap, self.gapd, self.cur,
                        self.v, self.vr, self._hpa]
+        # the store at a step's start, copied into these at every step (a tuple: not a signal
+        # the stability analysis perturbs, orchestrator/stability.py)
+        self._store_start = tuple(np.empty_like(a) for a in self._store)
 
     def initialize(self):
         super().initialize()
@@ -647,7 +650,9 @@ class Controlled(GaussSeidel):
         if self._saved is None:
             self._saved = [i.get_state() for i in insts]
             self.n_state_saves += len(insts)
-        return [a.copy() for a in self._store], self._r_start.copy(), list(self._ctrl_y)
+        for dst, src in zip(self._store_start, self._store):
+            np.copyto(dst, src)
+        return self._store_start, self._r_start.copy(), list(self._ctrl_y)
 
     def _roll_back(self, insts, start, start_a, start_y):
         """Every FMU of ``insts`` to its saved state, the store to the step's start."""
@@ -778,6 +783,11 @@ class LoopCoupled(Controlled):
         self._jac: dict = {}                # (car, h) -> (J, K) ; car -> F
         self._minv: dict = {}               # (car, h) -> the loop system's inverse
         self._feed: dict = {}
+        # the car outputs' gap and gap rate as index arrays (one gather each in the step)
+        ar = np.arange(self._co_len)
+        self._y_gap, self._y_gapd = ar[self._co[0]], ar[self._co[1]]
+        self._r6 = np.zeros(6)              # a car's slope residual (voltage, gap)
+        self._w_res = np.ones(6)            # its weights (the voltage's set per step)
         self._impulse = np.zeros(self.nm)   # the force impulse the guideway has missed
         self._impulse_h = 0.0               # the step it was missed over [s]
         self._carry = np.zeros(self.nm)
@@ -909,6 +919,10 @@ class LoopCoupled(Controlled):
 
     # -- the step -------------------------------------------------------------------------
     def try_step(self, t, h, *, force: bool = False, reject: bool = False) -> StepReport:
+        # the per-step work of the master is many operations on arrays of three to twelve
+        # numbers, so what costs is their count (about 1 us each): indices are resolved once
+        # (__init__), each car's transfers are called on local names, and the store's start is
+        # copied into buffers allocated once (docs/orchestrator.md, "Speed")
         S = self.sys
         nm, nc = self.nm, self.nc
         insts = self._saving
@@ -923,17 +937,35 @@ class LoopCoupled(Controlled):
         resid = 0.0
         c1 = [None] * nc
         vrate = S.has_vrate
+        rtol = self.rtol
+        # the scales of the loop's residual (current, gap) at t_k, every magnet at once; the
+        # residual of the slopes (voltage, gap) is weighted by the current error the voltage's
+        # drives (h * h / (2 L_0)) and by h for the gap's
+        s_res = np.concatenate([
+            (self._abs[:nm] + rtol * np.abs(self.cur - self.i0)).reshape(nc, 3),
+            (self._abs[2 * nm:] + rtol * np.abs(self.gap - self.z0)).reshape(nc, 3)], axis=1)
+        w_res = self._w_res
+        w_res[:3] = 0.5 * h / self._L0
+        y_gap, y_gapd = self._y_gap, self._y_gapd
+        k_v, k_vr, ki_gr = self._ko_v, self._ko_vr, self._ki_gr
+        a = self._r_start
+        r_a, rd_a = a[:nm], a[nm:]
+        stateful = self.ctrl_stateful
+        saved = self._saved
+        ctrl_src = S.ctrl_src
         for k in range(nc):
             sl = slice(3 * k, 3 * k + 3)
             i_car = 1 + k
-            i_ctrl = (1 + nc + k) if self.ctrl_stateful else None
+            i_ctrl = (1 + nc + k) if stateful else None
+            car, ctrl = S.cars[k], S.ctrls[k]
+            car_in, car_out = S.car_in[k].set, S.car_out[k].get
+            ctrl_in, ctrl_out = S.ctrl_in[k].set, S.ctrl_out[k].get
             c0 = self._c[k]
-            v0 = c0[self._ko_v]
-            vd0 = c0[self._ko_vr] if vrate else np.zeros(3)
+            v0 = c0[k_v]
+            vd0 = c0[k_vr] if vrate else np.zeros(3)
             g0, gd0 = self.gap[sl].copy(), self.gapd[sl].copy()
-            a = self._r_start
             cu = self._car_u[k]
-            cu[self._ci_r], cu[self._ci_rd], cu[self._ci_v] = a[:nm][sl], a[nm:][sl], v0
+            cu[self._ci_r], cu[self._ci_rd], cu[self._ci_v] = r_a[sl], rd_a[sl], v0
             cu[self._ci_acc], cu[self._ci_jerk] = acc[sl], jerk[sl]
             y_start = self._ctrl_y[k]               # the controller's inputs at t_k
             s_vg = vd0.copy() if vrate else np.zeros(3)
@@ -941,27 +973,46 @@ class LoopCoupled(Controlled):
             # Hermite-consistent slopes: s = P y_end + b
             bv = -v0 / h + (vd0 / 6.0 if vrate else 0.0)
             bg = -g0 / h + gd0 / 6.0
+            s_k = s_res[k]
 
             def slope_v(c):
-                cv = self._ctrl_outputs(c)
-                return cv[:3] / h - (cv[3:] / 6.0 if vrate else 0.0) + bv
+                if vrate:
+                    return c[k_v] / h - c[k_vr] / 6.0 + bv
+                return c[k_v] / h + bv
 
             def slope_g(y):
-                yc = self._car_outputs(y)
-                return yc[:3] / h - yc[3:6] / 6.0 + bg
+                return y[y_gap] / h - y[y_gapd] / 6.0 + bg
 
-            if self.ctrl_stateful:
-                u_c = self._ctrl_inputs_at(k, y_start, s_gg)
-                self._step_ctrl(k, t, h, u_c)
-                y_g = self._step_car(k, t, h, cu, s_vg)
-                c_g = self._read_ctrl(k, y_g)
+            def ctrl_inputs(s_g):
+                u = y_start.copy()
+                if ki_gr is not None:
+                    u[ki_gr] = s_g
+                return u
+
+            def step_car(s_v):
+                cu[self._ci_vr] = s_v
+                car_in(cu)
+                car.do_step(t, h)
+                return car_out()
+
+            def read_ctrl(y):
+                ctrl_in(y[ctrl_src])
+                return ctrl_out()
+
+            if stateful:
+                u_c = ctrl_inputs(s_gg)
+                ctrl_in(u_c)
+                ctrl.do_step(t, h)
+                y_g = step_car(s_vg)
+                c_g = read_ctrl(y_g)
                 Minv = self._solver(k, h, vrate, t, cu, s_vg, y_g, u_c, c_g, i_car, i_ctrl)
                 s_v, s_g = s_vg, s_gg
                 y1, c1k = y_g, c_g
+                r = self._r6
                 for it in range(self.MAX_LOOP_ITERATIONS + 1):
-                    r = np.concatenate([slope_v(c1k) - s_v, slope_g(y1) - s_g])
+                    r[:3], r[3:] = slope_v(c1k) - s_v, slope_g(y1) - s_g
                     if it:
-                        res = self._loop_residual(r, h, sl)
+                        res = float((np.abs(r) * h * w_res / s_k).max())
                         self.max_loop_residual = max(self.max_loop_residual, res)
                         if res <= self.LOOP_TOL:
                             break
@@ -971,25 +1022,29 @@ class LoopCoupled(Controlled):
                         self.n_loop_iterations += 1
                     d = Minv @ r
                     s_v, s_g = s_v + d[:3], s_g + d[3:]
-                    S.cars[k].set_state(self._saved[i_car])
-                    S.ctrls[k].set_state(self._saved[i_ctrl])
+                    car.set_state(saved[i_car])
+                    ctrl.set_state(saved[i_ctrl])
                     self.n_state_restores += 2
-                    self._step_ctrl(k, t, h, self._ctrl_inputs_at(k, y_start, s_g))
-                    y1 = self._step_car(k, t, h, cu, s_v)
-                    c1k = self._read_ctrl(k, y1)
+                    ctrl_in(ctrl_inputs(s_g))
+                    ctrl.do_step(t, h)
+                    y1 = step_car(s_v)
+                    c1k = read_ctrl(y1)
             else:
                 # the controller cannot be rolled back: the car first (guess), the controller
                 # once with the gap slope of the car's end, then the car's loop alone
-                y_g = self._step_car(k, t, h, cu, s_vg)
+                y_g = step_car(s_vg)
                 s_g = slope_g(y_g)
-                self._step_ctrl(k, t, h, self._ctrl_inputs_at(k, y_start, s_g))
-                c_g = self._read_ctrl(k, y_g)
+                ctrl_in(ctrl_inputs(s_g))
+                ctrl.do_step(t, h)
+                c_g = read_ctrl(y_g)
                 Minv = self._solver(k, h, vrate, t, cu, s_vg, y_g, None, None, i_car, None)
                 s_v, y1, c1k = s_vg, y_g, c_g
+                r = self._r6
+                r[3:] = 0.0
                 for it in range(self.MAX_LOOP_ITERATIONS + 1):
-                    r = slope_v(c1k) - s_v
+                    r[:3] = slope_v(c1k) - s_v
                     if it:
-                        res = self._loop_residual(np.concatenate([r, np.zeros(3)]), h, sl)
+                        res = float((np.abs(r) * h * w_res / s_k).max())
                         self.max_loop_residual = max(self.max_loop_residual, res)
                         if res <= self.LOOP_TOL:
                             break
@@ -997,24 +1052,22 @@ class LoopCoupled(Controlled):
                             resid = max(resid, res)
                             break
                         self.n_loop_iterations += 1
-                    s_v = s_v + Minv @ r
-                    S.cars[k].set_state(self._saved[i_car])
+                    s_v = s_v + Minv @ r[:3]
+                    car.set_state(saved[i_car])
                     self.n_state_restores += 1
-                    y1 = self._step_car(k, t, h, cu, s_v)
-                    c1k = self._read_ctrl(k, y1)
+                    y1 = step_car(s_v)
+                    c1k = read_ctrl(y1)
             self._take_car_outputs(k, y1)
             c1[k] = c1k
             # the estimate: how far the lines end from the consistent end values
-            gd1 = y1[self._co[1]]
-            nm_err[0, sl] = h * np.abs(gd0 - gd1) / 6.0
+            nm_err[0, sl] = h * np.abs(gd0 - y1[y_gapd]) / 6.0
             if vrate:
-                dvr = np.abs(vd0 - c1k[self._ko_vr])
-                nm_err[1, sl] = h * dvr / 6.0 * (0.5 * h / self._L0)
+                nm_err[1, sl] = h * np.abs(vd0 - c1k[k_vr]) / 6.0 * (0.5 * h / self._L0)
             # (without voltage rates the voltage's line is the secant between consistent
             # values: its shape error is the loop's, which the pilot bounds)
         d_f = np.abs(self.F - F_pred)
-        scale = self._abs + self.rtol * np.abs(np.concatenate([self.cur, self.F, self.gap])
-                                               - self._nom)
+        scale = self._abs + rtol * np.abs(np.concatenate([self.cur, self.F, self.gap])
+                                          - self._nom)
         ratio = np.concatenate([nm_err[1], d_f, nm_err[0]]) / scale
         err = float(ratio.max()) + resid
         self.last_ratio = ratio
@@ -1064,22 +1117,6 @@ class LoopCoupled(Controlled):
         if sc.config["roughness"].get("level") == "none" or sc.V <= 0.0:
             return math.inf
         return roughness.WAVELENGTH_MIN_M / (cls.WAVELENGTH_STEPS * sc.V)
-
-    def _ctrl_inputs_at(self, k, y_start, s_g):
-        """The controller's inputs at t_k (``y_start``, from its car's outputs there) with the
-        gap slope ``s_g``."""
-        u = np.array(y_start, dtype=float)
-        if self._ki_gr is not None:
-            u[self._ki_gr] = s_g
-        return u
-
-    def _loop_residual(self, r, h, sl):
-        """The slopes' residual ``r`` (voltage, gap) as a fraction of the estimate's scale."""
-        s_i = self._abs[:self.nm][sl] + self.rtol * np.abs(self.cur[sl] - self.i0[sl])
-        s_z = self._abs[2 * self.nm:][sl] + self.rtol * np.abs(self.gap[sl] - self.z0)
-        e_i = np.abs(r[:3]) * h * (0.5 * h / self._L0)
-        e_z = np.abs(r[3:]) * h
-        return float(max((e_i / s_i).max(), (e_z / s_z).max()))
 
 
 #: the master algorithms by name (scipy's ``METHODS``): each declares its options and its
