@@ -65,10 +65,9 @@ def main(argv=None) -> int:
             print(f"| {name} | {method} | {setting} | {res.info['n_steps']} | "
                   f"{res.info['wall_time_s']:.2f} | {pw:.2f} | {100 * e['max_gap_err']:+.3f} % | "
                   f"{100 * e.get('dmf_err', 0.0):+.3f} % |", flush=True)
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    fig, ax = plt.subplots(figsize=(6, 4.5))
+    from maglev.report import new_figure        # the object API: no pyplot, no global backend
+    fig = new_figure(figsize=(6, 4.5))
+    ax = fig.subplots()
     for name, ls in (("baseline", "-"), ("2-span", "--")):
         for method, mk in (("controlled", "o"), ("gauss-seidel", "s")):
             pts = sorted((w, err) for n, mt, _, w, err in rows if n == name and mt == method)

@@ -183,6 +183,27 @@ def new_figure(**kw):
     return fig
 
 
+def prepare_figures() -> None:
+    """Import matplotlib's ``Figure`` and Agg canvas and draw a small figure with the text,
+    a log axis and a PNG of :func:`plot_fig5` into memory, so that matplotlib's imports, font
+    look-ups and mathtext parser are done when the run's figure is drawn (``run`` calls it
+    while the FMUs step in a child process: about 0.5 s of a fresh run off its critical
+    path). Draws nothing anyone sees and changes no global state but those caches."""
+    import io
+
+    fig = new_figure(figsize=(2, 2))
+    ax = fig.subplots(2, 1, sharex=True)
+    ax[0].plot([0.0, 1.0], [0.0, 1.0], label="a")
+    ax[0].twinx().set_ylabel("b", color="C1")
+    ax[0].legend(loc="upper right", fontsize=8)
+    ax[0].set_title("(a)")
+    ax[1].semilogy([0.5, 1.0], [1.0, 10.0], ".", ms=2)
+    ax[1].axvspan(0.2, 0.4, color="0.9", zorder=0)
+    ax[1].set_xlabel("time [s]")
+    fig.suptitle("V")
+    fig.savefig(io.BytesIO(), dpi=20, format="png")
+
+
 def plot_fig5(sc: Scenario, res: RunResult, path: Path, title: str = "") -> None:
     """Fig. 5 of the paper: (a) cabin heave and pitch, (b) gaps of the first car's bogies,
     (c) midspan deflection of the girders, against time; (d) the communication step of a
@@ -220,7 +241,12 @@ def plot_fig5(sc: Scenario, res: RunResult, path: Path, title: str = "") -> None
         t_off = (sc.line.total_length - sc.x_front0) / sc.V
         a.axvspan(t_on, t_off, color="0.9", zorder=0)
     fig.suptitle(title or f"V = {sc.V*3.6:.0f} km/h")
-    fig.tight_layout()
+    # fixed margins [in] where tight_layout would measure every label first (a third of the
+    # figure's time; it gave 0.93 / 0.79 in at the sides, 0.58 / 0.68 in below and above, on
+    # the baseline); room for tick labels of seven characters beside the axis labels
+    w, hgt = fig.get_size_inches()
+    fig.subplots_adjust(left=0.95 / w, right=1.0 - 0.8 / w, bottom=0.6 / hgt,
+                        top=1.0 - 0.7 / hgt, hspace=0.2)
     atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"), mode="path")
 
 

@@ -105,7 +105,7 @@ def active() -> bool:
     return _child is not None
 
 
-def call(fn, *, timeout_s: float, grace_s: float = GRACE_S, extract=()):
+def call(fn, *, timeout_s: float, grace_s: float = GRACE_S, extract=(), meanwhile=None):
     """``fn()`` run in a forked child; its value, or its exception raised here.
 
     Parameters
@@ -121,6 +121,12 @@ def call(fn, *, timeout_s: float, grace_s: float = GRACE_S, extract=()):
         FMU files to extract here first (:func:`~orchestrator.instances.extracted`): the
         child uses these copies, which outlive it; what it extracts itself goes into the
         call's own folder, removed when the call ends.
+    meanwhile : callable, optional
+        Work of this process's own that does not need the child's value (``run``: importing
+        matplotlib and warming its font caches for the figure): run in a thread here while
+        the child works, started after the fork (so the child inherits none of it half done)
+        and joined before ``call`` returns or raises; its exceptions are ignored (it may
+        only prepare what the caller would otherwise do later itself).
 
     Raises
     ------
@@ -153,6 +159,7 @@ def call(fn, *, timeout_s: float, grace_s: float = GRACE_S, extract=()):
         return fn()
     if pid == 0:
         _child_main(fn, ctl, folder, parent)        # never returns
+    helper = _start(meanwhile) if meanwhile is not None else None
     done = False
     try:
         status, reason = _supervise(pid, ctl, timeout_s, grace_s)
@@ -175,6 +182,22 @@ def call(fn, *, timeout_s: float, grace_s: float = GRACE_S, extract=()):
                 pass
         shutil.rmtree(folder, ignore_errors=True)
         ctl.close()
+        if helper is not None:
+            helper.join()
+
+
+def _start(work):
+    """``work()`` in a daemon thread (its exceptions ignored); returns the thread."""
+    import threading
+
+    def run():
+        try:
+            work()
+        except Exception:               # a preparation only: the caller does it again itself
+            pass
+    th = threading.Thread(target=run, name="maglev-meanwhile", daemon=True)
+    th.start()
+    return th
 
 
 # -- the child ---------------------------------------------------------------------------------

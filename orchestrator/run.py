@@ -138,7 +138,7 @@ class RunFigures:
 
 
 def cosimulate(sc, *, fmus=None, controller_fmu=None, method=None, step=None, progress=False,
-               in_process=False, isolate=False):
+               in_process=False, isolate=False, meanwhile=None):
     """Run the co-simulation of scenario ``sc``; returns (RunResult, master, system).
 
     ``in_process=True`` steps the plain-Python components instead of the FMUs (the same
@@ -153,11 +153,12 @@ def cosimulate(sc, *, fmus=None, controller_fmu=None, method=None, step=None, pr
     longer than ``cosim.fmu_timeout_s``, fails the run with a message naming the instance, its
     file, the FMI function and the time, and the samples up to then; an interrupt the child
     cannot act upon (an FMU call that does not return) keeps them too. Then ``master`` is a
-    :class:`RunFigures` and ``system`` None.
+    :class:`RunFigures` and ``system`` None; ``meanwhile`` (a callable) runs in this process
+    while the child works (:func:`orchestrator.isolation.call`).
     """
     if isolate and not in_process:
         return _isolated(sc, fmus=fmus, controller_fmu=controller_fmu, method=method,
-                         step=step, progress=progress)
+                         step=step, progress=progress, meanwhile=meanwhile)
     from .system import CosimSystem
 
     cs = sc.config["cosim"]
@@ -224,7 +225,7 @@ def cosimulate(sc, *, fmus=None, controller_fmu=None, method=None, step=None, pr
     return res, m, system
 
 
-def _isolated(sc, *, method, step, **kw):
+def _isolated(sc, *, method, step, meanwhile=None, **kw):
     """:func:`cosimulate` in a supervised child process (``isolate=True``)."""
     import numpy as np
 
@@ -245,7 +246,8 @@ def _isolated(sc, *, method, step, **kw):
     if foreign:
         files.append(foreign)
     try:
-        res, figures = isolation.call(child, timeout_s=cs["fmu_timeout_s"], extract=files)
+        res, figures = isolation.call(child, timeout_s=cs["fmu_timeout_s"], extract=files,
+                                      meanwhile=meanwhile)
         return res, figures, None
     except isolation.Crash as c:
         res, wall = c.partial, c.wall_s
@@ -395,7 +397,10 @@ def cmd_run(args) -> int:
                 print(warning, file=sys.stderr)
             wall0 += time.perf_counter() - tc   # the check is not part of the run's time
         t0 = time.perf_counter()
-        res, m, _ = cosimulate(sc, fmus=paths, progress=progress, isolate=True)
+        from maglev.report import prepare_figures
+        # the figure's matplotlib imports and font caches (about 0.5 s) while the FMUs run
+        res, m, _ = cosimulate(sc, fmus=paths, progress=progress, isolate=True,
+                               meanwhile=prepare_figures)
         t_cosim = time.perf_counter() - t0  # loading the FMUs, initialising and stepping them
         for note in res.info.get("notes", []):
             print(f"note: {note}", file=sys.stderr)

@@ -71,6 +71,20 @@ def test_slave_scripts_import_no_orchestrator():
         assert not bad, f"{f.relative_to(ROOT)} imports the orchestrator"
 
 
+def test_figures_use_the_object_api():
+    """Library code changes no global state of its caller (issue 20): every figure of the
+    project (its modules, the slave scripts, the benchmarks) is a ``matplotlib.figure.Figure``
+    with its own Agg canvas (``maglev.report.new_figure``); none imports pyplot or calls
+    ``matplotlib.use``, which set matplotlib's process-wide backend and figure registry."""
+    files = [f for top in (*PROJECT, "fmus", "benchmarks") for f in (ROOT / top).rglob("*.py")]
+    assert len(files) > 40
+    for f in files:
+        names = _imports(f, package="")
+        assert "matplotlib.pyplot" not in names, f"{f.relative_to(ROOT)} imports pyplot"
+        assert not re.search(r"matplotlib\.use\(", f.read_text()), \
+            f"{f.relative_to(ROOT)} calls matplotlib.use"
+
+
 def _closure(start: str) -> set[str]:
     seen, todo = set(), [start]
     while todo:
