@@ -3,8 +3,10 @@
 2 cars, normal load, six simple 25 m girders, DR 1500, normal roughness, 110 km/h. Prints:
 
 - the monolithic reference's wall time;
-- for each master algorithm at its default step (and any --steps given): the stepping loop's
-  wall time (best of ``--repeat`` runs) and its real-time factor (simulated / wall), the
+- for each master algorithm at its default step (and any --steps given; by default the
+  previous default ``controlled``, the default ``loop`` and ``gauss-seidel`` at its 4 ms, side
+  by side, ``--repeat`` rounds of all of them interleaved): the stepping loop's wall time (best
+  and median of the rounds), us per step and its real-time factor (simulated / best wall), the
   whole call's wall time (loading and initialising the FMUs included), steps, FMU calls, time
   per step in FMU calls versus in the master (from one more run with every FMI call timed,
   which itself costs about 1 us per call), and the errors of max gap and DMF against the
@@ -20,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import subprocess
 import time
 
 # one BLAS thread: every matrix is small and threads spin-wait on a busy machine
@@ -160,42 +163,53 @@ def main():
     g0, d0 = max_gap(sc, ref), dmf(sc, ref).max()
     print(f"baseline: {T:.2f} s simulated; reference (monolithic, {ref.info['method']}): "
           f"{t_ref:.1f} s wall, max gap {1e3*g0:.4f} mm, DMF {d0:.5f}")
-    print(f"{'method':13s} {'step ms':>8s} {'loop s':>7s} {'x real':>7s} {'call s':>7s} {'pilot s':>7s} "
+    print(subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip())
+    print(f"{'method':13s} {'step ms':>8s} {'loop s':>7s} {'median':>7s} {'us/step':>7s} "
+          f"{'x real':>7s} {'call s':>7s} {'pilot s':>7s} "
           f"{'steps':>6s} {'calls':>7s} {'us/step FMU':>11s} {'us/step master':>14s} {'gap err':>8s} "
           f"{'DMF err':>8s}")
     extra = [float(s) for s in args.steps.split(",") if s]
-    for method in args.methods.split(","):
-        # the variable-step method at its tolerances (no step), the others at their steps
-        variable = ALGORITHMS[method].variable_step
-        for h in ([None] if variable else [DEFAULT_STEP[method], *extra]):
-            loops, walls, pilots = [], [], []
-            for _ in range(max(args.repeat, 1)):
-                t0 = time.perf_counter()
-                res, m, _ = cosimulate(sc, fmus=fmus, method=method, step=h)
-                walls.append(time.perf_counter() - t0)
-                loops.append(res.info["wall_time_s"])
-                lb = res.info.get("loop_bound")
-                pilots.append(lb.wall_s if lb is not None else 0.0)
-                if res.status != "ok":
-                    break
-            if res.status != "ok":
-                print(f"{method:13s} {'auto' if h is None else f'{1e3*h:8.3f}'} failed: {res.message}")
+    # every (method, step) once per round, the rounds interleaved: the machine's load then
+    # falls on all of them alike (the first round also measures the pilot; later rounds use
+    # its cache)
+    cases = [(method, h) for method in args.methods.split(",")
+             for h in ([None] if ALGORITHMS[method].variable_step
+                       else [DEFAULT_STEP[method], *extra])]
+    runs = {c: [] for c in cases}
+    for _ in range(max(args.repeat, 1)):
+        for method, h in cases:
+            if runs[(method, h)] and runs[(method, h)][-1][0].status != "ok":
                 continue
-            acc, remove = timed_fmu_calls()
-            try:
-                res_t, _, _ = cosimulate(sc, fmus=fmus, method=method, step=h)
-            finally:
-                remove()
-            loop_t = res_t.info["wall_time_s"]
-            eg = max_gap(sc, res) / g0 - 1
-            ed = dmf(sc, res).max() / d0 - 1
-            n = max(m.n_steps, 1)
-            loop = min(loops)
-            hs = f"{'median':>4s}{1e3*res.info['step_median_s']:4.1f}" if h is None else f"{1e3*h:8.3f}"
-            pilot_s = max(pilots)           # the first run's (the later ones are cached)
-            print(f"{method:13s} {hs:>8s} {loop:7.3f} {T/loop:7.1f} {min(walls):7.2f} {pilot_s:7.2f} {m.n_steps:6d} "
-                  f"{res.info['fmu_calls']:7d} {1e6*acc['t']/n:11.1f} "
-                  f"{1e6*(loop_t-acc['t'])/n:14.1f} {100*eg:+7.3f}% {100*ed:+7.3f}%")
+            t0 = time.perf_counter()
+            res, m, _ = cosimulate(sc, fmus=fmus, method=method, step=h)
+            runs[(method, h)].append((res, m, time.perf_counter() - t0))
+    for method, h in cases:
+        done = runs[(method, h)]
+        res, m, _ = done[-1]
+        if res.status != "ok":
+            print(f"{method:13s} {'auto' if h is None else f'{1e3*h:8.3f}'} failed: {res.message}")
+            continue
+        loops = [r.info["wall_time_s"] for r, _, _ in done]
+        walls = [w for _, _, w in done]
+        pilots = [r.info["loop_bound"].wall_s if r.info.get("loop_bound") is not None else 0.0
+                  for r, _, _ in done]
+        acc, remove = timed_fmu_calls()
+        try:
+            res_t, _, _ = cosimulate(sc, fmus=fmus, method=method, step=h)
+        finally:
+            remove()
+        loop_t = res_t.info["wall_time_s"]
+        eg = max_gap(sc, res) / g0 - 1
+        ed = dmf(sc, res).max() / d0 - 1
+        n = max(m.n_steps, 1)
+        loop = min(loops)
+        med = float(np.median(loops))
+        hs = f"{'median':>4s}{1e3*res.info['step_median_s']:4.1f}" if h is None else f"{1e3*h:8.3f}"
+        pilot_s = max(pilots)           # the first run's (the later ones are cached)
+        print(f"{method:13s} {hs:>8s} {loop:7.3f} {med:7.3f} {1e6*loop/n:7.0f} {T/loop:7.1f} "
+              f"{min(walls):7.2f} {pilot_s:7.2f} {m.n_steps:6d} "
+              f"{res.info['fmu_calls']:7d} {1e6*acc['t']/n:11.1f} "
+              f"{1e6*(loop_t-acc['t'])/n:14.1f} {100*eg:+7.3f}% {100*ed:+7.3f}%")
     # libcosim at the default method's step, and at jacobi's, which is its own algorithm
     for h in ([] if args.no_libcosim else sorted({DEFAULT_STEP[DEFAULT_FIXED_METHOD], DEFAULT_STEP["jacobi"]})):
         times, err = libcosim_time(sc, fmus, h)

@@ -2,10 +2,12 @@
 
     python benchmarks/study.py [NAME] [--workers 1 2] [--set KEY=VALUE ...]
 
-Runs study NAME (default ``continuity``: 15 baseline-sized cases, 40-120 km/h) into a fresh
-temporary folder for each worker count, and prints the command's own figure: cases computed
-per minute of the case loop (the cluster's start and the figures are not in it), and the
-whole command's wall time. Not a test: on a shared machine the figures move with the load.
+Runs study NAME (default ``all``: the 112 cases of Figs. 6-12, issue 18's target of 3 minutes
+on 2 workers; ``continuity`` has 15 baseline-sized cases for a quicker look) from nothing on
+disk, into a fresh temporary folder for each worker count in turn, and prints the command's
+own figure: cases computed per minute of the case loop (the cluster's start and the figures
+are not in it), and the whole command's wall time, with ``uptime`` before and after. Not a
+test: on a shared machine the figures move with the load (run it on an idle one).
 """
 
 from __future__ import annotations
@@ -20,11 +22,12 @@ import time
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("name", nargs="?", default="continuity")
+    ap.add_argument("name", nargs="?", default="all")
     ap.add_argument("--workers", type=int, nargs="+", default=[1, 2])
     ap.add_argument("--set", action="append", default=[])
     args = ap.parse_args()
     for n in args.workers:
+        print(subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip(), flush=True)
         with tempfile.TemporaryDirectory() as out:
             cmd = [sys.executable, "-m", "orchestrator", "study", args.name, "--workers", str(n),
                    "--out", out, "--no-progress", *sum((["--set", s] for s in args.set), [])]
@@ -37,6 +40,7 @@ def main() -> int:
                 return 1
             print(f"{args.name}, {n} worker(s): {m.group(1)} cases in {m.group(2)} s, "
                   f"{m.group(3)} cases per minute; command {wall:.1f} s", flush=True)
+    print(subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip())
     return 0
 
 

@@ -521,9 +521,11 @@ class FMUInstance:
             if status > 1:
                 self._transfer_failed("fmi2GetReal", names, status)
             v = whole.copy()
-            # the largest and the smallest tell all values are usable (a NaN propagates to
-            # both; a product or a sum of the values could overflow, and numpy would warn)
-            if not (-VALUE_MAX <= v.min() and v.max() <= VALUE_MAX):
+            # the largest magnitude tells all values are usable (a NaN propagates to it, and
+            # the comparison is then false; a dot product would be one operation less but
+            # warns on overflow): two array operations, where min() and max() took twice the
+            # time (measured: 3.6-4.5 against 7.6 us a call on the loaded machine)
+            if not abs(v).max() <= VALUE_MAX:
                 _check_finite(self.name, self.t, names, v)
             return v
 
@@ -756,7 +758,7 @@ class ComponentInstance:
         def getter():
             self.calls += 1
             v = c.output_vector()[out_idx]         # (an index array: a new array)
-            if not (-VALUE_MAX <= v.min() and v.max() <= VALUE_MAX):
+            if not abs(v).max() <= VALUE_MAX:     # as FMUInstance's getter
                 _check_finite(self.name, self.t, names, v)
             return v
 

@@ -184,6 +184,40 @@ def _key(cfg, rtol, h0, window_s, fmus, controller_fmu, controller_parameters,
                          controller_kind=c["controller"]["kind"], controller_fmu=controller_fmu)
 
 
+def _lookup(key: str, cache_dir):
+    """``(bound or None, cache file or None, its entries)`` for ``key``: from this process's
+    memo, else from the cache file in ``cache_dir``."""
+    path, cache = None, {}
+    if key in _memo:
+        return LoopBound(**{**_memo[key], "wall_s": 0.0}), path, cache
+    if cache_dir is not None:
+        path = Path(cache_dir) / CACHE
+        cache = read_cache(path)
+        if key in cache:
+            try:            # an entry that is not a bound (a damaged file) is measured again
+                lb = LoopBound(**{**cache[key], "wall_s": 0.0})
+            except TypeError:
+                pass
+            else:
+                _memo[key] = cache[key]
+                return lb, path, cache
+    return None, path, cache
+
+
+def cached_loop_bound(cfg: dict, *, fmus: dict, rtol: float, controller_fmu=None,
+                      controller_parameters=None, h0: float | None = None,
+                      window_s: float = WINDOW_S, cache_dir=None,
+                      method: str = "gauss-seidel"):
+    """The bound :func:`loop_bound` would return from its memo or cache file, or None (then
+    it must be measured): no FMU is loaded, so ``run`` asks this before it forks a
+    supervised child for the pilot (a fork and a pickled result, about 25 ms, saved)."""
+    if h0 is None:
+        h0 = H0_BY_METHOD.get(method, H0)
+    key = _key(cfg, rtol, h0, window_s, fmus or {}, controller_fmu, controller_parameters,
+               method)
+    return _lookup(key, cache_dir)[0]
+
+
 def loop_bound(cfg: dict, *, fmus: dict, rtol: float, controller_fmu=None,
                controller_parameters=None, h0: float | None = None,
                window_s: float = WINDOW_S, cache_dir=None,
@@ -215,22 +249,11 @@ def loop_bound(cfg: dict, *, fmus: dict, rtol: float, controller_fmu=None,
     from maglev import scenario
     from maglev.scenario import FADE_FRACTION
 
-    path, cache = None, {}
     key = _key(cfg, rtol, h0, window_s, fmus or {}, controller_fmu, controller_parameters,
                method)
-    if key in _memo:
-        return LoopBound(**{**_memo[key], "wall_s": 0.0})
-    if cache_dir is not None:
-        path = Path(cache_dir) / CACHE
-        cache = read_cache(path)
-        if key in cache:
-            try:            # an entry that is not a bound (a damaged file) is measured again
-                lb = LoopBound(**{**cache[key], "wall_s": 0.0})
-            except TypeError:
-                pass
-            else:
-                _memo[key] = cache[key]
-                return lb
+    lb, path, cache = _lookup(key, cache_dir)
+    if lb is not None:
+        return lb
     wall0 = time.perf_counter()
     sc = scenario.build(pilot_config(cfg))
     t_fade = FADE_FRACTION * sc.lead_in_m / sc.V

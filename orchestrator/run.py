@@ -176,15 +176,19 @@ def cosimulate(sc, *, fmus=None, controller_fmu=None, method=None, step=None, pr
         # the levitation loop's own bound (orchestrator/pilot.py: what the step's estimate
         # does not see); measured before the FMUs of the run are loaded
         from . import isolation
-        from .pilot import LoopBound, loop_bound
+        from .pilot import LoopBound, cached_loop_bound, loop_bound
         use = None if in_process else fmus
         cache = None if use is None else Path(use["vehicle"]).parent
+        kw = dict(fmus=use, rtol=loop_rtol, controller_fmu=controller_fmu,
+                  controller_parameters=params, cache_dir=cache, method=cls.pilot_method)
 
         def pilot():
-            return loop_bound(sc.config, fmus=use, rtol=loop_rtol,
-                              controller_fmu=controller_fmu, controller_parameters=params,
-                              cache_dir=cache, method=cls.pilot_method)
+            return loop_bound(sc.config, **kw)
         if isolation.active() and use is not None:
+            bound = cached_loop_bound(sc.config, **kw)
+        if bound is not None:
+            pass                        # from the cache: no FMU to run, so no child for it
+        elif isolation.active() and use is not None:
             # its own child: an FMU that crashes the pilot leaves the run to meet it, where
             # the run says where it stopped and keeps its samples
             try:
