@@ -315,3 +315,43 @@ def test_call_hands_back_values_exceptions_and_exits():
     assert str(e.value) == ("the co-simulation's process ended with exit code 5 without a "
                             "result, outside any FMU call")
     assert e.value.partial is None and not e.value.loading
+
+
+def test_meanwhile_runs_here_while_the_child_works_and_is_joined():
+    """``meanwhile`` (run: matplotlib's imports for the figure) runs in this process, in a
+    thread started after the fork, at the same time as the child (a pipe written by it is read
+    by the child), and is done when ``call`` returns, also when the child raises; its own
+    exception is ignored."""
+    import threading
+
+    from orchestrator import isolation
+
+    r, w = os.pipe()
+    seen = []
+
+    def meanwhile():
+        seen.append(threading.current_thread() is not threading.main_thread())
+        os.write(w, b"x")
+
+    def child():
+        return os.read(r, 1)                # waits for meanwhile, so both run at once
+
+    assert isolation.call(child, timeout_s=10, meanwhile=meanwhile) == b"x"
+    assert seen == [True]
+    done = threading.Event()
+
+    def slow():
+        time.sleep(0.3)
+        done.set()
+
+    def fails():
+        raise ValueError("child")
+    with pytest.raises(ValueError):
+        isolation.call(fails, timeout_s=10, meanwhile=slow)
+    assert done.is_set()
+
+    def bad():
+        raise RuntimeError("meanwhile")
+    assert isolation.call(lambda: 7, timeout_s=10, meanwhile=bad) == 7
+    os.close(r)
+    os.close(w)

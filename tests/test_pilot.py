@@ -50,6 +50,11 @@ def test_pilot_bound_meets_its_tolerance_against_the_reference(fmus, tmp_path):
     assert 1.5 < lb.order < 2.5
     assert 1e-4 < lb.step_s <= pilot.H0
     pilot._memo.clear()
+    # what run asks before it forks a child for the pilot: the same bound, from the file
+    looked = pilot.cached_loop_bound(cfg, fmus=fmus, rtol=rtol, cache_dir=tmp_path)
+    assert looked is not None and looked.step_s == lb.step_s and looked.wall_s == 0.0
+    assert pilot.cached_loop_bound(cfg, fmus=fmus, rtol=2 * rtol, cache_dir=tmp_path) is None
+    pilot._memo.clear()
     again = pilot.loop_bound(cfg, fmus=fmus, rtol=rtol, cache_dir=tmp_path)
     assert again.wall_s == 0.0 and again.step_s == lb.step_s
     sc = scenario.build(pilot.pilot_config(cfg))
