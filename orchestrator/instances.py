@@ -175,23 +175,46 @@ def _cause(e: BaseException) -> str:
     return text if len(text) <= 300 else text[:297] + "..."
 
 
+#: the checked model descriptions of this process, by the FMU file's SHA-256 (see
+#: check_fmu_file)
+_md_memo: dict[str, object] = {}
+
+
 def check_fmu_file(path, *, what: str = "FMU"):
     """Check the FMU file at ``path`` without loading it; returns its model description.
 
     Checks: the file exists and is a zip; its ``modelDescription.xml`` exists and parses;
     FMI version 2.0; co-simulation; a binary for this platform.
 
+    An FMU that passed is not checked again in this process: its model description is kept
+    by the file's SHA-256 (:func:`orchestrator.keys.file_digest`, which the loop pilot's and
+    a study case's keys compute anyway), so a study worker's cases after its first skip the
+    zip's CRC check and fmpy's parse (about 60 ms of CPU for the baseline's three files). A
+    cache on disk was measured and left out: unpickling the descriptions took 50 ms of the
+    same 60.
+
     Raises
     ------
     FMUError
         One line naming ``what``, the file and the first problem found.
     """
-    from fmpy import platform, read_model_description
-
     name = f"{what} {path}"
     p = Path(path)
     if not p.is_file():
         raise FMUError(f"{name}: no such file")
+    from .keys import file_digest
+    key = file_digest(p)
+    md = _md_memo.get(key) if key is not None else None
+    if md is None:
+        md = _check_fmu_file(p, name)
+        if key is not None:
+            _md_memo[key] = md
+    return md
+
+
+def _check_fmu_file(p: Path, name: str):
+    from fmpy import platform, read_model_description
+
     if not zipfile.is_zipfile(p):
         raise FMUError(f"{name}: not a zip file (not an FMU, or truncated)")
     try:
