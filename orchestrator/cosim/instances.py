@@ -175,23 +175,46 @@ def _cause(e: BaseException) -> str:
     return text if len(text) <= 300 else text[:297] + "..."
 
 
+#: the checked model descriptions of this process, by the FMU file's SHA-256 (see
+#: check_fmu_file)
+_md_memo: dict[str, object] = {}
+
+
 def check_fmu_file(path, *, what: str = "FMU"):
     """Check the FMU file at ``path`` without loading it; returns its model description.
 
     Checks: the file exists and is a zip; its ``modelDescription.xml`` exists and parses;
     FMI version 2.0; co-simulation; a binary for this platform.
 
+    An FMU that passed is not checked again in this process: its model description is kept
+    by the file's SHA-256 (:func:`orchestrator.keys.file_digest`, which the loop pilot's and
+    a study case's keys compute anyway), so a study worker's cases after its first skip the
+    zip's CRC check and fmpy's parse (about 60 ms of CPU for the baseline's three files). A
+    cache on disk was measured and left out: unpickling the descriptions took 50 ms of the
+    same 60.
+
     Raises
     ------
     FMUError
         One line naming ``what``, the file and the first problem found.
     """
-    from fmpy import platform, read_model_description
-
     name = f"{what} {path}"
     p = Path(path)
     if not p.is_file():
         raise FMUError(f"{name}: no such file")
+    from .keys import file_digest
+    key = file_digest(p)
+    md = _md_memo.get(key) if key is not None else None
+    if md is None:
+        md = _check_fmu_file(p, name)
+        if key is not None:
+            _md_memo[key] = md
+    return md
+
+
+def _check_fmu_file(p: Path, name: str):
+    from fmpy import platform, read_model_description
+
     if not zipfile.is_zipfile(p):
         raise FMUError(f"{name}: not a zip file (not an FMU, or truncated)")
     try:
@@ -391,6 +414,13 @@ class FMUInstance:
         self._c_get = lib.fmi2GetReal
         self._c_step = lib.fmi2DoStep
         self._comp = self.fmu.component
+        # the state functions the same way (fmpy's getFMUstate / setFMUstate / freeFMUstate
+        # add two Python frames and an argtypes check to each: about a third of a state
+        # call's cost through pythonfmu; measured, docs/orchestrator.md "Speed")
+        self._c_state = tuple(_RAW_STATE(ctypes.cast(getattr(lib, f), ctypes.c_void_p).value)
+                              for f in ("fmi2GetFMUstate", "fmi2SetFMUstate",
+                                        "fmi2FreeFMUstate"))
+        self._c_comp = ctypes.c_void_p(self._comp)
         self._mark_idle()
 
     def _mark(self, call: int, t: float | None = None):
@@ -514,9 +544,11 @@ class FMUInstance:
             if status > 1:
                 self._transfer_failed("fmi2GetReal", names, status)
             v = whole.copy()
-            # the largest and the smallest tell all values are usable (a NaN propagates to
-            # both; a product or a sum of the values could overflow, and numpy would warn)
-            if not (-VALUE_MAX <= v.min() and v.max() <= VALUE_MAX):
+            # the largest magnitude tells all values are usable (a NaN propagates to it, and
+            # the comparison is then false; a dot product would be one operation less but
+            # warns on overflow): two array operations, where min() and max() took twice the
+            # time (measured: 3.6-4.5 against 7.6 us a call on the loaded machine)
+            if not abs(v).max() <= VALUE_MAX:
                 _check_finite(self.name, self.t, names, v)
             return v
 
@@ -569,18 +601,34 @@ class FMUInstance:
             raise StepError(self.name, self.t, f"{function} refused: the instance reported an "
                             f"error before{self._last_message()}")
 
+    def _state_call(self, i: int, arg):
+        """fmi2GetFMUstate (``i`` 0), fmi2SetFMUstate (1) or fmi2FreeFMUstate (2) with ``arg``
+        (a pointer to the state handle, the handle, a pointer to it), one C call."""
+        self.calls += 1
+        MARK.pack_into(self._mbuf, 0, self._mcode + 9 + i, self.t, self.calls)
+        status = self._c_state[i](self._c_comp, arg)
+        if status > 1:
+            self._note_status(status)
+            raise StepError(self.name, self.t, f"{CALLS[9 + i]} returned "
+                            f"{_STATUS.get(status, status)}{self._last_message()}")
+
     def get_state(self):
+        """A new FMU state (fmi2GetFMUstate into a NULL handle: pythonfmu 0.7 makes a new
+        state object at every call and would drop the one a non-NULL handle held without
+        releasing it, so a state buffer is never reused)."""
         self._refuse_if_failed("fmi2GetFMUstate")
-        return self._call(self.fmu.getFMUstate)
+        s = ctypes.c_void_p()
+        self._state_call(0, ctypes.byref(s))
+        return s
 
     def set_state(self, s):
         self._refuse_if_failed("fmi2SetFMUstate")
-        self._call(self.fmu.setFMUstate, s)
+        self._state_call(1, s)
 
     def free_state(self, s):
         if self.failed:                 # a released instance: nothing of it left to free
             return
-        self._call(self.fmu.freeFMUstate, s)
+        self._state_call(2, ctypes.byref(s))
 
     def terminate(self):
         """Terminate and free the instance; an instance that reported an error is left alone.
@@ -608,6 +656,9 @@ _STATUS = {1: "warning", 2: "discard", 3: "error", 4: "fatal", 5: "pending"}
 #: with ctypes objects of the exact types: (fmi2Component, const fmi2ValueReference[],
 #: size_t, fmi2Real[])
 _RAW_CALL = ctypes.CFUNCTYPE(ctypes.c_int)
+#: fmi2GetFMUstate / fmi2SetFMUstate / fmi2FreeFMUstate the same way: (fmi2Component,
+#: fmi2FMUstate* or fmi2FMUstate)
+_RAW_STATE = ctypes.CFUNCTYPE(ctypes.c_int)
 
 
 #: the largest magnitude of a value an FMU may give: no signal of the model comes near it
@@ -730,7 +781,7 @@ class ComponentInstance:
         def getter():
             self.calls += 1
             v = c.output_vector()[out_idx]         # (an index array: a new array)
-            if not (-VALUE_MAX <= v.min() and v.max() <= VALUE_MAX):
+            if not abs(v).max() <= VALUE_MAX:     # as FMUInstance's getter
                 _check_finite(self.name, self.t, names, v)
             return v
 
