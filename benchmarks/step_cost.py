@@ -33,10 +33,10 @@ for _v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_v, "1")
 
 from maglev import config, scenario                      # noqa: E402
-from orchestrator import instances                       # noqa: E402
-from orchestrator.build import fmu_paths                  # noqa: E402
-from orchestrator.execution import Execution              # noqa: E402
-from orchestrator.run import cosimulate                   # noqa: E402
+from orchestrator.cosim import instances                       # noqa: E402
+from orchestrator.fmu.build import fmu_paths                  # noqa: E402
+from orchestrator.cosim.execution import Execution              # noqa: E402
+from orchestrator.cosim.run import cosimulate                   # noqa: E402
 
 _FUNCS = ("port_group", "do_step", "get_state", "set_state", "free_state")
 

@@ -324,7 +324,7 @@ def test_meanwhile_runs_here_while_the_child_works_and_is_joined():
     exception is ignored."""
     import threading
 
-    from orchestrator import isolation
+    from orchestrator.cosim import isolation
 
     r, w = os.pipe()
     seen = []

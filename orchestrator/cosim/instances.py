@@ -187,7 +187,7 @@ def check_fmu_file(path, *, what: str = "FMU"):
     FMI version 2.0; co-simulation; a binary for this platform.
 
     An FMU that passed is not checked again in this process: its model description is kept
-    by the file's SHA-256 (:func:`orchestrator.keys.file_digest`, which the loop pilot's and
+    by the file's SHA-256 (:func:`orchestrator.fmu.keys.file_digest`, which the loop pilot's and
     a study case's keys compute anyway), so a study worker's cases after its first skip the
     zip's CRC check and fmpy's parse (about 60 ms of CPU for the baseline's three files). A
     cache on disk was measured and left out: unpickling the descriptions took 50 ms of the
@@ -202,7 +202,7 @@ def check_fmu_file(path, *, what: str = "FMU"):
     p = Path(path)
     if not p.is_file():
         raise FMUError(f"{name}: no such file")
-    from .keys import file_digest
+    from ..fmu.keys import file_digest
     key = file_digest(p)
     md = _md_memo.get(key) if key is not None else None
     if md is None:

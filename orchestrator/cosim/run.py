@@ -154,7 +154,7 @@ def cosimulate(sc, *, fmus=None, controller_fmu=None, method=None, step=None, pr
     file, the FMI function and the time, and the samples up to then; an interrupt the child
     cannot act upon (an FMU call that does not return) keeps them too. Then ``master`` is a
     :class:`RunFigures` and ``system`` None; ``meanwhile`` (a callable) runs in this process
-    while the child works (:func:`orchestrator.isolation.call`).
+    while the child works (:func:`orchestrator.cosim.isolation.call`).
     """
     if isolate and not in_process:
         return _isolated(sc, fmus=fmus, controller_fmu=controller_fmu, method=method,
