@@ -269,7 +269,8 @@ def test_cli_export_builds_missing_fmus(built, tmp_path, capsys):
     out = tmp_path / "out" / "system.ssp"
     args = argparse.Namespace(config=None, set=SETS + ["train.cars=1", "cosim.step_s=0.0005"],
                               out=str(out), fmus=str(folder))
-    assert ssp.cmd_export_ssp(args) == 0
+    from orchestrator.cli.ssp import cmd_export_ssp
+    assert cmd_export_ssp(args) == 0
     assert capsys.readouterr().out.strip().splitlines()[-1] == str(out)
     assert (folder / "MaglevLQGController.fmu").is_file()
     with zipfile.ZipFile(out) as z:

@@ -416,12 +416,12 @@ series = [{ label = "both", set = {} }, { label = "rigid", set = { "guideway.rig
 def test_criterion_json_entry_of_a_failed_probe_is_null_with_why():
     """A failed probe's gap is infinite for the solver; in criterion.json it is null with a
     note (strict JSON: no ``Infinity``)."""
-    from orchestrator.studies.criterion import FAILED_GAP_NOTE, _probe_entry
-    e = _probe_entry(600.0, math.inf, [math.inf, 3.5])
+    from orchestrator.studies.criterion import FAILED_GAP_NOTE, probe_entry
+    e = probe_entry(600.0, math.inf, [math.inf, 3.5])
     text = json.dumps(e, allow_nan=False)
     assert json.loads(text) == {"deflection_ratio": 600.0, "airgap_max_mm": None,
                                 "airgap_max_mm_per_seed": [None, 3.5], "note": FAILED_GAP_NOTE}
-    assert "note" not in _probe_entry(2400.0, 3.25, [3.25])
+    assert "note" not in probe_entry(2400.0, 3.25, [3.25])
 
 
 @pytest.mark.slow          # about 8 probes in sequence on one warm worker

@@ -28,7 +28,6 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
-import time
 
 from maglev import interrupt
 from maglev.errors import Interrupted, MaglevError, SimulationError
@@ -47,10 +46,10 @@ def _common(p: argparse.ArgumentParser, out_default: str):
 
 #: commands whose parsers live in their own modules (imported only when they are the command,
 #: or for the full help: a short ``run`` then never pays for them)
-_MODULE_COMMANDS = {"study": ("studies.study", "run a parametric study of the paper on Dask"),
-                    "criterion": ("studies.criterion",
+_MODULE_COMMANDS = {"study": ("cli.study", "run a parametric study of the paper on Dask"),
+                    "criterion": ("cli.criterion",
                                   "smallest deflection ratio for a max-gap limit at a speed"),
-                    "stability": ("analysis.stability",
+                    "stability": ("cli.stability",
                                   "coupling stability: spectral radius against the step")}
 
 
@@ -101,24 +100,6 @@ def build_parser(argv=None) -> argparse.ArgumentParser:
     return ap
 
 
-def cmd_reference(args) -> int:
-    from maglev import config, scenario
-    from maglev.metrics import summarize
-    from maglev.reference import solve_reference
-    from maglev.report import check_output_dir
-
-    cfg = config.load(args.config, args.set)
-    out = check_output_dir(args.out)
-    wall0 = time.perf_counter()
-    sc = scenario.build(cfg)
-    with interrupt.deferred():          # the solve stops at a safe point; the samples are kept
-        res = solve_reference(sc)
-        wall = time.perf_counter() - wall0
-        summary = summarize(sc, res, wall)
-        summary["method"] = "monolithic"
-        return finish(sc, res, summary, out, f"reference, V = {sc.V*3.6:.0f} km/h")
-
-
 def _deferred(module: str, function: str):
     """The command ``function`` of ``orchestrator.<module>``, imported when it runs (so that
     the parser and ``--help`` do not load fmpy, Dask or matplotlib)."""
@@ -128,13 +109,14 @@ def _deferred(module: str, function: str):
     return command
 
 
-COMMANDS = {"reference": cmd_reference, "run": _deferred("cosim.run", "cmd_run"),
-            "build": _deferred("fmu.build", "cmd_build"),
-            "export-ssp": _deferred("fmu.ssp", "cmd_export_ssp"),
-            "compare-controllers": _deferred("analysis.compare", "cmd_compare"),
-            "study": _deferred("studies.study", "cmd_study"),
-            "criterion": _deferred("studies.criterion", "cmd_criterion"),
-            "stability": _deferred("analysis.stability", "cmd_stability")}
+COMMANDS = {"reference": _deferred("cli.reference", "cmd_reference"),
+            "run": _deferred("cli.run", "cmd_run"),
+            "build": _deferred("cli.build", "cmd_build"),
+            "export-ssp": _deferred("cli.ssp", "cmd_export_ssp"),
+            "compare-controllers": _deferred("cli.compare", "cmd_compare"),
+            "study": _deferred("cli.study", "cmd_study"),
+            "criterion": _deferred("cli.criterion", "cmd_criterion"),
+            "stability": _deferred("cli.stability", "cmd_stability")}
 
 
 def main(argv=None) -> int:

@@ -12,7 +12,7 @@ without importing python-control. The modelDescription gets units,
 feedthrough dependencies and InitialUnknowns from
 :func:`maglev.components.fmi.annotate_model_description` while pythonfmu writes it.
 
-Command line: ``python -m orchestrator build [--out DIR]`` (:func:`cmd_build`).
+Command line: ``python -m orchestrator build [--out DIR]`` (:mod:`orchestrator.cli.build`).
 """
 
 from __future__ import annotations
@@ -209,32 +209,3 @@ def fmu_paths(folder, build_if_missing: bool = True, names=None) -> dict:
         print(f"building the FMUs ({', '.join(stale)}: {why}) into {folder} ...", file=sys.stderr)
         paths.update(build_fmus(folder, names=stale))
     return paths
-
-
-def cmd_build(args) -> int:
-    """CLI hook: ``python -m orchestrator build [--out DIR]``; prints the paths. Exit code 0.
-
-    ``--out`` is checked before building (:func:`maglev.report.check_output_dir`); each FMU is
-    written whole or not at all, so an interrupt keeps the FMUs completed before it.
-    """
-    from maglev.errors import Interrupted
-
-    out = args.out if getattr(args, "out", None) is not None else "build/fmus"
-    done = []
-    try:
-        for name in FMUS:           # one at a time, so an interrupt can say what is complete
-            p = build_fmus(out, names=[name])[name]
-            done.append(p)
-            print(f"{name}: {p}")
-    except Interrupted as e:
-        e.written = (f"complete FMUs kept: {', '.join(str(p) for p in done)}" if done
-                     else "nothing written")
-        raise
-    return 0
-
-
-if __name__ == "__main__":          # python -m orchestrator.fmu.build [OUT]
-    import argparse
-    ap = argparse.ArgumentParser(description="Build the maglev FMUs")
-    ap.add_argument("--out", default="build/fmus")
-    raise SystemExit(cmd_build(ap.parse_args()))
