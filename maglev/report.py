@@ -184,9 +184,16 @@ def new_figure(**kw):
 
 
 def plot_fig5(sc: Scenario, res: RunResult, path: Path, title: str = "") -> None:
+    """Fig. 5 of the paper (:func:`fig5`) written to ``path`` as a PNG."""
+    fig = fig5(sc, res, title)
+    atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"), mode="path")
+
+
+def fig5(sc: Scenario, res: RunResult, title: str = ""):
     """Fig. 5 of the paper: (a) cabin heave and pitch, (b) gaps of the first car's bogies,
     (c) midspan deflection of the girders, against time; (d) the communication step of a
-    variable-step co-simulation (``res.info["variable_step"]``)."""
+    variable-step co-simulation (``res.info["variable_step"]``); a matplotlib ``Figure``
+    (:func:`new_figure`: no pyplot, the caller's backend untouched)."""
     t = res.time
     steps = bool(res.info.get("variable_step")) and len(t) > 1
     fig = new_figure(figsize=(8, 11 if steps else 9))
@@ -221,7 +228,7 @@ def plot_fig5(sc: Scenario, res: RunResult, path: Path, title: str = "") -> None
         a.axvspan(t_on, t_off, color="0.9", zorder=0)
     fig.suptitle(title or f"V = {sc.V*3.6:.0f} km/h")
     fig.tight_layout()
-    atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"), mode="path")
+    return fig
 
 
 def write_all(sc: Scenario, res: RunResult, summary: dict, out: Path, title: str = "") -> list[Path]:

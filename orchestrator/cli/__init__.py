@@ -33,15 +33,9 @@ from maglev import interrupt
 from maglev.errors import Interrupted, MaglevError, SimulationError
 
 from ..cosim.outcome import EXIT_INTERRUPTED, finish
+from . import frame
 
 __all__ = ["main", "build_parser", "COMMANDS", "EXIT_INTERRUPTED", "finish"]
-
-
-def _common(p: argparse.ArgumentParser, out_default: str):
-    p.add_argument("config", nargs="?", help="TOML configuration (default: the paper's baseline)")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="override one configuration key, e.g. train.speed_kmh=80 (repeatable)")
-    p.add_argument("--out", default=out_default, help=f"output folder (default {out_default})")
 
 
 #: commands whose parsers live in their own modules (imported only when they are the command,
@@ -61,35 +55,33 @@ def build_parser(argv=None) -> argparse.ArgumentParser:
                                  description="Maglev train on flexible guideway girders: FMI co-simulation.")
     sub = ap.add_subparsers(dest="command", required=True)
     p = sub.add_parser("reference", help="monolithic reference solve")
-    _common(p, "results/reference")
+    frame.add_run(p, "results/reference")
     p = sub.add_parser("run", help="co-simulate the FMUs")
-    _common(p, "results/run")
-    p.add_argument("--controller", metavar="lqg|pid|FMU",
-                   help="controller of every car: lqg (default), pid, or the path of a "
-                        "controller FMU (sets controller.kind)")
-    p.add_argument("--method", help="master algorithm (see docs/orchestrator.md)")
+    frame.add_run(p, "results/run")
+    frame.add_controller(p)
+    frame.add_method(p)
     p.add_argument("--step", type=float, help="communication step [s]")
-    p.add_argument("--fmus", default="build/fmus", help="folder of the built FMUs (default build/fmus)")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    frame.add_fmus(p, "folder of the built FMUs (default build/fmus)")
+    frame.add_progress(p)
     p.add_argument("--no-stability-check", action="store_true",
                    help="with --step: skip the check that the step is stable (about 1 s)")
     p.add_argument("--fmu-timeout", type=float, metavar="SECONDS",
                    help="time limit of one FMU call: beyond it the FMU is stopped and the run "
                         "fails (sets cosim.fmu_timeout_s, default 60)")
     p = sub.add_parser("build", help="build the FMUs")
-    p.add_argument("--out", default="build/fmus", help="output folder (default build/fmus)")
+    frame.add_out(p, "build/fmus")
     p = sub.add_parser("export-ssp", help="write the system as an SSP 1.0 file")
-    p.add_argument("config", nargs="?")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
-    p.add_argument("--out", default="build/system.ssp", help="output .ssp file (default build/system.ssp)")
-    p.add_argument("--fmus", default="build/fmus", help="folder of the built FMUs (built if missing)")
+    frame.add_config(p)
+    frame.add_set(p)
+    frame.add_out(p, "build/system.ssp", "output .ssp file")
+    frame.add_fmus(p)
     p = sub.add_parser("compare-controllers",
                        help="LQG paper, LQG robust and PID over speeds and deflection ratios")
-    _common(p, "results/compare")
+    frame.add_run(p, "results/compare")
     p.add_argument("--speeds", help="comma-separated speeds [km/h] (default 80,110,150)")
     p.add_argument("--deflection-ratios", help="comma-separated deflection ratios "
                    "(default 1000,1500)")
-    p.add_argument("--fmus", default="build/fmus", help="folder of the built FMUs (built if missing)")
+    frame.add_fmus(p)
     argv = sys.argv[1:] if argv is None else list(argv)
     command = next((a for a in argv if not a.startswith("-")), None)
     for name, (module, text) in _MODULE_COMMANDS.items():

@@ -17,8 +17,9 @@ from maglev.errors import GapError
 EXIT_INTERRUPTED = 130
 
 
-def finish(sc, res, summary, out: Path, title: str) -> int:
-    """Write the run's files, print the figures; the exit code.
+def finish(sc, res, summary, out: Path, title: str, written=None) -> int:
+    """Write the run's files (unless ``written``: the paths already written), print the
+    figures; the exit code.
 
     0: finished; 1: the run failed midway; 130: interrupted (a signal during the run, or while
     the complete result was being written). The files are written in every case, with
@@ -33,7 +34,8 @@ def finish(sc, res, summary, out: Path, title: str) -> int:
         # interrupted before the first step or reference segment was done: nothing to keep
         print(f"{res.message}; nothing written", file=sys.stderr)
         return EXIT_INTERRUPTED
-    _report(summary, write_all(sc, res, summary, out, title=title))
+    _report(summary, written if written is not None else
+            write_all(sc, res, summary, out, title=title))
     reached = f"results up to t = {summary['simulated_time_s']:.3f} s written to {out}"
     if res.status == "interrupted":
         print(f"{res.message}; {reached}", file=sys.stderr)

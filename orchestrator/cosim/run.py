@@ -20,6 +20,9 @@ from maglev.errors import ConfigError, ParameterError
 from .master import ALGORITHMS, DEFAULT_FIXED_METHOD, DEFAULT_STEP, make_master
 
 
+#: ``fmus=IN_PROCESS``: the plain-Python components instead of the FMUs (only by this name)
+IN_PROCESS = "in-process"
+
 #: Most communication steps a run may take: the recorder holds every step's signals (about
 #: 1 kB per step for four cars on twenty girders) and a step costs about 0.5 ms of stepping.
 MAX_STEPS = 1_000_000
@@ -138,8 +141,10 @@ def cosimulate(sc, *, fmus=None, controller_fmu=None, method=None, step=None, pr
                in_process=False, isolate=False):
     """Run the co-simulation of scenario ``sc``; returns (RunResult, master, system).
 
-    ``in_process=True`` steps the plain-Python components instead of the FMUs (the same
-    models without FMI: for direct tests of the master algorithms). ``method`` and ``step``
+    ``fmus``: the FMU paths (:func:`orchestrator.fmu.build.fmu_paths`), or ``"in-process"``
+    (as ``in_process=True``) for the plain-Python components instead of the FMUs (the same
+    models without FMI: for direct tests of the master algorithms); only by that name, never
+    for a missing ``fmus``. ``method`` and ``step``
     default to ``cosim.method`` and ``cosim.step_s`` (:func:`resolve_method`: the default is
     the error-controlled ``controlled`` method; a step makes it fixed-step gauss-seidel); a
     fixed step is checked by :func:`check_step`. A foreign FMU that fails to load or
@@ -152,6 +157,12 @@ def cosimulate(sc, *, fmus=None, controller_fmu=None, method=None, step=None, pr
     cannot act upon (an FMU call that does not return) keeps them too. Then ``master`` is a
     :class:`RunFigures` and ``system`` None.
     """
+    if isinstance(fmus, str) and fmus == IN_PROCESS:
+        fmus, in_process = None, True
+    if fmus is None and not in_process:
+        raise ConfigError("cosimulate: fmus is not given; pass the FMU paths "
+                          "(orchestrator.fmu.build.fmu_paths) or fmus='in-process' for the "
+                          "plain-Python components")
     if isolate and not in_process:
         return _isolated(sc, fmus=fmus, controller_fmu=controller_fmu, method=method,
                          step=step, progress=progress)

@@ -370,6 +370,8 @@ def _hms(s: float) -> str:
 
 
 # ------------------------------------------------------------------------------- session
+#: the BLAS libraries' thread variables, set to 1 in the workers of a LocalCluster started here
+BLAS_ENV = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 #: how long a case loop waits between two looks at a pending interrupt [s]
 POLL_S = 0.1
 #: the default of ``--worker-timeout``: how long a ``--scheduler`` without workers is waited for [s]
@@ -439,8 +441,9 @@ def _accepts(address: str) -> bool:
 
 
 class Session:
-    """A Dask client on a LocalCluster it starts (``workers`` processes, one thread each) or
-    on the scheduler at ``scheduler``, the FMUs known to its workers, and the result store.
+    """A Dask client on a LocalCluster it starts (``workers`` processes, one thread each), on
+    the scheduler at ``scheduler`` or the caller's ``client`` (used as it is, never closed
+    here), the FMUs known to its workers, and the result store.
 
     Use as a context manager; :meth:`run` computes the cases not yet on disk. Nothing is
     written before the cluster is up: the store (``OUT/cases``) is created on entering, once
@@ -452,7 +455,7 @@ class Session:
     def __init__(self, out, *, workers: int | None = None, scheduler: str | None = None,
                  fmus_dir="build/fmus", need_fmus: bool = True, progress: bool = False,
                  retry_failed: bool = False, quiet: bool = False,
-                 worker_timeout: float = WORKER_TIMEOUT_S):
+                 worker_timeout: float = WORKER_TIMEOUT_S, client=None):
         if workers is not None and not (1 <= workers <= 256):
             raise ConfigError(f"--workers = {workers} is out of range; allowed [1, 256]")
         if scheduler is not None and not str(scheduler).strip():
@@ -461,6 +464,9 @@ class Session:
         if scheduler is not None and workers is not None:
             raise ConfigError(f"--workers = {workers} sizes the LocalCluster only; leave it out "
                               f"with --scheduler (the scheduler's workers do the work)")
+        if client is not None and (scheduler is not None or workers is not None):
+            raise ConfigError("client: a Dask Client of yours runs the cases on its cluster; "
+                              "leave workers and scheduler out with it")
         if not (0 < worker_timeout <= 3600):
             raise ConfigError(f"--worker-timeout = {worker_timeout:g} s is out of range; "
                               f"allowed (0, 3600] s")
@@ -474,6 +480,7 @@ class Session:
         from ..fmu.keys import code_digest
         self.code = code_digest()        # what the cases are keyed by (and the workers run)
         self.client = self.cluster = None
+        self.given_client = client
         self.fmus_ref = None
         self.fmu_files = None            # {name: path} of the FMUs the cases run with
         self._scratch = None             # the LocalCluster's scratch folder (removed by close)
@@ -513,7 +520,10 @@ class Session:
         self.prepare()                  # built once, here, if missing (and not yet prepared)
         paths = self._paths
         interrupt.check()
-        if self.scheduler:
+        if self.given_client is not None:
+            self.client = self.given_client
+            where = f"the given Client of scheduler {self.client.scheduler.address}"
+        elif self.scheduler:
             ident = probe_scheduler(self.scheduler)
             interrupt.check()
             try:
@@ -539,6 +549,9 @@ class Session:
                                             host="127.0.0.1", dashboard_address="127.0.0.1:0",
                                             silence_logs=logging.CRITICAL,
                                             preload=["orchestrator.studies.worker_signals"],
+                                            # one BLAS thread in the workers (the matrices
+                                            # are small; orchestrator/__main__.py measures it)
+                                            env={v: "1" for v in BLAS_ENV},
                                             local_directory=self._scratch,
                                             scheduler_kwargs={"local_directory": self._scratch})
             except Exception:
@@ -599,6 +612,8 @@ class Session:
         return False
 
     def close(self):
+        if self.client is self.given_client:     # the caller's: theirs to close
+            self.client = None
         for obj in (self.client, self.cluster):
             if obj is not None:
                 try:
