@@ -1,4 +1,5 @@
-"""Master algorithms: fixed-step co-simulation of the train, its controllers and the guideway.
+"""Master algorithms: co-simulation of the train, its controllers and the guideway, at fixed
+steps (``jacobi``, ``gauss-seidel``, ...) or error-controlled ones (``loop``, ``controlled``).
 
 Every method works on a :class:`~orchestrator.cosim.system.CosimSystem` and follows the stepper
 contract of scipy.integrate: ``Master(system, h, ...)``, ``initialize()``, then ``try_step(t,

@@ -57,7 +57,7 @@ STAMP = ".maglev-build.json"
 def source_digest() -> str:
     """SHA-256 (16 hex digits) of what goes into the FMUs: the ``maglev`` package, the slave
     scripts, their shared slave module and the pythonfmu version. A folder of FMUs whose stamp differs was built from
-    other sources (an older checkout) and is rebuilt by :func:`fmu_folder_paths`."""
+    other sources (an older checkout) and is rebuilt by :func:`fmu_paths`."""
     import hashlib
 
     import pythonfmu

@@ -1,0 +1,136 @@
+"""The Python API (docs/api.md): the numbers of the commands, the result objects, bad input
+refused by name, the in-process components only by name, no global state of the caller."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+import orchestrator
+from maglev.errors import ConfigError, ParameterError
+
+ROOT = Path(__file__).resolve().parents[1]
+SHORT = {"train.cars": 1, "guideway.girders": 1, "guideway.lead_in_m": 20,
+         "guideway.lead_out_m": 2, "guideway.modes_per_span": 2}
+
+
+def test_import_orchestrator_is_light():
+    """The names are imported when first used: ``import orchestrator`` loads no numerics,
+    FMI, Dask or plotting library."""
+    code = ("import sys, orchestrator\n"
+            "print(sorted({k.split('.')[0] for k in sys.modules} & "
+            "{'numpy', 'fmpy', 'dask', 'distributed', 'matplotlib'}))\n"
+            "print(callable(orchestrator.simulate), 'simulate' in dir(orchestrator))\n")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       timeout=120, env=dict(os.environ, PYTHONPATH=str(ROOT)))
+    assert p.returncode == 0, p.stderr
+    assert p.stdout.split("\n")[:2] == ["[]", "True True"], p.stdout
+
+
+def test_simulate_gives_the_numbers_of_the_run_command(fmus, tmp_path):
+    """The same configuration through ``simulate`` and through ``python -m orchestrator run``:
+    the same summary numbers (the same code path; equal to the last bit)."""
+    folder = fmus["vehicle"].parent
+    o = orchestrator.simulate(set={**SHORT, "train.speed_kmh": 80}, fmus=folder)
+    p = subprocess.run([sys.executable, "-m", "orchestrator", "run", "--out", str(tmp_path),
+                        "--fmus", str(folder), "--set", "train.speed_kmh=80",
+                        *[f"--set={k}={v}" for k, v in SHORT.items()]],
+                       capture_output=True, text=True, timeout=300,
+                       env=dict(os.environ, PYTHONPATH=str(ROOT)))
+    assert p.returncode == 0, p.stderr
+    s = json.loads((tmp_path / "summary.json").read_text())
+    for k in ("airgap_max_mm", "dmf_max", "n_steps", "method", "current_peak_A"):
+        assert o.summary[k] == s[k], k
+    assert f"{o.airgap_max_mm:.3f} mm" in p.stdout
+
+
+def test_outcome_holds_the_summary_the_series_the_files_and_a_figure(tmp_path):
+    """Attributes from the summary and from the time series; ``write`` the run's file set;
+    ``figure`` a matplotlib Figure drawn without pyplot (the caller's backend untouched)."""
+    import matplotlib
+    backend = matplotlib.get_backend()
+    o = orchestrator.simulate(set=SHORT, fmus="in-process")
+    assert o.ok and o.status == "ok" and o.summary["airgap_max_mm"] == o.airgap_max_mm
+    assert o.gap.shape == (len(o.time), 3) and o.time[0] == 0.0
+    assert "airgap_max_mm" in dir(o) and "gap" in dir(o)
+    with pytest.raises(AttributeError, match="neither a summary key nor a time series"):
+        o.no_such_thing
+    names = sorted(p.name for p in o.write(tmp_path / "r"))
+    assert names == ["fig5.png", "summary.json", "timeseries.csv"]
+    fig = o.figure()
+    assert type(fig).__name__ == "Figure" and len(fig.axes) >= 3
+    assert matplotlib.get_backend() == backend
+
+
+def test_a_run_and_its_figure_leave_pyplot_and_the_backend_alone(tmp_path):
+    """In a fresh interpreter (another test may have loaded pyplot): a run, its files and its
+    figure import no pyplot and leave matplotlib's backend as the caller set it."""
+    code = ("import sys, matplotlib\n"
+            "matplotlib.use('svg')\n"
+            "import orchestrator\n"
+            f"o = orchestrator.simulate(set={SHORT!r}, fmus='in-process')\n"
+            f"o.write({str(tmp_path / 'r')!r}); o.figure()\n"
+            "print('matplotlib.pyplot' in sys.modules, matplotlib.get_backend())\n")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       timeout=300, env=dict(os.environ, PYTHONPATH=str(ROOT)))
+    assert p.returncode == 0, p.stderr
+    assert p.stdout.split() == ["False", "svg"], p.stdout
+
+
+def test_reference_engine_is_the_reference_command():
+    """``engine="reference"``: the monolithic solve, with the same summary keys; a master's
+    option with it is refused by name."""
+    o = orchestrator.simulate(set=SHORT, engine="reference")
+    assert o.method == "monolithic" and o.ok
+    with pytest.raises(ConfigError, match="method = 'loop' applies to engine='cosim' only"):
+        orchestrator.simulate(set=SHORT, engine="reference", method="loop")
+
+
+@pytest.mark.parametrize("kw, error, words", [
+    (dict(engine="fast"), ConfigError, "engine = 'fast' is unknown; allowed: cosim, reference"),
+    (dict(step=-1.0), ParameterError, "--step = -1 s is out of range; allowed (0, 0.1] s"),
+    (dict(method="euler"), ConfigError, "--method 'euler' is unknown"),
+    (dict(set={"train.speed_kmh": 900}), ParameterError, "train.speed_kmh = 900 km/h is out of range"),
+    (dict(fmu_timeout=0.0), ParameterError, "--fmu-timeout = 0 s is out of range"),
+])
+def test_bad_input_is_refused_by_name(kw, error, words, tmp_path):
+    with pytest.raises(error) as e:
+        orchestrator.simulate(**{"fmus": "in-process", "out": tmp_path / "o", **kw})
+    assert words in str(e.value) and "\n" not in str(e.value)
+    assert not (tmp_path / "o").exists()
+
+
+def test_in_process_components_only_by_name():
+    """``cosimulate(sc)`` without FMUs is refused, not quietly run on the in-process
+    components; ``fmus="in-process"`` asks for them."""
+    from maglev import config, scenario
+    from orchestrator.cosim.run import IN_PROCESS, cosimulate
+
+    sc = scenario.build(config.load(None, [f"{k}={v}" for k, v in SHORT.items()]))
+    with pytest.raises(ConfigError, match="fmus is not given"):
+        cosimulate(sc)
+    res, m, _ = cosimulate(sc, fmus=IN_PROCESS)
+    assert res.status == "ok" and m.n_steps > 0
+
+
+def test_the_caller_keeps_its_blas_threads():
+    """One BLAS thread only inside the library's work (threadpoolctl): the caller's setting
+    is the same after a run as before it."""
+    from threadpoolctl import threadpool_info
+
+    before = [(i["internal_api"], i["num_threads"]) for i in threadpool_info()]
+    orchestrator.simulate(set=SHORT, fmus="in-process")
+    assert [(i["internal_api"], i["num_threads"]) for i in threadpool_info()] == before
+
+
+def test_set_as_a_dict_and_as_strings_is_the_same_configuration():
+    from orchestrator.api import _set_items
+    from maglev import config
+    a = config.load(None, _set_items({"train.speed_kmh": 80, "vehicle.magnet": "nonlinear",
+                                      "guideway.rigid": True}))
+    b = config.load(None, ["train.speed_kmh=80", "vehicle.magnet=nonlinear",
+                           "guideway.rigid=true"])
+    assert a == b
