@@ -527,7 +527,7 @@ def _on_disk_note(e, session, cases, rest):
 def run_study(name: str, config=None, *, set=(), seeds=None, engine=None, workers=None,
               scheduler=None, client=None, out=None, fmus=DEFAULT_FMUS, check: int = 0,
               retry_failed: bool = False, worker_timeout=None, progress=None,
-              quiet: bool = True, write: bool = True) -> StudyResult:
+              quiet: bool = True, write: bool = True, tables=None) -> StudyResult:
     """Run one of the paper's parametric studies on Dask; one result.
 
     Every case is one run at its defaults (:func:`simulate`'s), computed on the workers and
@@ -573,6 +573,9 @@ def run_study(name: str, config=None, *, set=(), seeds=None, engine=None, worker
     write : bool
         Write ``results.csv``, ``aggregate.csv``, the figures and ``report.md`` into ``out``
         (else call :meth:`StudyResult.report`).
+    tables : dict, optional
+        ``{NAME: {key: value}}``: overrides of the study tables, as the ``[study.NAME]``
+        tables of ``config`` (``x_values``, ``series``, ``title``, ``metrics``, ...), over them.
 
     Returns
     -------
@@ -606,6 +609,8 @@ def run_study(name: str, config=None, *, set=(), seeds=None, engine=None, worker
     if check is not None and not (0 <= check <= 1000):
         raise ConfigError(f"--check = {check} is out of range; allowed [0, 1000]")
     base, over = load_config(config, _set_items(set))
+    if tables:
+        over = {**over, **{k: {**over.get(k, {}), **v} for k, v in tables.items()}}
     cases = plan(name, base, over, seeds=seeds, engine=engine)
     tables = dict(S.resolve(name, over))
     out = check_output_dir(out if out is not None else f"results/study/{name}")
