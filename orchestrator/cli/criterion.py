@@ -14,28 +14,16 @@ def cmd_criterion(args) -> int:
     magnet touching the rail, counts as beyond the limit and is listed), 2 bad input or no DR
     in range meets the limit, 130 interrupted."""
     from maglev import interrupt
-    from maglev.errors import Interrupted, OutputError
 
     from ..api import criterion
-    from ..studies.study import WorkersLost
 
-    try:
-        r = criterion(args.config, set=args.set, max_gap_mm=args.max_gap_mm,
-                      speed_kmh=args.speed_kmh, seeds=args.seeds, quantile=args.quantile,
-                      dr_min=args.dr_min, dr_max=args.dr_max, workers=args.workers,
-                      scheduler=args.scheduler, out=args.out, fmus=args.fmus,
-                      worker_timeout=args.worker_timeout,
-                      notes=lambda line: print(line, flush=True))
-    except Interrupted as e:
-        if getattr(e, "written", None) is None:     # before the cluster: nothing written
-            raise
-        print(f"interrupted by {e.signal_name}: {e.written}", file=sys.stderr)
-        return 130
-    except (OutputError, WorkersLost) as e:
-        if getattr(e, "written", None) is None:     # a refusal (exit 2)
-            raise
-        print(f"error: {e}; {e.written}", file=sys.stderr)
-        return 1
+    r, code = frame.on_cluster(lambda: criterion(
+        args.config, set=args.set, max_gap_mm=args.max_gap_mm, speed_kmh=args.speed_kmh,
+        seeds=args.seeds, quantile=args.quantile, dr_min=args.dr_min, dr_max=args.dr_max,
+        workers=args.workers, scheduler=args.scheduler, out=args.out, fmus=args.fmus,
+        worker_timeout=args.worker_timeout, notes=lambda line: print(line, flush=True)))
+    if code is not None:
+        return code
     seeds, q = r["seeds"], r["quantile"]
     stat = (f"the {q:g} quantile" if q is not None else "the mean") if len(seeds) > 1 \
         else "seed " + str(seeds[0])

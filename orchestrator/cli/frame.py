@@ -21,6 +21,29 @@ def say(line: str) -> None:
     print(line, file=sys.stderr, flush=True)
 
 
+def on_cluster(compute):
+    """``(compute(), None)`` for a computation on Dask (a study, a criterion), or ``(None,
+    code)`` once some of its cases are stored: an interrupt (130) or a failure midway (1),
+    with its line on stderr saying what stays on disk (the exception's ``written``). An error
+    before anything is stored goes on to :func:`orchestrator.cli.main` (exit 2 or 130)."""
+    from maglev.errors import Interrupted, OutputError
+
+    from ..studies.study import WorkersLost
+
+    try:
+        return compute(), None
+    except Interrupted as e:
+        if getattr(e, "written", None) is None:     # before the cluster: nothing written
+            raise
+        say(f"interrupted by {e.signal_name}: {e.written}")
+        return None, 130
+    except (OutputError, WorkersLost) as e:
+        if getattr(e, "written", None) is None:     # a refusal (exit 2)
+            raise
+        say(f"error: {e}; {e.written}")
+        return None, 1
+
+
 def add_config(p) -> None:
     p.add_argument("config", nargs="?", help="TOML configuration (default: the paper's baseline)")
 

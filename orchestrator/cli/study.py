@@ -6,7 +6,6 @@ from __future__ import annotations
 import sys
 
 from ..studies import cases as S
-from ..studies.study import WorkersLost
 from . import frame
 
 
@@ -30,26 +29,16 @@ def cmd_study(args) -> int:
     written (a full disk), 2 bad input (refused before anything is written), 130 interrupted
     (every finished case stays on disk)."""
     from maglev import interrupt
-    from maglev.errors import Interrupted, OutputError
 
     from ..api import run_study
 
-    try:
-        r = run_study(args.name, args.config, set=args.set, seeds=args.seeds, engine=args.engine,
-                      workers=args.workers, scheduler=args.scheduler, out=args.out,
-                      fmus=args.fmus, check=args.check, retry_failed=args.retry_failed,
-                      worker_timeout=args.worker_timeout,
-                      progress=(not args.no_progress) and sys.stderr.isatty(), quiet=False)
-    except Interrupted as e:
-        if getattr(e, "written", None) is None:     # before the cluster: nothing written
-            raise
-        print(f"interrupted by {e.signal_name}: {e.written}", file=sys.stderr)
-        return 130
-    except (OutputError, WorkersLost) as e:
-        if getattr(e, "written", None) is None:     # a refusal (exit 2)
-            raise
-        print(f"error: {e}; {e.written}", file=sys.stderr)
-        return 1
+    r, code = frame.on_cluster(lambda: run_study(
+        args.name, args.config, set=args.set, seeds=args.seeds, engine=args.engine,
+        workers=args.workers, scheduler=args.scheduler, out=args.out, fmus=args.fmus,
+        check=args.check, retry_failed=args.retry_failed, worker_timeout=args.worker_timeout,
+        progress=(not args.no_progress) and sys.stderr.isatty(), quiet=False))
+    if code is not None:
+        return code
     for c in r.checks:
         e1, e2 = c["airgap_max_mm_rel_error"], c["dmf_max_rel_error"]
         print(f"check {c['study']} / {c['series']} / x = {c['x']} / seed {c['seed']}: "

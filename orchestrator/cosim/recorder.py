@@ -6,12 +6,13 @@ algorithm's own attributes) after every accepted step and never write to it.
 
 from __future__ import annotations
 
-import sys
-import time as _time
-
 import numpy as np
 
 from maglev.results import RunResult
+
+from ..progress import TimeBar as Progress
+
+__all__ = ["SignalStore", "Recorder", "Progress"]   # Progress: the run's bar (orchestrator/progress.py)
 
 
 class SignalStore:
@@ -103,25 +104,3 @@ class Recorder:
                          voltage=self.v[:n] - s.v0, force=self.F[:n], midspan=self.mid[:n],
                          energy=None, pitch_accel=self.pacc[:n],
                          info={"spans_per_girder": self.spans})
-
-
-class Progress:
-    """A one-line progress bar on stderr, in percent of the simulated time."""
-
-    def __init__(self, t_end: float):
-        self.t_end = max(float(t_end), 1e-12)
-        self.last = -1
-        self.t0 = _time.perf_counter()
-
-    def update(self, t: float):
-        pct = min(int(100 * t / self.t_end + 1e-9), 100)
-        if pct != self.last:
-            self.last = pct
-            bar = "#" * (pct // 4) + "." * (25 - pct // 4)
-            el = _time.perf_counter() - self.t0
-            sys.stderr.write(f"\r[{bar}] {pct:3d}%  {el:5.1f} s")
-            sys.stderr.flush()
-
-    def close(self):
-        sys.stderr.write("\n")
-        sys.stderr.flush()

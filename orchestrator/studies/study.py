@@ -64,6 +64,7 @@ from maglev import config as mconfig
 from maglev.errors import ConfigError, SimulationError
 
 from . import cases as S
+from ..progress import CaseBar as Progress
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -336,37 +337,6 @@ def aggregate(rows: list[dict], metrics=AGGREGATED) -> list[dict]:
 
 
 # ------------------------------------------------------------------------------ progress
-class Progress:
-    """A one-line progress bar with the time left on stderr (only on a terminal)."""
-
-    def __init__(self, total: int, enabled: bool):
-        self.total, self.enabled = total, enabled and total > 0
-        self.done = self.failed = 0
-        self.t0 = time.perf_counter()
-
-    def update(self, failed: bool):
-        self.done += 1
-        self.failed += bool(failed)
-        if not self.enabled:
-            return
-        el = time.perf_counter() - self.t0
-        left = el / self.done * (self.total - self.done)
-        n = 30
-        k = int(n * self.done / self.total)
-        sys.stderr.write(f"\r[{'#' * k}{'.' * (n - k)}] {self.done}/{self.total} cases"
-                         f"{f', {self.failed} failed' if self.failed else ''}, "
-                         f"{_hms(el)} elapsed, {_hms(left)} left ")
-        sys.stderr.flush()
-
-    def close(self):
-        if self.enabled:
-            sys.stderr.write("\n")
-            sys.stderr.flush()
-
-
-def _hms(s: float) -> str:
-    s = int(round(s))
-    return f"{s // 60}m{s % 60:02d}s" if s >= 60 else f"{s}s"
 
 
 # ------------------------------------------------------------------------------- session
