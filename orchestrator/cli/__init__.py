@@ -17,10 +17,12 @@ a run's results up to the time reached are written and marked ``interrupted``). 
 every fault and its message is ``docs/faults.md``.
 
 :func:`main` installs the interrupt handler (:mod:`maglev.interrupt`) and turns every
-:class:`~maglev.errors.MaglevError` into its one line and exit code; a new command only has to
-validate its outputs first (:func:`maglev.report.check_output_dir` / ``check_output_file``),
-compute inside ``interrupt.deferred()`` with ``interrupt.check()`` at its safe points, and
-write through :func:`maglev.report.atomic_write`.
+:class:`~maglev.errors.MaglevError` into its one line and exit code. Each command is a module
+of this package (``cli/<name>.py``: ``cmd_<name>(args)``, its options from the groups of
+:mod:`.frame`) and a thin wrapper over its function in :mod:`orchestrator.api`, which
+validates the inputs and outputs first (:func:`maglev.report.check_output_dir` /
+``check_output_file``), computes inside ``interrupt.deferred()`` with ``interrupt.check()`` at
+its safe points, and writes through :func:`maglev.report.atomic_write`.
 """
 
 from __future__ import annotations
