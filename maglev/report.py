@@ -205,9 +205,16 @@ def prepare_figures() -> None:
 
 
 def plot_fig5(sc: Scenario, res: RunResult, path: Path, title: str = "") -> None:
+    """Fig. 5 of the paper (:func:`fig5`) written to ``path`` as a PNG."""
+    fig = fig5(sc, res, title)
+    atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"), mode="path")
+
+
+def fig5(sc: Scenario, res: RunResult, title: str = ""):
     """Fig. 5 of the paper: (a) cabin heave and pitch, (b) gaps of the first car's bogies,
     (c) midspan deflection of the girders, against time; (d) the communication step of a
-    variable-step co-simulation (``res.info["variable_step"]``)."""
+    variable-step co-simulation (``res.info["variable_step"]``); a matplotlib ``Figure``
+    (:func:`new_figure`: no pyplot, the caller's backend untouched)."""
     t = res.time
     steps = bool(res.info.get("variable_step")) and len(t) > 1
     fig = new_figure(figsize=(8, 11 if steps else 9))
@@ -247,7 +254,7 @@ def plot_fig5(sc: Scenario, res: RunResult, path: Path, title: str = "") -> None
     w, hgt = fig.get_size_inches()
     fig.subplots_adjust(left=0.95 / w, right=1.0 - 0.8 / w, bottom=0.6 / hgt,
                         top=1.0 - 0.7 / hgt, hspace=0.2)
-    atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"), mode="path")
+    return fig
 
 
 def write_all(sc: Scenario, res: RunResult, summary: dict, out: Path, title: str = "") -> list[Path]:
