@@ -289,20 +289,30 @@ def test_output_checks(tmp_path):
         check_output_file(tmp_path, suffix=None)
 
 
-@pytest.mark.parametrize("command", ["run", "reference", "build", "export-ssp"])
-def test_bad_out_refused_before_computing(tmp_path, fmus, cli, command):
+@pytest.mark.parametrize("command", ["run", "reference", "build", "export-ssp", "study",
+                                     "criterion", "compare-controllers", "stability"])
+def test_bad_out_refused_before_computing(tmp_path, fmus, cli, command, monkeypatch):
+    """Every command checks ``--out`` before it computes: the scenario is never built, no FMU
+    packed, no cluster started (each is made to fail loudly here), nothing written."""
+    import distributed
+    import pythonfmu.builder
+
+    def computed(*a, **k):
+        raise AssertionError(f"{command} computed before refusing its --out")
+    monkeypatch.setattr(scenario, "build", computed)
+    monkeypatch.setattr(pythonfmu.builder.FmuBuilder, "build_FMU", computed)
+    monkeypatch.setattr(distributed, "LocalCluster", computed)
     a_file = tmp_path / "a_file"
     a_file.write_text("x")
-    extra = ["--fmus", fmus_dir(fmus)] if command in ("run", "export-ssp") else []
+    extra = {"run": ["--fmus", fmus_dir(fmus)], "export-ssp": ["--fmus", fmus_dir(fmus)],
+             "study": ["speed"], "criterion": ["--max-gap-mm", "4", "--speed-kmh", "110"]}
+    before = sorted(tmp_path.rglob("*"))
     for out in (a_file / "sub" / ("s.ssp" if command == "export-ssp" else "r"), "/dev/null"):
-        t0 = time.perf_counter()
-        code, _, err = cli(command, "--out", out, *extra)
+        code, _, err = cli(command, *extra.get(command, []), "--out", out)
         assert code == 2, err
         one_line(err, "--out")
-        # refused before the scenario is built or anything is computed (a reference alone
-        # takes > 10 s here; the check takes milliseconds, 2 s is the margin for the load)
-        assert time.perf_counter() - t0 < 2.0
     assert a_file.read_text() == "x"
+    assert sorted(tmp_path.rglob("*")) == before
 
 
 def test_new_run_replaces_the_whole_set_and_writes_atomically(tmp_path):

@@ -1,7 +1,6 @@
 """Tests of maglev.roughness: levels, determinism, spline accuracy, spectrum, fade-in, files."""
 
 import math
-import time
 
 import numpy as np
 import pytest
@@ -385,10 +384,4 @@ def test_z_slope_hot_path(normal):
     assert z.shape == s.shape == (2, 6)
     np.testing.assert_array_equal(z, normal.z(x.ravel()).reshape(2, 6))
     assert normal._grid is not None                           # integer-division lookup in use
-    n = 2000
-    t = time.perf_counter()
-    for _ in range(n):
-        normal.z_slope(x)
-    per_call = (time.perf_counter() - t) / n
-    # ~20 us measured; 500 us only fails if the lookup degenerates (e.g. a Python loop).
-    assert per_call < 500e-6
+    # (its cost, ~20 us a call, is measured by benchmarks/step_cost.py, never by a test)
