@@ -63,6 +63,12 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "mass_per_length_kg_m": (0.0, float, (10.0, 1e6), (0.0, "from Table 2")),
         "lead_in_m": (0.0, float, (0.0, 10000.0)),
         "lead_out_m": (10.0, float, (0.0, 10000.0)),
+        # a line of girders from a table (maglev.girder_table): a CSV file, or TOML groups
+        # ([[guideway.groups]]); either replaces the uniform girder keys above
+        "table": ("", str, None),
+        "groups": ([], list, None),
+        # with a table: every girder at this deflection ratio (criterion's search), 0: the table's
+        "table_deflection_ratio": (0.0, float, (100.0, 20000.0), (0.0, "the table's")),
     },
     "roughness": {
         # "": not set; resolve() makes it "file" when a file is given, else "normal"
@@ -153,6 +159,10 @@ def _coerce(name: str, value, typ, check, sentinel=None):
         if check is not None:
             check_choice(name, value, check)
         return value
+    if typ is list:
+        if not isinstance(value, list):
+            raise ConfigError(f"{name} must be a list of tables ([[{name}]]), got {value!r}")
+        return copy.deepcopy(value)
     if typ is dict:
         if not isinstance(value, dict):
             raise ConfigError(f"{name} must be a table, got {value!r}")
@@ -239,7 +249,8 @@ def load(path: str | Path | None = None, sets=None, *, own_tables=()) -> dict:
         p = Path(path)
         data = {k: v for k, v in read_toml(p).items() if k not in own_tables}
         cfg = merge(cfg, data, where=f" in {p.name}")
-        for table, key in (("guideway", "modes_file"), ("roughness", "file")):
+        for table, key in (("guideway", "modes_file"), ("guideway", "table"),
+                           ("roughness", "file")):
             f = cfg[table][key]
             if f and not Path(f).is_absolute():
                 cfg[table][key] = str((p.parent / f).resolve())
@@ -257,6 +268,7 @@ def resolve(cfg: dict) -> dict:
     else ``"normal"``. ``"file"`` without a file is refused. Idempotent.
     """
     g = cfg["guideway"]
+    check_table_keys(g)
     n = g["girders"] * g["spans_per_girder"]
     if n > MAX_SPANS:
         raise ConfigError(f"guideway.girders * guideway.spans_per_girder = {g['girders']} * "
@@ -270,6 +282,39 @@ def resolve(cfg: dict) -> dict:
         raise ConfigError("roughness.level = 'file' uses roughness.file as given, but no "
                           "roughness.file is set")
     return cfg
+
+
+#: the uniform girder keys that a girder table replaces (refused beside one unless at default)
+TABLE_EXCLUSIVE = ("girders", "spans_per_girder", "span_m", "deflection_ratio", "damping_ratio",
+                   "mass_per_length_kg_m", "modes_file")
+
+
+def has_table(cfg: dict) -> bool:
+    """Whether the line is a girder table (``guideway.table`` or ``guideway.groups``)."""
+    g = cfg["guideway"]
+    return bool(g.get("table") or g.get("groups"))
+
+
+def check_table_keys(g: dict) -> None:
+    """Refuse a girder table beside a uniform girder key that is not at its default, both
+    forms of the table at once, and ``table_deflection_ratio`` without a table (one line).
+    The table's own entries are checked where it is read (:mod:`maglev.girder_table`)."""
+    table, groups = g.get("table", ""), g.get("groups", [])
+    if table and groups:
+        raise ConfigError("guideway.table and guideway.groups both give the girders; give one "
+                          "of them (a CSV file or [[guideway.groups]])")
+    if not (table or groups):
+        if g.get("table_deflection_ratio", 0.0):
+            raise ConfigError("guideway.table_deflection_ratio is for a girder table "
+                              "(guideway.table or [[guideway.groups]]); use "
+                              "guideway.deflection_ratio")
+        return
+    which = "guideway.table" if table else "guideway.groups"
+    for key in TABLE_EXCLUSIVE:
+        if g.get(key, SCHEMA["guideway"][key][0]) != SCHEMA["guideway"][key][0]:
+            raise ConfigError(f"guideway.{key} = {g[key]!r} and {which} both describe the "
+                              f"girders; the table gives every girder's span, spans, stiffness, "
+                              f"mass and damping (leave guideway.{key} out, or the table)")
 
 
 #: the controllers shipped, by name; any other ``controller.kind`` is a controller FMU's path

@@ -24,16 +24,20 @@ or the file, line and column) and its allowed range: :class:`~maglev.errors.Conf
 deflection ratio ``48 EI / (P L^2)`` (P = 359 kN, :func:`maglev.parameters.girder_EI`), which
 sets its Table 2 mass when none is given.
 
-Not yet wired into the configuration: the guideway model (:mod:`maglev.guideway`, the guideway
-FMU, the monolithic reference, the metrics) holds a line of identical girders only.
+In the configuration: ``[guideway] table = "line.csv"`` (relative to the configuration file)
+or ``[[guideway.groups]]``, instead of the uniform girder keys (:func:`girders_of_config`);
+``guideway.modes_per_span`` applies to every girder, ``guideway.table_deflection_ratio`` (the
+criterion's search) sets every girder's deflection ratio. The guideway FMU takes the resolved
+girders as one String parameter (:func:`encode`, :func:`decode`).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 
-from .config import MAX_GIRDERS, MAX_SPANS
+from .config import MAX_GIRDERS, MAX_SPANS, check_table_keys
 from .errors import ConfigError, DataFileError, MaglevError
 from .parameters import GirderParams, girder_EI
 
@@ -102,7 +106,17 @@ def _check_length(girders, where, err):
     return tuple(girders)
 
 
-def girders_from_groups(groups, where: str = "guideway.groups") -> tuple[GirderParams, ...]:
+def _override(entry: dict, deflection_ratio) -> dict:
+    """The entry with every girder's deflection ratio set (its EI then follows from it)."""
+    if deflection_ratio is None:
+        return entry
+    e = {k: v for k, v in entry.items() if k not in ("deflection_ratio", "EI_Nm2")}
+    e["deflection_ratio"] = float(deflection_ratio)
+    return e
+
+
+def girders_from_groups(groups, where: str = "guideway.groups",
+                        deflection_ratio: float | None = None) -> tuple[GirderParams, ...]:
     """The girders of a TOML list of groups, in order (each group's girders ``count`` times).
 
     Raises
@@ -127,7 +141,8 @@ def girders_from_groups(groups, where: str = "guideway.groups") -> tuple[GirderP
         for key in ("count", "span_m"):
             if key not in g:
                 raise ConfigError(f"{name}: {key} is required")
-        one = _girder(dict(g), name, ConfigError, default_dr=1500.0)
+        one = _girder(_override(dict(g), deflection_ratio), name, ConfigError,
+                      default_dr=1500.0)
         girders += [one] * g["count"]
         if len(girders) > MAX_GIRDERS:
             break
@@ -142,7 +157,7 @@ def _number(text: str):
     return int(v) if v.is_integer() and "." not in text and "e" not in text.lower() else v
 
 
-def girders_from_csv(path) -> tuple[GirderParams, ...]:
+def girders_from_csv(path, deflection_ratio: float | None = None) -> tuple[GirderParams, ...]:
     """The girders of a CSV file, one a line (see the module docstring); blank lines and
     ``#`` comments are ignored.
 
@@ -186,9 +201,97 @@ def girders_from_csv(path) -> tuple[GirderParams, ...]:
             if isinstance(v, str):
                 raise DataFileError(f"{where}: line {lineno}: {key} = {f!r} is not a number")
             entry[key] = v
-        girders.append(_girder(entry, f"{where}: line {lineno}: girder", DataFileError))
+        girders.append(_girder(_override(entry, deflection_ratio),
+                               f"{where}: line {lineno}: girder", DataFileError))
         if len(girders) > MAX_GIRDERS:
             break
     if not girders:
         raise DataFileError(f"{where}: no girder (a header and one line per girder)")
     return _check_length(girders, where, DataFileError)
+
+
+def girders_of_config(cfg: dict) -> tuple[GirderParams, ...] | None:
+    """The girders of a configuration's table (``guideway.table`` or ``guideway.groups``),
+    with ``guideway.modes_per_span`` and ``guideway.table_deflection_ratio`` applied; None
+    for the uniform line of the ``[guideway]`` keys.
+
+    Raises
+    ------
+    ConfigError, DataFileError
+        One line naming the bad entry (see :func:`girders_from_groups`,
+        :func:`girders_from_csv`) or a uniform key beside the table
+        (:func:`maglev.config.check_table_keys`).
+    """
+    g = cfg["guideway"]
+    check_table_keys(g)
+    if not (g.get("table") or g.get("groups")):
+        return None
+    dr = g.get("table_deflection_ratio", 0.0) or None
+    girders = (girders_from_csv(g["table"], dr) if g.get("table")
+               else girders_from_groups(g["groups"], deflection_ratio=dr))
+    mps = int(g.get("modes_per_span", 6))
+    if mps != 6:
+        girders = tuple(dataclasses.replace(x, modes_per_span=mps) for x in girders)
+    return girders
+
+
+#: the fields of one row of :func:`encode`'s text
+TEXT_FIELDS = ("count", "span_m", "spans_per_girder", "deflection_ratio", "EI_Nm2",
+               "mass_per_length_kg_m", "damping_ratio", "modes_per_span")
+
+
+def encode(girders) -> str:
+    """The girders as the guideway FMU's ``girder_table`` String parameter: one row per run
+    of equal girders, ``count,span_m,spans_per_girder,deflection_ratio,EI_Nm2,
+    mass_per_length_kg_m,damping_ratio,modes_per_span``, rows separated by ``;`` (one line of
+    text: an SSP parameter value keeps it as it is), every number resolved and exact
+    (``repr``), so that :func:`decode` gives the same girders."""
+    rows, prev, n = [], None, 0
+    for g in list(girders) + [None]:
+        if g == prev:
+            n += 1
+            continue
+        if prev is not None:
+            rows.append(",".join([str(n), repr(prev.span_m), str(prev.n_spans),
+                                  repr(prev.deflection_ratio), repr(prev.EI),
+                                  repr(prev.mass_per_length), repr(prev.damping_ratio),
+                                  str(prev.modes_per_span)]))
+        prev, n = g, 1
+    return ";".join(rows)
+
+
+def decode(text: str, where: str = "girder_table") -> tuple[GirderParams, ...]:
+    """The girders of :func:`encode`'s text; ``()`` for an empty text.
+
+    Raises
+    ------
+    ParameterError
+        A row of another field count, a field that is not a number, a value out of range
+        (one line naming ``where``, the row and the field), more than 500 girders or 600
+        spans.
+    """
+    from .errors import ParameterError
+    girders = []
+    for i, row in enumerate(r for r in text.split(";") if r.strip()):
+        f = row.split(",")
+        if len(f) != len(TEXT_FIELDS):
+            raise ParameterError(f"{where}: row {i + 1} has {len(f)} fields; expected "
+                                 f"{len(TEXT_FIELDS)} ({','.join(TEXT_FIELDS)})")
+        try:
+            n, ns, mps = int(f[0]), int(f[2]), int(f[7])
+            span, dr, ei, m, z = (float(f[k]) for k in (1, 3, 4, 5, 6))
+        except ValueError:
+            raise ParameterError(f"{where}: row {i + 1}: a field is not a number "
+                                 f"({row!r})") from None
+        if not 1 <= n <= MAX_GIRDERS:
+            raise ParameterError(f"{where}: row {i + 1}: count = {n} is out of range; "
+                                 f"allowed [1, {MAX_GIRDERS}]")
+        try:
+            one = GirderParams(span_m=span, n_spans=ns, deflection_ratio=dr, damping_ratio=z,
+                               mass_per_length=m, EI=ei, modes_per_span=mps)
+        except MaglevError as e:
+            raise ParameterError(f"{where}: row {i + 1}: {e}") from None
+        girders += [one] * n
+        if len(girders) > MAX_GIRDERS:
+            break
+    return _check_length(girders, where, ParameterError) if girders else ()

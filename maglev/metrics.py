@@ -80,7 +80,27 @@ def dmf(sc: Scenario, res: RunResult, static_envelope: np.ndarray | None = None)
     env = sc.static_envelope() if static_envelope is None else static_envelope
     dyn = np.abs(res.midspan).max(axis=0)
     per_span = dyn / env
-    return per_span.reshape(sc.line.n_girders, sc.girder.n_spans).max(axis=1)
+    return np.maximum.reduceat(per_span, sc.line.span_offsets[:-1])
+
+
+def max_gap_per_girder(sc: Scenario, res: RunResult) -> np.ndarray:
+    """Max |dz_j| [m] of the magnets over each girder, between the samples too (the peak
+    inside an interval counts for the girders its magnet is on at either end); 0 for a
+    girder no magnet reached."""
+    line = sc.line
+    out = np.zeros(line.n_girders)
+    if not res.time.size:
+        return out
+    x = res.x_front[:, None] + sc.offsets[None, :]
+    g, _, on = line.locate(x)
+    on &= x <= line.total_length
+    g = np.clip(g, 0, line.n_girders - 1)
+    np.maximum.at(out, g[on], np.abs(res.gap)[on])
+    peak = _interval_peaks(res.time, res.gap, res.gap_rate)
+    for side in (slice(None, -1), slice(1, None)):
+        m = on[side]
+        np.maximum.at(out, g[side][m], peak[m])
+    return out
 
 
 def energy_residual(res: RunResult) -> float | None:
@@ -102,8 +122,8 @@ def girders_left(sc: Scenario, res: RunResult) -> int:
     if not res.time.size:
         return 0
     x_last = res.x_front[-1] + float(sc.offsets.min())
-    L = sc.line.total_length / sc.line.n_girders
-    return int(np.clip(np.floor(x_last / L + 1e-12), 0, sc.line.n_girders))
+    ends = sc.line.starts[1:]
+    return int(np.searchsorted(ends, x_last + 1e-12 * max(abs(x_last), 1.0), side="right"))
 
 
 def _margins(sc: Scenario):
@@ -127,6 +147,8 @@ def summarize(sc: Scenario, res: RunResult, wall_time_s: float) -> dict:
         dmf_list = [float(v) if g < known else None for g, v in enumerate(d)]
     known_dmf = [v for v in (dmf_list or []) if v is not None]
     reached = bool(res.time.size) and bool(on_girders_mask(sc, res).any())
+    per_girder = max_gap_per_girder(sc, res)
+    known_gap = girders_left(sc, res)
     modes = sc.line.modes
     op = sc.op
     out = {
@@ -135,6 +157,9 @@ def summarize(sc: Scenario, res: RunResult, wall_time_s: float) -> dict:
         "airgap_max_run_mm": 1e3 * max_gap(sc, res, False) if res.time.size else None,
         "dmf_max": max(known_dmf) if known_dmf else None,
         "dmf": dmf_list,
+        "airgap_max_per_girder_mm": ([None if g >= known_gap else 1e3 * float(v)
+                                      for g, v in enumerate(per_girder)]),
+        "girder_start_m": [float(v) for v in sc.line.starts[:-1]],
         "girder_frequencies_hz": [] if modes is None else [float(f) for f in modes.frequencies_hz[:6]],
         "energy_balance_residual": energy_residual(res),
         "midspan_deflection_max_mm": float(1e3 * np.abs(res.midspan).max()) if res.midspan.size else None,

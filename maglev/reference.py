@@ -325,7 +325,8 @@ class ReferenceSystem:
                          pitch_accel=Xd[:, 6, :].T,
                          gap=gap.T, gap_rate=gapd.T, current=Xs[:, 10:13, :].reshape(nm, N).T,
                          voltage=U.T, force=F.T, midspan=np.atleast_2d(mid).T if mid.ndim == 1 else mid.T,
-                         energy=energy, info={"spans_per_girder": sc.girder.n_spans})
+                         energy=energy, info={"spans_per_girder": sc.girder.n_spans,
+                                              "spans_of": sc.line.spans_of.tolist()})
 
 
 def _dp5():
@@ -367,16 +368,9 @@ def _roughness_breaks(rough):
 def _mode_breaks(sc):
     """Break points [m] of the mode shapes along the line (the elements of piecewise cubic
     modes; the supports for the analytic ones)."""
-    span = sc.girder.span_m
-    sup = np.arange(sc.line.n_girders * sc.girder.n_spans + 1) * span
-    modes = sc.line.modes
-    if modes is None:
+    if sc.line.rigid:
         return np.zeros(0)
-    x = getattr(modes._shapes, "x", None)
-    if x is None:
-        return sup
-    L = sc.line.girder_length
-    return np.concatenate([sup, (np.arange(sc.line.n_girders)[:, None] * L + x[None, :]).ravel()])
+    return sc.line.mode_breaks()
 
 
 def piece_grid(sc, t_end, h_max, t_start=0.0):
@@ -547,52 +541,9 @@ def _solve_pieces(sysm, sc, t_out, t_end, h_max, chunk=64, t_start=0.0, Y0=None)
     return t_out[ok], Ys[:, ok], failed, n_rhs, done, Yend[:, done]
 
 
-class _LineWindow:
-    """``k`` consecutive girders of a line, from girder ``g0`` (settable): the modal model of
-    only these, their coordinates in order; the shapes of every other girder are zero.
-
-    The interface of :class:`~maglev.guideway.GuidewayLine` that the reference uses; what
-    describes the whole line (its girders, modes, length: the pieces' breaks) is the line's.
-    """
-
-    def __init__(self, line, k: int):
-        self.line, self.k, self.g0 = line, int(k), 0
-        self.modes, self.n_modes = line.modes, line.n_modes
-        self.n_girders, self.girder_length = line.n_girders, line.girder_length
-        self.n_spans, self.rigid = line.n_spans, False
-        self.n_q = self.k * line.n_modes
-        self.omega = np.tile(line.modes.omega, self.k)
-        self.stiffness = self.omega ** 2
-        self.damping = 2.0 * line.damping_ratio * self.omega
-        self._mid = line.modes.phi_dphi(line.modes.midspan_positions())[0]    # (ns, n)
-
-    def Phi_dPhi(self, x):
-        x = np.atleast_1d(np.asarray(x, dtype=float))
-        L = self.girder_length
-        # a point off the window is mapped to its nearest girder, outside [0, L]: zero shapes
-        g = np.floor(x / L).astype(np.intp) - self.g0
-        np.clip(g, 0, self.k - 1, out=g)
-        p, dp = self.modes.phi_dphi(x - (g + self.g0) * L)
-        n, m = x.size, self.n_modes
-        Phi = np.zeros((n, self.k, m))
-        dPhi = np.zeros((n, self.k, m))
-        ar = np.arange(n)
-        Phi[ar, g] = p
-        dPhi[ar, g] = dp
-        return Phi.reshape(n, -1), dPhi.reshape(n, -1)
-
-    def Phi(self, x):
-        return self.Phi_dPhi(x)[0]
-
-    def midspan_deflection(self, q):
-        """Midspans of the window's girders (k n_spans, ...) for its coordinates ``q``."""
-        q = np.asarray(q, dtype=float)
-        Q = q.reshape((self.k, self.n_modes) + q.shape[1:])
-        return np.einsum("sl,gl...->gs...", self._mid, Q).reshape((-1,) + q.shape[1:])
-
-
 class _WindowScenario:
-    """A scenario whose line is a :class:`_LineWindow` (everything else the scenario's)."""
+    """A scenario whose line is a window of its line (:meth:`~maglev.guideway.GuidewayLine.window`:
+    some consecutive girders; everything else the scenario's)."""
 
     def __init__(self, sc, window):
         self._sc, self.line = sc, window
@@ -605,8 +556,9 @@ def girder_windows(sc, t_end):
     """The intervals between the instants at which some magnet crosses a girder's end, and
     the girders some magnet is on in each: ``[(t0, t1, g0, k), ...]`` covering ``[0, t_end]``
     [s] (girders ``g0 .. g0 + k - 1``; ``k = 0``: no magnet on a girder)."""
-    L, G, V = sc.line.girder_length, sc.line.n_girders, sc.V
-    ends = np.arange(G + 1) * L
+    line, V = sc.line, sc.V
+    G = line.n_girders
+    ends = line.starts
     tc = ((ends[None, :] - sc.x_front0 - sc.offsets[:, None]) / V).ravel()
     tb = np.unique(np.concatenate([[0.0, t_end], tc[(tc > 0.0) & (tc < t_end)]]))
     tb = tb[np.concatenate([[True], np.diff(tb) > 1e-9])]
@@ -614,8 +566,8 @@ def girder_windows(sc, t_end):
     out = []
     for t0, t1 in zip(tb[:-1], tb[1:]):
         x = sc.positions(0.5 * (t0 + t1))
-        g = np.floor(x / L)
-        g = g[(g >= 0) & (g < G)]
+        g, _, on = line.locate(x)
+        g = g[on]
         if g.size:
             out.append((t0, t1, int(g.min()), int(g.max() - g.min()) + 1))
         else:
@@ -626,8 +578,9 @@ def girder_windows(sc, t_end):
 def free_vibration(q, qd, omega, zeta, dt):
     """Exact free vibration of the modes ``q'' + 2 zeta w q' + w^2 q = 0`` over ``dt`` [s].
 
-    ``q``, ``qd`` (..., n) at time 0, ``omega`` (n,) [rad/s], ``zeta`` < 1, ``dt`` broadcast
-    against ``q[..., 0]``: the state (q, q') at ``dt``."""
+    ``q``, ``qd`` (..., n) at time 0, ``omega`` (n,) or broadcast against ``q`` [rad/s],
+    ``zeta`` < 1 (a number, or broadcast against ``q``), ``dt`` broadcast against ``q[..., 0]``:
+    the state (q, q') at ``dt``."""
     sigma = -zeta * omega
     wd = omega * np.sqrt(1.0 - zeta * zeta)
     dt = np.asarray(dt, dtype=float)[..., None]
@@ -656,12 +609,23 @@ def _solve_windows(sysm, sc, t_out, t_end, h_max):
     """:func:`_solve_pieces` window by window (:func:`girder_windows`): only the girders under
     the train are in the ODE; every other girder is in free vibration, advanced exactly
     (:func:`free_vibration`) from when the last magnet left it to when one arrives again and
-    to every sample of its midspans. Returns (RunResult, failure or None, right-hand side
-    evaluations, steps)."""
+    to every sample of its midspans. Girders of several types (a girder table) are held
+    padded to the most modes and spans of any (the padding at rest). Returns (RunResult,
+    failure or None, right-hand side evaluations, steps)."""
     line = sc.line
-    G, n, ns = line.n_girders, line.n_modes, line.n_spans
-    omega, zeta = np.asarray(line.modes.omega), line.damping_ratio
-    Phm = line.modes.phi_dphi(line.modes.midspan_positions())[0]          # (ns, n)
+    G, n, ns = line.n_girders, line.n_modes, int(line.spans_of.max())
+    T = len(line.types)
+    # per type, padded: frequencies (padding 1 rad/s: its state stays zero), midspan shapes
+    om_t = np.ones((T, n))
+    Phm_t = np.zeros((T, ns, n))
+    for t, (m, _) in enumerate(line.types):
+        om_t[t, :m.n_modes] = m.omega
+        Phm_t[t, :m.n_spans, :m.n_modes] = m.phi_dphi(m.midspan_positions())[0]
+    omega = om_t[line.type_of]                                            # (G, n)
+    zeta = np.array([z for _, z in line.types])[line.type_of][:, None]   # (G, 1)
+    valid = np.arange(n)[None, :] < line.modes_of[:, None]                 # (G, n) modes
+    span_valid = np.arange(ns)[None, :] < line.spans_of[:, None]           # (G, ns) spans
+    so = line.span_offsets
     q = np.zeros((G, n))
     qd = np.zeros((G, n))
     t_free = np.zeros(G)                      # when each girder's (q, q') hold
@@ -671,30 +635,32 @@ def _solve_windows(sysm, sc, t_out, t_end, h_max):
     Zrest = np.zeros(nz)
     parts, failed, nfev, steps = [], None, 0, 0
     # the midspans of every girder at every sample: filled interval by interval (the one
-    # array of the result that grows with the line: N samples x n_girders n_spans)
-    mid_all = np.zeros((t_out.size, G * ns))
+    # array of the result that grows with the line: N samples x all the spans)
+    mid_all = np.zeros((t_out.size, line.n_spans_total))
     row = 0
     windows = girder_windows(sc, t_end)
     for i, (t0, t1, g0, k) in enumerate(windows):
         last = i == len(windows) - 1
-        if k not in systems:
-            win = _LineWindow(line, max(k, 1))
+        key = tuple(line.type_of[g0:g0 + max(k, 1)].tolist())
+        if key not in systems:
+            win = line.window(g0, max(k, 1))
             wsc = _WindowScenario(sc, win)
-            systems[k] = (ReferenceSystem(wsc, sysm.ctrl, "nonlinear" if sysm.nonlinear
-                                          else "linear"), win, wsc)
-        ws, win, wsc = systems[k]
-        win.g0 = g0
-        gw = np.arange(g0, g0 + win.k)
+            systems[key] = (ReferenceSystem(wsc, sysm.ctrl, "nonlinear" if sysm.nonlinear
+                                            else "linear"), win, wsc, win.starts - win.starts[0])
+        ws, win, wsc, rel = systems[key]
+        win.starts = rel + line.starts[g0]        # the window's girders, where they are
+        nk = max(k, 1)
+        gw = np.arange(g0, g0 + nk)
         Y0 = np.zeros(ws.n)
         Y0[ws.sl_z.start:] = Zrest
         if k:
             back = gw[loaded[gw]]
             if back.size:                         # loaded before: advanced exactly to t0
-                q[back], qd[back] = free_vibration(q[back], qd[back], omega, zeta,
+                q[back], qd[back] = free_vibration(q[back], qd[back], omega[back], zeta[back],
                                                    t0 - t_free[back])
                 t_free[back] = t0
-            Y0[ws.sl_q] = q[gw].ravel()
-            Y0[ws.sl_qd] = qd[gw].ravel()
+            Y0[ws.sl_q] = q[gw][valid[gw]]
+            Y0[ws.sl_qd] = qd[gw][valid[gw]]
         # (k = 0: the window's one girder has no magnet on it and stays at rest, unused)
         sel = (t_out >= t0 - 1e-12) & ((t_out <= t1 + 1e-12) if last else (t_out < t1 - 1e-12))
         t_arr, Y_arr, failed, n_rhs, done, Y1 = _solve_pieces(ws, wsc, t_out[sel], t1, h_max,
@@ -702,24 +668,32 @@ def _solve_windows(sysm, sc, t_out, t_end, h_max):
         nfev += n_rhs
         steps += done
         part = ws.outputs(t_arr, Y_arr)
-        mid = mid_all[row:row + t_arr.size].reshape(t_arr.size, G, ns)
+        mid = mid_all[row:row + t_arr.size]
         row += t_arr.size
         free = np.flatnonzero(loaded)
         if k:
-            mid[:, gw] = part.midspan.reshape(t_arr.size, k, ns)
+            mid[:, so[g0]:so[g0 + k]] = part.midspan          # the window's spans, in order
             free = free[(free < g0) | (free >= g0 + k)]
         if free.size and t_arr.size:
-            qs, _ = free_vibration(q[free][:, None], qd[free][:, None], omega, zeta,
+            qs, _ = free_vibration(q[free][:, None], qd[free][:, None], omega[free][:, None],
+                                   zeta[free][:, None],
                                    t_arr[None, :] - t_free[free][:, None])   # (f, N, n)
-            mid[:, free] = np.einsum("fkn,sn->kfs", qs, Phm)
+            mf = np.einsum("fkn,fsn->kfs", qs, Phm_t[line.type_of[free]])    # (N, f, ns)
+            cols = so[free][:, None] + np.arange(ns)[None, :]
+            ok = span_valid[free]
+            mid[:, cols[ok]] = mf[:, ok]
         part.midspan = None
         parts.append(part)
         if failed is not None:
             break
         Zrest = Y1[ws.sl_z.start:]
         if k:
-            q[gw] = Y1[ws.sl_q].reshape(win.k, n)
-            qd[gw] = Y1[ws.sl_qd].reshape(win.k, n)
+            qw = np.zeros((nk, n))
+            qw[valid[gw]] = Y1[ws.sl_q]
+            q[gw] = qw
+            qw = np.zeros((nk, n))
+            qw[valid[gw]] = Y1[ws.sl_qd]
+            qd[gw] = qw
             t_free[gw] = t1
             loaded[gw] = True
     res = _concat_results(parts, mid_all)

@@ -1,4 +1,5 @@
-"""Files a run writes: ``summary.json``, ``timeseries.csv`` and the paper's Fig. 5 as PNG.
+"""Files a run writes: ``summary.json``, ``timeseries.csv``, the paper's Fig. 5 as PNG and, for a
+line from a girder table, ``line.png`` (max gap and DMF of every girder along the line).
 
 Every file is written by :func:`atomic_write`: to a temporary name in the same folder, then
 renamed, so that no file is ever half-written (an interrupt or a full disk leaves the old file
@@ -25,7 +26,7 @@ from .scenario import Scenario
 
 #: The files of a run's result set, in :func:`write_all`'s order (summary last: it is written
 #: once the others are in place).
-RESULT_FILES = ("timeseries.csv", "fig5.png", "summary.json")
+RESULT_FILES = ("timeseries.csv", "fig5.png", "line.png", "summary.json")
 
 
 def atomic_write(path, write, *, mode: str = "w") -> Path:
@@ -224,6 +225,46 @@ def plot_fig5(sc: Scenario, res: RunResult, path: Path, title: str = "") -> None
     atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"), mode="path")
 
 
+def plot_line(sc: Scenario, summary: dict, path: Path, title: str = "") -> None:
+    """Max gap fluctuation and DMF of every girder against its position along the line
+    (``airgap_max_per_girder_mm`` and ``dmf`` of ``summary``; a girder the train has not
+    left is not drawn), the girders' spans as bands below."""
+    line = sc.line
+    mid = 0.5 * (line.starts[:-1] + line.starts[1:])
+    fig = new_figure(figsize=(10, 6))
+    ax = fig.subplots(3, 1, sharex=True, gridspec_kw={"height_ratios": [3, 3, 1]})
+    gap = np.array([np.nan if v is None else v for v in summary.get("airgap_max_per_girder_mm")
+                    or [None] * line.n_girders], dtype=float)
+    ax[0].plot(mid, gap, ".-", ms=3, lw=0.6)
+    ax[0].set_ylabel("max gap fluctuation [mm]")
+    ax[0].set_title("(a) largest |gap fluctuation| of the magnets over each girder")
+    d = summary.get("dmf")
+    if d:
+        ax[1].plot(mid, np.array([np.nan if v is None else v for v in d], dtype=float), ".-",
+                   ms=3, lw=0.6, color="C1")
+    ax[1].set_ylabel("DMF")
+    ax[1].set_title("(b) dynamic magnification factor of each girder (its largest span's)")
+    span = line.lengths / line.spans_of
+    kinds = sorted({(float(a), int(b)) for a, b in zip(span, line.spans_of)})
+    for g in range(line.n_girders):
+        c = f"C{kinds.index((float(span[g]), int(line.spans_of[g]))) % 10}"
+        ax[2].axvspan(line.starts[g], line.starts[g + 1], ymin=0.2, ymax=0.8, color=c,
+                      alpha=0.7, lw=0)
+    from matplotlib.patches import Patch
+    ax[2].legend(handles=[Patch(color=f"C{i % 10}", label=f"{n} x {L:g} m")
+                          for i, (L, n) in enumerate(kinds)], loc="upper center", ncol=6,
+                 fontsize=7, bbox_to_anchor=(0.5, -0.6), frameon=False)
+    ax[2].set_yticks([])
+    ax[2].set_ylabel("girders")
+    ax[2].set_xlabel("x along the line [m]")
+    for a in ax[:2]:
+        a.grid(alpha=0.3)
+    fig.suptitle(title or f"{line.n_girders} girders, {line.total_length / 1e3:.3g} km, "
+                 f"V = {sc.V * 3.6:.0f} km/h")
+    fig.tight_layout()
+    atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"), mode="path")
+
+
 def write_all(sc: Scenario, res: RunResult, summary: dict, out: Path, title: str = "") -> list[Path]:
     """Write the result set of a run into ``out`` (created); returns the files written.
 
@@ -243,6 +284,7 @@ def write_all(sc: Scenario, res: RunResult, summary: dict, out: Path, title: str
         with contextlib.suppress(FileNotFoundError):
             (out / "summary.json").unlink()
         paths = [out / "timeseries.csv"]
+        res.info.setdefault("spans_of", sc.line.spans_of.tolist())    # the midspans' names
         write_timeseries(res, paths[0])
         fig = out / "fig5.png"
         if len(res.time) > 1:
@@ -251,6 +293,13 @@ def write_all(sc: Scenario, res: RunResult, summary: dict, out: Path, title: str
         else:
             with contextlib.suppress(FileNotFoundError):
                 fig.unlink()
+        lp = out / "line.png"
+        if sc.girders is not None and res.time.size:
+            plot_line(sc, summary, lp)
+            paths.append(lp)
+        else:
+            with contextlib.suppress(FileNotFoundError):
+                lp.unlink()
         write_summary(summary, out / "summary.json")
         paths.insert(0, out / "summary.json")
     return paths

@@ -76,8 +76,12 @@ class RunResult:
                          (f"car{k+1}_dvoltage{j+1}_V", self.voltage[:, m]),
                          (f"car{k+1}_force{j+1}_kN", 1e-3 * self.force[:, m])]
         ns_per = self.info.get("spans_per_girder", 1)
-        for s in range(self.midspan.shape[1]):
-            g, sp = divmod(s, ns_per)
+        spans_of = self.info.get("spans_of")        # spans of every girder (a girder table)
+        if spans_of is not None and sum(spans_of) == self.midspan.shape[1]:
+            names = [(g, sp) for g, n in enumerate(spans_of) for sp in range(n)]
+        else:
+            names = [divmod(s, ns_per) for s in range(self.midspan.shape[1])]
+        for s, (g, sp) in enumerate(names):
             cols.append((f"girder{g+1}_span{sp+1}_midspan_mm", 1e3 * self.midspan[:, s]))
         if self.energy is not None:
             for i, name in enumerate(ENERGY_TERMS):

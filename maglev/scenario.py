@@ -20,7 +20,8 @@ import numpy as np
 
 from .controller import LinearController, LQGWeights, design_lqg, lqg_as_linear
 from .errors import ConfigError, ParameterError
-from .guideway import GuidewayLine, build_line
+from .girder_table import girders_of_config
+from .guideway import GuidewayLine, build_line, build_table_line
 from .parameters import GirderParams, OperatingPoint, TrainParams, VehicleParams
 from .pid import GAIN_NAMES, PIDGains
 from .roughness import run_profile
@@ -49,6 +50,8 @@ class Scenario:
     op: OperatingPoint = field(repr=False, default=None)
     controller_kind: str = "lqg"              # "lqg" | "pid" | "fmu" (maglev.config.controller_kind)
     pid_gains: PIDGains | None = None         # the PID's gains when controller_kind == "pid"
+    #: every girder in order (a girder table), or None for the uniform line (``girder`` each)
+    girders: tuple | None = None
 
     def controller_law(self) -> LinearController | None:
         """The control law of every car as a linear system (for the monolithic reference and
@@ -92,17 +95,15 @@ class Scenario:
 
     def crossing_times(self) -> np.ndarray:
         """Times at which some magnet crosses a pier or an inner support (slope discontinuities)."""
-        span = self.girder.span_m
-        n_sup = self.line.n_girders * self.girder.n_spans + 1
-        xs = np.arange(n_sup) * span
+        xs = self.line.support_positions()
         t = (xs[None, :] - self.x_front0 - self.offsets[:, None]) / self.V
         t = np.unique(np.round(t.ravel(), 12))
         return t[(t > 0) & (t < self.t_end)]
 
     def static_envelope(self, dx: float = 0.02) -> np.ndarray:
         """Max |static midspan deflection| of every span under the crawling train [m]."""
-        xf = np.arange(0.0, self.line.total_length + self.train.length_m + dx, dx)
-        return self.line.static_midspan_envelope(self.offsets, self.magnet_forces_static(), xf)
+        return self.line.static_envelope(self.offsets, self.magnet_forces_static(),
+                                         self.train.length_m, dx)
 
 
 def _check_run_time(V: float, lead_in_cfg: float, rest_m: float) -> None:
@@ -142,12 +143,18 @@ def build(cfg: dict, *, standing: bool = False) -> Scenario:
     car = VehicleParams.for_load(t["load"])
     train = TrainParams(car=car, n_cars=t["cars"], car_spacing_m=t["car_spacing_m"],
                         speed=t["speed_kmh"] / 3.6)
-    girder = GirderParams(span_m=g["span_m"], n_spans=g["spans_per_girder"],
-                          deflection_ratio=g["deflection_ratio"], damping_ratio=g["damping_ratio"],
-                          mass_per_length=g["mass_per_length_kg_m"] or None,
-                          modes_per_span=g["modes_per_span"])
-    line = build_line(girder, g["girders"], rigid=g["rigid"], modes_file=g["modes_file"],
-                      mass_per_length=g["mass_per_length_kg_m"] or None)
+    table = girders_of_config(cfg)
+    if table is None:
+        girder = GirderParams(span_m=g["span_m"], n_spans=g["spans_per_girder"],
+                              deflection_ratio=g["deflection_ratio"],
+                              damping_ratio=g["damping_ratio"],
+                              mass_per_length=g["mass_per_length_kg_m"] or None,
+                              modes_per_span=g["modes_per_span"])
+        line = build_line(girder, g["girders"], rigid=g["rigid"], modes_file=g["modes_file"],
+                          mass_per_length=g["mass_per_length_kg_m"] or None)
+    else:
+        girder = table[0]
+        line = build_table_line(table, rigid=g["rigid"])
     V = train.speed
     lead_in = g["lead_in_m"] or max(LEAD_IN_MIN_M, V * LEAD_IN_TIME_S)
     if lead_in < 10.0:
@@ -179,7 +186,7 @@ def build(cfg: dict, *, standing: bool = False) -> Scenario:
                           "controller FMU; the LQG takes controller.preset and softness")
     sc = Scenario(config=cfg, train=train, girder=girder, line=line, roughness=profile,
                   weights=weights, lead_in_m=lead_in, lead_out_m=lead_out, offsets=off,
-                  controller_kind=kind, pid_gains=gains)
+                  controller_kind=kind, pid_gains=gains, girders=table)
     sc.op = OperatingPoint.of(car)
     return sc
 

@@ -550,8 +550,8 @@ class Controlled(GaussSeidel):
         if sc.line.rigid:
             self._supports = np.zeros(0)
         else:
-            n_sup = sc.line.n_girders * sc.girder.n_spans + 1
-            self._supports = np.arange(n_sup) * sc.girder.span_m
+            # the piers and inner supports of every girder (a girder table's mixed spans)
+            self._supports = sc.line.support_positions()
         # the scales of the estimate: the absolute part (atol of the nominal current, force
         # and gap) and the nominal values the relative part measures the deviation from
         self._L0 = float(np.max(sc.op.L0))

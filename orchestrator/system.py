@@ -47,7 +47,7 @@ class CosimSystem:
         self.sc = sc
         self.nc = nc = sc.train.n_cars
         self.nm = N_MAG * nc
-        self.ns = sc.line.n_girders * sc.girder.n_spans
+        self.ns = sc.line.n_spans_total
         params = component_parameters(sc)
         self.notes: list[str] = []
         kind = sc.controller_kind

@@ -88,6 +88,11 @@ class GuidewayComponent(Component):
              "End of the roughness profile; a port beyond it is an error"),
         param_port("fade_in_length", "Real", "m", FADE_DEFAULT,
              "Length of the roughness fade-in from roughness_start"),
+        param_port("girder_table", "String", "", "",
+             "Girders in order along the track, one row per run of equal girders: count,"
+             "span_m,spans_per_girder,deflection_ratio,EI_Nm2,mass_per_length_kg_m,"
+             "damping_ratio,modes_per_span, rows separated by ';'; '' = girders identical "
+             "girders of the parameters above (which a table replaces; rigid applies)"),
     )
     INPUTS = tuple(
         [input_port(f"force_{k}", "N", 0.0, f"Force of magnet port {k} on the girder, downward")
@@ -111,27 +116,34 @@ class GuidewayComponent(Component):
                    **{f"surface_rate_{k}": (f"position_{k}",) for k in range(1, N_PORTS + 1)}}
 
     def _setup(self):
-        from ..guideway import build_line
+        from ..girder_table import decode
+        from ..guideway import build_line, build_table_line
         from ..parameters import GirderParams
         from ..roughness import run_profile
 
         p, name = self.params, self.MODEL_NAME
-        ng = check_int(f"{name}.girders", p["girders"], 1, MAX_GIRDERS)
-        ns = check_int(f"{name}.spans_per_girder", p["spans_per_girder"], 1, MAX_SPANS_PER_GIRDER)
-        if ng * ns > MAX_SPANS:
-            raise ParameterError(
-                f"{name}: girders * spans_per_girder = {ng} * {ns} = {ng * ns} spans exceeds the "
-                f"{MAX_SPANS} midspan outputs of this FMU (at most {MAX_SPANS // ns} girders of "
-                f"{ns} spans)")
-        m = p["mass_per_length"]
-        girder = GirderParams(span_m=p["span_length"], n_spans=ns,
-                              deflection_ratio=p["deflection_ratio"],
-                              damping_ratio=p["damping_ratio"], mass_per_length=m or None,
-                              modes_per_span=p["modes_per_span"])
-        self.girder = girder
-        self.line = build_line(girder, ng, rigid=p["rigid"], modes_file=p["modes_file"],
-                               mass_per_length=m or None, where=name,
-                               length_keys="spans_per_girder x span_length")
+        table = decode(p.get("girder_table", "") or "", where=f"{name}.girder_table")
+        if table:
+            self.girder = table[0]
+            self.line = build_table_line(table, rigid=p["rigid"])
+        else:
+            ng = check_int(f"{name}.girders", p["girders"], 1, MAX_GIRDERS)
+            ns = check_int(f"{name}.spans_per_girder", p["spans_per_girder"], 1,
+                           MAX_SPANS_PER_GIRDER)
+            if ng * ns > MAX_SPANS:
+                raise ParameterError(
+                    f"{name}: girders * spans_per_girder = {ng} * {ns} = {ng * ns} spans exceeds "
+                    f"the {MAX_SPANS} midspan outputs of this FMU (at most {MAX_SPANS // ns} "
+                    f"girders of {ns} spans)")
+            m = p["mass_per_length"]
+            girder = GirderParams(span_m=p["span_length"], n_spans=ns,
+                                  deflection_ratio=p["deflection_ratio"],
+                                  damping_ratio=p["damping_ratio"], mass_per_length=m or None,
+                                  modes_per_span=p["modes_per_span"])
+            self.girder = girder
+            self.line = build_line(girder, ng, rigid=p["rigid"], modes_file=p["modes_file"],
+                                   mass_per_length=m or None, where=name,
+                                   length_keys="spans_per_girder x span_length")
         self.V = check_range(f"{name}.speed", p["speed"], 0.0, 500.0 / 3.6, unit="m/s",
                              lo_open=True)
         x0, x1 = p["roughness_start"], p["roughness_end"]
@@ -141,13 +153,26 @@ class GuidewayComponent(Component):
                                      fade_in_m=p["fade_in_length"], psd_shape=p["roughness_psd"])
         self.x_end = float(x1)
         ln = self.line
-        n = ln.n_modes
-        self._n_mid = ng * ns
+        n = ln.n_modes                  # the most modes of any girder; the others padded
+        ng = ln.n_girders
+        ns = int(ln.spans_of.max())
+        self._n_mid = ln.n_spans_total
+        self._uniform = ln.uniform
         self._Lg = ln.girder_length
         self._inv_Lg = 1.0 / ln.girder_length
+        self._starts = ln.starts
+        self._lengths = ln.lengths
         self._ng = ng
         self._ns = ns
         self._loc = None
+        # the girders' types (one on a uniform line), and each type's girders in order
+        self._tg = ln.type_of
+        self._types = [m for m, _ in ln.types]
+        self._type_rows = [np.flatnonzero(self._tg == t) for t in range(len(self._types))]
+        # the padded (girder, mode) slots that are modes, girder by girder (q's order)
+        self._valid = np.arange(n)[None, :] < ln.modes_of[:, None]
+        # the padded (girder, span) slots that are spans
+        self._span_valid = np.arange(ns)[None, :] < ln.spans_of[:, None]
         # the active girders (sorted indices) and their [q, q'] at self.t, (n_act, n, 2)
         self._act = np.zeros(0, dtype=np.intp)
         self._Za = np.zeros((0, n, 2))
@@ -158,43 +183,70 @@ class GuidewayComponent(Component):
         self._T_ref = self.t
         self._lohi = (0, 0)
         self._rest = np.zeros((N_PORTS, n, 2))
+        # each type's shapes at its midspans, padded to (n, ns)
+        self._mid_t = np.zeros((len(self._types), n, ns))
+        for t, mt in enumerate(self._types):
+            self._mid_t[t, :mt.n_modes, :mt.n_spans] = mt.phi_dphi(mt.midspan_positions())[0].T
         if n:
-            self._mid_shapes = ln.modes.phi_dphi(ln.modes.midspan_positions())[0].T   # (n, ns)
+            self._mid_shapes = self._mid_t[0]                                    # (n, ns)
             self._mid_shapes2 = np.vstack([self._mid_shapes, self._mid_shapes])
-        self.zeta = float(girder.damping_ratio)
+            self._mid_t2 = np.concatenate([self._mid_t, self._mid_t], axis=1)    # (T, 2n, ns)
+        self._zeta_t = np.array([z for _, z in ln.types], dtype=float)
+        self.zeta = float(self.girder.damping_ratio)
         self._set_lambda()
 
     def _set_lambda(self):
-        """The modes' eigenvalues lambda = sigma + i w_d for the current damping ratio."""
-        w = self.line.modes.omega if self.line.n_q else np.zeros(0)
-        self._w = np.asarray(w, dtype=float)
-        self._sigma = -self.zeta * self._w
-        self._wd = self._w * np.sqrt(1.0 - self.zeta ** 2)
+        """The modes' eigenvalues lambda = sigma + i w_d for the current damping ratios: per
+        type (T, n) and per girder (n_girders, n); a type's padding modes repeat its last
+        frequency (their shapes, forces and states are zero, so they stay at rest)."""
+        n = self.line.n_modes
+        T = len(self._types)
+        w = np.ones((T, n))
+        for t, mt in enumerate(self._types):
+            w[t, :mt.n_modes] = mt.omega
+            w[t, mt.n_modes:] = mt.omega[-1]
+        zeta = self._zeta_t[:, None]
+        self._w_t = w
+        self._sigma_t = -zeta * w
+        self._wd_t = w * np.sqrt(1.0 - zeta ** 2)
+        self._lam_t = self._sigma_t + 1j * self._wd_t
+        # per girder (the free girders' amplitudes are encoded with their girder's)
+        tg = self._tg if T else np.zeros(0, dtype=np.intp)       # rigid ground: no types
+        self._lam_g = self._lam_t[tg]
+        self._sigma_g = self._sigma_t[tg]
+        self._wd_g = self._wd_t[tg]
+        # the uniform line's (the first type's), the hot path of the free midspans
+        self._w = w[0] if T else np.zeros(0)
+        self._sigma = self._sigma_t[0] if T else np.zeros(0)
+        self._wd = self._wd_t[0] if T else np.zeros(0)
         self._lam = self._sigma + 1j * self._wd
         # [Re e, -Im e] = e^(sigma d) cos(w_d d + [0, pi/2]) for the midspans' product
-        self._sigma2 = np.tile(self._sigma, 2)
-        self._wd2 = np.tile(self._wd, 2)
-        self._shift2 = np.repeat([0.0, 0.5 * np.pi], self._w.size)
+        self._sigma2_t = np.concatenate([self._sigma_t, self._sigma_t], axis=1)
+        self._wd2_t = np.concatenate([self._wd_t, self._wd_t], axis=1)
+        self._sigma2 = self._sigma2_t[0] if T else np.zeros(0)
+        self._wd2 = self._wd2_t[0] if T else np.zeros(0)
+        self._shift2 = np.repeat([0.0, 0.5 * np.pi], n)
         # T_ref is moved on (and c rescaled) before |e^(lambda (t - T_ref))| leaves
         # [e^-REBASE, 1], far from overflow and underflow (|c| grows as e^(-sigma (t_free - T_ref)))
-        self._rebase_dt = REBASE / (-self._sigma).max() if self.zeta > 0.0 and w.size else np.inf
+        smax = float((-self._sigma_t).max()) if T and n else 0.0
+        self._rebase_dt = REBASE / smax if smax > 0.0 else np.inf
 
     # --- the free girders ----------------------------------------------------------------
-    def _growth(self, t):
-        """e^(lambda (t - T_ref)), (n,) complex."""
-        return np.exp(self._lam * (t - self._T_ref))
+    def _growth(self, t, idx):
+        """e^(lambda (t - T_ref)) of the girders ``idx``, (len(idx), n) complex."""
+        return np.exp(self._lam_g[idx] * (t - self._T_ref))
 
     def _free_state(self, idx, t):
         """(q, q') (len(idx), n) each, of the free girders ``idx`` at time ``t``."""
         n = self._w.size
         C = self._C[idx]
-        w = (C[:, :n] + 1j * C[:, n:]) * self._growth(t)
-        return w.real, (self._lam * w).real
+        w = (C[:, :n] + 1j * C[:, n:]) * self._growth(t, idx)
+        return w.real, (self._lam_g[idx] * w).real
 
-    def _encode(self, q, qd, t):
-        """[Re c | Im c] of girders in the state (q, q') at time ``t`` (the inverse of
-        :meth:`_free_state`): c' = q + i (sigma q - q') / w_d is the amplitude at t."""
-        w = (q + 1j * ((self._sigma * q - qd) / self._wd)) / self._growth(t)
+    def _encode(self, q, qd, t, idx):
+        """[Re c | Im c] of the girders ``idx`` in the state (q, q') at time ``t`` (the
+        inverse of :meth:`_free_state`): c' = q + i (sigma q - q') / w_d is the amplitude at t."""
+        w = (q + 1j * ((self._sigma_g[idx] * q - qd) / self._wd_g[idx])) / self._growth(t, idx)
         return np.concatenate([w.real, w.imag], axis=-1)
 
     def _rebase(self, t):
@@ -204,7 +256,7 @@ class GuidewayComponent(Component):
         n = self._w.size
         lo, hi = self._lohi
         C = self._C.copy()
-        w = (C[lo:hi, :n] + 1j * C[lo:hi, n:]) * self._growth(t)
+        w = (C[lo:hi, :n] + 1j * C[lo:hi, n:]) * self._growth(t, slice(lo, hi))
         C[lo:hi, :n], C[lo:hi, n:] = w.real, w.imag
         C[lo:hi][np.abs(C[lo:hi]) < 1e-250] = 0.0
         self._C, self._T_ref = C, t
@@ -228,7 +280,7 @@ class GuidewayComponent(Component):
             C[join] = 0.0
         if not keep.all():
             leave = act[~keep]
-            C[leave] = self._encode(Za[~keep, :, 0], Za[~keep, :, 1], t)
+            C[leave] = self._encode(Za[~keep, :, 0], Za[~keep, :, 1], t, leave)
             lo, hi = self._lohi
             a, b = int(leave[0]), int(leave[-1]) + 1
             self._lohi = (a, b) if hi == lo else (min(lo, a), max(hi, b))
@@ -248,31 +300,49 @@ class GuidewayComponent(Component):
         if loc is not None and abs(x - loc[0]).max() <= POSITION_MATCH:
             return loc[1]
         ln = self.line
-        gi = np.floor(x * self._inv_Lg)
-        s = x - gi * self._Lg                         # in [0, L_g): no masking in the shapes
-        on = (gi >= 0.0) & (gi < self._ng)
-        p, dp = ln.modes.phi_dphi_on(s)
-        PD = np.empty((x.size, 2, p.shape[1]))
-        onf = on[:, None]
-        np.multiply(p, onf, out=PD[:, 0])
-        np.multiply(dp, onf, out=PD[:, 1])
-        g = np.minimum(np.maximum(gi, 0.0), self._ng - 1.0).astype(np.intp)
+        if self._uniform:
+            gi = np.floor(x * self._inv_Lg)
+            s = x - gi * self._Lg                     # in [0, L_g): no masking in the shapes
+            on = (gi >= 0.0) & (gi < self._ng)
+            p, dp = ln.modes.phi_dphi_on(s)
+            PD = np.empty((x.size, 2, p.shape[1]))
+            onf = on[:, None]
+            np.multiply(p, onf, out=PD[:, 0])
+            np.multiply(dp, onf, out=PD[:, 1])
+            g = np.minimum(np.maximum(gi, 0.0), self._ng - 1.0).astype(np.intp)
+        else:
+            # girders of several types: each port's shapes from its girder's type, padded
+            gi = np.searchsorted(self._starts, x, side="right") - 1
+            on = (gi >= 0) & (gi < self._ng)
+            g = np.minimum(np.maximum(gi, 0), self._ng - 1)
+            s = np.minimum(np.maximum(x - self._starts[g], 0.0), self._lengths[g])
+            PD = np.zeros((x.size, 2, ln.n_modes))
+            tg = self._tg[g]
+            for t in np.unique(tg[on]).tolist():
+                sel = np.flatnonzero(on & (tg == t))
+                mt = self._types[t]
+                p, dp = mt.phi_dphi_on(s[sel])
+                PD[sel, 0, :mt.n_modes] = p
+                PD[sel, 1, :mt.n_modes] = dp
         prev = None if loc is None else loc[1]
         self._loc = (x.copy(), _Ports(g, on, PD, prev))
         return self._loc[1]
 
     def _make_step(self, h):
-        Ad, G0, G1 = oscillator_foh_matrices(self._w, self.zeta, h)
         # [q, q']+ = Ad [q, q'] + G0 Q0 + G1 (Q1 - Q0) / h per mode: one (2, 4) block on
-        # [q, q', Q0, Q1] (the modal forces at the step's start and end)
-        return np.concatenate([Ad, G0 - G1 / h, G1 / h], axis=2)
+        # [q, q', Q0, Q1] (the modal forces at the step's start and end); one set per type
+        out = []
+        for t in range(len(self._types)):
+            Ad, G0, G1 = oscillator_foh_matrices(self._w_t[t], self._zeta_t[t], h)
+            out.append(np.concatenate([Ad, G0 - G1 / h, G1 / h], axis=2))
+        return out[0] if self._uniform else np.stack(out)
 
     def _full(self, col):
         """q (col 0) or q' (col 1) of the whole line at self.t, (n_q,), girder by girder."""
         n = self._w.size
         out = self._free_state(np.arange(self._ng), self.t)[col]
         out[self._act] = self._Za[:, :, col]
-        return out.reshape(self._ng * n)
+        return out.reshape(self._ng * n) if self._uniform else out[self._valid]
 
     @property
     def q(self) -> np.ndarray:
@@ -334,6 +404,8 @@ class GuidewayComponent(Component):
         np.matmul(P0.select(act), P0.PD[:, 0] * F[:, None], out=Y[:, :, 2])
         np.matmul(P1.select(act), P1.PD[:, 0] * (F + Fr * h)[:, None], out=Y[:, :, 3])
         M = self._cache.get_or_make(h, self._make_step)
+        if not self._uniform:
+            M = M[self._tg[act]]                    # (n_act, n, 2, 4): each girder's type
         self._Za = np.matmul(M, Y[:, :, :, None])[:, :, :, 0]
 
     def _outputs(self):
@@ -359,8 +431,11 @@ class GuidewayComponent(Component):
         R = np.matmul(P.PD, Zp)
         out[0:12] = R[:, 0, 0] + zr
         out[12:24] = R[:, 0, 1] + self.V * (R[:, 1, 0] + zs)
-        mid = out[24:24 + self._n_mid].reshape(self._ng, self._ns)
         lo, hi = self._lohi
+        if not self._uniform:
+            out[24:24 + self._n_mid] = self._mixed_midspans(act, Za, lo, hi)
+            return out
+        mid = out[24:24 + self._n_mid].reshape(self._ng, self._ns)
         Phm = self._mid_shapes
         if hi > lo:
             # Re(c e Phm) = [Re c | Im c] @ [Re e Phm; -Im e Phm], e = e^(lambda (t - T_ref))
@@ -372,6 +447,23 @@ class GuidewayComponent(Component):
             mid[act] = Za[:, :, 0] @ Phm
         return out
 
+    def _mixed_midspans(self, act, Za, lo, hi):
+        """The midspans of a line of several girder types (girder by girder, span by span):
+        the free girders' product of :meth:`_outputs` type by type, the active ones' from
+        their state."""
+        mid = np.zeros((self._ng, self._ns))
+        if hi > lo:
+            d = self.t - self._T_ref
+            for t, rows in enumerate(self._type_rows):
+                r = rows[(rows >= lo) & (rows < hi)]
+                if r.size:
+                    e = np.exp(self._sigma2_t[t] * d)
+                    e *= np.cos(self._wd2_t[t] * d + self._shift2)
+                    mid[r] = self._C[r] @ (self._mid_t2[t] * e[:, None])
+        if act.size:
+            mid[act] = np.einsum("an,ans->as", Za[:, :, 0], self._mid_t[self._tg[act]])
+        return mid[self._span_valid]
+
     def midspan(self) -> np.ndarray:
         """Deflection at every existing span's midspan [m] (girder by girder)."""
         return self.output_vector()[24:24 + self._n_mid].copy()
@@ -381,6 +473,7 @@ class GuidewayComponent(Component):
             self.V = check_range(f"{self.MODEL_NAME}.speed", value, 0.0, 500.0 / 3.6,
                                  unit="m/s", lo_open=True)
         else:
+            # every girder's damping ratio (a girder table's too) becomes the value
             zeta = check_range(f"{self.MODEL_NAME}.damping_ratio", value, 0.0, 0.5)
             if self.line.n_q:
                 # the free girders' amplitudes are those of the old eigenvalues: re-encoded
@@ -388,13 +481,15 @@ class GuidewayComponent(Component):
                 idx = np.arange(lo, hi)
                 q, qd = self._free_state(idx, self.t)
                 self.zeta = zeta
+                self._zeta_t = np.full(len(self._types), zeta)
                 self._set_lambda()
                 self._T_ref = self.t
                 C = self._C.copy()
-                C[idx] = self._encode(q, qd, self.t)
+                C[idx] = self._encode(q, qd, self.t, idx)
                 C[self._act] = 0.0
                 self._C = C
             self.zeta = zeta
+            self._zeta_t = np.full(len(self._types), zeta)
             self._set_lambda()
             self._cache.clear()
         self.params[name] = value
@@ -403,15 +498,17 @@ class GuidewayComponent(Component):
         # the shape cache too: a restored instance must reuse exactly what it would have;
         # _C, _act and the cache are never changed in place (shared, not copied)
         return {"Za": self._Za, "act": self._act, "C": self._C, "T_ref": self._T_ref,
-                "lohi": self._lohi, "V": self.V, "zeta": self.zeta, "loc": self._loc}
+                "lohi": self._lohi, "V": self.V, "zeta": self.zeta, "zeta_t": self._zeta_t,
+                "loc": self._loc}
 
     def _restore(self, s):
         self._Za, self._act, self._C = s["Za"], s["act"], s["C"]
         self._T_ref, self._lohi = s["T_ref"], s["lohi"]
         self._loc = s["loc"]
         self.V = s["V"]
-        if s["zeta"] != self.zeta:
+        if s["zeta"] != self.zeta or not np.array_equal(s["zeta_t"], self._zeta_t):
             self.zeta = s["zeta"]
+            self._zeta_t = s["zeta_t"]
             self.params["damping_ratio"] = s["zeta"]
             self._set_lambda()
             self._cache.clear()

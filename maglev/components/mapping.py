@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from ..errors import ParameterError
+from ..girder_table import encode
 from ..parameters import LOAD_CASES
 from .ports import N_MAGNETS, N_PORTS, car_dict
 
@@ -39,6 +40,7 @@ def component_parameters(sc) -> dict:
         "speed": float(sc.V), "roughness_start": float(sc.x_front0),
         "roughness_end": float(sc.roughness.x_end),
         "fade_in_length": float(FADE_FRACTION * sc.lead_in_m),
+        "girder_table": encode(sc.girders) if sc.girders else "",
     }
     car = sc.train.car
     base = car_dict(car, t["load"])
