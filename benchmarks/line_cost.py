@@ -14,6 +14,10 @@ girders once (the per-step cost with every girder behind the train vibrating) an
 peak memory (``ru_maxrss`` of this process: the FMUs and the recorded signals included), with
 the median cost per step on the first girders (4-10 s) and in the last tenth of the run.
 
+A line may also be a configuration file (an entry of ``--girders`` that is not a number,
+e.g. ``6,examples/line_6km/line_6km.toml``: a girder table), run at the same step; ``--full``
+takes one too.
+
 Usage: ``python benchmarks/line_cost.py [--girders 1,6,20,200,500] [--repeat 5] [--t-end 10]
 [--method gauss-seidel] [--step 0.004] [--fmus build/fmus] [--full 500]``
 """
@@ -40,9 +44,16 @@ from orchestrator.run import method_options
 from orchestrator.system import CosimSystem
 
 
-def loop_cost(n_girders: int, fmus: dict, method: str, step: float, t_end: float | None):
+def line_config(line) -> dict:
+    """The configuration of a line: a number of the baseline's girders, or a TOML file."""
+    if str(line).isdigit():
+        return config.load(None, [f"guideway.girders={int(line)}"])
+    return config.load(line)
+
+
+def loop_cost(n_girders, fmus: dict, method: str, step: float, t_end: float | None):
     """(steps, CPU seconds of the loop, simulated seconds) of one run."""
-    cfg = config.load(None, [f"guideway.girders={n_girders}"])
+    cfg = line_config(n_girders)
     sc = scenario.build(cfg)
     t1 = sc.t_end if t_end is None else min(t_end, sc.t_end)
     system = CosimSystem(sc, fmus)
@@ -66,7 +77,7 @@ def lockstep(lines, fmus, method, step, t_end, chunk):
 
     runs = []
     for n in lines:
-        cfg = config.load(None, [f"guideway.girders={n}"])
+        cfg = line_config(n)
         sc = scenario.build(cfg)
         system = CosimSystem(sc, fmus)
         m = make_master(method, system, step, **method_options(method, cfg["cosim"]))
@@ -106,9 +117,10 @@ def main(argv=None):
     ap.add_argument("--fmus", default="build/fmus")
     ap.add_argument("--chunk", type=int, default=25)
     ap.add_argument("--whole", action="store_true")
-    ap.add_argument("--full", type=int, default=0,
-                    help="also run the whole line of this many girders once (in a subprocess)")
-    ap.add_argument("--one", type=int, default=0, help=argparse.SUPPRESS)
+    ap.add_argument("--full", default="",
+                    help="also run the whole line of this many girders (or this configuration) "
+                         "once (in a subprocess)")
+    ap.add_argument("--one", default="", help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
     fmus = fmu_paths(Path(a.fmus), names=("vehicle", "guideway", "controller"))
     if a.one:
@@ -120,11 +132,11 @@ def main(argv=None):
         c0, c1 = int(4.0 / (a.step * a.chunk)), int(10.0 / (a.step * a.chunk))
         early = statistics.median(times[c0:c1])
         late = statistics.median(times[k - k // 10:])
-        print(f"whole line of {a.one} girders: {n} steps, {sum(times) * a.chunk * 1e-6:.1f} s "
+        print(f"whole line of {a.one} (girders): {n} steps, {sum(times) * a.chunk * 1e-6:.1f} s "
               f"CPU, median us per step {statistics.median(times):.0f} (4-10 s: {early:.0f}, the "
               f"last tenth: {late:.0f}), peak memory {rss:.0f} MB")
         return 0
-    lines = [int(s) for s in a.girders.split(",")]
+    lines = [s.strip() for s in a.girders.split(",")]
     print(os.popen("uptime").read().strip())
     cost = {n: [] for n in lines}
     steps = {}

@@ -325,8 +325,7 @@ class ReferenceSystem:
                          pitch_accel=Xd[:, 6, :].T,
                          gap=gap.T, gap_rate=gapd.T, current=Xs[:, 10:13, :].reshape(nm, N).T,
                          voltage=U.T, force=F.T, midspan=np.atleast_2d(mid).T if mid.ndim == 1 else mid.T,
-                         energy=energy, info={"spans_per_girder": sc.girder.n_spans,
-                                              "spans_of": sc.line.spans_of.tolist()})
+                         energy=energy, info={"spans_per_girder": sc.girder.n_spans})
 
 
 def _dp5():
@@ -783,7 +782,8 @@ def solve_reference(sc: Scenario, controller: LinearController | None = None, *,
         t_arr, Y_arr, failed, nfev = _solve_adaptive(sysm, sc, t_out, t_end, method, rtol, atol)
         info = dict(nfev=nfev, method=f"monolithic {method}", rtol=rtol, atol=atol)
         res = sysm.outputs(t_arr, Y_arr)
-    res.info.update(info, wall_time_s=_time.perf_counter() - wall0, t_end=t_end)
+    res.info.update(info, wall_time_s=_time.perf_counter() - wall0, t_end=t_end,
+                    spans_of=sc.line.spans_of.tolist())
     if isinstance(failed, Interrupted):
         res.status = "interrupted"
         res.message = f"{failed} at t = {res.time[-1] if res.time.size else 0.0:.6g} s"

@@ -110,9 +110,11 @@ def solve(gap_of, limit: float, lo: float, hi: float, rtol: float = 0.01,
 
 
 def girder_figures(cfg: dict, dr: float) -> dict:
-    """EI [N m^2] and first frequency [Hz] of the configured girder at deflection ratio ``dr``."""
+    """EI [N m^2] and first frequency [Hz] of the configured girder at deflection ratio ``dr``
+    (of a girder table: its first girder's)."""
     from maglev import scenario
-    c = mconfig.merge(cfg, {"guideway": {"deflection_ratio": float(dr), "rigid": False}})
+    key = "table_deflection_ratio" if mconfig.has_table(cfg) else "deflection_ratio"
+    c = mconfig.merge(cfg, {"guideway": {key: float(dr), "rigid": False}})
     sc = scenario.build(c)
     return {"EI_N_m2": float(sc.girder.EI),
             "first_frequency_hz": float(sc.line.modes.frequencies_hz[0]),
@@ -152,10 +154,13 @@ def cmd_criterion(args) -> int:
     probed: list[dict] = []
     t0 = time.perf_counter()
 
+    # a girder table: every girder of it at the probed deflection ratio
+    dr_key = "table_deflection_ratio" if mconfig.has_table(base) else "deflection_ratio"
+
     def gap_of(dr):
         cases = []
         for s in seeds:
-            cfg = mconfig.merge(base, {"guideway": {"deflection_ratio": float(dr)},
+            cfg = mconfig.merge(base, {"guideway": {dr_key: float(dr)},
                                        "roughness": {"seed": s}})
             cases.append({"key": case_key(cfg, "cosim", session.version), "study": "criterion",
                           "series": f"DR {dr:.6g}", "x": args.speed_kmh, "seed": s,

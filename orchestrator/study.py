@@ -129,6 +129,12 @@ def plan(name: str, base: dict, overrides: dict | None = None, seeds: int | None
             for s in t["series"]:
                 c1 = mconfig.merge(scfg, S.nested(s.get("set", {})),
                                    where=f" (study {sname}, series {s['label']!r})")
+                # a series that sets a girder key a girder table fixes is refused here, before
+                # any case runs (a table's line has no uniform span or deflection ratio to vary)
+                try:
+                    mconfig.check_table_keys(c1["guideway"])
+                except ConfigError as e:
+                    raise ConfigError(f"study {sname}, series {s['label']!r}: {e}") from None
                 # a series may have its own x values (the calibrate study: few speeds per series)
                 for x in s.get("x_values", t["x_values"]):
                     c2 = mconfig.merge(c1, S.nested({t["x_key"]: x}), where=f" (study.{sname}.x_values)")
