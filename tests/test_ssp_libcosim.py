@@ -325,7 +325,7 @@ def _run(ex, sc, h, n_samples):
     z0 = sc.train.car.z0
     gap = np.zeros((n_samples, 3 * nc))
     pos = np.zeros((n_samples, 3 * nc))
-    mid = np.zeros((n_samples, sc.line.n_girders * sc.girder.n_spans))
+    mid = np.zeros((n_samples, sc.line.n_spans_total))
     gvr = [[vr[f"car{k + 1}"][f"airgap_{j}"] for j in (1, 2, 3)] for k in range(nc)]
     pvr = [[vr[f"car{k + 1}"][f"position_{j}"] for j in (1, 2, 3)] for k in range(nc)]
     mvr = [vr["guideway"][f"midspan_{m + 1}"] for m in range(mid.shape[1])]
@@ -543,3 +543,36 @@ def test_libcosim_runs_the_pid_system(built, reference_cache, tmp_path):
           f"({e['gap_max'] / peak:.2%} of peak), orchestrator jacobi {ej * 1e3:.4f} mm")
     assert e["gap_max"] == pytest.approx(ej, rel=0.02)
     assert e["gap_max"] < 0.02 * peak
+
+
+def test_libcosim_runs_a_line_from_a_girder_table(built, tmp_path):
+    """A mixed line (25 m and 30 m simple spans, a 2 x 25 m unit with 2 % damping) exported
+    with its table as the guideway's girder_table String parameter: libcosim at 0.5 ms
+    gives the midspans of every span of it (five, not the uniform line's six) and agrees with
+    the monolithic reference of that line within the second-order bounds of the baseline's
+    test (C_GAP, C_MID, with its factor 2)."""
+    from maglev import config as mconfig
+    from maglev import scenario as mscenario
+    from maglev.reference import solve_reference
+
+    Execution, _, _, err = _libcosim()
+    cfg = tmp_path / "mixed.toml"
+    cfg.write_text("[train]\ncars = 1\n[guideway]\nlead_in_m = 20\nlead_out_m = 2\n"
+                   "[[guideway.groups]]\ncount = 1\nspan_m = 25.0\n"
+                   "[[guideway.groups]]\ncount = 1\nspan_m = 30.0\n"
+                   "[[guideway.groups]]\ncount = 1\nspan_m = 25.0\nspans_per_girder = 2\n"
+                   "damping_ratio = 0.02\n")
+    sc_m = mscenario.build(mconfig.load(cfg))
+    ref = solve_reference(sc_m)
+    h = 5e-4
+    path = ssp.export_ssp(sc_m, built, tmp_path / "mixed.ssp")
+    ex = Execution.from_ssp_file(str(path), step_size=_ns(h))
+    assert ex is not None, err()
+    run = _run(ex, sc_m, h, len(ref.time))
+    assert run["mid"].shape[1] == ref.midspan.shape[1] == 4
+    e = _errors(run, ref)
+    print(f"\nlibcosim mixed line h = 0.5 ms: gap max {e['gap_max'] * 1e3:.4f} mm, midspan max "
+          f"{e['mid_max'] * 1e3:.5f} mm (peak {np.abs(ref.midspan).max() * 1e3:.3f} mm)")
+    assert np.abs(ref.midspan).max() > 5e-3
+    assert e["gap_max"] < 2.0 * C_GAP * h ** 2
+    assert e["mid_max"] < 2.0 * C_MID * h ** 2

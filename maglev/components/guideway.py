@@ -191,6 +191,10 @@ class GuidewayComponent(Component):
             self._mid_shapes = self._mid_t[0]                                    # (n, ns)
             self._mid_shapes2 = np.vstack([self._mid_shapes, self._mid_shapes])
             self._mid_t2 = np.concatenate([self._mid_t, self._mid_t], axis=1)    # (T, 2n, ns)
+            if not self._uniform:
+                # per girder (n_girders, n or 2n, ns): the midspans' products without a gather
+                self._mid_g = self._mid_t[self._tg]
+                self._mid_g2 = self._mid_t2[self._tg]
         self._zeta_t = np.array([z for _, z in ln.types], dtype=float)
         self.zeta = float(self.girder.damping_ratio)
         self._set_lambda()
@@ -318,7 +322,7 @@ class GuidewayComponent(Component):
             s = np.minimum(np.maximum(x - self._starts[g], 0.0), self._lengths[g])
             PD = np.zeros((x.size, 2, ln.n_modes))
             tg = self._tg[g]
-            for t in np.unique(tg[on]).tolist():
+            for t in set(tg[on].tolist()):
                 sel = np.flatnonzero(on & (tg == t))
                 mt = self._types[t]
                 p, dp = mt.phi_dphi_on(s[sel])
@@ -454,14 +458,12 @@ class GuidewayComponent(Component):
         mid = np.zeros((self._ng, self._ns))
         if hi > lo:
             d = self.t - self._T_ref
-            for t, rows in enumerate(self._type_rows):
-                r = rows[(rows >= lo) & (rows < hi)]
-                if r.size:
-                    e = np.exp(self._sigma2_t[t] * d)
-                    e *= np.cos(self._wd2_t[t] * d + self._shift2)
-                    mid[r] = self._C[r] @ (self._mid_t2[t] * e[:, None])
+            e = np.exp(self._sigma2_t * d)                         # (T, 2n): each type's
+            e *= np.cos(self._wd2_t * d + self._shift2)
+            Ce = self._C[lo:hi] * e[self._tg[lo:hi]]
+            np.einsum("gk,gks->gs", Ce, self._mid_g2[lo:hi], out=mid[lo:hi])
         if act.size:
-            mid[act] = np.einsum("an,ans->as", Za[:, :, 0], self._mid_t[self._tg[act]])
+            mid[act] = np.einsum("an,ans->as", Za[:, :, 0], self._mid_g[act])
         return mid[self._span_valid]
 
     def midspan(self) -> np.ndarray:
