@@ -9,7 +9,9 @@ The same keys serve every command (``reference``, ``run``, ``export-ssp``)::
                  span_m, deflection_ratio, damping_ratio,
                  rigid (true = firm ground, no deflection), modes_file (optional),
                  modes_per_span, mass_per_length_kg_m (0 = Table 2), lead_in_m (0 = auto),
-                 lead_out_m
+                 lead_out_m; or a line from a girder table (maglev.girder_table): table (a
+                 CSV, relative to the TOML file) or groups ([[guideway.groups]]), instead of
+                 the girder keys girders .. modes_file; table_deflection_ratio (0 = the table's)
     [roughness]  level ("file"|"none"|"fair"|"normal"|"poor"; default "file" when a file is
                  given, else "normal"), seed, file (CSV x_m,z_m; optional), psd ("fra-white"|"fra")
     [controller] kind ("lqg"|"pid"|path of a controller FMU), preset ("paper"|"robust"),

@@ -252,8 +252,8 @@ def plot_line(sc: Scenario, summary: dict, path: Path, title: str = "") -> None:
                       alpha=0.7, lw=0)
     from matplotlib.patches import Patch
     ax[2].legend(handles=[Patch(color=f"C{i % 10}", label=f"{n} x {L:g} m")
-                          for i, (L, n) in enumerate(kinds)], loc="upper center", ncol=6,
-                 fontsize=7, bbox_to_anchor=(0.5, -0.6), frameon=False)
+                          for i, (L, n) in enumerate(kinds)], loc="center left", fontsize=7,
+                 bbox_to_anchor=(1.005, 0.5), frameon=False, title="spans", title_fontsize=7)
     ax[2].set_yticks([])
     ax[2].set_ylabel("girders")
     ax[2].set_xlabel("x along the line [m]")
