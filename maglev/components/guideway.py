@@ -192,9 +192,20 @@ class GuidewayComponent(Component):
             self._mid_shapes2 = np.vstack([self._mid_shapes, self._mid_shapes])
             self._mid_t2 = np.concatenate([self._mid_t, self._mid_t], axis=1)    # (T, 2n, ns)
             if not self._uniform:
-                # per girder (n_girders, n or 2n, ns): the midspans' products without a gather
-                self._mid_g = self._mid_t[self._tg]
-                self._mid_g2 = self._mid_t2[self._tg]
+                # every type's shapes at its own midspans against [Re c | Im c], side by
+                # side (2n, K columns: type 0's spans, type 1's, ...), and for every span of
+                # the line its girder and its column: the free midspans are one product
+                st = [mt.n_spans for mt in self._types]
+                first = np.concatenate([[0], np.cumsum(st)]).astype(np.intp)
+                self._K = int(first[-1])
+                self._Wbase = np.concatenate([self._mid_t2[t, :, :st[t]]
+                                              for t in range(len(st))], axis=1)
+                self._tcol = np.repeat(np.arange(len(st)), st)
+                gos = ln.girder_of_span()
+                self._span_girder = gos
+                self._span_col = first[self._tg[gos]] + (np.arange(self._n_mid)
+                                                         - ln.span_offsets[gos])
+                self._mid_own = [self._mid_t[t, :, :st[t]] for t in range(len(st))]
         self._zeta_t = np.array([z for _, z in ln.types], dtype=float)
         self.zeta = float(self.girder.damping_ratio)
         self._set_lambda()
@@ -455,16 +466,20 @@ class GuidewayComponent(Component):
         """The midspans of a line of several girder types (girder by girder, span by span):
         the free girders' product of :meth:`_outputs` type by type, the active ones' from
         their state."""
-        mid = np.zeros((self._ng, self._ns))
+        mid = np.zeros(self._n_mid)
         if hi > lo:
             d = self.t - self._T_ref
             e = np.exp(self._sigma2_t * d)                         # (T, 2n): each type's
             e *= np.cos(self._wd2_t * d + self._shift2)
-            Ce = self._C[lo:hi] * e[self._tg[lo:hi]]
-            np.einsum("gk,gks->gs", Ce, self._mid_g2[lo:hi], out=mid[lo:hi])
-        if act.size:
-            mid[act] = np.einsum("an,ans->as", Za[:, :, 0], self._mid_g[act])
-        return mid[self._span_valid]
+            R = self._C[lo:hi] @ (self._Wbase * e[self._tcol].T)       # (girders, K)
+            so = self.line.span_offsets
+            a, b = so[lo], so[hi]
+            mid[a:b] = R.ravel()[(self._span_girder[a:b] - lo) * self._K + self._span_col[a:b]]
+        so = self.line.span_offsets
+        for i, g in enumerate(act.tolist()):
+            Phm = self._mid_own[self._tg[g]]
+            mid[so[g]:so[g] + Phm.shape[1]] = Za[i, :, 0] @ Phm
+        return mid
 
     def midspan(self) -> np.ndarray:
         """Deflection at every existing span's midspan [m] (girder by girder)."""
