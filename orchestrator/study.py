@@ -99,14 +99,18 @@ def load_config(path, sets) -> tuple[dict, dict]:
     """The base configuration (defaults, CONFIG file, ``--set``) and the ``[study.NAME]``
     override tables of the file, as :func:`maglev.config.load` resolves it but for the
     ``[study]`` table, which is this command's."""
+    from maglev.girder_table import girders_of_config
     if path is None:
-        return mconfig.load(None, sets), {}
+        cfg = mconfig.load(None, sets)
+        girders_of_config(cfg)
+        return cfg, {}
     mconfig.check_config_path(path)
     p = Path(path)
     over = mconfig.read_toml(p).get("study", {})
     if not isinstance(over, dict):
         raise ConfigError(f"[study] in {p.name} must be a table of [study.NAME] tables")
     cfg = mconfig.load(p, sets, own_tables=("study",))
+    girders_of_config(cfg)         # a girder table's bad entry: refused before any case runs
     return cfg, over
 
 
