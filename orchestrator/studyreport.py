@@ -13,6 +13,7 @@ the targets of the calibration in issue 10 where it gives one).
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -203,7 +204,9 @@ def _case_scenario(row: dict):
             v = row.get(f"config.{table}.{key}")
             if v is None or v == "":
                 continue
-            if isinstance(v, str) and not isinstance(default, str):
+            if isinstance(v, str) and isinstance(default, list):     # guideway.groups (JSON)
+                v = json.loads(v)
+            elif isinstance(v, str) and not isinstance(default, str):
                 v = (v == "True") if isinstance(default, bool) else type(default)(float(v))
             cfg[table][key] = v
     return build(cfg)
