@@ -27,7 +27,11 @@ class GuidewayComponent(Component):
     roughness of a run with the same configuration: :func:`maglev.guideway.build_line` (girder
     parameters, modes computed or read from ``modes_file``) and
     :func:`maglev.roughness.run_profile` (zero before ``roughness_start``, the profile over
-    ``[roughness_start, roughness_end]`` with ``fade_in_length``).
+    ``[roughness_start, roughness_end]`` with ``fade_in_length``). A non-empty ``girder_table``
+    (:func:`maglev.girder_table.encode`) gives the girders one by one instead
+    (:func:`maglev.guideway.build_table_line`): girders of several types, each stepped with
+    its own modes and damping, held padded to the most modes of any (the padding at rest),
+    their midspans girder by girder, span by span (docs/model.md §4.1).
 
     Ports k = 1..12 (car c, magnet j: k = 3 (c - 1) + j). Inputs: ``force_k`` [N] downward on
     the girder, ``force_rate_k`` [N/s] its slope (default 0), ``position_k`` [m]. An unused port
