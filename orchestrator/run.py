@@ -325,12 +325,14 @@ def cosim_summary(sc, res, m, wall_time_s: float, cosim_wall_time_s: float,
 
 def cmd_run(args) -> int:
     from maglev import config, interrupt, scenario
+    from maglev.girder_table import girders_of_config
     from maglev.report import check_output_dir
 
     from .build import stale_fmus
     from .instances import check_fmu_file
 
     cfg = config.load(args.config, args.set)
+    girders_of_config(cfg)                # a bad girder table: refused before a build
     if args.method is not None and args.method not in ALGORITHMS:
         raise ConfigError(f"--method {args.method!r} is unknown; valid methods: "
                           f"{', '.join(ALGORITHMS)}")
