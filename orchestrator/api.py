@@ -297,6 +297,8 @@ def simulate(config=None, *, set=(), fmus=None, controller=None, method=None, st
     if engine not in ENGINES:
         raise _config_error(f"engine = {engine!r} is unknown; allowed: {', '.join(ENGINES)}")
     cfg = mconfig.load(config, _set_items(set))
+    from maglev.girder_table import girders_of_config
+    girders_of_config(cfg)                # a bad girder table: refused before a build
     if engine == "reference":
         return _reference(cfg, controller=controller, method=method, step=step, out=out)
     from maglev import scenario
@@ -747,10 +749,13 @@ def criterion(config=None, *, max_gap_mm: float, speed_kmh: float, set=(), seeds
     failures, detail, probed = [], {}, []
     t0 = time.perf_counter()
 
+    # a girder table: every girder of it at the probed deflection ratio
+    dr_key = "table_deflection_ratio" if mconfig.has_table(base) else "deflection_ratio"
+
     def gap_of(dr):
         cases = []
         for s in seed_list:
-            cfg = mconfig.merge(base, {"guideway": {"deflection_ratio": float(dr)},
+            cfg = mconfig.merge(base, {"guideway": {dr_key: float(dr)},
                                        "roughness": {"seed": s}})
             cases.append({"key": case_key(cfg, "cosim", session.version), "study": "criterion",
                           "series": f"DR {dr:.6g}", "x": speed_kmh, "seed": s,

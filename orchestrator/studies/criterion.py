@@ -107,9 +107,11 @@ def solve(gap_of, limit: float, lo: float, hi: float, rtol: float = 0.01,
 
 
 def girder_figures(cfg: dict, dr: float) -> dict:
-    """EI [N m^2] and first frequency [Hz] of the configured girder at deflection ratio ``dr``."""
+    """EI [N m^2] and first frequency [Hz] of the configured girder at deflection ratio ``dr``
+    (of a girder table: its first girder's)."""
     from maglev import scenario
-    c = mconfig.merge(cfg, {"guideway": {"deflection_ratio": float(dr), "rigid": False}})
+    key = "table_deflection_ratio" if mconfig.has_table(cfg) else "deflection_ratio"
+    c = mconfig.merge(cfg, {"guideway": {key: float(dr), "rigid": False}})
     sc = scenario.build(c)
     return {"EI_N_m2": float(sc.girder.EI),
             "first_frequency_hz": float(sc.line.modes.frequencies_hz[0]),

@@ -100,14 +100,18 @@ def load_config(path, sets) -> tuple[dict, dict]:
     """The base configuration (defaults, CONFIG file, ``--set``) and the ``[study.NAME]``
     override tables of the file, as :func:`maglev.config.load` resolves it but for the
     ``[study]`` table, which is this command's."""
+    from maglev.girder_table import girders_of_config
     if path is None:
-        return mconfig.load(None, sets), {}
+        cfg = mconfig.load(None, sets)
+        girders_of_config(cfg)
+        return cfg, {}
     mconfig.check_config_path(path)
     p = Path(path)
     over = mconfig.read_toml(p).get("study", {})
     if not isinstance(over, dict):
         raise ConfigError(f"[study] in {p.name} must be a table of [study.NAME] tables")
     cfg = mconfig.load(p, sets, own_tables=("study",))
+    girders_of_config(cfg)         # a girder table's bad entry: refused before any case runs
     return cfg, over
 
 
@@ -130,6 +134,12 @@ def plan(name: str, base: dict, overrides: dict | None = None, seeds: int | None
             for s in t["series"]:
                 c1 = mconfig.merge(scfg, S.nested(s.get("set", {})),
                                    where=f" (study {sname}, series {s['label']!r})")
+                # a series that sets a girder key a girder table fixes is refused here, before
+                # any case runs (a table's line has no uniform span or deflection ratio to vary)
+                try:
+                    mconfig.check_table_keys(c1["guideway"])
+                except ConfigError as e:
+                    raise ConfigError(f"study {sname}, series {s['label']!r}: {e}") from None
                 # a series may have its own x values (the calibrate study: few speeds per series)
                 for x in s.get("x_values", t["x_values"]):
                     c2 = mconfig.merge(c1, S.nested({t["x_key"]: x}), where=f" (study.{sname}.x_values)")
