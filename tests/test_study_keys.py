@@ -420,3 +420,21 @@ def test_a_worker_with_other_code_gives_no_result(tmp_path):
     assert p.returncode == 1, p.stdout + p.stderr
     r = rows(out)
     assert r[0]["status"] == "error" and "are not those this case is keyed by" in r[0]["message"]
+
+
+@pytest.mark.parametrize("table,key", [("guideway", "table"), ("guideway", "modes_file"),
+                                       ("roughness", "file")])
+def test_case_key_follows_the_bytes_of_the_data_files(tmp_path, table, key):
+    """An edited girder table, modes file or roughness file at the same path is a new case:
+    the stored one is never served for it."""
+    from maglev import config as mconfig
+    from orchestrator.studies.study import case_key
+    f = tmp_path / "data.csv"
+    f.write_text("a,b\n1,2\n")
+    cfg = mconfig.defaults()
+    cfg[table][key] = str(f)
+    k1 = case_key(cfg, "cosim", "v")
+    assert case_key(cfg, "cosim", "v") == k1
+    f.write_text("a,b\n1,3\n")
+    os.utime(f, ns=(f.stat().st_atime_ns, f.stat().st_mtime_ns + 1_000_000))
+    assert case_key(cfg, "cosim", "v") != k1

@@ -89,10 +89,18 @@ def project_version() -> str:
     return f"{v}+{code_digest()[:16]}"
 
 
+#: the configuration's keys that name a data file, whose bytes decide a case's result
+DATA_FILES = (("guideway", "table"), ("guideway", "modes_file"), ("roughness", "file"))
+
+
 def case_key(cfg: dict, engine: str, version: str) -> str:
-    """The hash of a case: resolved configuration, engine and project version (16 hex digits)."""
-    blob = json.dumps({"config": cfg, "engine": engine, "version": version}, sort_keys=True,
-                      default=str)
+    """The hash of a case: resolved configuration, engine, project version and the bytes of
+    the data files the configuration names (a girder table, a modes file, a roughness file:
+    an edited file is a new case, never a stored one) (16 hex digits)."""
+    from ..fmu.keys import file_digest
+    files = {f"{t}.{k}": file_digest(cfg[t][k]) for t, k in DATA_FILES if cfg[t].get(k)}
+    blob = json.dumps({"config": cfg, "engine": engine, "version": version, "files": files},
+                      sort_keys=True, default=str)
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
