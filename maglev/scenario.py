@@ -14,7 +14,7 @@ bounce, 0.64 Hz, damping ratio about 0.3) decays by e^-5 in 3 s, the time left a
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -53,6 +53,9 @@ class Scenario:
     #: what its spec's ``settings`` made of ``[controller.parameters]`` (the PID's gains; None
     #: for the LQG, whose design is ``weights``, and for a foreign FMU)
     controller_settings: object = None
+    #: the front magnet's position at t = 0 [m]; None: ``-lead_in_m`` (a run). An analysis
+    #: places a standing train elsewhere with :meth:`placed`
+    front_position_m: float | None = None
 
     def controller_law(self) -> LinearController | None:
         """The control law of every car as a linear system (for the monolithic reference and
@@ -73,7 +76,16 @@ class Scenario:
 
     @property
     def x_front0(self) -> float:
-        return -self.lead_in_m
+        """The front magnet's position at t = 0 [m]."""
+        return -self.lead_in_m if self.front_position_m is None else self.front_position_m
+
+    def placed(self, x_centre: float) -> "Scenario":
+        """A copy with the train's magnets centred on ``x_centre`` [m] at t = 0 (every
+        position follows :attr:`x_front0`): a standing train over a chosen point of the
+        line (the stability analysis' car-guideway loop)."""
+        off = self.offsets
+        x_front = float(x_centre - 0.5 * (off.min() + off.max()))
+        return replace(self, front_position_m=x_front)
 
     @property
     def t_end(self) -> float:

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from maglev import config, scenario
+from maglev.errors import ParameterError
 from maglev.metrics import max_gap
 from maglev.reference import solve_reference
 from orchestrator.cosim.master import ALGORITHMS, make_master
@@ -151,13 +152,20 @@ def test_acceptance_matrix(name, fmus, tmp_path_factory):
     assert acceptance.meets_bounds(e), e
 
 
-def test_an_option_the_method_does_not_take_is_warned_about():
+def test_an_option_the_method_does_not_take_is_refused():
     """Options are declared by the method that takes them (scipy's METHODS): another is
-    ignored with a warning naming it; the default step is the method's."""
+    refused with one line naming it and the method's options, a value out of range with one
+    naming the option and its range; the default step is the method's."""
     sc = scenario.build(config.load(None, SHORT))
     system = CosimSystem(sc, None)
-    with pytest.warns(UserWarning, match="gauss-seidel method takes no option tolerance"):
-        m = make_master("gauss-seidel", system, None, tolerance=1e-6)
+    with pytest.raises(ParameterError, match="gauss-seidel method takes no option tolerance; "
+                                             "its options: none of its own"):
+        make_master("gauss-seidel", system, None, tolerance=1e-6)
+    with pytest.raises(ParameterError, match=r"option rtol = -0.1 is out of range; allowed \(0, inf\)"):
+        make_master("controlled", system, None, rtol=-0.1)
+    with pytest.raises(ParameterError, match=r"max_iterations = 2.5 is out of range; a whole number"):
+        make_master("iterative", system, None, max_iterations=2.5)
+    m = make_master("gauss-seidel", system, None)
     assert m.h == ALGORITHMS["gauss-seidel"].default_step == 0.004
     m = make_master("controlled", system, None, rtol=0.5)
     assert m.rtol == 0.5 and m.variable_step

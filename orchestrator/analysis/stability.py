@@ -65,73 +65,44 @@ _REL = 1e-6
 # the state of a co-simulation: components (in process) and the master's signal store
 # --------------------------------------------------------------------------------------------
 
-def _store_arrays(master):
-    """The master's signal store: the names (``(attribute, index or None)``) of its float array
-    attributes and lists of arrays, each memory region once (a view of a collected array is
-    left out). Names, not arrays: a master may rebind an attribute to a new array in a step."""
-    found = []
-    for name, v in sorted(vars(master).items()):
-        if isinstance(v, np.ndarray):
-            items = [(None, v)]
-        elif isinstance(v, list) and v and all(isinstance(a, np.ndarray) for a in v):
-            items = list(enumerate(v))
-        else:
-            items = []
-        for i, a in items:
-            if a.dtype.kind == "f" and a.size:
-                found.append(((name, i), a))
-    # owners first, then views that share memory with none of them
-    found.sort(key=lambda na: na[1].base is not None)
-    out = []
-    for key, a in found:
-        if not any(np.shares_memory(a, b) for _, b in out):
-            out.append((key, a))
-    return [key for key, _ in out]
-
-
-def _get(master, key):
+def _part(state, key):
+    """The array ``key`` (``(name, index or None)``) of a master's state."""
     name, i = key
-    v = getattr(master, name)
+    v = state[name]
     return v if i is None else v[i]
-
-
-def _exclude_mask(arr, master):
-    """True where ``arr`` holds magnet positions (not a dynamic state: they move at the train
-    speed whatever the coupling, and the mode shapes are not linear in them)."""
-    pos = getattr(master, "pos", None)
-    mask = np.zeros(arr.size, dtype=bool)
-    if pos is not None and np.shares_memory(arr, pos) and arr.base is None:
-        start = (pos.__array_interface__["data"][0] - arr.__array_interface__["data"][0]) // 8
-        mask[start:start + pos.size] = True
-    elif pos is not None and arr is pos:
-        mask[:] = True
-    return mask
 
 
 class _Snapshot:
     """Saves and restores the whole co-simulation state: the instances (get/set state) and the
-    master's signal store and step count; and maps the perturbable part of it to a vector."""
+    master's own (:meth:`~orchestrator.cosim.master.Master.state` / ``restore``, the pair its
+    rollback uses); and maps the perturbable part of it to a vector: the float arrays of the
+    master's state (each element of a list of them) in the order of their names, without the
+    entries :meth:`~orchestrator.cosim.master.Master.state_fixed` names (the magnets'
+    positions), then (``components``) those of the components' states."""
 
     def __init__(self, master, *, components: bool):
         self.m = master
         self.insts = master.sys.instances
         self.components = components
-        self.store = _store_arrays(master)
-        self.keep = [~_exclude_mask(_get(master, key), master) for key in self.store]
+        st = master.state()
+        fixed = master.state_fixed()
+        self.store = []                     # (name, index in a list or None)
+        for name in sorted(k for k, v in st.items() if isinstance(v, (np.ndarray, list))):
+            v = st[name]
+            self.store += [(name, None)] if isinstance(v, np.ndarray) else \
+                [(name, i) for i in range(len(v))]
+        self.keep = [~fixed[name] if name in fixed and i is None
+                     else np.ones(_part(st, (name, i)).size, dtype=bool)
+                     for name, i in self.store]
 
     def save(self):
-        m = self.m
-        st = [inst.get_state() for inst in self.insts]
-        return (st, [_get(m, key).copy() for key in self.store], m.k, m.n_steps)
+        return ([inst.get_state() for inst in self.insts], self.m.state())
 
     def restore(self, snap):
-        st, arrays, k, n = snap
+        st, state = snap
         for inst, s in zip(self.insts, st):
             inst.set_state(s)
-        for key, b in zip(self.store, arrays):
-            _get(self.m, key)[...] = b
-        self.m.k, self.m.n_steps = k, n
-        self.m.status = "running"
+        self.m.restore(state)
 
     def free(self, snap):
         if not self.components:
@@ -164,10 +135,11 @@ class _Snapshot:
         """The perturbable coordinates of ``snap`` (default: the current state; of FMUs
         only the master's store, which holds every output they gave)."""
         if snap is None:
-            arrays = [_get(self.m, key) for key in self.store]
+            state = self.m.state()
             st = ([inst.get_state() for inst in self.insts] if self.components else None)
         else:
-            st, arrays = snap[0], snap[1]
+            st, state = snap
+        arrays = [_part(state, key) for key in self.store]
         pieces = [a.ravel()[keep] for a, keep in zip(arrays, self.keep)]
         if self.components:
             pieces += [st[i][key].ravel()[idx] for i, key, idx in self._comp_parts(st)]
@@ -175,14 +147,19 @@ class _Snapshot:
 
     def perturbed(self, snap, dx):
         """A copy of ``snap`` with ``dx`` added to its perturbable coordinates."""
-        st, arrays, k, n = snap
-        arrays = [a.copy() for a in arrays]
+        st, state = snap
+        state = {name: (list(v) if isinstance(v, list) else v) for name, v in state.items()}
         o = 0
-        for a, keep in zip(arrays, self.keep):
+        for (name, i), keep in zip(self.store, self.keep):
+            a = _part(state, (name, i)).copy()
             c = int(keep.sum())
-            flat = a.reshape(-1)            # a view: the copies are contiguous
+            flat = a.reshape(-1)            # a view: the copy is contiguous
             flat[keep] += dx[o:o + c]
             o += c
+            if i is None:
+                state[name] = a
+            else:
+                state[name][i] = a
         if self.components:
             st = [dict(s) for s in st]
             for i, key, idx in self._comp_parts(snap[0]):
@@ -190,7 +167,7 @@ class _Snapshot:
                 v.ravel()[idx] += dx[o:o + idx.size]
                 st[i] = {**st[i], key: v}
                 o += idx.size
-        return (st, arrays, k, n)
+        return (st, state)
 
 
 def _scales(x):
@@ -287,8 +264,7 @@ def perturbation_norms(master, n_steps: int, seed: int = 0, n_sub: int = 1):
                 # a perturbation grown until a gap left its range, or a value overflowed:
                 # the growth is read from the steps before. Not so a value that is not
                 # finite without any perturbation: the FMU returned it, nothing grew
-                if isinstance(e, StepError) and ("is not finite" not in e.cause
-                                                 or not delta.any()):
+                if isinstance(e, StepError) and (not e.not_finite or not delta.any()):
                     raise
             runs.append(out)
     finally:
@@ -366,31 +342,6 @@ def default_position(sc) -> float:
     return float(mids[(len(mids) - 1) // 2])
 
 
-def _placed(sc, x_centre: float):
-    """``sc`` with the train's magnets centred on ``x_centre`` at t = 0 (the vehicles' and the
-    guideway's positions follow ``sc.x_front0``)."""
-    import copy
-    off = sc.offsets
-    x_front = float(x_centre - 0.5 * (off.min() + off.max()))
-    shifted = type("PlacedScenario", (type(sc),), {"x_front0": property(lambda self: x_front)})
-    out = copy.copy(sc)
-    out.__class__ = shifted
-    return out
-
-
-def _lenient(inst):
-    """An in-process instance whose steps go on past a closed gap (a linear model: the
-    absolute gap is no limit of the map; the master's own check is switched off too)."""
-    comp = inst.comp
-
-    def do_step(t, h):
-        inst.calls += 1
-        comp.do_step(t, h)
-        comp.status = "ok"
-        inst.t = t + h
-    inst.do_step = do_step
-
-
 class Loop:
     """One loop of a configuration: the spectral radius (or the growth per step) of any
     fixed-step method's one-step map at any step.
@@ -434,14 +385,11 @@ class Loop:
         self.position = None
         if loop == "car-guideway":
             self.position = default_position(sc) if position is None else float(position)
-            sc = _placed(sc, self.position)
+            sc = sc.placed(self.position)
         self.sc = sc
         params = self.cfg["controller"]["parameters"]
         self.system = CosimSystem(sc, None if self.mode == "matrix" else fmus,
                                   controller_fmu=controller_fmu, controller_parameters=params)
-        if self.mode == "matrix":
-            for inst in self.system.instances:
-                _lenient(inst)
         self._live = {}
 
     def master(self, method, h):
@@ -450,9 +398,10 @@ class Loop:
         kw = dict(controller_period=cs["controller_period_s"], max_iterations=cs["max_iterations"],
                   tolerance=0.0 if method == "iterative" else cs["tolerance"])
         kw = {k: v for k, v in kw.items() if k in ALGORITHMS[method].options}
-        m = make_master(method, self.system, h, **kw)
+        # a linear model: the absolute gap is no limit of the map (the components step on past
+        # a closed gap, as the FMUs do: the check is the master's)
+        m = make_master(method, self.system, h, gap_check=False, **kw)
         m.initialize()
-        m.check_gaps = lambda t: None       # a linear model: the absolute gap is no limit
         return m
 
     def radius(self, method: str, h: float) -> float:
@@ -863,7 +812,7 @@ def check_step_stability(cfg, method: str, h: float, *, fmus, controller_fmu=Non
             except Interrupted:
                 raise
             except StepError as e:
-                if "is not finite" in e.cause:
+                if e.not_finite:
                     # the unperturbed co-simulation met it: the FMU returned it, nothing grew
                     notes.append(f"note: the stability check of --step {h:g} s stopped in "
                                  f"the {loop} loop: {e} (the FMU returned it without any "

@@ -3,7 +3,8 @@
 An :class:`Execution` drives an algorithm of :mod:`orchestrator.cosim.master` (which only steps
 and exchanges, and reports each step with a :class:`~orchestrator.cosim.master.StepReport`) from
 t = 0 to the end of the run, every method through the same calls (``initialize()``, then
-``try_step(t, h)``; the gap check ``check_gaps(t)`` after each accepted step):
+``try_step(t, h)``; the gap check ``check_gaps(t)`` after each accepted step; ``release()``
+at the end, whatever the outcome; the counters from ``stats()`` into the result's ``info``):
 
 - a fixed-step method: t_k = k h from an integer step count, to ``floor(t_end / h) h``;
 - a variable-step method (``controlled``): the :class:`StepController` proposes the next step
@@ -117,28 +118,19 @@ class Execution:
         finally:
             if bar is not None:
                 bar.close()
-            release = getattr(m, "release", None)
-            if release is not None:
-                release()
+            m.release()
         res = rec.result()
         if failure is not None:
             res.info["error"] = failure         # its type decides the outcome (outcome.finish)
         steps = np.diff(res.time)
-        res.info.update(method=m.name, step_s=m.h, n_steps=m.n_steps,
-                        fmu_calls=sum(i.calls for i in m.sys.instances),
-                        iterations=m.n_iterations, iteration_cap_hits=m.n_cap_hits,
-                        max_final_change=getattr(m, "max_final_change", None),
+        # the master's counters and figures in one dict (Master.stats), then the run's own
+        res.info.update(m.stats())
+        res.info.update(method=m.name, step_s=m.h,
                         wall_time_s=_time.perf_counter() - wall0, rates=m.rates,
                         variable_step=bool(m.variable_step),
-                        rejected_steps=getattr(m, "n_rejected", 0),
                         step_min_s=float(steps.min()) if steps.size else None,
                         step_median_s=float(np.median(steps)) if steps.size else None,
-                        step_max_s=float(steps.max()) if steps.size else None,
-                        fmu_state_saves=getattr(m, "n_state_saves", 0),
-                        fmu_state_restores=getattr(m, "n_state_restores", 0),
-                        loop_iterations=getattr(m, "n_loop_iterations", 0),
-                        jacobian_probes=getattr(m, "n_probes", 0),
-                        steps_over_tolerance=getattr(m, "n_over_tolerance", 0))
+                        step_max_s=float(steps.max()) if steps.size else None)
         if m.status in ("failed", "interrupted"):
             res.status, res.message = m.status, m.message
         return res

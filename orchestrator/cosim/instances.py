@@ -313,11 +313,26 @@ def _slot(name: str, what: str, path: str) -> int:
 
 
 class StepError(SimulationError):
-    """An instance failed a step (FMU error status or a component exception)."""
+    """An instance failed a step (FMU error status or a component exception).
 
-    def __init__(self, instance: str, t: float, cause: str):
+    Attributes
+    ----------
+    instance : str
+        The instance's name.
+    t : float
+        The time of the failure [s].
+    cause : str
+        What failed, for the message (read by people, not by code).
+    not_finite : bool
+        True when the failure is a value the instance gave that is NaN, inf or beyond
+        :data:`VALUE_MAX` (the stability analysis tells a grown perturbation from an FMU's
+        own fault by it).
+    """
+
+    def __init__(self, instance: str, t: float, cause: str, *, not_finite: bool = False):
         super().__init__(f"instance {instance!r} failed at t = {t:.6g} s: {cause}")
         self.instance, self.t, self.cause = instance, t, cause
+        self.not_finite = bool(not_finite)
 
 
 class PortGroup:
@@ -678,7 +693,7 @@ def _check_finite(instance: str, t: float, names, values) -> None:
         x = float(v[i])
         why = ("is not finite" if not np.isfinite(x) else
                f"is not finite in practice (beyond {VALUE_MAX:g} in magnitude)")
-        raise StepError(instance, t, f"{names[i]} = {x:.6g} {why}{more}")
+        raise StepError(instance, t, f"{names[i]} = {x:.6g} {why}{more}", not_finite=True)
 
 
 _INT32 = (-2 ** 31, 2 ** 31 - 1)

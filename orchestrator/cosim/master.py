@@ -1,9 +1,11 @@
-"""Master algorithms: fixed-step co-simulation of the train, its controllers and the guideway.
+"""Master algorithms: the co-simulation of the train, its controllers and the guideway, at a
+fixed step or with the step chosen from an error estimate.
 
 Every method works on a :class:`~orchestrator.cosim.system.CosimSystem` and follows the stepper
 contract of scipy.integrate: ``Master(system, h, ...)``, ``initialize()``, then ``try_step(t,
 h)``, one step of any size reported with a :class:`StepReport`; ``status`` ("running",
-"finished", "failed"), counters ``n_steps``, ``n_iterations``, ``n_cap_hits``. The execution
+"finished", "failed"), the counters of :attr:`Master.COUNTERS` and ``stats()``, ``state()`` /
+``restore()``, ``release()`` (the contract, declared on :class:`Master`). The execution
 (:class:`~orchestrator.cosim.execution.Execution`, through ``run(t_end)``, which returns a
 :class:`~maglev.results.RunResult`) drives every method so: it owns the clock (a fixed
 step's time is ``k * h`` with an integer step count ``k``), checks the gaps after each
@@ -60,7 +62,6 @@ iteration.
 from __future__ import annotations
 
 import math
-import warnings
 from pathlib import Path
 
 import numpy as np
@@ -73,12 +74,55 @@ from .recorder import SignalStore
 
 
 class Master:
-    """Base of the master algorithms (see the module docstring)."""
+    """Base of the master algorithms (see the module docstring).
+
+    The contract between a master and what drives it (the execution, the pilot, the stability
+    analysis) is declared here, as scipy's ``OdeSolver`` declares its own:
+
+    - :attr:`COUNTERS`: what every master counts, each an attribute set to 0 here and the key
+      it has in :meth:`stats` (the run's ``info`` and ``summary.json``); :meth:`stats` gives
+      them in one dict with the FMI call count and the method's :attr:`FIGURES`;
+    - :attr:`options`: the method's own options and their defaults (``make_master`` refuses
+      another, and a value out of :attr:`OPTION_RANGES`, naming it); :attr:`COMMON_OPTIONS`
+      are every method's;
+    - :meth:`state` / :meth:`restore`: the master's own state between two steps (the signal
+      store and what a step starts from, :attr:`STATE`), which the rollback of a rejected
+      step and the stability analysis both save and set back; :meth:`state_fixed` names the
+      entries that are no dynamic state (the magnets' positions);
+    - :meth:`release`: free what a run that stops early leaves (saved FMU states); the
+      execution calls it whatever the outcome.
+    """
 
     name = ""
     order = 1
     #: the options this method takes (``make_master`` keyword -> default) and their config keys
     options: dict = {}
+    #: the options every method takes (keyword -> default): ``rates`` (the exchanged rates as
+    #: the inputs' slopes), ``progress`` (a progress bar), ``gap_check`` (the gap check after
+    #: each step, :meth:`check_gaps`; off for a linearised model, whose absolute gap is no
+    #: limit: the stability analysis)
+    COMMON_OPTIONS = {"rates": True, "progress": False, "gap_check": True}
+    #: the allowed range of each numeric option, ``(low, high, low_inclusive)``
+    OPTION_RANGES = {"tolerance": (0.0, math.inf, True), "max_iterations": (1, 1000, True),
+                     "controller_period": (0.0, math.inf, True),
+                     "rtol": (0.0, math.inf, False), "atol": (0.0, math.inf, False),
+                     "min_step": (0.0, math.inf, False), "max_step": (0.0, math.inf, False)}
+    #: the counters of every master: attribute -> its key in :meth:`stats`. Accepted steps;
+    #: iterations and the steps that hit the cap (iterative); rejected steps, FMU states
+    #: saved and restored (controlled, loop); re-steps of a car beyond the first (loop, a
+    #: nonlinear FMU), perturbed steps that measured the Jacobians, accepted steps above the
+    #: tolerance (loop without rollback)
+    COUNTERS = {"n_steps": "n_steps", "n_iterations": "iterations",
+                "n_cap_hits": "iteration_cap_hits", "n_rejected": "rejected_steps",
+                "n_state_saves": "fmu_state_saves", "n_state_restores": "fmu_state_restores",
+                "n_loop_iterations": "loop_iterations", "n_probes": "jacobian_probes",
+                "n_over_tolerance": "steps_over_tolerance"}
+    #: the method's other figures in :meth:`stats` (attribute -> key; None where not measured)
+    FIGURES = {"max_final_change": "max_final_change"}
+    #: the attributes of :meth:`state`: float arrays (written in place: the signal store and
+    #: the views of its parts, ``pos``, ``F``, ``Fr``, ``heave``..., stay valid) and lists of
+    #: arrays (each rebound, never written in place, so a saved list keeps its values)
+    STATE = ("_ctrl_y", "_gw_u", "_hpa", "cur", "gap", "gapd", "mid", "r", "rd", "v", "vr")
     #: default communication step [s] (the initial step of a variable-step method)
     default_step = 0.006
     #: whether the execution chooses the step (from the error estimate of ``try_step``)
@@ -87,21 +131,22 @@ class Master:
     #: the pilot's peak-gap error (``cosim.loop_rtol``'s default)
     pilot_method = None
     pilot_rtol = 0.0
+    #: the iteration cap (the iterative method's option; 1 for the others)
+    max_iterations = 1
+    max_final_change = None
 
-    def __init__(self, system, h: float, *, rates: bool = True, tolerance: float = 1e-6,
-                 max_iterations: int = 10, controller_period: float = 0.0, progress: bool = False):
+    def __init__(self, system, h: float, *, rates: bool = True, progress: bool = False,
+                 gap_check: bool = True):
         if not (h > 0 and math.isfinite(h)):
             raise ParameterError(f"cosim.step_s = {h!r} must be > 0")
         self.sys = system
         self.h = float(h)
         self.rates = rates
-        self.tolerance = tolerance
-        self.max_iterations = max_iterations
         self.progress = progress
+        self.gap_check = bool(gap_check)
         self.k = 0
-        self.n_steps = 0
-        self.n_iterations = 0
-        self.n_cap_hits = 0
+        for counter in self.COUNTERS:
+            setattr(self, counter, 0)
         self.status = "running"
         self.message = ""
         sc = system.sc
@@ -229,6 +274,61 @@ class Master:
     def _advance(self, t, h):
         raise NotImplementedError
 
+    # -- the contract ---------------------------------------------------------------------
+    def state(self, into: dict | None = None) -> dict:
+        """The master's own state between two steps: a copy of every attribute of
+        :attr:`STATE` and the step count ``k`` of :meth:`step` (name -> value).
+
+        ``into``: a state from an earlier call, whose arrays are overwritten (no allocation:
+        the controlled methods save their start at every step). The instances' states are
+        not part of it (``get_state`` of each, saved by who rolls them back)."""
+        if into is None:
+            into = {}
+            for name in self.STATE:
+                v = getattr(self, name)
+                into[name] = list(v) if isinstance(v, list) else v.copy()
+        else:
+            for name in self.STATE:
+                v = getattr(self, name)
+                if isinstance(v, list):
+                    into[name] = list(v)
+                else:
+                    np.copyto(into[name], v)
+        into["k"] = self.k
+        return into
+
+    def restore(self, state: dict) -> None:
+        """Set the master back to ``state`` (from :meth:`state`): the arrays in place, the
+        lists and ``k`` rebound; ``status`` is "running" again."""
+        for name in self.STATE:
+            v = state[name]
+            if isinstance(v, list):
+                setattr(self, name, list(v))
+            else:
+                getattr(self, name)[...] = v
+        self.k = state["k"]
+        self.status = "running"
+
+    def state_fixed(self) -> dict:
+        """The entries of :meth:`state`'s arrays that are no dynamic state (name -> boolean
+        mask): the magnets' positions in the guideway's inputs, which move at the train speed
+        whatever the coupling (the stability analysis perturbs the rest)."""
+        mask = np.zeros(self._gw_u.size, dtype=bool)
+        mask[self._gi[0]] = True
+        return {"_gw_u": mask}
+
+    def stats(self) -> dict:
+        """The run's figures in one dict (the keys of :attr:`COUNTERS` and :attr:`FIGURES`,
+        and ``fmu_calls``: every FMI call of every instance)."""
+        out = {key: getattr(self, attr) for attr, key in self.COUNTERS.items()}
+        out["fmu_calls"] = sum(i.calls for i in self.sys.instances)
+        out.update({key: getattr(self, attr) for attr, key in self.FIGURES.items()})
+        return out
+
+    def release(self) -> None:
+        """Free what a run that stops early leaves behind (nothing for a method that saves
+        no state; the execution calls it whatever the outcome)."""
+
     # -- stepper contract ----------------------------------------------------------------
     def step(self):
         """One fixed step from ``k h`` through :meth:`try_step` and the gap check, outside an
@@ -240,7 +340,9 @@ class Master:
 
     def check_gaps(self, t):
         """Raise :class:`~maglev.errors.GapError` if a gap has left (0, 2 z_0) at ``t`` [s]
-        (the execution calls it after every accepted step)."""
+        (the execution calls it after every accepted step); nothing with ``gap_check`` off."""
+        if not self.gap_check:
+            return
         g = self.gap
         if g.min() > 0.0 and g.max() < 2.0 * self.z0:
             return
@@ -290,6 +392,7 @@ class GaussSeidel(Master):
     # 1 % at the calibrated defaults (6 ms: 1.39 %, 5 ms: 1.39 %, 4 ms: 0.73 %, 3 ms: 0.46 %;
     # tests/test_master.py); it was 6 ms with the softer pre-calibration preset (0.3 %)
     default_step = 0.004
+    STATE = Master.STATE + ("_r_start",)
 
     def initialize(self):
         super().initialize()
@@ -368,8 +471,10 @@ class Iterative(Master):
     #: largest scaled change of the interface signals in the last iteration of any step
     max_final_change = 0.0
 
-    def __init__(self, system, h, **kw):
+    def __init__(self, system, h, *, tolerance: float = 1e-6, max_iterations: int = 10, **kw):
         super().__init__(system, h, **kw)
+        self.tolerance = tolerance
+        self.max_iterations = int(max_iterations)
         self._require_fmu_state("repeats steps", "use another method")
 
     def _scaled(self):
@@ -540,9 +645,6 @@ class Controlled(GaussSeidel):
         the estimate (shared with :class:`LoopCoupled`)."""
         self.rtol, self.atol = float(rtol), float(atol)
         self.min_step, self.max_step = float(min_step), float(max_step)
-        self.n_rejected = 0
-        self.n_state_saves = 0
-        self.n_state_restores = 0
         self._saved = None
         self._c = [None] * self.nc                  # each controller's outputs at t_k
         sc = self.sys.sc
@@ -557,11 +659,11 @@ class Controlled(GaussSeidel):
         self._L0 = float(np.max(sc.op.L0))
         self._abs = self.atol * np.concatenate([self.i0, self.F0, np.full(self.nm, self.z0)])
         self._nom = np.concatenate([self.i0, self.F0, np.full(self.nm, self.z0)])
-        self._store = [self._gw_u, self.r, self.rd, self.mid, self.gap, self.gapd, self.cur,
-                       self.v, self.vr, self._hpa]
-        # the store at a step's start, copied into these at every step (a tuple: not a signal
-        # the stability analysis perturbs, orchestrator/stability.py)
-        self._store_start = tuple(np.empty_like(a) for a in self._store)
+        # the instances whose states a step saves (all; the loop method's without a
+        # controller that cannot save its own)
+        self._saving = self.sys.instances
+        # the master's state at a step's start (Master.state), overwritten at every step
+        self._start = None
 
     def initialize(self):
         super().initialize()
@@ -593,7 +695,7 @@ class Controlled(GaussSeidel):
         S = self.sys
         nm, nc = self.nm, self.nc
         insts = S.instances
-        start, start_a, start_y = self._save_start(insts)
+        self._save_start(insts)
         c0 = self._c
         # the extrapolations the FMUs are given over the step
         v_lin = np.concatenate([c[self._ko_v] for c in c0])
@@ -629,7 +731,7 @@ class Controlled(GaussSeidel):
         if (err <= 1.0 or force) and not reject:
             self._accept(insts, o, c1)
             return StepReport(True, err, order)
-        self._roll_back(insts, start, start_a, start_y)
+        self._roll_back(insts)
         return StepReport(False, err, order)
 
     def _accept(self, insts, o, c1):
@@ -644,31 +746,28 @@ class Controlled(GaussSeidel):
             self._take_voltages(k, c1[k])
         self.n_steps += 1
 
+    STATE = GaussSeidel.STATE + ("_c",)
+
     def _save_start(self, insts):
-        """Save the states of ``insts`` (once per step: a retry reuses them) and return the
-        store at the step's start ``(store copies, surface and rate, controllers' inputs)``."""
+        """Save the states of ``insts`` (once per step: a retry reuses them) and the master's
+        at the step's start (:meth:`state`, into the buffers of the previous step's)."""
         if self._saved is None:
             self._saved = [i.get_state() for i in insts]
             self.n_state_saves += len(insts)
-        for dst, src in zip(self._store_start, self._store):
-            np.copyto(dst, src)
-        return self._store_start, self._r_start.copy(), list(self._ctrl_y)
+        self._start = self.state(self._start)
 
-    def _roll_back(self, insts, start, start_a, start_y):
-        """Every FMU of ``insts`` to its saved state, the store to the step's start."""
+    def _roll_back(self, insts):
+        """Every FMU of ``insts`` to its saved state, the master to the step's start."""
         for inst, s in zip(insts, self._saved):
             inst.set_state(s)
         self.n_state_restores += len(insts)
-        for dst, src in zip(self._store, start):
-            dst[...] = src
-        self._r_start[:] = start_a
-        self._ctrl_y = start_y
+        self.restore(self._start)
         self.n_rejected += 1
 
     def release(self):
         """Free a state still saved (a run that stops between a rejection and its retry)."""
         if self._saved is not None:
-            for inst, s in zip(self.sys.instances, self._saved):
+            for inst, s in zip(self._saving, self._saved):
                 try:
                     inst.free_state(s)
                 except Exception:       # a failed FMU may refuse; nothing is lost
@@ -744,6 +843,7 @@ class LoopCoupled(Controlled):
     LOOP_TOL = 0.05
     MAX_LOOP_ITERATIONS = 3
     NO_ROLLBACK_SAFETY = 2.0
+    STATE = Controlled.STATE + ("_impulse",)
 
     def __init__(self, system, h, **kw):
         # the cars and the guideway must save their state; a controller may not
@@ -766,9 +866,6 @@ class LoopCoupled(Controlled):
         self.girder_step = self.girder_step_bound(system.sc)
         self.max_step = max(min(self.max_step, self.roughness_step, self.girder_step),
                             self.min_step)
-        self.n_loop_iterations = 0          # re-steps of a car beyond the first (nonlinear)
-        self.n_probes = 0                   # perturbed steps that measured the Jacobians
-        self.n_over_tolerance = 0           # accepted steps above the tolerance (no rollback)
         #: the largest residual of the solved slopes after a car's last re-step, as a fraction
         #: of the estimate's scale (rounding for linear FMUs; the nonlinear magnet's remainder)
         self.max_loop_residual = 0.0
@@ -791,15 +888,6 @@ class LoopCoupled(Controlled):
         self._impulse = np.zeros(self.nm)   # the force impulse the guideway has missed
         self._impulse_h = 0.0               # the step it was missed over [s]
         self._carry = np.zeros(self.nm)
-
-    def release(self):
-        if self._saved is not None:
-            for inst, s in zip(self._saving, self._saved):
-                try:
-                    inst.free_state(s)
-                except Exception:       # a failed FMU may refuse; nothing is lost
-                    pass
-            self._saved = None
 
     def jacobians(self, k: int, h: float):
         """``(J, K, F)`` probed for car ``k`` at step ``h`` [s] (None where not probed yet):
@@ -926,7 +1014,7 @@ class LoopCoupled(Controlled):
         S = self.sys
         nm, nc = self.nm, self.nc
         insts = self._saving
-        start, start_a, start_y = self._save_start(insts)
+        self._save_start(insts)
         F_pred = self.F + h * self.Fr
         F0, Fr0 = self.F.copy(), self.Fr.copy()
         # the impulse the guideway missed so far, spread over at least the step it was missed
@@ -1091,7 +1179,7 @@ class LoopCoupled(Controlled):
             self._impulse = self._impulse + got - given
             self._impulse_h = h
             return StepReport(True, err_report, order)
-        self._roll_back(insts, start, start_a, start_y)
+        self._roll_back(insts)
         return StepReport(False, err_report, order)
 
     #: steps per shortest roughness wavelength at the train speed (the largest step)
@@ -1134,19 +1222,40 @@ DEFAULT_METHOD = "loop"
 DEFAULT_FIXED_METHOD = "gauss-seidel"
 
 
+def check_option(method: str, name: str, value) -> None:
+    """Raise :class:`~maglev.errors.ParameterError` naming option ``name`` of ``method`` if
+    ``value`` is out of :attr:`Master.OPTION_RANGES` (or not a number)."""
+    rng = Master.OPTION_RANGES.get(name)
+    if rng is None:
+        return
+    lo, hi, closed = rng
+    ok = (not isinstance(value, bool) and isinstance(value, (int, float))
+          and math.isfinite(value) and (value >= lo if closed else value > lo) and value <= hi)
+    if name == "max_iterations" and ok:
+        ok = float(value).is_integer()
+    if not ok:
+        low = "[" if closed else "("
+        high = "]" if math.isfinite(hi) else ")"
+        kind = "a whole number in" if name == "max_iterations" else "allowed"
+        raise ParameterError(f"the {method} method's option {name} = {value!r} is out of "
+                             f"range; {kind} {low}{lo:g}, {hi:g}{high}")
+
+
 def make_master(method: str, system, h: float | None = None, **kw) -> Master:
     """The master ``method`` (one of :data:`ALGORITHMS`) at step ``h`` (default: the method's).
 
-    ``kw``: ``rates``, ``progress`` and the method's own :attr:`Master.options`; an option
-    the method does not take is ignored with a warning (scipy's ``solve_ivp`` does the same).
+    ``kw``: the options every method takes (:attr:`Master.COMMON_OPTIONS`) and the method's
+    own (:attr:`Master.options`), each checked against :attr:`Master.OPTION_RANGES`; an option
+    the method does not take raises :class:`~maglev.errors.ParameterError` naming it and the
+    ones it takes.
     """
     check_choice("cosim.method", method, tuple(ALGORITHMS))
     cls = ALGORITHMS[method]
-    common = {"rates", "progress"}
-    extra = sorted(k for k in kw if k not in common and k not in cls.options)
+    extra = sorted(k for k in kw if k not in Master.COMMON_OPTIONS and k not in cls.options)
     if extra:
-        warnings.warn(f"the {method} method takes no option {', '.join(extra)}; ignored",
-                      stacklevel=2)
-        for k in extra:
-            kw.pop(k)
+        takes = ", ".join(sorted(cls.options)) or "none of its own"
+        raise ParameterError(f"the {method} method takes no option {extra[0]}; its options: "
+                             f"{takes} (and {', '.join(Master.COMMON_OPTIONS)})")
+    for name, value in kw.items():
+        check_option(method, name, value)
     return cls(system, h or cls.default_step, **kw)
