@@ -138,7 +138,7 @@ def libcosim_time(sc, fmus, h):
     z = np.zeros((m, nm))
     res = RunResult(time=times[:m], x_front=series[("car1", "position_1")][:m],
                     heave=np.zeros((m, sc.train.n_cars)), pitch=np.zeros((m, sc.train.n_cars)),
-                    heave_accel=np.zeros((m, sc.train.n_cars)), gap=gap, gap_rate=rate,
+                    heave_accel=np.zeros((m, sc.train.n_cars)), airgap=gap, airgap_rate=rate,
                     current=z, voltage=z, force=z, midspan=np.zeros((m, 0)))
     return (t1 - t0, t2 - t1, bool(ok), reached, res), None
 

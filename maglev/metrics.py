@@ -37,8 +37,8 @@ def on_girders_mask(sc: Scenario, res: RunResult) -> np.ndarray:
 
 def max_gap(sc: Scenario, res: RunResult, on_girders: bool = True) -> float:
     """Max |dz_j| [m] on the girders (or over the whole run), between the samples too."""
-    g = np.abs(res.gap)
-    peak = _interval_peaks(res.time, res.gap, res.gap_rate)
+    g = np.abs(res.airgap)
+    peak = _interval_peaks(res.time, res.airgap, res.airgap_rate)
     if on_girders:
         on = on_girders_mask(sc, res)
         g = np.where(on, g, 0.0)

@@ -323,7 +323,7 @@ class ReferenceSystem:
         return RunResult(time=t, x_front=sc.x_front0 + sc.V * t,
                          heave=Xs[:, 0, :].T, pitch=Xs[:, 1, :].T, heave_accel=Xd[:, 5, :].T,
                          pitch_accel=Xd[:, 6, :].T,
-                         gap=gap.T, gap_rate=gapd.T, current=Xs[:, 10:13, :].reshape(nm, N).T,
+                         airgap=gap.T, airgap_rate=gapd.T, current=Xs[:, 10:13, :].reshape(nm, N).T,
                          voltage=U.T, force=F.T, midspan=np.atleast_2d(mid).T if mid.ndim == 1 else mid.T,
                          energy=energy, info={"spans_per_girder": sc.girder.n_spans})
 

@@ -219,7 +219,7 @@ def plot_fig5(sc: Scenario, res: RunResult, path: Path, title: str = "") -> None
     ax0b.set_ylabel("pitch [mrad]", color="C1")
     ax[0].set_title("(a) cabin of car 1")
     for j in range(3):
-        ax[1].plot(t, 1e3 * res.gap[:, j], label=f"bogie {j+1}")
+        ax[1].plot(t, 1e3 * res.airgap[:, j], label=f"bogie {j+1}")
     ax[1].set_ylabel("gap fluctuation [mm]")
     ax[1].set_title("(b) air-gap fluctuation, car 1 (> 0: gap opens)")
     ax[1].legend(loc="upper right", fontsize=8)

@@ -81,7 +81,7 @@ def _result(heave_accel, pitch_accel, dt):
     n, nc = heave_accel.shape
     z = np.zeros
     return RunResult(time=np.arange(n) * dt, x_front=z(n), heave=z((n, nc)), pitch=z((n, nc)),
-                     heave_accel=heave_accel, gap=z((n, 3 * nc)), gap_rate=z((n, 3 * nc)),
+                     heave_accel=heave_accel, airgap=z((n, 3 * nc)), airgap_rate=z((n, 3 * nc)),
                      current=z((n, 3 * nc)), voltage=z((n, 3 * nc)), force=z((n, 3 * nc)),
                      midspan=z((n, 1)), pitch_accel=pitch_accel)
 

@@ -44,7 +44,7 @@ def test_state_and_restore_repeat_the_following_steps_bit_for_bit(method, sc):
     for _ in range(3):
         m.step()
     saved = ([i.get_state() for i in system.instances], m.state())
-    views = (m.pos, m.F, m.signals.gap)
+    views = (m.position, m.force, m.signals.airgap)
 
     def five():
         for _ in range(5):
@@ -59,8 +59,8 @@ def test_state_and_restore_repeat_the_following_steps_bit_for_bit(method, sc):
     assert m.k == 3
     again = five()
     assert np.array_equal(first, again)
-    assert views[0] is m.pos and views[1] is m.F and views[2] is m.signals.gap
-    assert np.shares_memory(m.pos, m._gw_u) and np.shares_memory(m.F, m._gw_u)
+    assert views[0] is m.position and views[1] is m.force and views[2] is m.signals.airgap
+    assert np.shares_memory(m.position, m._gw_u) and np.shares_memory(m.force, m._gw_u)
 
 
 def test_fixed_entries_are_the_positions(sc):
@@ -71,7 +71,7 @@ def test_fixed_entries_are_the_positions(sc):
     fixed = m.state_fixed()
     assert set(fixed) == {"_gw_u"}
     got = m._gw_u[fixed["_gw_u"]]
-    assert np.array_equal(got, m.pos)
+    assert np.array_equal(got, m.position)
 
 
 def test_gap_check_is_an_option(sc):
@@ -80,12 +80,12 @@ def test_gap_check_is_an_option(sc):
     from maglev.errors import GapError
     m = make_master("jacobi", CosimSystem(sc, None), 0.001)
     m.initialize()
-    m.gap[0] = 0.0
+    m.airgap[0] = 0.0
     with pytest.raises(GapError):
         m.check_gaps(0.0)
     m2 = make_master("jacobi", CosimSystem(sc, None), 0.001, gap_check=False)
     m2.initialize()
-    m2.gap[0] = 0.0
+    m2.airgap[0] = 0.0
     m2.check_gaps(0.0)
 
 
@@ -96,3 +96,34 @@ def test_placed_scenario_moves_the_train_only(sc):
     pos = p.positions(0.0)
     assert 0.5 * (pos.min() + pos.max()) == pytest.approx(5.0, abs=1e-12)
     assert sc.x_front0 == -sc.lead_in_m and p.lead_in_m == sc.lead_in_m
+
+
+def test_one_name_per_signal(sc):
+    """A signal has its port's name (connections.SIGNALS and OBSERVED) in the master, the
+    signal store, the recorder, the RunResult and the CSV columns; ``gap`` and ``gap_rate``
+    are read-only aliases of the result's ``airgap`` and ``airgap_rate``."""
+    import re
+
+    from orchestrator.cosim import connections as cn
+    from orchestrator.cosim.recorder import Recorder
+
+    observed = [blk for role in cn.OBSERVED.values() for blk in role]
+    ports = ({s.name for s in cn.SIGNALS} | {name for name, _ in observed}
+             | {p.split("_{")[0] for _, pats in observed for p in pats})
+    m = make_master("gauss-seidel", CosimSystem(sc, None), 0.004)
+    res = m.run(0.02)
+    assert all(hasattr(m, p) for p in ports - {"motion"})
+    assert set(vars(m.signals)) - {"z0", "i0", "v0"} <= ports
+    assert set(Recorder(m.signals, 2, 1).shapes()) - {"time", "x_front"} <= ports
+    signals = {k for k, v in vars(res).items() if isinstance(v, np.ndarray)}
+    assert signals - {"time", "x_front", "energy"} <= ports
+    assert res.gap is res.airgap and res.gap_rate is res.airgap_rate
+    with pytest.raises(AttributeError):
+        res.gap = res.airgap
+    matched = 0
+    for name, _ in res.columns():
+        got = re.fullmatch(r"car\d+_([a-z_]+?)(_\d)?_(mm|mm_s|A|V|kN|mrad|m_s2|rad_s2)", name)
+        if got:
+            assert got.group(1) in ports, name
+            matched += 1
+    assert matched == 4 + 5 * 3                 # one car: its motion, five signals per magnet

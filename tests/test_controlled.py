@@ -25,7 +25,8 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def _store(m):
     s = m.signals
-    return np.concatenate([s.pos, s.gap, s.gapd, s.cur, s.v, s.F, s.mid, s.hpa.ravel()])
+    return np.concatenate([s.position, s.airgap, s.airgap_rate, s.current, s.voltage, s.force,
+                           s.midspan, s.motion.ravel()])
 
 
 def test_rollback_is_bit_identical(fmus):
@@ -69,7 +70,7 @@ def test_exchange_equals_gauss_seidel_at_a_fixed_step():
                 m.try_step(k * 0.005, 0.005, force=True)
             else:
                 m.step()
-        out.append(np.concatenate([m.gap, m.cur, m.F, m.mid]))
+        out.append(np.concatenate([m.airgap, m.current, m.force, m.midspan]))
     np.testing.assert_allclose(out[0], out[1], rtol=0, atol=1e-9)
 
 

@@ -116,7 +116,7 @@ def _result(sc, n):
     t = 0.006 * np.arange(n)
     z = np.zeros
     return RunResult(time=t, x_front=sc.x_front0 + sc.V * t, heave=z((n, nc)), pitch=z((n, nc)),
-                     heave_accel=z((n, nc)), gap=z((n, nm)), gap_rate=z((n, nm)),
+                     heave_accel=z((n, nc)), airgap=z((n, nm)), airgap_rate=z((n, nm)),
                      current=z((n, nm)), voltage=z((n, nm)), force=z((n, nm)),
                      midspan=z((n, ns)), info={"spans_per_girder": sc.girder.n_spans})
 

@@ -29,7 +29,7 @@ def errors(sc, res, ref) -> dict:
     ok = on_grid & (idx < len(ref.time))
     idx = idx[ok]
     e = {
-        "gap": float(np.abs(res.gap[ok] - ref.gap[idx]).max() / np.abs(ref.gap).max()),
+        "gap": float(np.abs(res.airgap[ok] - ref.airgap[idx]).max() / np.abs(ref.airgap).max()),
         "max_gap": float(abs(max_gap(sc, res) / max_gap(sc, ref) - 1.0)),
     }
     if not sc.line.rigid:

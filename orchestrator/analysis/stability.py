@@ -76,7 +76,7 @@ class _Snapshot:
     """Saves and restores the whole co-simulation state: the instances (get/set state) and the
     master's own (:meth:`~orchestrator.cosim.master.Master.state` / ``restore``, the pair its
     rollback uses); and maps the perturbable part of it to a vector: the float arrays of the
-    master's state (each element of a list of them) in the order of their names, without the
+    master's state (each element of a list of them) in its order (``STATE``), without the
     entries :meth:`~orchestrator.cosim.master.Master.state_fixed` names (the magnets'
     positions), then (``components``) those of the components' states."""
 
@@ -87,7 +87,7 @@ class _Snapshot:
         st = master.state()
         fixed = master.state_fixed()
         self.store = []                     # (name, index in a list or None)
-        for name in sorted(k for k, v in st.items() if isinstance(v, (np.ndarray, list))):
+        for name in (k for k, v in st.items() if isinstance(v, (np.ndarray, list))):
             v = st[name]
             self.store += [(name, None)] if isinstance(v, np.ndarray) else \
                 [(name, i) for i in range(len(v))]

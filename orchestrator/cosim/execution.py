@@ -114,7 +114,7 @@ class Execution:
             failure = e
         except Interrupted as e:
             m.status = "interrupted"
-            m.message = f"{e} at t = {rec.t[rec.n - 1] if rec.n else 0.0:.6g} s"
+            m.message = f"{e} at t = {rec.time[rec.n - 1] if rec.n else 0.0:.6g} s"
         finally:
             if bar is not None:
                 bar.close()

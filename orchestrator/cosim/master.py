@@ -120,9 +120,12 @@ class Master:
     #: the method's other figures in :meth:`stats` (attribute -> key; None where not measured)
     FIGURES = {"max_final_change": "max_final_change"}
     #: the attributes of :meth:`state`: float arrays (written in place: the signal store and
-    #: the views of its parts, ``pos``, ``F``, ``Fr``, ``heave``..., stay valid) and lists of
-    #: arrays (each rebound, never written in place, so a saved list keeps its values)
-    STATE = ("_ctrl_y", "_gw_u", "_hpa", "cur", "gap", "gapd", "mid", "r", "rd", "v", "vr")
+    #: the views of its parts, ``position``, ``force``, ``force_rate``, ``heave``..., stay
+    #: valid) and lists of arrays (each rebound, never written in place, so a saved list keeps
+    #: its values); in this order the coordinates of the stability analysis' map (one order:
+    #: the same radii). The signals are named as their ports (connections.SIGNALS)
+    STATE = ("_ctrl_y", "_gw_u", "_hpa", "current", "airgap", "airgap_rate", "midspan",
+             "surface", "surface_rate", "voltage", "voltage_rate")
     #: default communication step [s] (the initial step of a variable-step method)
     default_step = 0.006
     #: whether the execution chooses the step (from the error estimate of ``try_step``)
@@ -158,7 +161,7 @@ class Master:
         self.v0 = np.tile(op.v0, nc)
         self.F0 = np.tile(op.F0, nc)
         # signal store: the latest value of every exchanged output. The guideway's inputs are
-        # one array whose parts are pos, F and the force slope; each car's inputs one array
+        # one array whose parts are position, force and force_rate; each car's inputs one array
         # [surface, its rate, voltage, its slope, the surface's second and third derivatives]
         z = np.zeros
         # the positions of every signal in the transfer vectors, from the system's layouts
@@ -177,19 +180,20 @@ class Master:
         self._ko_vr = ko["voltage_rate"] if "voltage_rate" in ko else None
         self._gi = tuple(gi[k] for k in ("position", "force", "force_rate"))
         self._gw_u = z(len(gi))
-        self.pos, self.F, self.Fr = (self._gw_u[part] for part in self._gi)
-        self.r, self.rd, self.mid = z(nm), z(nm), z(ns)
-        self.gap, self.gapd, self.cur = z(nm), z(nm), z(nm)
-        self.v, self.vr = self.v0.copy(), z(nm)
+        self.position, self.force, self.force_rate = (self._gw_u[part] for part in self._gi)
+        self.surface, self.surface_rate, self.midspan = z(nm), z(nm), z(ns)
+        self.airgap, self.airgap_rate, self.current = z(nm), z(nm), z(nm)
+        self.voltage, self.voltage_rate = self.v0.copy(), z(nm)
         self._hpa = z((nc, 4))             # heave, pitch, their accelerations, of every car
-        self.heave, self.pitch, self.acc = self._hpa[:, 0], self._hpa[:, 1], self._hpa[:, 2]
-        self.pacc = self._hpa[:, 3]
+        self.heave, self.pitch = self._hpa[:, 0], self._hpa[:, 1]
+        self.heave_accel, self.pitch_accel = self._hpa[:, 2], self._hpa[:, 3]
         self._car_u = [z(len(ci)) for _ in range(nc)]
         self._ctrl_y = [None] * nc         # each controller's inputs (from its car's outputs)
         # what the observers read: the same arrays, written in place by the exchange
-        self.signals = SignalStore(pos=self.pos, gap=self.gap, gapd=self.gapd, cur=self.cur,
-                                   v=self.v, F=self.F, mid=self.mid, hpa=self._hpa, z0=self.z0,
-                                   i0=self.i0, v0=self.v0)
+        self.signals = SignalStore(position=self.position, airgap=self.airgap,
+                                   airgap_rate=self.airgap_rate, current=self.current,
+                                   voltage=self.voltage, force=self.force, midspan=self.midspan,
+                                   motion=self._hpa, z0=self.z0, i0=self.i0, v0=self.v0)
 
     # -- the exchange ---------------------------------------------------------------------
     def _require_fmu_state(self, why: str, instead: str) -> None:
@@ -209,37 +213,38 @@ class Master:
         """
         S = self.sys
         for k in range(self.nc):
-            self.pos[3 * k:3 * k + 3] = S.car_pos[k].get()
-        S.gw_pos.set(self.pos)
+            self.position[3 * k:3 * k + 3] = S.car_pos[k].get()
+        S.gw_pos.set(self.position)
         self._take_guideway_outputs(S.gw_out.get())
         for k in range(self.nc):
             sl = slice(3 * k, 3 * k + 3)
-            S.car_surf[k].set(np.concatenate([self.r[sl], self.rd[sl]]))
+            S.car_surf[k].set(np.concatenate([self.surface[sl], self.surface_rate[sl]]))
             S.ctrl_in[k].set(S.car_out[k].get()[S.ctrl_src])
             c = S.ctrl_out[k].get()
             S.car_volt[k].set(np.concatenate([c[self._ko_v], np.zeros(3)]))
             self._take_car_outputs(k, S.car_out[k].get())
             self._take_voltages(k, c)
-        S.gw_force.set(np.concatenate([self.F, self.Fr]))
+        S.gw_force.set(np.concatenate([self.force, self.force_rate]))
 
     def _take_guideway_outputs(self, o):
-        self.r[:] = o[self._go_r]
-        self.rd[:] = o[self._go_rd]
-        self.mid[:] = o[self._go_mid]
+        self.surface[:] = o[self._go_r]
+        self.surface_rate[:] = o[self._go_rd]
+        self.midspan[:] = o[self._go_mid]
 
     def _take_car_outputs(self, k, y):
         sl = slice(3 * k, 3 * k + 3)
         gap, gapd, cur, F, motion, Fr, pos = self._co
-        self.gap[sl], self.gapd[sl], self.cur[sl], self.F[sl] = y[gap], y[gapd], y[cur], y[F]
+        self.airgap[sl], self.airgap_rate[sl] = y[gap], y[gapd]
+        self.current[sl], self.force[sl] = y[cur], y[F]
         self._hpa[k] = y[motion]
-        self.Fr[sl] = y[Fr] if self.rates else 0.0
-        self.pos[sl] = y[pos]
+        self.force_rate[sl] = y[Fr] if self.rates else 0.0
+        self.position[sl] = y[pos]
         self._ctrl_y[k] = y[self.sys.ctrl_src]
 
     def _take_voltages(self, k, c):
         sl = slice(3 * k, 3 * k + 3)
-        self.v[sl] = c[self._ko_v]
-        self.vr[sl] = c[self._ko_vr] if (self.sys.has_vrate and self.rates) else 0.0
+        self.voltage[sl] = c[self._ko_v]
+        self.voltage_rate[sl] = c[self._ko_vr] if (self.sys.has_vrate and self.rates) else 0.0
 
     def _read_all(self):
         """Every FMU's outputs in one call each (after a step)."""
@@ -262,8 +267,8 @@ class Master:
         for k in range(self.nc):
             sl = slice(3 * k, 3 * k + 3)
             cu = self._car_u[k]
-            cu[self._ci_r], cu[self._ci_rd] = self.r[sl], self.rd[sl]
-            cu[self._ci_v], cu[self._ci_vr] = self.v[sl], self.vr[sl]
+            cu[self._ci_r], cu[self._ci_rd] = self.surface[sl], self.surface_rate[sl]
+            cu[self._ci_v], cu[self._ci_vr] = self.voltage[sl], self.voltage_rate[sl]
             cu[self._ci_acc] = cu[self._ci_jerk] = 0.0
             S.car_in[k].set(cu)
 
@@ -343,14 +348,14 @@ class Master:
         (the execution calls it after every accepted step); nothing with ``gap_check`` off."""
         if not self.gap_check:
             return
-        g = self.gap
+        g = self.airgap
         if g.min() > 0.0 and g.max() < 2.0 * self.z0:
             return
         dz = g - self.z0
         m = int(np.argmax(np.abs(dz)))
         if abs(dz[m]) >= self.z0:
             car, mag = divmod(m, 3)
-            raise gap_error(mag + 1, t, self.pos[m], dz[m], car=car + 1)
+            raise gap_error(mag + 1, t, self.position[m], dz[m], car=car + 1)
 
     def run(self, t_end: float) -> RunResult:
         """Step to ``t_end`` with :class:`~orchestrator.cosim.execution.Execution` (which owns the
@@ -392,11 +397,12 @@ class GaussSeidel(Master):
     # 1 % at the calibrated defaults (6 ms: 1.39 %, 5 ms: 1.39 %, 4 ms: 0.73 %, 3 ms: 0.46 %;
     # tests/test_master.py); it was 6 ms with the softer pre-calibration preset (0.3 %)
     default_step = 0.004
-    STATE = Master.STATE + ("_r_start",)
+    STATE = Master.STATE[:3] + ("_r_start",) + Master.STATE[3:]
 
     def initialize(self):
         super().initialize()
-        self._r_start = np.concatenate([self.r, self.rd])   # the surface and its rate at t_k
+        # the surface and its rate at t_k
+        self._r_start = np.concatenate([self.surface, self.surface_rate])
 
     def _guideway_step(self, t, h, cubic: bool, force_offset=None):
         """The guideway's step and outputs; the surface under every magnet over the step as
@@ -456,7 +462,7 @@ class GaussSeidel(Master):
             S.ctrls[k].do_step(t, h)
             cu = self._car_step(k, t, h, c, vrate, acc, jerk)
             # the voltage the car has reached at t_k+1 (the controller's is read next step)
-            self.v[3 * k:3 * k + 3] = cu[self._ci_v] + h * cu[self._ci_vr]
+            self.voltage[3 * k:3 * k + 3] = cu[self._ci_v] + h * cu[self._ci_vr]
         self._take_guideway_step(o)
 
 
@@ -480,15 +486,16 @@ class Iterative(Master):
     def _scaled(self):
         z0, F0, v0 = self.z0, self.F0, self.v0
         tau = 0.1                     # rates are scaled by nominal value / 0.1 s
-        return np.concatenate([self.r / z0, self.rd * tau / z0, self.gap / z0, self.F / F0,
-                               self.v / v0])
+        return np.concatenate([self.surface / z0, self.surface_rate * tau / z0, self.airgap / z0,
+                               self.force / F0, self.voltage / v0])
 
     def _advance(self, t, h):
         S = self.sys
         insts = S.instances
         states = [i.get_state() for i in insts]
         start = {k: getattr(self, k).copy()
-                 for k in ("pos", "r", "rd", "F", "v", "gap", "gapd", "cur")}
+                 for k in ("position", "surface", "surface_rate", "force", "voltage", "airgap",
+                           "airgap_rate", "current")}
         prev = None
         change = np.inf
         try:
@@ -520,27 +527,29 @@ class Iterative(Master):
         (one call per FMU)."""
         S = self.sys
         rates = self.rates
-        f_sl = (self.F - s["F"]) / h if rates else np.zeros(self.nm)
+        f_sl = (self.force - s["force"]) / h if rates else np.zeros(self.nm)
         gw_u = np.empty_like(self._gw_u)
-        for part, values in zip(self._gi, (s["pos"], s["F"], f_sl)):
+        for part, values in zip(self._gi, (s["position"], s["force"], f_sl)):
             gw_u[part] = values
         S.gw_in.set(gw_u)
         if rates:
-            acc, jerk = hermite_derivatives(s["r"], s["rd"], self.r, self.rd, h)
+            acc, jerk = hermite_derivatives(s["surface"], s["surface_rate"], self.surface,
+                                            self.surface_rate, h)
         else:
             acc = jerk = np.zeros(self.nm)
         gap, gapd, cur = self._co[:3]
         for k in range(self.nc):
             sl = slice(3 * k, 3 * k + 3)
-            v_sl = (self.v[sl] - s["v"][sl]) / h if rates else np.zeros(3)
+            v_sl = (self.voltage[sl] - s["voltage"][sl]) / h if rates else np.zeros(3)
             cu = np.empty_like(self._car_u[k])
-            cu[self._ci_r], cu[self._ci_rd], cu[self._ci_v] = s["r"][sl], s["rd"][sl], s["v"][sl]
+            cu[self._ci_r], cu[self._ci_rd] = s["surface"][sl], s["surface_rate"][sl]
+            cu[self._ci_v] = s["voltage"][sl]
             cu[self._ci_vr], cu[self._ci_acc], cu[self._ci_jerk] = v_sl, acc[sl], jerk[sl]
             S.car_in[k].set(cu)
             # the controller's gap rate is the slope of its gap input: the secant too
-            g_sl = (self.gap[sl] - s["gap"][sl]) / h if rates else s["gapd"][sl]
+            g_sl = (self.airgap[sl] - s["airgap"][sl]) / h if rates else s["airgap_rate"][sl]
             y = np.zeros(self._co_len)              # as the car's outputs, for ctrl_src
-            y[gap], y[gapd], y[cur] = s["gap"][sl], g_sl, s["cur"][sl]
+            y[gap], y[gapd], y[cur] = s["airgap"][sl], g_sl, s["current"][sl]
             S.ctrl_in[k].set(y[S.ctrl_src])
 
 
@@ -570,8 +579,8 @@ class Multirate(Master):
                 S.ctrl_in[k].set(self._ctrl_y[k])
                 c = S.ctrl_v[k].get()
                 S.ctrls[k].do_step(t, self.Tc)
-                self.v[3 * k:3 * k + 3] = c
-            self.vr[:] = 0.0
+                self.voltage[3 * k:3 * k + 3] = c
+            self.voltage_rate[:] = 0.0
         # guideway and cars: jacobi (from the outputs at t_k; the voltages held)
         self._set_guideway_and_cars()
         for inst in [S.guideway, *S.cars]:
@@ -680,7 +689,7 @@ class Controlled(GaussSeidel):
         # end is then the slope before the kink (at the kink itself it would be the slope
         # after it, wrong for the cubic of the step that arrives), and the next step crosses
         # the kink over V * EVENT_LEAD (3 um at 110 km/h) only
-        dt = (self._supports[None, :] - self.pos[:, None]) / self._V
+        dt = (self._supports[None, :] - self.position[:, None]) / self._V
         ahead = dt[dt > 2.0 * self.EVENT_LEAD]
         return t + float(ahead.min()) - self.EVENT_LEAD if ahead.size else math.inf
 
@@ -701,7 +710,8 @@ class Controlled(GaussSeidel):
         v_lin = np.concatenate([c[self._ko_v] for c in c0])
         vrate = S.has_vrate and self.rates
         vr0 = np.concatenate([c[self._ko_vr] for c in c0]) if vrate else np.zeros(nm)
-        pred = np.concatenate([v_lin + h * vr0, self.F + h * self.Fr, self.gap + h * self.gapd])
+        pred = np.concatenate([v_lin + h * vr0, self.force + h * self.force_rate,
+                               self.airgap + h * self.airgap_rate])
         # (pred's parts: voltage, force, gap)
         o, acc, jerk = self._guideway_step(t, h, True)
         c1 = [None] * nc
@@ -715,17 +725,17 @@ class Controlled(GaussSeidel):
         # the voltage's defect as the current error it drives through the coil over the step
         # (L0 di' = dv: a defect growing over the step to dv integrates to about h dv / (2 L0))
         d_i = np.abs(v1 - pred[:nm]) * (0.5 * h / self._L0)
-        d_f = np.abs(self.F - pred[nm:2 * nm])
-        d_z = np.abs(self.gap - pred[2 * nm:])
-        scale = self._abs + self.rtol * np.abs(np.concatenate([self.cur, self.F, self.gap])
-                                               - self._nom)
+        d_f = np.abs(self.force - pred[nm:2 * nm])
+        d_z = np.abs(self.airgap - pred[2 * nm:])
+        scale = self._abs + self.rtol * np.abs(
+            np.concatenate([self.current, self.force, self.airgap]) - self._nom)
         ratio = np.concatenate([d_i, d_f, d_z]) / scale
         err = float(ratio.max())
         self.last_ratio = ratio
         # the current's measure is h times a defect: O(h^3) along a voltage rate, O(h^2) for a
         # held voltage; the force's and gap's O(h^2)
         order = (2 if not vrate else 3) if int(ratio.argmax()) < nm else 2
-        g = self.gap
+        g = self.airgap
         if not (g.min() > 0.0 and g.max() < 2.0 * self.z0) or not math.isfinite(err):
             err = math.inf
         if (err <= 1.0 or force) and not reject:
@@ -1015,8 +1025,8 @@ class LoopCoupled(Controlled):
         nm, nc = self.nm, self.nc
         insts = self._saving
         self._save_start(insts)
-        F_pred = self.F + h * self.Fr
-        F0, Fr0 = self.F.copy(), self.Fr.copy()
+        F_pred = self.force + h * self.force_rate
+        F0, Fr0 = self.force.copy(), self.force_rate.copy()
         # the impulse the guideway missed so far, spread over at least the step it was missed
         # in (never a large force over a short step)
         self._carry = self._impulse / max(h, self._impulse_h)
@@ -1030,8 +1040,8 @@ class LoopCoupled(Controlled):
         # residual of the slopes (voltage, gap) is weighted by the current error the voltage's
         # drives (h * h / (2 L_0)) and by h for the gap's
         s_res = np.concatenate([
-            (self._abs[:nm] + rtol * np.abs(self.cur - self.i0)).reshape(nc, 3),
-            (self._abs[2 * nm:] + rtol * np.abs(self.gap - self.z0)).reshape(nc, 3)], axis=1)
+            (self._abs[:nm] + rtol * np.abs(self.current - self.i0)).reshape(nc, 3),
+            (self._abs[2 * nm:] + rtol * np.abs(self.airgap - self.z0)).reshape(nc, 3)], axis=1)
         w_res = self._w_res
         w_res[:3] = 0.5 * h / self._L0
         y_gap, y_gapd = self._y_gap, self._y_gapd
@@ -1051,7 +1061,7 @@ class LoopCoupled(Controlled):
             c0 = self._c[k]
             v0 = c0[k_v]
             vd0 = c0[k_vr] if vrate else np.zeros(3)
-            g0, gd0 = self.gap[sl].copy(), self.gapd[sl].copy()
+            g0, gd0 = self.airgap[sl].copy(), self.airgap_rate[sl].copy()
             cu = self._car_u[k]
             cu[self._ci_r], cu[self._ci_rd], cu[self._ci_v] = r_a[sl], rd_a[sl], v0
             cu[self._ci_acc], cu[self._ci_jerk] = acc[sl], jerk[sl]
@@ -1153,14 +1163,14 @@ class LoopCoupled(Controlled):
                 nm_err[1, sl] = h * np.abs(vd0 - c1k[k_vr]) / 6.0 * (0.5 * h / self._L0)
             # (without voltage rates the voltage's line is the secant between consistent
             # values: its shape error is the loop's, which the pilot bounds)
-        d_f = np.abs(self.F - F_pred)
-        scale = self._abs + rtol * np.abs(np.concatenate([self.cur, self.F, self.gap])
+        d_f = np.abs(self.force - F_pred)
+        scale = self._abs + rtol * np.abs(np.concatenate([self.current, self.force, self.airgap])
                                           - self._nom)
         ratio = np.concatenate([nm_err[1], d_f, nm_err[0]]) / scale
         err = float(ratio.max()) + resid
         self.last_ratio = ratio
         order = 3 if int(ratio.argmax()) < nm else 2
-        g = self.gap
+        g = self.airgap
         if not (g.min() > 0.0 and g.max() < 2.0 * self.z0) or not math.isfinite(err):
             err = math.inf
         if not self._rollback:
@@ -1174,7 +1184,7 @@ class LoopCoupled(Controlled):
             self._accept(insts, o, c1)
             # the impulse still missing: the Hermite cubic's integral of the forces over the
             # step minus that of the line the guideway was given (carry included)
-            got = 0.5 * h * (F0 + self.F) + h * h / 12.0 * (Fr0 - self.Fr)
+            got = 0.5 * h * (F0 + self.force) + h * h / 12.0 * (Fr0 - self.force_rate)
             given = h * (F0 + self._carry) + 0.5 * h * h * Fr0
             self._impulse = self._impulse + got - given
             self._impulse_h = h

@@ -133,13 +133,13 @@ def _pilot_gap(sc, h: float, t_end: float, *, fmus, controller_fmu, controller_p
         res = m.run(t_end)
     finally:
         system.terminate()
-    if res.status != "ok" or not np.all(np.isfinite(res.gap)):
+    if res.status != "ok" or not np.all(np.isfinite(res.airgap)):
         return None
     # the samples on the grid k h (a variable-step execution held at h splits its last
     # remainder into two half steps, and a sum of steps drifts by rounding)
     k = np.rint(res.time / h)
     on = np.abs(res.time - k * h) <= 1e-6 * h
-    g, k = res.gap[on], k[on]
+    g, k = res.airgap[on], k[on]
     n = int(np.argmax(k != np.arange(len(k)))) if np.any(k != np.arange(len(k))) else len(k)
     return g[:n]
 

@@ -16,15 +16,17 @@ from maglev.results import RunResult
 
 class SignalStore:
     """The latest value of every exchanged signal, SI units (arrays updated in place by the
-    algorithm, read by the observers).
+    algorithm, read by the observers). Each is named as its port in the connections table
+    (:mod:`orchestrator.cosim.connections`, ``SIGNALS`` and ``OBSERVED``), as are the
+    master's attributes, the recorder's arrays and the :class:`~maglev.results.RunResult`.
 
     Attributes
     ----------
-    pos : (nm,) magnet positions [m];  gap, gapd : (nm,) air gaps [m], their rates [m/s]
-    cur : (nm,) currents [A];  v : (nm,) coil voltages [V];  F : (nm,) magnet forces [N]
-    mid : (ns,) midspan deflections [m];  hpa : (nc, 4) heave [m], pitch [rad], their
-    accelerations [m/s^2], [rad/s^2] of every car
-    z0 : nominal gap [m];  i0, v0 : (nm,) nominal currents [A] and voltages [V]
+    position : (nm,) magnet positions [m];  airgap, airgap_rate : (nm,) air gaps [m], their
+    rates [m/s];  current : (nm,) currents [A];  voltage : (nm,) coil voltages [V];
+    force : (nm,) magnet forces [N];  midspan : (ns,) midspan deflections [m];
+    motion : (nc, 4) heave [m], pitch [rad], heave_accel [m/s^2], pitch_accel [rad/s^2] of
+    every car;  z0 : nominal gap [m];  i0, v0 : (nm,) nominal currents [A] and voltages [V]
     """
 
     def __init__(self, **arrays):
@@ -43,8 +45,6 @@ class Recorder:
         Put into the result's ``info``.
     """
 
-    _FIELDS = ("x", "heave", "pitch", "acc", "pacc", "gap", "gapd", "cur", "v", "F", "mid")
-
     def __init__(self, store: SignalStore, n: int, spans_per_girder: int):
         self.s = store
         self.n = 0
@@ -54,10 +54,10 @@ class Recorder:
     def shapes(self) -> dict:
         """The shape of one sample of every recorded array, by attribute name."""
         s = self.s
-        nc, nm, ns = s.hpa.shape[0], s.gap.size, s.mid.size
-        return {"t": (), "x": (), "heave": (nc,), "pitch": (nc,), "acc": (nc,), "pacc": (nc,),
-                "gap": (nm,), "gapd": (nm,), "cur": (nm,), "v": (nm,), "F": (nm,),
-                "mid": (ns,)}
+        nc, nm, ns = s.motion.shape[0], s.airgap.size, s.midspan.size
+        return {"time": (), "x_front": (), "heave": (nc,), "pitch": (nc,), "heave_accel": (nc,),
+                "pitch_accel": (nc,), "airgap": (nm,), "airgap_rate": (nm,), "current": (nm,),
+                "voltage": (nm,), "force": (nm,), "midspan": (ns,)}
 
     @classmethod
     def from_arrays(cls, arrays: dict, n: int, store: SignalStore, spans_per_girder: int):
@@ -81,28 +81,29 @@ class Recorder:
     def record(self, t: float):
         """Append the store's values as the sample at time ``t`` [s]."""
         i = self.n
-        if i == self.t.shape[0]:
+        if i == self.time.shape[0]:
             self._alloc(2 * i)
         s = self.s
-        self.t[i] = t
-        self.x[i] = s.pos[0]
-        self.heave[i], self.pitch[i], self.acc[i], self.pacc[i] = s.hpa.T
-        self.gap[i] = s.gap                 # absolute here; deviations in result()
-        self.gapd[i] = s.gapd
-        self.cur[i] = s.cur
-        self.v[i] = s.v
-        self.F[i] = s.F
-        self.mid[i] = s.mid
+        self.time[i] = t
+        self.x_front[i] = s.position[0]
+        self.heave[i], self.pitch[i], self.heave_accel[i], self.pitch_accel[i] = s.motion.T
+        self.airgap[i] = s.airgap           # absolute here; deviations in result()
+        self.airgap_rate[i] = s.airgap_rate
+        self.current[i] = s.current
+        self.voltage[i] = s.voltage
+        self.force[i] = s.force
+        self.midspan[i] = s.midspan
         self.n = i + 1
 
     def result(self) -> RunResult:
         n, s = self.n, self.s
-        return RunResult(time=self.t[:n].copy(), x_front=self.x[:n], heave=self.heave[:n],
-                         pitch=self.pitch[:n], heave_accel=self.acc[:n], gap=self.gap[:n] - s.z0,
-                         gap_rate=self.gapd[:n], current=self.cur[:n] - s.i0,
-                         voltage=self.v[:n] - s.v0, force=self.F[:n], midspan=self.mid[:n],
-                         energy=None, pitch_accel=self.pacc[:n],
-                         info={"spans_per_girder": self.spans})
+        return RunResult(time=self.time[:n].copy(), x_front=self.x_front[:n],
+                         heave=self.heave[:n], pitch=self.pitch[:n],
+                         heave_accel=self.heave_accel[:n], airgap=self.airgap[:n] - s.z0,
+                         airgap_rate=self.airgap_rate[:n], current=self.current[:n] - s.i0,
+                         voltage=self.voltage[:n] - s.v0, force=self.force[:n],
+                         midspan=self.midspan[:n], energy=None,
+                         pitch_accel=self.pitch_accel[:n], info={"spans_per_girder": self.spans})
 
 
 class Progress:
