@@ -18,7 +18,7 @@ o = orchestrator.simulate(set={"train.cars": 1, "guideway.girders": 1,
 print(o)
 print(f"max gap {o.airgap_max_mm:.3f} mm, DMF {o.dmf_max:.4f}, {o.n_steps} steps of {o.method}")
 # the time series are arrays in SI: car 1's three bogie gaps [m] against time [s]
-print(f"{len(o.time)} samples, largest gap excursion {1e3 * abs(o.gap).max():.3f} mm")
+print(f"{len(o.time)} samples, largest gap excursion {1e3 * abs(o.airgap).max():.3f} mm")
 for p in o.write(out):                  # summary.json, timeseries.csv, fig5.png
     print("wrote", p)
 fig = o.figure()                        # a matplotlib Figure: fig.savefig(...) or show it

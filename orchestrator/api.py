@@ -286,7 +286,7 @@ def simulate(config=None, *, set=(), fmus=None, controller=None, method=None, st
     >>> o = orchestrator.simulate(set={"train.speed_kmh": 80})     # doctest: +SKIP
     >>> round(o.airgap_max_mm, 3), o.method                        # doctest: +SKIP
     (..., 'loop')
-    >>> o.gap.shape[1]                                             # doctest: +SKIP
+    >>> o.airgap.shape[1]                                             # doctest: +SKIP
     3
     """
     from maglev import config as mconfig

@@ -54,8 +54,9 @@ def test_outcome_holds_the_summary_the_series_the_files_and_a_figure(tmp_path):
     backend = matplotlib.get_backend()
     o = orchestrator.simulate(set=SHORT, fmus="in-process")
     assert o.ok and o.status == "ok" and o.summary["airgap_max_mm"] == o.airgap_max_mm
-    assert o.gap.shape == (len(o.time), 3) and o.time[0] == 0.0
-    assert "airgap_max_mm" in dir(o) and "gap" in dir(o)
+    assert o.airgap.shape == (len(o.time), 3) and o.time[0] == 0.0
+    assert o.gap is o.airgap                     # the name before, a read-only alias
+    assert "airgap_max_mm" in dir(o) and "airgap" in dir(o)
     with pytest.raises(AttributeError, match="neither a summary key nor a time series"):
         o.no_such_thing
     names = sorted(p.name for p in o.write(tmp_path / "r"))

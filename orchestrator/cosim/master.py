@@ -4,7 +4,8 @@ steps (``jacobi``, ``gauss-seidel``, ...) or error-controlled ones (``loop``, ``
 Every method works on a :class:`~orchestrator.cosim.system.CosimSystem` and follows the stepper
 contract of scipy.integrate: ``Master(system, h, ...)``, ``initialize()``, then ``try_step(t,
 h)``, one step of any size reported with a :class:`StepReport`; ``status`` ("running",
-"finished", "failed"), counters ``n_steps``, ``n_iterations``, ``n_cap_hits``. The execution
+"finished", "failed"), the counters of :attr:`Master.COUNTERS` and ``stats()``, ``state()`` /
+``restore()``, ``release()`` (the contract, declared on :class:`Master`). The execution
 (:class:`~orchestrator.cosim.execution.Execution`, through ``run(t_end)``, which returns a
 :class:`~maglev.results.RunResult`) drives every method so: it owns the clock (a fixed
 step's time is ``k * h`` with an integer step count ``k``), checks the gaps after each
@@ -61,7 +62,6 @@ iteration.
 from __future__ import annotations
 
 import math
-import warnings
 from pathlib import Path
 
 import numpy as np
@@ -74,12 +74,58 @@ from .recorder import SignalStore
 
 
 class Master:
-    """Base of the master algorithms (see the module docstring)."""
+    """Base of the master algorithms (see the module docstring).
+
+    The contract between a master and what drives it (the execution, the pilot, the stability
+    analysis) is declared here, as scipy's ``OdeSolver`` declares its own:
+
+    - :attr:`COUNTERS`: what every master counts, each an attribute set to 0 here and the key
+      it has in :meth:`stats` (the run's ``info`` and ``summary.json``); :meth:`stats` gives
+      them in one dict with the FMI call count and the method's :attr:`FIGURES`;
+    - :attr:`options`: the method's own options and their defaults (``make_master`` refuses
+      another, and a value out of :attr:`OPTION_RANGES`, naming it); :attr:`COMMON_OPTIONS`
+      are every method's;
+    - :meth:`state` / :meth:`restore`: the master's own state between two steps (the signal
+      store and what a step starts from, :attr:`STATE`), which the rollback of a rejected
+      step and the stability analysis both save and set back; :meth:`state_fixed` names the
+      entries that are no dynamic state (the magnets' positions);
+    - :meth:`release`: free what a run that stops early leaves (saved FMU states); the
+      execution calls it whatever the outcome.
+    """
 
     name = ""
     order = 1
     #: the options this method takes (``make_master`` keyword -> default) and their config keys
     options: dict = {}
+    #: the options every method takes (keyword -> default): ``rates`` (the exchanged rates as
+    #: the inputs' slopes), ``progress`` (a progress bar), ``gap_check`` (the gap check after
+    #: each step, :meth:`check_gaps`; off for a linearised model, whose absolute gap is no
+    #: limit: the stability analysis)
+    COMMON_OPTIONS = {"rates": True, "progress": False, "gap_check": True}
+    #: the allowed range of each numeric option, ``(low, high, low_inclusive)``
+    OPTION_RANGES = {"tolerance": (0.0, math.inf, True), "max_iterations": (1, 1000, True),
+                     "controller_period": (0.0, math.inf, True),
+                     "rtol": (0.0, math.inf, False), "atol": (0.0, math.inf, False),
+                     "min_step": (0.0, math.inf, False), "max_step": (0.0, math.inf, False)}
+    #: the counters of every master: attribute -> its key in :meth:`stats`. Accepted steps;
+    #: iterations and the steps that hit the cap (iterative); rejected steps, FMU states
+    #: saved and restored (controlled, loop); re-steps of a car beyond the first (loop, a
+    #: nonlinear FMU), perturbed steps that measured the Jacobians, accepted steps above the
+    #: tolerance (loop without rollback)
+    COUNTERS = {"n_steps": "n_steps", "n_iterations": "iterations",
+                "n_cap_hits": "iteration_cap_hits", "n_rejected": "rejected_steps",
+                "n_state_saves": "fmu_state_saves", "n_state_restores": "fmu_state_restores",
+                "n_loop_iterations": "loop_iterations", "n_probes": "jacobian_probes",
+                "n_over_tolerance": "steps_over_tolerance"}
+    #: the method's other figures in :meth:`stats` (attribute -> key; None where not measured)
+    FIGURES = {"max_final_change": "max_final_change"}
+    #: the attributes of :meth:`state`: float arrays (written in place: the signal store and
+    #: the views of its parts, ``position``, ``force``, ``force_rate``, ``heave``..., stay
+    #: valid) and lists of arrays (each rebound, never written in place, so a saved list keeps
+    #: its values); in this order the coordinates of the stability analysis' map (one order:
+    #: the same radii). The signals are named as their ports (connections.SIGNALS)
+    STATE = ("_ctrl_y", "_gw_u", "_hpa", "current", "airgap", "airgap_rate", "midspan",
+             "surface", "surface_rate", "voltage", "voltage_rate")
     #: default communication step [s] (the initial step of a variable-step method)
     default_step = 0.006
     #: whether the execution chooses the step (from the error estimate of ``try_step``)
@@ -88,21 +134,22 @@ class Master:
     #: the pilot's peak-gap error (``cosim.loop_rtol``'s default)
     pilot_method = None
     pilot_rtol = 0.0
+    #: the iteration cap (the iterative method's option; 1 for the others)
+    max_iterations = 1
+    max_final_change = None
 
-    def __init__(self, system, h: float, *, rates: bool = True, tolerance: float = 1e-6,
-                 max_iterations: int = 10, controller_period: float = 0.0, progress: bool = False):
+    def __init__(self, system, h: float, *, rates: bool = True, progress: bool = False,
+                 gap_check: bool = True):
         if not (h > 0 and math.isfinite(h)):
             raise ParameterError(f"cosim.step_s = {h!r} must be > 0")
         self.sys = system
         self.h = float(h)
         self.rates = rates
-        self.tolerance = tolerance
-        self.max_iterations = max_iterations
         self.progress = progress
+        self.gap_check = bool(gap_check)
         self.k = 0
-        self.n_steps = 0
-        self.n_iterations = 0
-        self.n_cap_hits = 0
+        for counter in self.COUNTERS:
+            setattr(self, counter, 0)
         self.status = "running"
         self.message = ""
         sc = system.sc
@@ -114,7 +161,7 @@ class Master:
         self.v0 = np.tile(op.v0, nc)
         self.F0 = np.tile(op.F0, nc)
         # signal store: the latest value of every exchanged output. The guideway's inputs are
-        # one array whose parts are pos, F and the force slope; each car's inputs one array
+        # one array whose parts are position, force and force_rate; each car's inputs one array
         # [surface, its rate, voltage, its slope, the surface's second and third derivatives]
         z = np.zeros
         # the positions of every signal in the transfer vectors, from the system's layouts
@@ -133,19 +180,20 @@ class Master:
         self._ko_vr = ko["voltage_rate"] if "voltage_rate" in ko else None
         self._gi = tuple(gi[k] for k in ("position", "force", "force_rate"))
         self._gw_u = z(len(gi))
-        self.pos, self.F, self.Fr = (self._gw_u[part] for part in self._gi)
-        self.r, self.rd, self.mid = z(nm), z(nm), z(ns)
-        self.gap, self.gapd, self.cur = z(nm), z(nm), z(nm)
-        self.v, self.vr = self.v0.copy(), z(nm)
+        self.position, self.force, self.force_rate = (self._gw_u[part] for part in self._gi)
+        self.surface, self.surface_rate, self.midspan = z(nm), z(nm), z(ns)
+        self.airgap, self.airgap_rate, self.current = z(nm), z(nm), z(nm)
+        self.voltage, self.voltage_rate = self.v0.copy(), z(nm)
         self._hpa = z((nc, 4))             # heave, pitch, their accelerations, of every car
-        self.heave, self.pitch, self.acc = self._hpa[:, 0], self._hpa[:, 1], self._hpa[:, 2]
-        self.pacc = self._hpa[:, 3]
+        self.heave, self.pitch = self._hpa[:, 0], self._hpa[:, 1]
+        self.heave_accel, self.pitch_accel = self._hpa[:, 2], self._hpa[:, 3]
         self._car_u = [z(len(ci)) for _ in range(nc)]
         self._ctrl_y = [None] * nc         # each controller's inputs (from its car's outputs)
         # what the observers read: the same arrays, written in place by the exchange
-        self.signals = SignalStore(pos=self.pos, gap=self.gap, gapd=self.gapd, cur=self.cur,
-                                   v=self.v, F=self.F, mid=self.mid, hpa=self._hpa, z0=self.z0,
-                                   i0=self.i0, v0=self.v0)
+        self.signals = SignalStore(position=self.position, airgap=self.airgap,
+                                   airgap_rate=self.airgap_rate, current=self.current,
+                                   voltage=self.voltage, force=self.force, midspan=self.midspan,
+                                   motion=self._hpa, z0=self.z0, i0=self.i0, v0=self.v0)
 
     # -- the exchange ---------------------------------------------------------------------
     def _require_fmu_state(self, why: str, instead: str) -> None:
@@ -165,37 +213,38 @@ class Master:
         """
         S = self.sys
         for k in range(self.nc):
-            self.pos[3 * k:3 * k + 3] = S.car_pos[k].get()
-        S.gw_pos.set(self.pos)
+            self.position[3 * k:3 * k + 3] = S.car_pos[k].get()
+        S.gw_pos.set(self.position)
         self._take_guideway_outputs(S.gw_out.get())
         for k in range(self.nc):
             sl = slice(3 * k, 3 * k + 3)
-            S.car_surf[k].set(np.concatenate([self.r[sl], self.rd[sl]]))
+            S.car_surf[k].set(np.concatenate([self.surface[sl], self.surface_rate[sl]]))
             S.ctrl_in[k].set(S.car_out[k].get()[S.ctrl_src])
             c = S.ctrl_out[k].get()
             S.car_volt[k].set(np.concatenate([c[self._ko_v], np.zeros(3)]))
             self._take_car_outputs(k, S.car_out[k].get())
             self._take_voltages(k, c)
-        S.gw_force.set(np.concatenate([self.F, self.Fr]))
+        S.gw_force.set(np.concatenate([self.force, self.force_rate]))
 
     def _take_guideway_outputs(self, o):
-        self.r[:] = o[self._go_r]
-        self.rd[:] = o[self._go_rd]
-        self.mid[:] = o[self._go_mid]
+        self.surface[:] = o[self._go_r]
+        self.surface_rate[:] = o[self._go_rd]
+        self.midspan[:] = o[self._go_mid]
 
     def _take_car_outputs(self, k, y):
         sl = slice(3 * k, 3 * k + 3)
         gap, gapd, cur, F, motion, Fr, pos = self._co
-        self.gap[sl], self.gapd[sl], self.cur[sl], self.F[sl] = y[gap], y[gapd], y[cur], y[F]
+        self.airgap[sl], self.airgap_rate[sl] = y[gap], y[gapd]
+        self.current[sl], self.force[sl] = y[cur], y[F]
         self._hpa[k] = y[motion]
-        self.Fr[sl] = y[Fr] if self.rates else 0.0
-        self.pos[sl] = y[pos]
+        self.force_rate[sl] = y[Fr] if self.rates else 0.0
+        self.position[sl] = y[pos]
         self._ctrl_y[k] = y[self.sys.ctrl_src]
 
     def _take_voltages(self, k, c):
         sl = slice(3 * k, 3 * k + 3)
-        self.v[sl] = c[self._ko_v]
-        self.vr[sl] = c[self._ko_vr] if (self.sys.has_vrate and self.rates) else 0.0
+        self.voltage[sl] = c[self._ko_v]
+        self.voltage_rate[sl] = c[self._ko_vr] if (self.sys.has_vrate and self.rates) else 0.0
 
     def _read_all(self):
         """Every FMU's outputs in one call each (after a step)."""
@@ -218,8 +267,8 @@ class Master:
         for k in range(self.nc):
             sl = slice(3 * k, 3 * k + 3)
             cu = self._car_u[k]
-            cu[self._ci_r], cu[self._ci_rd] = self.r[sl], self.rd[sl]
-            cu[self._ci_v], cu[self._ci_vr] = self.v[sl], self.vr[sl]
+            cu[self._ci_r], cu[self._ci_rd] = self.surface[sl], self.surface_rate[sl]
+            cu[self._ci_v], cu[self._ci_vr] = self.voltage[sl], self.voltage_rate[sl]
             cu[self._ci_acc] = cu[self._ci_jerk] = 0.0
             S.car_in[k].set(cu)
 
@@ -229,6 +278,61 @@ class Master:
 
     def _advance(self, t, h):
         raise NotImplementedError
+
+    # -- the contract ---------------------------------------------------------------------
+    def state(self, into: dict | None = None) -> dict:
+        """The master's own state between two steps: a copy of every attribute of
+        :attr:`STATE` and the step count ``k`` of :meth:`step` (name -> value).
+
+        ``into``: a state from an earlier call, whose arrays are overwritten (no allocation:
+        the controlled methods save their start at every step). The instances' states are
+        not part of it (``get_state`` of each, saved by who rolls them back)."""
+        if into is None:
+            into = {}
+            for name in self.STATE:
+                v = getattr(self, name)
+                into[name] = list(v) if isinstance(v, list) else v.copy()
+        else:
+            for name in self.STATE:
+                v = getattr(self, name)
+                if isinstance(v, list):
+                    into[name] = list(v)
+                else:
+                    np.copyto(into[name], v)
+        into["k"] = self.k
+        return into
+
+    def restore(self, state: dict) -> None:
+        """Set the master back to ``state`` (from :meth:`state`): the arrays in place, the
+        lists and ``k`` rebound; ``status`` is "running" again."""
+        for name in self.STATE:
+            v = state[name]
+            if isinstance(v, list):
+                setattr(self, name, list(v))
+            else:
+                getattr(self, name)[...] = v
+        self.k = state["k"]
+        self.status = "running"
+
+    def state_fixed(self) -> dict:
+        """The entries of :meth:`state`'s arrays that are no dynamic state (name -> boolean
+        mask): the magnets' positions in the guideway's inputs, which move at the train speed
+        whatever the coupling (the stability analysis perturbs the rest)."""
+        mask = np.zeros(self._gw_u.size, dtype=bool)
+        mask[self._gi[0]] = True
+        return {"_gw_u": mask}
+
+    def stats(self) -> dict:
+        """The run's figures in one dict (the keys of :attr:`COUNTERS` and :attr:`FIGURES`,
+        and ``fmu_calls``: every FMI call of every instance)."""
+        out = {key: getattr(self, attr) for attr, key in self.COUNTERS.items()}
+        out["fmu_calls"] = sum(i.calls for i in self.sys.instances)
+        out.update({key: getattr(self, attr) for attr, key in self.FIGURES.items()})
+        return out
+
+    def release(self) -> None:
+        """Free what a run that stops early leaves behind (nothing for a method that saves
+        no state; the execution calls it whatever the outcome)."""
 
     # -- stepper contract ----------------------------------------------------------------
     def step(self):
@@ -241,15 +345,17 @@ class Master:
 
     def check_gaps(self, t):
         """Raise :class:`~maglev.errors.GapError` if a gap has left (0, 2 z_0) at ``t`` [s]
-        (the execution calls it after every accepted step)."""
-        g = self.gap
+        (the execution calls it after every accepted step); nothing with ``gap_check`` off."""
+        if not self.gap_check:
+            return
+        g = self.airgap
         if g.min() > 0.0 and g.max() < 2.0 * self.z0:
             return
         dz = g - self.z0
         m = int(np.argmax(np.abs(dz)))
         if abs(dz[m]) >= self.z0:
             car, mag = divmod(m, 3)
-            raise gap_error(mag + 1, t, self.pos[m], dz[m], car=car + 1)
+            raise gap_error(mag + 1, t, self.position[m], dz[m], car=car + 1)
 
     def run(self, t_end: float) -> RunResult:
         """Step to ``t_end`` with :class:`~orchestrator.cosim.execution.Execution` (which owns the
@@ -291,10 +397,12 @@ class GaussSeidel(Master):
     # 1 % at the calibrated defaults (6 ms: 1.39 %, 5 ms: 1.39 %, 4 ms: 0.73 %, 3 ms: 0.46 %;
     # tests/test_master.py); it was 6 ms with the softer pre-calibration preset (0.3 %)
     default_step = 0.004
+    STATE = Master.STATE[:3] + ("_r_start",) + Master.STATE[3:]
 
     def initialize(self):
         super().initialize()
-        self._r_start = np.concatenate([self.r, self.rd])   # the surface and its rate at t_k
+        # the surface and its rate at t_k
+        self._r_start = np.concatenate([self.surface, self.surface_rate])
 
     def _guideway_step(self, t, h, cubic: bool, force_offset=None):
         """The guideway's step and outputs; the surface under every magnet over the step as
@@ -354,7 +462,7 @@ class GaussSeidel(Master):
             S.ctrls[k].do_step(t, h)
             cu = self._car_step(k, t, h, c, vrate, acc, jerk)
             # the voltage the car has reached at t_k+1 (the controller's is read next step)
-            self.v[3 * k:3 * k + 3] = cu[self._ci_v] + h * cu[self._ci_vr]
+            self.voltage[3 * k:3 * k + 3] = cu[self._ci_v] + h * cu[self._ci_vr]
         self._take_guideway_step(o)
 
 
@@ -369,22 +477,25 @@ class Iterative(Master):
     #: largest scaled change of the interface signals in the last iteration of any step
     max_final_change = 0.0
 
-    def __init__(self, system, h, **kw):
+    def __init__(self, system, h, *, tolerance: float = 1e-6, max_iterations: int = 10, **kw):
         super().__init__(system, h, **kw)
+        self.tolerance = tolerance
+        self.max_iterations = int(max_iterations)
         self._require_fmu_state("repeats steps", "use another method")
 
     def _scaled(self):
         z0, F0, v0 = self.z0, self.F0, self.v0
         tau = 0.1                     # rates are scaled by nominal value / 0.1 s
-        return np.concatenate([self.r / z0, self.rd * tau / z0, self.gap / z0, self.F / F0,
-                               self.v / v0])
+        return np.concatenate([self.surface / z0, self.surface_rate * tau / z0, self.airgap / z0,
+                               self.force / F0, self.voltage / v0])
 
     def _advance(self, t, h):
         S = self.sys
         insts = S.instances
         states = [i.get_state() for i in insts]
         start = {k: getattr(self, k).copy()
-                 for k in ("pos", "r", "rd", "F", "v", "gap", "gapd", "cur")}
+                 for k in ("position", "surface", "surface_rate", "force", "voltage", "airgap",
+                           "airgap_rate", "current")}
         prev = None
         change = np.inf
         try:
@@ -416,27 +527,29 @@ class Iterative(Master):
         (one call per FMU)."""
         S = self.sys
         rates = self.rates
-        f_sl = (self.F - s["F"]) / h if rates else np.zeros(self.nm)
+        f_sl = (self.force - s["force"]) / h if rates else np.zeros(self.nm)
         gw_u = np.empty_like(self._gw_u)
-        for part, values in zip(self._gi, (s["pos"], s["F"], f_sl)):
+        for part, values in zip(self._gi, (s["position"], s["force"], f_sl)):
             gw_u[part] = values
         S.gw_in.set(gw_u)
         if rates:
-            acc, jerk = hermite_derivatives(s["r"], s["rd"], self.r, self.rd, h)
+            acc, jerk = hermite_derivatives(s["surface"], s["surface_rate"], self.surface,
+                                            self.surface_rate, h)
         else:
             acc = jerk = np.zeros(self.nm)
         gap, gapd, cur = self._co[:3]
         for k in range(self.nc):
             sl = slice(3 * k, 3 * k + 3)
-            v_sl = (self.v[sl] - s["v"][sl]) / h if rates else np.zeros(3)
+            v_sl = (self.voltage[sl] - s["voltage"][sl]) / h if rates else np.zeros(3)
             cu = np.empty_like(self._car_u[k])
-            cu[self._ci_r], cu[self._ci_rd], cu[self._ci_v] = s["r"][sl], s["rd"][sl], s["v"][sl]
+            cu[self._ci_r], cu[self._ci_rd] = s["surface"][sl], s["surface_rate"][sl]
+            cu[self._ci_v] = s["voltage"][sl]
             cu[self._ci_vr], cu[self._ci_acc], cu[self._ci_jerk] = v_sl, acc[sl], jerk[sl]
             S.car_in[k].set(cu)
             # the controller's gap rate is the slope of its gap input: the secant too
-            g_sl = (self.gap[sl] - s["gap"][sl]) / h if rates else s["gapd"][sl]
+            g_sl = (self.airgap[sl] - s["airgap"][sl]) / h if rates else s["airgap_rate"][sl]
             y = np.zeros(self._co_len)              # as the car's outputs, for ctrl_src
-            y[gap], y[gapd], y[cur] = s["gap"][sl], g_sl, s["cur"][sl]
+            y[gap], y[gapd], y[cur] = s["airgap"][sl], g_sl, s["current"][sl]
             S.ctrl_in[k].set(y[S.ctrl_src])
 
 
@@ -466,8 +579,8 @@ class Multirate(Master):
                 S.ctrl_in[k].set(self._ctrl_y[k])
                 c = S.ctrl_v[k].get()
                 S.ctrls[k].do_step(t, self.Tc)
-                self.v[3 * k:3 * k + 3] = c
-            self.vr[:] = 0.0
+                self.voltage[3 * k:3 * k + 3] = c
+            self.voltage_rate[:] = 0.0
         # guideway and cars: jacobi (from the outputs at t_k; the voltages held)
         self._set_guideway_and_cars()
         for inst in [S.guideway, *S.cars]:
@@ -541,9 +654,6 @@ class Controlled(GaussSeidel):
         the estimate (shared with :class:`LoopCoupled`)."""
         self.rtol, self.atol = float(rtol), float(atol)
         self.min_step, self.max_step = float(min_step), float(max_step)
-        self.n_rejected = 0
-        self.n_state_saves = 0
-        self.n_state_restores = 0
         self._saved = None
         self._c = [None] * self.nc                  # each controller's outputs at t_k
         sc = self.sys.sc
@@ -558,11 +668,11 @@ class Controlled(GaussSeidel):
         self._L0 = float(np.max(sc.op.L0))
         self._abs = self.atol * np.concatenate([self.i0, self.F0, np.full(self.nm, self.z0)])
         self._nom = np.concatenate([self.i0, self.F0, np.full(self.nm, self.z0)])
-        self._store = [self._gw_u, self.r, self.rd, self.mid, self.gap, self.gapd, self.cur,
-                       self.v, self.vr, self._hpa]
-        # the store at a step's start, copied into these at every step (a tuple: not a signal
-        # the stability analysis perturbs, orchestrator/stability.py)
-        self._store_start = tuple(np.empty_like(a) for a in self._store)
+        # the instances whose states a step saves (all; the loop method's without a
+        # controller that cannot save its own)
+        self._saving = self.sys.instances
+        # the master's state at a step's start (Master.state), overwritten at every step
+        self._start = None
 
     def initialize(self):
         super().initialize()
@@ -579,7 +689,7 @@ class Controlled(GaussSeidel):
         # end is then the slope before the kink (at the kink itself it would be the slope
         # after it, wrong for the cubic of the step that arrives), and the next step crosses
         # the kink over V * EVENT_LEAD (3 um at 110 km/h) only
-        dt = (self._supports[None, :] - self.pos[:, None]) / self._V
+        dt = (self._supports[None, :] - self.position[:, None]) / self._V
         ahead = dt[dt > 2.0 * self.EVENT_LEAD]
         return t + float(ahead.min()) - self.EVENT_LEAD if ahead.size else math.inf
 
@@ -594,13 +704,14 @@ class Controlled(GaussSeidel):
         S = self.sys
         nm, nc = self.nm, self.nc
         insts = S.instances
-        start, start_a, start_y = self._save_start(insts)
+        self._save_start(insts)
         c0 = self._c
         # the extrapolations the FMUs are given over the step
         v_lin = np.concatenate([c[self._ko_v] for c in c0])
         vrate = S.has_vrate and self.rates
         vr0 = np.concatenate([c[self._ko_vr] for c in c0]) if vrate else np.zeros(nm)
-        pred = np.concatenate([v_lin + h * vr0, self.F + h * self.Fr, self.gap + h * self.gapd])
+        pred = np.concatenate([v_lin + h * vr0, self.force + h * self.force_rate,
+                               self.airgap + h * self.airgap_rate])
         # (pred's parts: voltage, force, gap)
         o, acc, jerk = self._guideway_step(t, h, True)
         c1 = [None] * nc
@@ -614,23 +725,23 @@ class Controlled(GaussSeidel):
         # the voltage's defect as the current error it drives through the coil over the step
         # (L0 di' = dv: a defect growing over the step to dv integrates to about h dv / (2 L0))
         d_i = np.abs(v1 - pred[:nm]) * (0.5 * h / self._L0)
-        d_f = np.abs(self.F - pred[nm:2 * nm])
-        d_z = np.abs(self.gap - pred[2 * nm:])
-        scale = self._abs + self.rtol * np.abs(np.concatenate([self.cur, self.F, self.gap])
-                                               - self._nom)
+        d_f = np.abs(self.force - pred[nm:2 * nm])
+        d_z = np.abs(self.airgap - pred[2 * nm:])
+        scale = self._abs + self.rtol * np.abs(
+            np.concatenate([self.current, self.force, self.airgap]) - self._nom)
         ratio = np.concatenate([d_i, d_f, d_z]) / scale
         err = float(ratio.max())
         self.last_ratio = ratio
         # the current's measure is h times a defect: O(h^3) along a voltage rate, O(h^2) for a
         # held voltage; the force's and gap's O(h^2)
         order = (2 if not vrate else 3) if int(ratio.argmax()) < nm else 2
-        g = self.gap
+        g = self.airgap
         if not (g.min() > 0.0 and g.max() < 2.0 * self.z0) or not math.isfinite(err):
             err = math.inf
         if (err <= 1.0 or force) and not reject:
             self._accept(insts, o, c1)
             return StepReport(True, err, order)
-        self._roll_back(insts, start, start_a, start_y)
+        self._roll_back(insts)
         return StepReport(False, err, order)
 
     def _accept(self, insts, o, c1):
@@ -645,31 +756,28 @@ class Controlled(GaussSeidel):
             self._take_voltages(k, c1[k])
         self.n_steps += 1
 
+    STATE = GaussSeidel.STATE + ("_c",)
+
     def _save_start(self, insts):
-        """Save the states of ``insts`` (once per step: a retry reuses them) and return the
-        store at the step's start ``(store copies, surface and rate, controllers' inputs)``."""
+        """Save the states of ``insts`` (once per step: a retry reuses them) and the master's
+        at the step's start (:meth:`state`, into the buffers of the previous step's)."""
         if self._saved is None:
             self._saved = [i.get_state() for i in insts]
             self.n_state_saves += len(insts)
-        for dst, src in zip(self._store_start, self._store):
-            np.copyto(dst, src)
-        return self._store_start, self._r_start.copy(), list(self._ctrl_y)
+        self._start = self.state(self._start)
 
-    def _roll_back(self, insts, start, start_a, start_y):
-        """Every FMU of ``insts`` to its saved state, the store to the step's start."""
+    def _roll_back(self, insts):
+        """Every FMU of ``insts`` to its saved state, the master to the step's start."""
         for inst, s in zip(insts, self._saved):
             inst.set_state(s)
         self.n_state_restores += len(insts)
-        for dst, src in zip(self._store, start):
-            dst[...] = src
-        self._r_start[:] = start_a
-        self._ctrl_y = start_y
+        self.restore(self._start)
         self.n_rejected += 1
 
     def release(self):
         """Free a state still saved (a run that stops between a rejection and its retry)."""
         if self._saved is not None:
-            for inst, s in zip(self.sys.instances, self._saved):
+            for inst, s in zip(self._saving, self._saved):
                 try:
                     inst.free_state(s)
                 except Exception:       # a failed FMU may refuse; nothing is lost
@@ -745,6 +853,7 @@ class LoopCoupled(Controlled):
     LOOP_TOL = 0.05
     MAX_LOOP_ITERATIONS = 3
     NO_ROLLBACK_SAFETY = 2.0
+    STATE = Controlled.STATE + ("_impulse",)
 
     def __init__(self, system, h, **kw):
         # the cars and the guideway must save their state; a controller may not
@@ -767,9 +876,6 @@ class LoopCoupled(Controlled):
         self.girder_step = self.girder_step_bound(system.sc)
         self.max_step = max(min(self.max_step, self.roughness_step, self.girder_step),
                             self.min_step)
-        self.n_loop_iterations = 0          # re-steps of a car beyond the first (nonlinear)
-        self.n_probes = 0                   # perturbed steps that measured the Jacobians
-        self.n_over_tolerance = 0           # accepted steps above the tolerance (no rollback)
         #: the largest residual of the solved slopes after a car's last re-step, as a fraction
         #: of the estimate's scale (rounding for linear FMUs; the nonlinear magnet's remainder)
         self.max_loop_residual = 0.0
@@ -792,15 +898,6 @@ class LoopCoupled(Controlled):
         self._impulse = np.zeros(self.nm)   # the force impulse the guideway has missed
         self._impulse_h = 0.0               # the step it was missed over [s]
         self._carry = np.zeros(self.nm)
-
-    def release(self):
-        if self._saved is not None:
-            for inst, s in zip(self._saving, self._saved):
-                try:
-                    inst.free_state(s)
-                except Exception:       # a failed FMU may refuse; nothing is lost
-                    pass
-            self._saved = None
 
     def jacobians(self, k: int, h: float):
         """``(J, K, F)`` probed for car ``k`` at step ``h`` [s] (None where not probed yet):
@@ -927,9 +1024,9 @@ class LoopCoupled(Controlled):
         S = self.sys
         nm, nc = self.nm, self.nc
         insts = self._saving
-        start, start_a, start_y = self._save_start(insts)
-        F_pred = self.F + h * self.Fr
-        F0, Fr0 = self.F.copy(), self.Fr.copy()
+        self._save_start(insts)
+        F_pred = self.force + h * self.force_rate
+        F0, Fr0 = self.force.copy(), self.force_rate.copy()
         # the impulse the guideway missed so far, spread over at least the step it was missed
         # in (never a large force over a short step)
         self._carry = self._impulse / max(h, self._impulse_h)
@@ -943,8 +1040,8 @@ class LoopCoupled(Controlled):
         # residual of the slopes (voltage, gap) is weighted by the current error the voltage's
         # drives (h * h / (2 L_0)) and by h for the gap's
         s_res = np.concatenate([
-            (self._abs[:nm] + rtol * np.abs(self.cur - self.i0)).reshape(nc, 3),
-            (self._abs[2 * nm:] + rtol * np.abs(self.gap - self.z0)).reshape(nc, 3)], axis=1)
+            (self._abs[:nm] + rtol * np.abs(self.current - self.i0)).reshape(nc, 3),
+            (self._abs[2 * nm:] + rtol * np.abs(self.airgap - self.z0)).reshape(nc, 3)], axis=1)
         w_res = self._w_res
         w_res[:3] = 0.5 * h / self._L0
         y_gap, y_gapd = self._y_gap, self._y_gapd
@@ -964,7 +1061,7 @@ class LoopCoupled(Controlled):
             c0 = self._c[k]
             v0 = c0[k_v]
             vd0 = c0[k_vr] if vrate else np.zeros(3)
-            g0, gd0 = self.gap[sl].copy(), self.gapd[sl].copy()
+            g0, gd0 = self.airgap[sl].copy(), self.airgap_rate[sl].copy()
             cu = self._car_u[k]
             cu[self._ci_r], cu[self._ci_rd], cu[self._ci_v] = r_a[sl], rd_a[sl], v0
             cu[self._ci_acc], cu[self._ci_jerk] = acc[sl], jerk[sl]
@@ -1066,14 +1163,14 @@ class LoopCoupled(Controlled):
                 nm_err[1, sl] = h * np.abs(vd0 - c1k[k_vr]) / 6.0 * (0.5 * h / self._L0)
             # (without voltage rates the voltage's line is the secant between consistent
             # values: its shape error is the loop's, which the pilot bounds)
-        d_f = np.abs(self.F - F_pred)
-        scale = self._abs + rtol * np.abs(np.concatenate([self.cur, self.F, self.gap])
+        d_f = np.abs(self.force - F_pred)
+        scale = self._abs + rtol * np.abs(np.concatenate([self.current, self.force, self.airgap])
                                           - self._nom)
         ratio = np.concatenate([nm_err[1], d_f, nm_err[0]]) / scale
         err = float(ratio.max()) + resid
         self.last_ratio = ratio
         order = 3 if int(ratio.argmax()) < nm else 2
-        g = self.gap
+        g = self.airgap
         if not (g.min() > 0.0 and g.max() < 2.0 * self.z0) or not math.isfinite(err):
             err = math.inf
         if not self._rollback:
@@ -1087,12 +1184,12 @@ class LoopCoupled(Controlled):
             self._accept(insts, o, c1)
             # the impulse still missing: the Hermite cubic's integral of the forces over the
             # step minus that of the line the guideway was given (carry included)
-            got = 0.5 * h * (F0 + self.F) + h * h / 12.0 * (Fr0 - self.Fr)
+            got = 0.5 * h * (F0 + self.force) + h * h / 12.0 * (Fr0 - self.force_rate)
             given = h * (F0 + self._carry) + 0.5 * h * h * Fr0
             self._impulse = self._impulse + got - given
             self._impulse_h = h
             return StepReport(True, err_report, order)
-        self._roll_back(insts, start, start_a, start_y)
+        self._roll_back(insts)
         return StepReport(False, err_report, order)
 
     #: steps per shortest roughness wavelength at the train speed (the largest step)
@@ -1135,19 +1232,40 @@ DEFAULT_METHOD = "loop"
 DEFAULT_FIXED_METHOD = "gauss-seidel"
 
 
+def check_option(method: str, name: str, value) -> None:
+    """Raise :class:`~maglev.errors.ParameterError` naming option ``name`` of ``method`` if
+    ``value`` is out of :attr:`Master.OPTION_RANGES` (or not a number)."""
+    rng = Master.OPTION_RANGES.get(name)
+    if rng is None:
+        return
+    lo, hi, closed = rng
+    ok = (not isinstance(value, bool) and isinstance(value, (int, float))
+          and math.isfinite(value) and (value >= lo if closed else value > lo) and value <= hi)
+    if name == "max_iterations" and ok:
+        ok = float(value).is_integer()
+    if not ok:
+        low = "[" if closed else "("
+        high = "]" if math.isfinite(hi) else ")"
+        kind = "a whole number in" if name == "max_iterations" else "allowed"
+        raise ParameterError(f"the {method} method's option {name} = {value!r} is out of "
+                             f"range; {kind} {low}{lo:g}, {hi:g}{high}")
+
+
 def make_master(method: str, system, h: float | None = None, **kw) -> Master:
     """The master ``method`` (one of :data:`ALGORITHMS`) at step ``h`` (default: the method's).
 
-    ``kw``: ``rates``, ``progress`` and the method's own :attr:`Master.options`; an option
-    the method does not take is ignored with a warning (scipy's ``solve_ivp`` does the same).
+    ``kw``: the options every method takes (:attr:`Master.COMMON_OPTIONS`) and the method's
+    own (:attr:`Master.options`), each checked against :attr:`Master.OPTION_RANGES`; an option
+    the method does not take raises :class:`~maglev.errors.ParameterError` naming it and the
+    ones it takes.
     """
     check_choice("cosim.method", method, tuple(ALGORITHMS))
     cls = ALGORITHMS[method]
-    common = {"rates", "progress"}
-    extra = sorted(k for k in kw if k not in common and k not in cls.options)
+    extra = sorted(k for k in kw if k not in Master.COMMON_OPTIONS and k not in cls.options)
     if extra:
-        warnings.warn(f"the {method} method takes no option {', '.join(extra)}; ignored",
-                      stacklevel=2)
-        for k in extra:
-            kw.pop(k)
+        takes = ", ".join(sorted(cls.options)) or "none of its own"
+        raise ParameterError(f"the {method} method takes no option {extra[0]}; its options: "
+                             f"{takes} (and {', '.join(Master.COMMON_OPTIONS)})")
+    for name, value in kw.items():
+        check_option(method, name, value)
     return cls(system, h or cls.default_step, **kw)
