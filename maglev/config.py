@@ -19,6 +19,10 @@ The same keys serve every command (``reference``, ``run``, ``export-ssp``)::
                  tolerance, max_iterations, fmu_timeout_s
     [output]     sample_step_s
 
+The ``[study]`` table belongs to the ``study`` and ``criterion`` commands: its own key
+``seeds`` (:data:`STUDY_SCHEMA`, :func:`study_options`) beside its ``[study.NAME]`` tables
+(docs/studies.md); it is not part of a run's configuration.
+
 An unknown table or key, a value of the wrong type or out of range is refused with a
 one-line :class:`~maglev.errors.ConfigError` / :class:`~maglev.errors.ParameterError` naming it.
 """
@@ -97,6 +101,39 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "sample_step_s": (0.001, float, (1e-5, 0.1)),
     },
 }
+
+
+#: the roughness realisations a study or criterion runs by default, and the most allowed
+MAX_SEEDS = 1000
+#: the ``[study]`` table's own keys (its sub-tables are the ``[study.NAME]`` overrides):
+#: ``seeds``, the roughness seeds every case runs over when ``--seeds`` is not given (4: a
+#: finding is judged on the mean over realisations, not on one profile; 1: the configured
+#: ``roughness.seed`` alone)
+STUDY_SCHEMA: dict[str, tuple] = {
+    "seeds": (4, int, (1, MAX_SEEDS)),
+}
+
+
+def study_options(table: dict | None, *, where: str = "") -> dict:
+    """The ``[study]`` table's own keys with their defaults, checked; its sub-tables
+    (``[study.NAME]``, dicts) are left out, for the study command.
+
+    Raises
+    ------
+    ConfigError, ParameterError
+        A key that is neither in :data:`STUDY_SCHEMA` nor a table, or a value out of range
+        (``study.seeds = 0 is out of range; allowed [1, 1000]``).
+    """
+    out = {k: v[0] for k, v in STUDY_SCHEMA.items()}
+    for key, value in (table or {}).items():
+        if isinstance(value, dict):
+            continue
+        if key not in STUDY_SCHEMA:
+            raise ConfigError(f"unknown configuration key study.{key}{where}; valid keys of "
+                              f"[study]: {', '.join(STUDY_SCHEMA)}, or a [study.NAME] table")
+        _, typ, check = STUDY_SCHEMA[key]
+        out[key] = _coerce(f"study.{key}", value, typ, check)
+    return out
 
 
 def defaults() -> dict:

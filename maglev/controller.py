@@ -22,9 +22,10 @@ voltage_ref and in the noise ratio from 0 (voltage_ref = 3000 V, noise ratio 1e-
 (10 V, 1e-6: regulated bogie poles 2.7-3.4 Hz, near the LQR's softest limit). Two named
 presets on that scale:
 
-- ``"paper"`` (softness = 0.55, calibrated to the paper's findings, docs/model.md
-  "Calibration"): voltage_ref = 130 V, noise ratio 2.2e-5: regulated bogie poles 3.8-4.2 Hz,
-  observer poles 2.9-3.8 Hz: the soft loop that the paper's millimetre gaps imply.
+- ``"paper"`` (softness = 0.6, calibrated to the paper's findings on the mean over roughness
+  seeds 1-4, docs/model.md "Calibration"): voltage_ref = 98 V, noise ratio 1.6e-5: regulated
+  bogie poles 3.5-4.0 Hz, observer poles 3.1-3.4 Hz: the soft loop that the paper's
+  millimetre gaps imply.
 - ``"robust"`` (softness = 0): voltage_ref = 3000 V, noise ratio 1e-3: bogie poles near 10 Hz;
   follows the guideway closely, gaps of tenths of a millimetre.
 
@@ -47,10 +48,10 @@ from .parameters import VehicleParams
 from .vehicle import CarModel
 
 PRESETS = {
-    # name: (softness). "paper" is calibrated (docs/model.md, "Calibration"): at 0.55 the
-    # defaults give the paper's smallest DR for a 4 mm gap at 110 km/h (DR 2083 measured;
-    # 1.0, the softest, gave DR 3628)
-    "paper": 0.55,
+    # name: (softness). "paper" is calibrated (docs/model.md, "Calibration"): at 0.6, with the
+    # roughness knee 0.2 cycles/m, the mean over roughness seeds 1-4 gives the paper's smallest
+    # DR for a 4 mm gap at 110 km/h (DR 2133 log-interpolated) and its crossover (58 km/h)
+    "paper": 0.6,
     "robust": 0.0,
 }
 _VREF = (3000.0, 10.0)          # voltage_ref at softness 0 and 1 [V]

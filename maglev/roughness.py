@@ -8,7 +8,7 @@ rigid lead-in lies at x < 0). A magnet at ``x_j`` moving at speed ``V`` sees the
 Two sources of a profile (docs/model.md §5):
 
 * a synthetic profile drawn from a guideway irregularity PSD by the spectral representation
-  method (:func:`synthetic_profile`), default: the FRA shape held white above 0.18 cycles/m,
+  method (:func:`synthetic_profile`), default: the FRA shape held white above 0.2 cycles/m,
   wavelengths 1.25 m to 100 m, 1000 log-spaced frequencies, seed 1;
 * a measured profile read from a CSV file of ``x_m,z_m`` (:func:`profile_from_csv`).
 
@@ -63,13 +63,14 @@ FILE_DX_MIN_M = 1e-6
 FILE_Z_MAX_M = 1e9
 
 #: FRA PSD break frequencies [cycles/m] and the frequency above which "fra-white" is flat.
-#: FRA_WHITE_ABOVE is calibrated (docs/model.md, "Calibration"): 0.18 cycles/m (white below
-#: 5.6 m wavelength) is the least short-wave content that keeps the rigid-track gap flat over
-#: 20-120 km/h (max / min 1.47; 0.2 gave 1.65), which brings the roughness/deflection
-#: crossover as low as flatness allows; 0.12 (the earlier default) had more (higher gaps).
+#: FRA_WHITE_ABOVE is calibrated (docs/model.md, "Calibration") on the mean over roughness
+#: seeds 1-4: 0.2 cycles/m (white below 5 m wavelength) with the LQG softness 0.6 keeps the
+#: rigid-track gap flat over 20-120 km/h (max / min 1.17) and brings the roughness/deflection
+#: crossover to 58 km/h; 0.18 with softness 0.55 (the calibration on seed 1 alone) put it at
+#: 71 km/h on that mean.
 FRA_W1 = 0.0233
 FRA_W2 = 0.131
-FRA_WHITE_ABOVE = 0.18
+FRA_WHITE_ABOVE = 0.2
 
 #: Default band of a synthetic profile [m] (the spec's 1.25-100 m: the measured record's
 #: 1.25 m pitch to the longest wave that a 4.1 mm peak over a run's stretch leaves to the
@@ -115,8 +116,8 @@ def psd(W, shape: str = "fra-white") -> np.ndarray:
         S_{FRA}(W) = \\frac{W_2^2 (W^2 + W_1^2)}{W^4 (W^2 + W_2^2)}, \\qquad
         W_1 = 0.0233,\\; W_2 = 0.131 \\text{ cycles/m}
 
-    ``"fra-white"`` (default) is :math:`S_{FRA}(\\min(W, 0.18))`: held flat (white) above
-    W = FRA_WHITE_ABOVE = 0.18 cycles/m; ``"fra"`` is the plain shape. Only the shape matters
+    ``"fra-white"`` (default) is :math:`S_{FRA}(\\min(W, 0.2))`: held flat (white) above
+    W = FRA_WHITE_ABOVE = 0.2 cycles/m; ``"fra"`` is the plain shape. Only the shape matters
     because a profile is rescaled to a peak level.
 
     Parameters

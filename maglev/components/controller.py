@@ -112,7 +112,7 @@ class ControllerComponent(_LinearController):
              "LQG tuning preset: 'paper' (soft loop, section 8 of the paper) or 'robust'",
              tunable=True),
         param_port("softness", "Real", "", -1.0,
-             "Tuning between robust (0) and the softest (1; paper: 0.55), log-linear; "
+             "Tuning between robust (0) and the softest (1; paper: 0.6), log-linear; "
              "-1 = the preset's", tunable=True),
         param_port("gap_ref", "Real", "m", LQGWeights().gap_ref,
              "LQR weight: gap fluctuation that costs as much as voltage_ref", tunable=True),
