@@ -16,7 +16,8 @@ constants of the physics, e.g. ``--patch maglev.roughness.FRA_WHITE_ABOVE=0.2 --
 ``maglev`` and do not see the constants) on the workers, with the constants set for the case
 and restored after it. ``--quick`` runs fewer cases (rigid track at 20, 60 and 120 km/h, the
 DMF case at 40 km/h only) for a first look. ``--seeds N`` runs every case over the roughness
-seeds 1..N and judges the gap targets on the means (:mod:`orchestrator.calibration`);
+seeds 1..N (default ``[study] seeds``, 4) and judges the targets on the means
+(:mod:`orchestrator.calibration`);
 ``--engine reference`` runs the monolithic reference instead of the co-simulation (a
 candidate's constants are set for it the same way): about 25 s of 2 cores per candidate and
 seed, against 2-4 minutes of one core with the co-simulation (``--quick``: half). Not a test.
@@ -61,7 +62,8 @@ def main() -> int:
     ap.add_argument("--patch", action="append", default=[], metavar="maglev.MODULE.NAME=VALUE")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     ap.add_argument("--quick", action="store_true", help="fewer cases (a first look)")
-    ap.add_argument("--seeds", type=int, help="roughness seeds 1..N (the targets on the means)")
+    ap.add_argument("--seeds", type=int, help="roughness seeds 1..N (the targets on the means; "
+                    "default [study] seeds, 4)")
     ap.add_argument("--engine", choices=("cosim", "reference"), default="cosim")
     ap.add_argument("--workers", type=int, default=1)
     ap.add_argument("--scheduler")
@@ -71,6 +73,8 @@ def main() -> int:
     patch = _patch(args.patch)
     try:
         base, _ = study.load_config(None, args.set)
+        if args.seeds is None:          # the study's default: [study] seeds (4)
+            args.seeds = study.default_seeds(None, args.set)
         over = None
         if args.quick:
             t = study.S.STUDIES["calibrate"]
@@ -106,9 +110,11 @@ def main() -> int:
         rows = study.rows_of(cases, session.store)
     study.write_csv(out / "results.csv", rows)
     targets = calibration.evaluate(rows)
+    used = sorted({c["seed"] for c in cases})
     head = f"candidate {json.dumps(patch) if patch else 'the defaults'}" + \
         (f", --set {' '.join(args.set)}" if args.set else "") + \
-        (f", seeds 1-{args.seeds}" if args.seeds else "") + f", engine {args.engine}"
+        (f", seeds {min(used)}-{max(used)}" if len(used) > 1 else f", seed {used[0]}") + \
+        f", engine {args.engine}"
     text = "\n".join([head, "", *calibration.markdown(targets)])
     (out / "targets.md").write_text(text + "\n")
     print(text, flush=True)

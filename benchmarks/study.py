@@ -1,11 +1,13 @@
 """Cases per minute of ``python -m orchestrator study`` with 1 and 2 LocalCluster workers.
 
-    python benchmarks/study.py [NAME] [--workers 1 2] [--set KEY=VALUE ...]
+    python benchmarks/study.py [NAME] [--workers 1 2] [--seeds N] [--set KEY=VALUE ...]
 
 Runs study NAME (default ``continuity``: 15 baseline-sized cases, 40-120 km/h) into a fresh
 temporary folder for each worker count, and prints the command's own figure: cases computed
 per minute of the case loop (the cluster's start and the figures are not in it), and the
-whole command's wall time. Not a test: on a shared machine the figures move with the load.
+whole command's wall time. ``--seeds N`` is passed on (default: the study's, ``[study]
+seeds``, 4 realisations per case; ``--seeds 1`` for the figures measured before that default,
+docs/studies.md "Speed"). Not a test: on a shared machine the figures move with the load.
 """
 
 from __future__ import annotations
@@ -23,11 +25,13 @@ def main() -> int:
     ap.add_argument("name", nargs="?", default="continuity")
     ap.add_argument("--workers", type=int, nargs="+", default=[1, 2])
     ap.add_argument("--set", action="append", default=[])
+    ap.add_argument("--seeds", type=int, help="roughness seeds per case (default: the study's)")
     args = ap.parse_args()
     for n in args.workers:
         with tempfile.TemporaryDirectory() as out:
             cmd = [sys.executable, "-m", "orchestrator", "study", args.name, "--workers", str(n),
-                   "--out", out, "--no-progress", *sum((["--set", s] for s in args.set), [])]
+                   "--out", out, "--no-progress", *sum((["--set", s] for s in args.set), []),
+                   *(["--seeds", str(args.seeds)] if args.seeds else [])]
             t0 = time.perf_counter()
             p = subprocess.run(cmd, capture_output=True, text=True)
             wall = time.perf_counter() - t0

@@ -14,8 +14,11 @@ The ``paper`` controller preset and the default roughness are calibrated so that
    gap is above 4 mm at DR 1800 and within it at DR 2200 (``criterion`` solves it to 1 %);
 4. ``dmf``: the DMF is below 1.1 in every case (here: every case of the study with girders).
 
-With ``--seeds N`` the first three are judged on the mean over the N roughness seeds at each
-speed and DR, the DMF on every case.
+Over several roughness seeds (``--seeds N``; ``[study] seeds``, default 4) every target is
+judged on the mean over the seeds at each series, speed and DR (the DMF: the largest mean
+DMF of the cases), and the measured text gives the band of the judged number: the smallest
+and the largest of the same number on each seed alone, and on how many seeds alone the
+target is met.
 
 ``python benchmarks/calibrate.py`` measures them for the defaults or for a *candidate* (a set
 of module constants, ``--patch maglev.roughness.FRA_WHITE_ABOVE=0.2``) on the study machinery
@@ -68,8 +71,17 @@ def crossover(xd, gd, xr, gr):
     return None
 
 
-def evaluate(rows: list[dict]) -> list[dict]:
+def evaluate(rows: list[dict], bands: bool = True) -> list[dict]:
     """The four targets measured on the ``calibrate`` rows (``results.csv`` rows).
+
+    Parameters
+    ----------
+    rows : list of dict
+        The rows; with several seeds every target is judged on the means over them.
+    bands : bool
+        With several seeds, also judge each seed alone: ``band`` (the smallest and the
+        largest value on one seed, or None) and ``met_alone`` (on how many seeds alone the
+        target is met) are added, and the measured text says both.
 
     Returns
     -------
@@ -132,23 +144,39 @@ def evaluate(rows: list[dict]) -> list[dict]:
     else:
         out.append(dict(target="dr", paper="DR >= 2000", criterion="smallest DR in 1800-2200",
                         measured="not run", value=None, ok=None))
-    dm = [(float(r["dmf_max"]), r["series"], r["x"]) for r in rows
-          if r.get("study") == "calibrate" and r.get("status") == "ok"
-          and r.get("dmf_max") not in (None, "")]
+    per_case: dict = {}
+    for r in rows:
+        if r.get("study") == "calibrate" and r.get("status") == "ok" \
+                and r.get("dmf_max") not in (None, ""):
+            per_case.setdefault((r["series"], float(r["x"])), []).append(float(r["dmf_max"]))
+    dm = [(float(np.mean(v)), series, x) for (series, x), v in per_case.items()]
     if dm:
         top = max(dm)
         out.append(dict(target="dmf", paper="DMF < 1.1 in every case",
                         criterion=f"DMF < {DMF_LIMIT:g} in every case with girders",
-                        measured=f"max {top[0]:.3f} ({top[1]}, {top[2]} km/h) over {len(dm)} cases",
+                        measured=f"max {top[0]:.3f} ({top[1]}, {top[2]:g} km/h) over {len(dm)} cases",
                         value=top[0], ok=top[0] < DMF_LIMIT))
     else:
         out.append(dict(target="dmf", paper="DMF < 1.1", criterion="DMF < 1.1",
                         measured="not run", value=None, ok=None))
     n = n_seeds(rows)
-    if n > 1:
-        for t in out:
-            if t["target"] != "dmf" and t["ok"] is not None:
-                t["measured"] += f"; the mean over {n} roughness seeds"
+    if n > 1 and bands:
+        seeds = sorted({str(r.get("seed")) for r in rows if r.get("study") == "calibrate"})
+        alone = [evaluate([r for r in rows if str(r.get("seed")) == sd], bands=False)
+                 for sd in seeds]
+        for i, t in enumerate(out):
+            if t["ok"] is None:
+                continue
+            vals = [a[i]["value"] for a in alone if a[i]["value"] is not None]
+            met = sum(bool(a[i]["ok"]) for a in alone)
+            fmt = "{:.3f}" if t["target"] == "dmf" else ("{:.0f}" if t["target"] in
+                                                        ("crossover", "dr") else "{:.2f}")
+            band = (f", on each seed alone {fmt.format(min(vals))}-{fmt.format(max(vals))}"
+                    if vals else "")
+            t["measured"] += (f"; the mean over {n} roughness seeds{band}, met on {met} of "
+                              f"{n} seeds alone")
+            t["band"] = (min(vals), max(vals)) if vals else None
+            t["met_alone"] = met
     return out
 
 

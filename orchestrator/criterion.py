@@ -2,10 +2,10 @@
 within a limit at a speed (the paper's design criterion, section 4.3: +-4 mm at 110 km/h).
 
 The max air-gap fluctuation on the girders falls as the girder stiffens, so the criterion is
-the root of ``g(DR) - limit`` with ``g`` the max gap (with ``--seeds N``: its mean, or its
-``--quantile Q``, over the roughness seeds 1..N). :func:`solve` brackets it (from
-``[--dr-min, --dr-max]``, widened by factors of 2 within the configuration's range
-[100, 20000]) and closes the bracket with Brent's method on log DR (scipy's ``brentq``) until
+the root of ``g(DR) - limit`` with ``g`` the max gap (its mean, or its ``--quantile Q``, over
+``--seeds N`` roughness seeds from ``roughness.seed``; default ``[study] seeds``, 4).
+:func:`solve` brackets it (from ``[--dr-min, --dr-max]``, widened by factors of 2 within the
+configuration's range [100, 20000]) and closes the bracket with Brent's method on log DR (scipy's ``brentq``) until
 its ends are within 1 % of each other; the answer is the bracket's upper end, a DR that was
 run and keeps the gap within the limit. Every probe is one run per seed on the Dask cluster
 of :class:`orchestrator.study.Session`, stored like a study's cases (a rerun reuses them).
@@ -127,7 +127,8 @@ def cmd_criterion(args) -> int:
     from maglev.errors import Interrupted, OutputError
     from maglev.report import atomic_write, check_output_dir, json_default
 
-    from .study import WorkersLost, case_key, load_config, quiet_close, session_of
+    from .study import (WorkersLost, case_key, default_seeds, load_config, quiet_close,
+                        seed_list, session_of)
 
     if not (0 < args.max_gap_mm <= 100):
         raise ConfigError(f"--max-gap-mm = {args.max_gap_mm:g} mm is out of range; allowed (0, 100] mm")
@@ -144,7 +145,8 @@ def cmd_criterion(args) -> int:
     base, _ = load_config(args.config, args.set)
     base = mconfig.merge(base, {"train": {"speed_kmh": args.speed_kmh},
                                 "guideway": {"rigid": False}})
-    seeds = [base["roughness"]["seed"]] if args.seeds is None else list(range(1, args.seeds + 1))
+    seeds = seed_list(base, args.seeds if args.seeds is not None
+                      else default_seeds(args.config, args.set))
     out = check_output_dir(args.out)             # before the cluster starts or a probe runs
     session = session_of(args, out, need_fmus=True)
     failures = []
@@ -247,7 +249,8 @@ def add_parser(sub) -> None:
     p.add_argument("config", nargs="?", help="TOML configuration (default: the paper's baseline)")
     p.add_argument("--max-gap-mm", type=float, required=True, help="the gap limit [mm]")
     p.add_argument("--speed-kmh", type=float, required=True, help="the speed [km/h]")
-    p.add_argument("--seeds", type=int, help="roughness seeds 1..N (default: the configured seed)")
+    p.add_argument("--seeds", type=int, help="N roughness seeds from roughness.seed (default "
+                   "[study] seeds, 4; 1: the configured profile)")
     p.add_argument("--quantile", type=float, help="judge the Q quantile over the seeds (default: the mean)")
     p.add_argument("--dr-min", type=float, default=1000.0, help="start of the DR bracket (default 1000)")
     p.add_argument("--dr-max", type=float, default=3000.0, help="end of the DR bracket (default 3000)")

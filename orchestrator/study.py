@@ -95,19 +95,62 @@ def case_key(cfg: dict, engine: str, version: str) -> str:
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
+def _split_sets(sets) -> tuple[list, list]:
+    """``--set`` items of the run configuration and those of the ``[study]`` table
+    (``study.seeds=N``)."""
+    own = [s for s in sets or () if s.strip().startswith("study.")]
+    return [s for s in sets or () if s not in own], own
+
+
+def _study_table(path) -> dict:
+    if path is None:
+        return {}
+    p = Path(path)
+    t = mconfig.read_toml(p).get("study", {})
+    if not isinstance(t, dict):
+        raise ConfigError(f"[study] in {p.name} must be a table: seeds and [study.NAME] tables")
+    return t
+
+
 def load_config(path, sets) -> tuple[dict, dict]:
     """The base configuration (defaults, CONFIG file, ``--set``) and the ``[study.NAME]``
     override tables of the file, as :func:`maglev.config.load` resolves it but for the
-    ``[study]`` table, which is this command's."""
+    ``[study]`` table, which is this command's (its own keys: :func:`default_seeds`)."""
+    sets, own = _split_sets(sets)
     if path is None:
+        default_seeds(None, own)            # a bad --set study.KEY is refused here too
         return mconfig.load(None, sets), {}
     mconfig.check_config_path(path)
-    p = Path(path)
-    over = mconfig.read_toml(p).get("study", {})
-    if not isinstance(over, dict):
-        raise ConfigError(f"[study] in {p.name} must be a table of [study.NAME] tables")
-    cfg = mconfig.load(p, sets, own_tables=("study",))
+    table = _study_table(path)
+    default_seeds(path, own)
+    over = {k: v for k, v in table.items() if isinstance(v, dict)}
+    cfg = mconfig.load(Path(path), sets, own_tables=("study",))
     return cfg, over
+
+
+def default_seeds(path, sets) -> int:
+    """The number of roughness seeds when ``--seeds`` is not given: ``[study] seeds`` of the
+    CONFIG file, then ``--set study.seeds=N`` (:data:`maglev.config.STUDY_SCHEMA`, default 4,
+    allowed 1..1000; one line naming the key otherwise)."""
+    _, own = _split_sets(sets)
+    where = f" in {Path(path).name}" if path is not None else ""
+    opts = mconfig.study_options(_study_table(path), where=where)
+    over = mconfig.parse_set(own).get("study", {})
+    if over:
+        opts = mconfig.study_options({**opts, **over}, where=" (--set)")
+    return opts["seeds"]
+
+
+def seed_list(base: dict, seeds: int | None) -> list[int]:
+    """The roughness seeds of ``seeds`` realisations: ``roughness.seed`` and the next
+    ``seeds - 1`` (None or 1: the configured profile alone)."""
+    first = base["roughness"]["seed"]
+    n = 1 if seeds is None else seeds
+    top = mconfig.SCHEMA["roughness"]["seed"][2][1]
+    if first + n - 1 > top:
+        raise ConfigError(f"--seeds {n} from roughness.seed = {first} reaches seed "
+                          f"{first + n - 1}; allowed seeds up to {top}")
+    return list(range(first, first + n))
 
 
 def plan(name: str, base: dict, overrides: dict | None = None, seeds: int | None = None,
@@ -115,7 +158,8 @@ def plan(name: str, base: dict, overrides: dict | None = None, seeds: int | None
     """The cases of study ``name`` on the base configuration ``base``.
 
     Returns a list of dicts ``{key, study, series, x, seed, engine, config, timeseries}``, one
-    per study, series, x value and seed (``seeds`` N: roughness seeds 1..N; None: the base
+    per study, series, x value and seed (``seeds`` N: the roughness seeds
+    ``roughness.seed`` .. ``roughness.seed + N - 1``, :func:`seed_list`; None or 1: the base
     configuration's seed). The same configuration in two studies has the same key and runs
     once; so does a case without roughness (``roughness.level = "none"``) over the seeds.
     """
@@ -123,7 +167,7 @@ def plan(name: str, base: dict, overrides: dict | None = None, seeds: int | None
     out = []
     for sname, t in S.resolve(name, overrides):
         eng = engine or t.get("engine", "cosim")
-        seed_list = [base["roughness"]["seed"]] if seeds is None else list(range(1, seeds + 1))
+        seeds_of = seed_list(base, seeds)
         try:
             scfg = mconfig.merge(base, S.nested(t["set"]), where=f" (study {sname})")
             for s in t["series"]:
@@ -132,11 +176,11 @@ def plan(name: str, base: dict, overrides: dict | None = None, seeds: int | None
                 # a series may have its own x values (the calibrate study: few speeds per series)
                 for x in s.get("x_values", t["x_values"]):
                     c2 = mconfig.merge(c1, S.nested({t["x_key"]: x}), where=f" (study.{sname}.x_values)")
-                    for seed in seed_list:
+                    for seed in seeds_of:
                         cfg = mconfig.merge(c2, {"roughness": {"seed": seed}})
                         # without roughness the seed changes nothing: one run stands for all
                         kcfg = cfg if cfg["roughness"]["level"] != "none" else \
-                            mconfig.merge(c2, {"roughness": {"seed": seed_list[0]}})
+                            mconfig.merge(c2, {"roughness": {"seed": seeds_of[0]}})
                         out.append({"key": case_key(kcfg, eng, version), "study": sname,
                                     "series": s["label"], "x": x, "seed": seed, "engine": eng,
                                     "config": cfg, "timeseries": list(t.get("timeseries", []))})
@@ -862,7 +906,8 @@ def cmd_study(args) -> int:
 
     _check_args(args)
     base, over = load_config(args.config, args.set)
-    cases = plan(args.name, base, over, seeds=args.seeds, engine=args.engine)
+    seeds = args.seeds if args.seeds is not None else default_seeds(args.config, args.set)
+    cases = plan(args.name, base, over, seeds=seeds, engine=args.engine)
     tables = dict(S.resolve(args.name, over))
     out = check_output_dir(args.out if args.out is not None else f"results/study/{args.name}")
     progress = (not args.no_progress) and sys.stderr.isatty()
@@ -907,7 +952,7 @@ def cmd_study(args) -> int:
             if checks:
                 write_csv(out / "check.csv", checks)
             paths = write_outputs(out, args.name, cases, rows, agg, session.store, checks=checks,
-                                  seeds=args.seeds, tables=tables)
+                                  seeds=seeds, tables=tables)
         except OutputError as e:        # a full disk: the cases stay, the summary files do not
             print(f"error: {e}; {session.on_disk(cases)} cases are on disk in {out}; rerun the "
                   f"same command to write the tables and figures", file=sys.stderr)
@@ -943,7 +988,8 @@ def add_parser(sub) -> None:
     p.add_argument("name", metavar="NAME", help=f"one of {', '.join(S.names())}")
     p.add_argument("config", nargs="?", help="TOML configuration (default: the paper's baseline)")
     add_cluster_args(p)
-    p.add_argument("--seeds", type=int, help="run every case over the roughness seeds 1..N")
+    p.add_argument("--seeds", type=int, help="run every case over N roughness seeds from "
+                   "roughness.seed (default [study] seeds, 4; 1: the configured profile)")
     p.add_argument("--engine", choices=S.ENGINES, help="cosim (default) or reference")
     p.add_argument("--check", type=int, default=0, metavar="K",
                    help="rerun K cases with the reference and report their co-simulation error")

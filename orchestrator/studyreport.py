@@ -8,7 +8,10 @@ their 2.5-97.5 percentiles. Fig. 12 plots the bogie energy terms of paper Eq. 15
 
 Each finding is judged on measured numbers only; a finding whose study was not run is "not
 measured". The thresholds that decide "reproduced" are stated beside each finding (they are
-the targets of the calibration in issue 10 where it gives one).
+the targets of the calibration in issue 10 where it gives one). Over several roughness seeds
+(``[study] seeds``, default 4) a finding is judged on the mean over the seeds at each study,
+series and x, and each figure it quotes has its band beside it: ``[lo-hi]``, the smallest and
+the largest of the same figure computed on each seed alone.
 """
 
 from __future__ import annotations
@@ -274,11 +277,95 @@ def _spread_reason(data: dict, rows: list[dict], study: str) -> str:
     return text + "; docs/model.md §8.2 has the causes measured"
 
 
+def _seed_aggs(rows: list[dict]) -> dict:
+    """{seed: an aggregate of that seed's ok rows alone} (the shape of ``aggregate.csv``: mean
+    and band are the one value), for the bands of the findings; empty with fewer than two
+    seeds."""
+    by: dict = {}
+    for r in rows or ():
+        if r.get("status") != "ok":
+            continue
+        for m in ("airgap_max_mm", "dmf_max"):
+            v = r.get(m)
+            if v in (None, ""):
+                continue
+            by.setdefault(str(r.get("seed")), []).append(
+                {"study": r["study"], "series": r["series"], "x": r["x"], "metric": m,
+                 "mean": float(v), "band_lo": float(v), "band_hi": float(v), "n": 1, "n_ok": 1})
+    return by if len(by) > 1 else {}
+
+
+class _Band:
+    """A finding's figures on the mean over the seeds (judged) and, beside each, its band:
+    the smallest and the largest of the same figure computed on each seed alone (min-max).
+
+    ``fn`` maps an aggregate (``aggregate.csv`` rows) to the figure, or None where that
+    aggregate does not give it (a series missing, no crossing)."""
+
+    def __init__(self, agg: list[dict], rows: list[dict]):
+        self.agg = agg
+        self.seeds = _seed_aggs(rows)
+
+    @staticmethod
+    def _eval(fn, agg):
+        try:
+            v = fn(agg)
+        except (KeyError, TypeError, ValueError, IndexError, ZeroDivisionError):
+            return None
+        return None if v is None or not np.isfinite(v) else float(v)
+
+    def band(self, fn):
+        """(min, max, seeds that give the figure, seeds) over the seeds, or None (one seed)."""
+        if not self.seeds:
+            return None
+        vals = [v for v in (self._eval(fn, a) for a in self.seeds.values()) if v is not None]
+        if not vals:
+            return None
+        return min(vals), max(vals), len(vals), len(self.seeds)
+
+    def text(self, fn, f="{:.2f}", scale=1.0) -> str:
+        """The figure on the mean, then ``[lo-hi]`` over the seeds (``k of N seeds`` when
+        some seeds do not give it)."""
+        v = self._eval(fn, self.agg)
+        out = "n/a" if v is None else f.format(scale * v)
+        b = self.band(fn)
+        if b is not None:
+            lo, hi, k, n = b
+            out += f" [{f.format(scale * lo)}-{f.format(scale * hi)}" + \
+                ("" if k == n else f"; {k} of {n} seeds") + "]"
+        return out
+
+    def count(self, pred) -> str:
+        """How many seeds alone satisfy ``pred(agg)`` (True/False), as text; "" with one seed."""
+        if not self.seeds:
+            return ""
+        k = sum(bool(self._eval(lambda a: float(bool(pred(a))), a)) for a in self.seeds.values())
+        return f" (the criterion holds on {k} of {len(self.seeds)} seeds alone)"
+
+
+def _curve(agg, study, series, metric="airgap_max_mm"):
+    """(x, value) of one series, or KeyError."""
+    d = _series(agg, study, metric)[series]
+    return d[0], d[1]
+
+
+def _dmf_top(agg):
+    """The largest mean DMF over the study groups (study, series, x), or None."""
+    v = [r["mean"] for r in agg if r["metric"] == "dmf_max" and r["mean"] is not None]
+    return max(v) if v else None
+
+
 def findings(agg: list[dict], rows: list[dict], energy: np.ndarray | None) -> list[dict]:
     """The findings of the paper (docs/model.md §8), each with the measured numbers and
-    ``status`` "reproduced", "not reproduced" or "not measured", and the reason."""
+    ``status`` "reproduced", "not reproduced" or "not measured", and the reason.
+
+    Every finding is judged on ``agg`` (with several roughness seeds: the mean over them at
+    each study, series and x); with several seeds in ``rows`` each figure quoted is followed
+    by its band ``[lo-hi]``: the smallest and the largest of the same figure computed on each
+    seed alone (:class:`_Band`)."""
     out = []
     solved: dict = {}        # girder-only DMFs, asked for by findings 4 and 8
+    B = _Band(agg, rows)
 
     def add(statement, paper, measured, ok, criterion, reason=WHY):
         status = "not measured" if ok is None else ("reproduced" if ok else "not reproduced")
@@ -294,8 +381,13 @@ def findings(agg: list[dict], rows: list[dict], energy: np.ndarray | None) -> li
     if rough is not None:
         x, g = rough[0], rough[1]
         ratio = float(g.max() / g.min())
+
+        def rc(a):
+            return _curve(a, sp, "roughness only")[1]
         add("On rigid rough track the gap does not depend on speed (Fig. 6)", "flat",
-            f"{g.min():.2f}-{g.max():.2f} mm over {x.min():g}-{x.max():g} km/h, max/min {ratio:.2f}",
+            f"{B.text(lambda a: rc(a).min())} to {B.text(lambda a: rc(a).max())} mm over "
+            f"{x.min():g}-{x.max():g} km/h, max/min {B.text(lambda a: rc(a).max() / rc(a).min())}"
+            + B.count(lambda a: rc(a).max() / rc(a).min() <= 1.5),
             ratio <= 1.5, "max / min <= 1.5")
     else:
         add("On rigid rough track the gap does not depend on speed (Fig. 6)", "flat", "study speed not run",
@@ -304,10 +396,18 @@ def findings(agg: list[dict], rows: list[dict], energy: np.ndarray | None) -> li
     if rough is not None and defl is not None:
         x = rough[0]
         xc = _crossing(x, defl[1], rough[1])
+
+        def cross(a):
+            xr, r = _curve(a, sp, "roughness only")
+            xd, d = _curve(a, sp, "deflection only")
+            if len(xr) != len(xd) or np.any(xr != xd):
+                return None
+            return _crossing(xr, d, r)
         add("Roughness dominates below about 60 km/h, girder deflection above (Figs. 6, 7a)",
             "crossover ~60 km/h",
             "deflection only overtakes roughness only at "
-            + (f"{xc:.0f} km/h" if xc is not None else "no speed of the study")
+            + (f"{B.text(cross, '{:.0f}')} km/h" if xc is not None else "no speed of the study")
+            + B.count(lambda a: cross(a) is not None and 50 <= cross(a) <= 70)
             + " (" + ", ".join(f"{v:g}: {a:.2f}/{b:.2f}" for v, a, b in zip(x, defl[1], rough[1]))
             + " mm deflection/roughness)",
             xc is not None and 50 <= xc <= 70, "crossover in 50-70 km/h")
@@ -317,26 +417,39 @@ def findings(agg: list[dict], rows: list[dict], energy: np.ndarray | None) -> li
     # 1c linear growth
     if both is not None and len(both[0]) >= 3:
         x, g = both[0], both[1]
-        p = np.polyfit(x, g, 1)
-        r2 = 1 - np.sum((g - np.polyval(p, x)) ** 2) / np.sum((g - g.mean()) ** 2)
+
+        def fit(a):
+            xa, ga = _curve(a, sp, "deflection and roughness")
+            p = np.polyfit(xa, ga, 1)
+            return p[0], 1 - np.sum((ga - np.polyval(p, xa)) ** 2) / np.sum((ga - ga.mean()) ** 2)
+        slope, r2 = fit(agg)
+        ends = lambda i: (lambda a: _curve(a, sp, "deflection and roughness")[1][i])  # noqa: E731
         add("Gap fluctuation grows about linearly with speed (Fig. 6)", "yes",
-            f"{g[0]:.2f} mm ({x[0]:g} km/h) to {g[-1]:.2f} mm ({x[-1]:g} km/h); linear fit "
-            f"slope {1e3 * p[0]:.1f} um per km/h, R^2 {r2:.3f}",
-            bool(p[0] > 0 and r2 >= 0.9), "slope > 0 and R^2 >= 0.9")
+            f"{B.text(ends(0))} mm ({x[0]:g} km/h) to {B.text(ends(-1))} mm ({x[-1]:g} km/h); "
+            f"linear fit slope {B.text(lambda a: fit(a)[0], '{:.1f}', 1e3)} um per km/h, "
+            f"R^2 {B.text(lambda a: fit(a)[1], '{:.3f}')}"
+            + B.count(lambda a: fit(a)[0] > 0 and fit(a)[1] >= 0.9),
+            bool(slope > 0 and r2 >= 0.9), "slope > 0 and R^2 >= 0.9")
     else:
         add("Gap fluctuation grows about linearly with speed (Fig. 6)", "yes",
             "study speed not run" if both is None else "fewer than 3 speeds",
             None, "slope > 0 and R^2 >= 0.9")
     # 2 roughness amplitude
-    lv = [_mean(agg, "roughness", f, "airgap_max_mm") for f in
-          ("fair (2.1 mm)", "normal (4.1 mm)", "poor (6.1 mm)")]
+    levels = ("fair (2.1 mm)", "normal (4.1 mm)", "poor (6.1 mm)")
+    lv = [_mean(agg, "roughness", f, "airgap_max_mm") for f in levels]
     if all(v is not None for v in lv):
-        x = lv[0][0]
-        mono = bool(np.all(lv[0][1] < lv[1][1]) and np.all(lv[1][1] < lv[2][1]))
-        ratio = lv[2][1] / lv[0][1]
+        def mono_of(a):
+            c = [_curve(a, "roughness", f)[1] for f in levels]
+            return bool(np.all(c[0] < c[1]) and np.all(c[1] < c[2]))
+
+        def ratio_of(a, pick):
+            c = [_curve(a, "roughness", f)[1] for f in (levels[0], levels[2])]
+            return pick(c[1] / c[0])
+        mono = mono_of(agg)
         add("Gap fluctuation scales with roughness amplitude (Fig. 7a)",
-            "grows with the level", f"fair < normal < poor at every speed: {'yes' if mono else 'no'};"
-            f" poor / fair {ratio.min():.2f}-{ratio.max():.2f} (amplitudes 6.1 / 2.1 = 2.90)",
+            "grows with the level", f"fair < normal < poor at every speed: {'yes' if mono else 'no'}"
+            + B.count(mono_of) + f"; poor / fair {B.text(lambda a: ratio_of(a, np.min))} to "
+            f"{B.text(lambda a: ratio_of(a, np.max))} (amplitudes 6.1 / 2.1 = 2.90)",
             mono, "fair < normal < poor at every speed")
     else:
         add("Gap fluctuation scales with roughness amplitude (Fig. 7a)", "grows with the level",
@@ -346,7 +459,9 @@ def findings(agg: list[dict], rows: list[dict], energy: np.ndarray | None) -> li
     if has_dr:
         dr, text = dr_for_limit(agg)
         add("With the +-4 mm limit at 110 km/h, DR >= 2000 (Fig. 8)", "DR 2000",
-            (f"DR {dr:.0f} " if dr is not None else "no DR ") + f"({text})",
+            (f"DR {B.text(lambda a: dr_for_limit(a)[0], '{:.0f}')} " if dr is not None
+             else "no DR ") + f"({text})"
+            + B.count(lambda a: dr_for_limit(a)[0] is not None and 1800 <= dr_for_limit(a)[0] <= 2200),
             dr is not None and 1800 <= dr <= 2200, "smallest DR in 1800-2200 "
             "(`criterion` solves it to 1 %)")
     else:
@@ -371,10 +486,19 @@ def findings(agg: list[dict], rows: list[dict], energy: np.ndarray | None) -> li
                 reason += ("; " if reason else "") + "DMF: " + _dmf_reason(study_rows, solved)
             if spread_d is not None and spread_d > lim:
                 reason += ("; " if reason else "") + f"the DMF spread {100 * spread_d:.1f} %: {UNEXPLAINED}"
+
+            def spread_of(a, metric, study=study):
+                return _spread(_series(a, study, metric))[0]
+
+            def dmax_of(a, study=study):
+                return max(float(v[1].max()) for v in _series(a, study, "dmf_max").values())
             add(f"{name} ({fig})", paper,
-                f"largest spread over the series at one speed: gap {100 * spread_g:.1f} % "
-                f"({where_g}), DMF {_fmt(None if spread_d is None else 100 * spread_d, '{:.1f}')} % "
-                f"({where_d}); DMF max {_fmt(dmax, '{:.3f}')}", ok,
+                f"largest spread over the series at one speed: gap "
+                f"{B.text(lambda a: spread_of(a, 'airgap_max_mm'), '{:.1f}', 100)} % "
+                f"({where_g}), DMF "
+                + (B.text(lambda a: spread_of(a, 'dmf_max'), '{:.1f}', 100) if d else "n/a")
+                + f" % ({where_d}); DMF max "
+                + (B.text(dmax_of, '{:.3f}') if d else "n/a"), ok,
                 f"spread (max - min) / mean <= {100 * lim:g} % at every speed"
                 + (", DMF < 1.1" if study == "span-length" else ""), reason=reason or UNEXPLAINED)
         else:
@@ -382,14 +506,20 @@ def findings(agg: list[dict], rows: list[dict], energy: np.ndarray | None) -> li
                 f"spread <= {100 * lim:g} %")
     # 5 continuity
     c = {k: v for k, v in _series(agg, "continuity", "airgap_max_mm").items()}
+    kinds = ("simple", "2-span continuous", "3-span continuous")
     if len(c) == 3:
-        s1, s2, s3 = (c[k] for k in ("simple", "2-span continuous", "3-span continuous"))
+        s1, s2, s3 = (c[k] for k in kinds)
         i = int(np.argmax(s1[0]))
         ok = bool(s3[1][i] < s2[1][i] < s1[1][i])
+
+        def at_top(kind):
+            return lambda a: _curve(a, "continuity", kind)[1][i]
         add("Continuous girders lower the gap at high speed, 3 spans lowest (Fig. 10)",
             "simple > 2-span > 3-span",
-            f"at {s1[0][i]:g} km/h: simple {s1[1][i]:.2f}, 2-span {s2[1][i]:.2f}, "
-            f"3-span {s3[1][i]:.2f} mm", ok, "simple > 2-span > 3-span at the highest speed")
+            f"at {s1[0][i]:g} km/h: simple {B.text(at_top(kinds[0]))}, 2-span "
+            f"{B.text(at_top(kinds[1]))}, 3-span {B.text(at_top(kinds[2]))} mm"
+            + B.count(lambda a: at_top(kinds[2])(a) < at_top(kinds[1])(a) < at_top(kinds[0])(a)),
+            ok, "simple > 2-span > 3-span at the highest speed")
     else:
         add("Continuous girders lower the gap at high speed, 3 spans lowest (Fig. 10)",
             "simple > 2-span > 3-span", "study continuity not run", None,
@@ -408,15 +538,15 @@ def findings(agg: list[dict], rows: list[dict], energy: np.ndarray | None) -> li
     else:
         add("Bogie energy balances; the cabin input is absorbed by the secondary suspension "
             "(Fig. 12)", "balances", "study energy not run", None, "residual < 1e-6")
-    # 8 DMF everywhere
+    # 8 DMF everywhere: judged on the mean over the seeds of each case (study, series, x)
     dmr = list({r["key"]: r for r in rows if r.get("status") == "ok" and
                 r.get("dmf_max") not in (None, "")}.values())
-    dm = [float(r["dmf_max"]) for r in dmr]
-    if dm:
-        top = sorted(dmr, key=lambda r: -float(r["dmf_max"]))
-        above = [r for r in top if float(r["dmf_max"]) >= 1.1]
+    top_mean = _dmf_top(agg)
+    if top_mean is not None:
+        groups = [r for r in agg if r["metric"] == "dmf_max" and r["mean"] is not None]
+        above = sorted((r for r in groups if r["mean"] >= 1.1), key=lambda r: -r["mean"])
         where = "; >= 1.1 in " + ", ".join(
-            f"{r['study']} / {r['series']} / {r['x']} km/h ({float(r['dmf_max']):.3f})"
+            f"{r['study']} / {r['series']} / {r['x']} km/h ({r['mean']:.3f})"
             for r in above[:6]) + (f" and {len(above) - 6} more" if len(above) > 6 else "") \
             if above else ""
         hump = ""
@@ -426,9 +556,10 @@ def findings(agg: list[dict], rows: list[dict], energy: np.ndarray | None) -> li
                 hump = "; baseline DMF against speed " + ", ".join(
                     f"{x:g}: {v:.3f}" for x, v in zip(dd[0], dd[1]))
         add("DMF stays below 1.1 in every case, with a small hump near 51 km/h",
-            "< 1.1", f"DMF max over {len(dm)} cases {max(dm):.3f}{where}{hump}", max(dm) < 1.1,
+            "< 1.1", f"DMF max over {len(groups)} cases {B.text(_dmf_top, '{:.3f}')}"
+            + B.count(lambda a: _dmf_top(a) < 1.1) + f"{where}{hump}", top_mean < 1.1,
             "DMF < 1.1 in every ok case (the hump is shown, not judged: the speed grid is coarse)",
-            reason=_dmf_reason(dmr, solved) if max(dm) >= 1.1 else UNEXPLAINED)
+            reason=_dmf_reason(dmr, solved) if top_mean >= 1.1 else UNEXPLAINED)
     else:
         add("DMF stays below 1.1 in every case, with a small hump near 51 km/h", "< 1.1",
             "no case with a DMF", None, "DMF < 1.1")
@@ -448,10 +579,15 @@ def write_report(path: Path, name: str, rows, agg, found, figures, checks, seeds
              f"{len(rows)} cases ({n_ok} ok, "
              + (f"{n_contact} ended in contact, " if n_contact else "")
              + f"{len(rows) - n_ok - n_contact} failed)"
-             + (f", {seeds} roughness seeds each (mean and 95 % band)" if seeds else "")
+             + (f", {seeds} roughness seeds each" if seeds and seeds > 1 else "")
              + ". Each case is one co-simulation at the defaults of `python -m orchestrator run`"
              " (or the monolithic reference where the study says so); every number below is "
-             "measured from `results.csv` / `aggregate.csv` in this folder.", "",
+             "measured from `results.csv` / `aggregate.csv` in this folder."
+             + (" Every finding is judged on the mean over the roughness seeds (at each study, "
+                "series and x); `[lo-hi]` after a figure is its band: the smallest and the "
+                "largest of the same figure computed on each seed alone (min-max over the "
+                "seeds). The tables give each mean with its 95 % band (2.5-97.5 percentiles "
+                "of the seeds)." if seeds and seeds > 1 else ""), "",
              "## Findings of the paper (section 4)", "",
              "| finding | paper | measured | criterion | status |", "|---|---|---|---|---|"]
     for f in found:

@@ -90,6 +90,27 @@ def test_targets_on_the_mean_over_seeds():
     one = {r["target"]: r for r in calibration.evaluate([r for r in rows if r["seed"] == 1])}
     assert one["crossover"]["ok"] is False
     assert "roughness seeds" not in one["flat"]["measured"]
+    # the band: seed 1 alone has no crossover, seed 2 crosses its 1.2 mm at 40 km/h (the
+    # deflection gap 1.0 there is below it, 2.0 at 60 above: 40 + 20 * 0.2 / 1.0 = 44 km/h)
+    assert t["crossover"]["band"] == pytest.approx((44.0, 44.0), rel=1e-12)
+    assert t["crossover"]["met_alone"] == 0
+    assert "on each seed alone 44-44, met on 0 of 2 seeds alone" in t["crossover"]["measured"]
+    # DR: seed 1 4.3 / 3.9 -> 4 mm at 3/4 of the log step, seed 2 4.1 / 3.7 at 1/4
+    lo, hi = (math.exp(math.log(1800) + u * math.log(2200 / 1800)) for u in (0.25, 0.75))
+    assert t["dr"]["band"] == pytest.approx((lo, hi), rel=1e-9) and t["dr"]["met_alone"] == 2
+
+
+def test_dmf_target_on_the_mean_over_seeds():
+    """The DMF of DR 3000 at 40 km/h is 1.08 on seed 1 and 1.11 on seed 2: the mean 1.095
+    meets the target, with the band 1.080-1.110 and one seed of two meeting it alone."""
+    rows = [dict(_row("DR 3000", 40, 3.0, dmf), seed=seed)
+            for seed, dmf in ((1, 1.08), (2, 1.11))]
+    rows += [dict(_row("DR 3000", 60, 3.0, 1.05), seed=seed) for seed in (1, 2)]
+    t = {r["target"]: r for r in calibration.evaluate(rows)}["dmf"]
+    assert t["value"] == pytest.approx(1.095, rel=1e-12) and t["ok"] is True
+    assert t["band"] == pytest.approx((1.08, 1.11), rel=1e-12) and t["met_alone"] == 1
+    assert "max 1.095 (DR 3000, 40 km/h) over 2 cases" in t["measured"]
+    assert "on each seed alone 1.080-1.110, met on 1 of 2 seeds alone" in t["measured"]
 
 
 def test_crossover_edges():

@@ -199,6 +199,8 @@ def test_ctrl_c_during_a_hung_call_stops_and_keeps_the_samples(fmus, crashing_fm
 
 
 STUDY = """
+[study]
+seeds = 1                # these tests check the machinery on one roughness profile
 [train]
 cars = 1
 [guideway]

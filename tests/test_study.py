@@ -23,6 +23,8 @@ from orchestrator.criterion import solve
 from orchestrator.study import case_key, plan, project_version
 
 SHORT = """
+[study]
+seeds = 1                # these tests check the machinery on one roughness profile
 [train]
 cars = 1
 [guideway]
@@ -74,6 +76,54 @@ def test_plan_is_data_keys_dedupe_and_seeds():
     c0 = mc[0]["config"]
     assert case_key(c0, "cosim", v) != case_key(c0, "reference", v) != case_key(c0, "cosim", v + "x")
     assert {n for n, _ in studies.resolve("all")} == set(studies.ALL) and "controllers" not in studies.ALL
+
+
+def test_seeds_from_the_configuration(tmp_path):
+    """``[study] seeds`` (default 4) sets the realisations of ``study`` and ``criterion`` when
+    ``--seeds`` is not given, ``--set study.seeds=N`` overrides it; N seeds are
+    ``roughness.seed`` and the next N - 1 (``--seeds 1``: the configured profile alone); each
+    seed is its own case (its own key), the deflection-only case one for all."""
+    from orchestrator.study import default_seeds, load_config, seed_list
+
+    assert config.STUDY_SCHEMA["seeds"][0] == 4 and default_seeds(None, []) == 4
+    cfg = tmp_path / "c.toml"
+    cfg.write_text("[roughness]\nseed = 7\n[study]\nseeds = 2\n[study.speed]\nx_values = [110]\n")
+    assert default_seeds(cfg, []) == 2
+    assert default_seeds(cfg, ["study.seeds=3", "train.cars=1"]) == 3
+    base, over = load_config(cfg, ["study.seeds=3", "train.cars=1"])
+    assert over == {"speed": {"x_values": [110]}} and "study" not in base
+    assert base["train"]["cars"] == 1 and base["roughness"]["seed"] == 7
+    assert seed_list(base, None) == seed_list(base, 1) == [7]
+    assert seed_list(base, 3) == [7, 8, 9]
+    v = project_version()
+    cases = plan("speed", base, over, seeds=default_seeds(cfg, []), version=v)
+    assert [c["seed"] for c in cases] == [7, 8] * 3
+    assert len({c["key"] for c in cases}) == 5       # 2 + 2 seeds, deflection only once
+    # the seed is part of the key: seed 7 of a 2-seed study is the 1-seed study's case
+    one = plan("speed", base, over, seeds=1, version=v)
+    assert {c["key"] for c in one} <= {c["key"] for c in cases}
+    assert len({c["key"] for c in one}) == 3
+
+
+@pytest.mark.parametrize("body, sets, name", [
+    ("[study]\nseeds = 0\n", [], "study.seeds = 0 is out of range; allowed [1, 1000]"),
+    ("[study]\nseeds = 1001\n", [], "study.seeds = 1001 is out of range; allowed [1, 1000]"),
+    ("[study]\nseeds = 2.5\n", [], "study.seeds must be an integer"),
+    ("[study]\nseed = 2\n", [], "unknown configuration key study.seed in c.toml"),
+    ("", ["study.seeds=-1"], "study.seeds = -1 is out of range; allowed [1, 1000]"),
+    ("[roughness]\nseed = 2147483647\n", ["study.seeds=2"], "--seeds 2 from roughness.seed"),
+])
+def test_bad_seeds_in_the_configuration_exit_2(tmp_path, capsys, body, sets, name):
+    from orchestrator.cli import main
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(body)
+    for command in (["study", "speed"], ["criterion", "--max-gap-mm", "4", "--speed-kmh", "110"]):
+        args = [*command, str(cfg), *sum((["--set", s] for s in sets), []),
+                "--out", str(tmp_path / "o")]
+        assert main(args) == 2, args
+        err = capsys.readouterr().err
+        assert len(err.strip().splitlines()) == 1 and name in err, err
+        assert not (tmp_path / "o").exists()
 
 
 def test_bad_study_input_is_one_line_exit_2(tmp_path, capsys):

@@ -23,6 +23,8 @@ from pathlib import Path
 import pytest
 
 SHORT = """
+[study]
+seeds = 1                # these tests check the machinery on one roughness profile
 [train]
 cars = 1
 [guideway]

@@ -24,6 +24,8 @@ from orchestrator import keys, pilot, stability, study, workers
 ROOT = Path(__file__).resolve().parents[1]
 
 TINY = """
+[study]
+seeds = 1                # these tests check the machinery on one roughness profile
 [train]
 cars = 1
 [guideway]

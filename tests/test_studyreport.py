@@ -61,3 +61,64 @@ def test_girder_only_dmf_skips_what_has_no_girder():
              "dmf_max": "1.05"}]
     assert R.girder_only_dmf(rows) == []
     assert R._dmf_reason(rows) == R.UNEXPLAINED
+
+
+def _speed_rows(per_seed):
+    """Rows of the speed study's rigid and deflection-only series, per seed: ``{seed:
+    (rigid gaps, deflection gaps, deflection DMFs)}`` at 40, 60, 80 km/h."""
+    rows = []
+    for seed, (rigid, defl, dmf) in per_seed.items():
+        for x, r, d, m in zip((40, 60, 80), rigid, defl, dmf):
+            rows.append({"key": f"r{seed}{x}", "study": "speed", "series": "roughness only",
+                         "x": x, "seed": seed, "status": "ok", "airgap_max_mm": r,
+                         "dmf_max": ""})
+            rows.append({"key": f"d{seed}{x}", "study": "speed", "series": "deflection only",
+                         "x": x, "seed": seed, "status": "ok", "airgap_max_mm": d,
+                         "dmf_max": m})
+    return rows
+
+
+def test_a_finding_flips_on_the_mean_over_seeds_and_shows_its_band():
+    """Rigid track 2.0 mm at 40-80 km/h on both seeds. Deflection only, seed 1: 1.0 / 1.5 /
+    2.1 mm, crossing 2.0 at 60 + 20 * 0.5 / 0.6 = 76.7 km/h (outside 50-70: not reproduced
+    on seed 1 alone); seed 2: 1.0 / 2.3 / 2.6 mm, at 40 + 20 * 1.0 / 1.3 = 55.4 km/h; the
+    mean 1.0 / 1.9 / 2.35 mm at 60 + 20 * 0.1 / 0.45 = 64.4 km/h: reproduced on the mean,
+    band [55-77]. DMF at 80 km/h 1.08 and 1.11: the mean 1.095 < 1.1 reproduced, band
+    [1.080-1.110]; seed 2 alone is above the limit."""
+    from orchestrator.study import aggregate
+
+    rows = _speed_rows({1: ((2.0,) * 3, (1.0, 1.5, 2.1), (1.02, 1.05, 1.08)),
+                        2: ((2.0,) * 3, (1.0, 2.3, 2.6), (1.02, 1.05, 1.11))})
+    agg = aggregate(rows)
+    mean = R.findings(agg, rows, None)
+    cross = _find(mean, "Roughness dominates")
+    assert cross["status"] == "reproduced"
+    assert "64 [55-77] km/h" in cross["measured"], cross["measured"]
+    assert "the criterion holds on 1 of 2 seeds alone" in cross["measured"]
+    dmf = _find(mean, "DMF stays below 1.1")
+    assert dmf["status"] == "reproduced"
+    assert "1.095 [1.080-1.110]" in dmf["measured"], dmf["measured"]
+    flat = _find(mean, "On rigid rough track")
+    assert "max/min 1.00 [1.00-1.00]" in flat["measured"]
+    # one seed alone: judged on that profile, no band
+    one = [r for r in rows if r["seed"] == 1]
+    cross1 = _find(R.findings(aggregate(one), one, None), "Roughness dominates")
+    assert cross1["status"] == "not reproduced"
+    assert "77 km/h" in cross1["measured"] and "[" not in cross1["measured"]
+    two = [r for r in rows if r["seed"] == 2]
+    assert _find(R.findings(aggregate(two), two, None), "DMF stays")["status"] == "not reproduced"
+
+
+def test_report_says_what_the_band_is(tmp_path):
+    """report.md states that the findings are judged on the mean and what ``[lo-hi]`` is."""
+    from orchestrator.study import aggregate
+
+    rows = _speed_rows({1: ((2.0,) * 3, (1.0, 1.5, 2.1), (1.02, 1.05, 1.08)),
+                        2: ((2.0,) * 3, (1.0, 2.3, 2.6), (1.02, 1.05, 1.11))})
+    agg = aggregate(rows)
+    p = tmp_path / "report.md"
+    R.write_report(p, "speed", rows, agg, R.findings(agg, rows, None), [], [], 2)
+    text = p.read_text()
+    assert "2 roughness seeds each" in text
+    assert "judged on the mean over the roughness seeds" in text
+    assert "min-max over the seeds" in text and "64 [55-77] km/h" in text
