@@ -52,8 +52,8 @@ def bogie_pole_hz(ctrl):
 def test_presets_place_the_bogie_poles_as_the_spec_says():
     paper = design_lqg(weights=LQGWeights.preset("paper"))
     robust = design_lqg(weights=LQGWeights.preset("robust"))
-    # "paper" (softness 0.55, calibrated): a soft loop, the bogie poles within 1.5 Hz of the
-    # LQR's softest limit, the mirror image of the +17 rad/s pole (2.7 Hz): 3.75-4.22 Hz
+    # "paper" (softness 0.6, calibrated): a soft loop, the bogie poles within 1.5 Hz of the
+    # LQR's softest limit, the mirror image of the +17 rad/s pole (2.7 Hz): 3.46-3.96 Hz
     fp = bogie_pole_hz(paper)
     assert 2.4 < fp.min() and fp.max() < 4.5
     # the softest tuning (softness 1): at that limit, 2.65-3.42 Hz
@@ -75,14 +75,14 @@ def test_softness_interpolates_between_presets():
     lo, hi = LQGWeights.preset("robust"), LQGWeights.from_softness(1.0)
     assert hi.voltage_ref < mid.voltage_ref < lo.voltage_ref
     assert mid.voltage_ref == pytest.approx(np.sqrt(lo.voltage_ref * hi.voltage_ref), rel=1e-12)
-    # the presets are points of that scale: robust 0 (3000 V, 1e-3), paper 0.55 (calibrated:
-    # 3000^0.45 * 10^0.55 = 130.2 V, 1e-3^0.45 * 1e-6^0.55 = 2.24e-5)
+    # the presets are points of that scale: robust 0 (3000 V, 1e-3), paper 0.6 (calibrated:
+    # 3000^0.4 * 10^0.6 = 97.9 V, 1e-3^0.4 * 1e-6^0.6 = 1.58e-5)
     assert lo.voltage_ref == pytest.approx(3000.0, rel=1e-12)
     assert lo.process_noise == pytest.approx(1e-3, rel=1e-12)
     paper = LQGWeights.preset("paper")
-    assert paper == LQGWeights.from_softness(0.55)
-    assert paper.voltage_ref == pytest.approx(3000 ** 0.45 * 10 ** 0.55, rel=1e-12)
-    assert paper.process_noise == pytest.approx(10 ** (-3 * 0.45 - 6 * 0.55), rel=1e-12)
+    assert paper == LQGWeights.from_softness(0.6)
+    assert paper.voltage_ref == pytest.approx(3000 ** 0.4 * 10 ** 0.6, rel=1e-12)
+    assert paper.process_noise == pytest.approx(10 ** (-3 * 0.4 - 6 * 0.6), rel=1e-12)
     with pytest.raises(ParameterError, match="softness"):
         LQGWeights.from_softness(1.5)
     with pytest.raises(ParameterError, match="controller.preset"):

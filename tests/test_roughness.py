@@ -68,10 +68,11 @@ def test_same_seed_same_profile_other_seed_differs():
 
 
 def test_default_profile_is_pinned():
-    # Regression values of the documented default (FRA-white above 0.18 cycles/m, 1.25-100 m,
+    # Regression values of the documented default (FRA-white above 0.2 cycles/m, 1.25-100 m,
     # 1000 frequencies, seed 1): a change of the rng use or of the algorithm changes every
     # run's roughness. (The frequencies and phases do not depend on the PSD; the values do:
-    # with the knee at 0.12 they were -6.9708e-4, -2.4898e-3, 5.8206e-4, 1.3871e-3.)
+    # with the knee at 0.12 they were -6.9708e-4, -2.4898e-3, 5.8206e-4, 1.3871e-3; at 0.18
+    # -1.05318e-3, -2.59146e-3, 6.59410e-4, 1.47446e-3.)
     # rtol 1e-9 leaves room for BLAS summation order on other machines (~1e-14).
     p = synthetic_profile(-200.0, 300.0, "normal", seed=1)
     np.testing.assert_allclose(p.spectral.W[:2], [0.01002247737217032, 0.01008584068940663],
@@ -80,8 +81,8 @@ def test_default_profile_is_pinned():
                                rtol=1e-12)
     np.testing.assert_allclose(
         p.z(np.array([-150.0, 0.0, 12.5, 250.0])),
-        [-0.0010531777904330443, -0.002591460554502123, 0.0006594095152852289,
-         0.0014744609185366453],
+        [-0.001121934950174162, -0.00258283235170986, 0.0006752926593966968,
+         0.0014736265957517663],
         rtol=1e-9)
 
 

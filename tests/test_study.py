@@ -147,7 +147,7 @@ series = [{ label = "both", set = {} },
           { label = "0.5 %", set = { "guideway.damping_ratio" = 0.005 } },
           { label = "5 %", set = { "guideway.damping_ratio" = 0.05 } },
           { label = "DR 3000", set = { "guideway.deflection_ratio" = 3000 } },
-          { label = "too soft", set = { "guideway.deflection_ratio" = 150, "train.speed_kmh" = 300 } }]
+          { label = "too soft", set = { "guideway.deflection_ratio" = 100 } }]
 """
 
 
@@ -156,8 +156,9 @@ def _on_disk(out: Path) -> dict:
 
 
 def test_study_interrupted_resumes_on_a_two_worker_local_cluster(fmus, cluster, tmp_path):
-    """Six short cases, one of which fails (a girder far too soft at 300 km/h: a magnet
-    touches the rail).
+    """Six short cases, one of which fails (a girder far too soft, DR 100 at 110 km/h: a
+    magnet touches the rail; DR 150 opens the gap beyond twice the nominal instead, a failed
+    case, at the calibration of the mean over seeds 1-4).
 
     First with ``--scheduler`` on this module's cluster (the FMU bytes shipped to each worker
     once): its process gets SIGTERM once two cases are on disk; it exits 130 with one line and
