@@ -172,7 +172,8 @@ def evaluate(rows: list[dict], bands: bool = True) -> list[dict]:
             fmt = "{:.3f}" if t["target"] == "dmf" else ("{:.0f}" if t["target"] in
                                                         ("crossover", "dr") else "{:.2f}")
             band = (f", on each seed alone {fmt.format(min(vals))}-{fmt.format(max(vals))}"
-                    if vals else "")
+                    if vals else ", no value on any seed alone") + \
+                (f" ({len(vals)} of {n} seeds give one)" if 0 < len(vals) < n else "")
             t["measured"] += (f"; the mean over {n} roughness seeds{band}, met on {met} of "
                               f"{n} seeds alone")
             t["band"] = (min(vals), max(vals)) if vals else None

@@ -498,7 +498,10 @@ def findings(agg: list[dict], rows: list[dict], energy: np.ndarray | None) -> li
                 f"({where_g}), DMF "
                 + (B.text(lambda a: spread_of(a, 'dmf_max'), '{:.1f}', 100) if d else "n/a")
                 + f" % ({where_d}); DMF max "
-                + (B.text(dmax_of, '{:.3f}') if d else "n/a"), ok,
+                + (B.text(dmax_of, '{:.3f}') if d else "n/a")
+                + B.count(lambda a, d=d, study=study, lim=lim: spread_of(a, "airgap_max_mm") <= lim
+                          and (not d or spread_of(a, "dmf_max") <= lim)
+                          and (study != "span-length" or dmax_of(a) < 1.1)), ok,
                 f"spread (max - min) / mean <= {100 * lim:g} % at every speed"
                 + (", DMF < 1.1" if study == "span-length" else ""), reason=reason or UNEXPLAINED)
         else:

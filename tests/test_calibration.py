@@ -94,7 +94,8 @@ def test_targets_on_the_mean_over_seeds():
     # deflection gap 1.0 there is below it, 2.0 at 60 above: 40 + 20 * 0.2 / 1.0 = 44 km/h)
     assert t["crossover"]["band"] == pytest.approx((44.0, 44.0), rel=1e-12)
     assert t["crossover"]["met_alone"] == 0
-    assert "on each seed alone 44-44, met on 0 of 2 seeds alone" in t["crossover"]["measured"]
+    assert ("on each seed alone 44-44 (1 of 2 seeds give one), met on 0 of 2 seeds alone"
+            in t["crossover"]["measured"])
     # DR: seed 1 4.3 / 3.9 -> 4 mm at 3/4 of the log step, seed 2 4.1 / 3.7 at 1/4
     lo, hi = (math.exp(math.log(1800) + u * math.log(2200 / 1800)) for u in (0.25, 0.75))
     assert t["dr"]["band"] == pytest.approx((lo, hi), rel=1e-9) and t["dr"]["met_alone"] == 2
