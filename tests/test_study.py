@@ -252,7 +252,8 @@ def test_criterion_on_a_short_real_case(fmus, cluster, tmp_path):
     from maglev import scenario
     from orchestrator.run import cosimulate
     from maglev.metrics import max_gap
-    c = config.load(cfg, [f"guideway.deflection_ratio={dr!r}", "train.speed_kmh=110.0"])
+    c = config.load(cfg, [f"guideway.deflection_ratio={dr!r}", "train.speed_kmh=110.0"],
+                    own_tables=("study",))
     sc = scenario.build(c)
     res, _, _ = cosimulate(sc, fmus=fmus)
     assert 1e3 * max_gap(sc, res) == pytest.approx(gaps[dr], rel=1e-9)
