@@ -551,7 +551,8 @@ def run_study(name: str, config=None, *, set=(), seeds=None, engine=None, worker
     set : dict or sequence of str, optional
         Overrides of single keys (as :func:`simulate`'s), e.g. ``{"study.seeds": 1}``.
     seeds : int, optional
-        Every case over the roughness seeds 1..N, in [1, 1000] (default ``[study] seeds``).
+        Every case over N roughness seeds from ``roughness.seed``, N in [1, 1000] (default
+        ``[study] seeds`` of the configuration, 4; 1: the configured profile alone).
     engine : {"cosim", "reference"}, optional
         Default: each table's (the co-simulation).
     workers : int, optional
@@ -606,8 +607,8 @@ def run_study(name: str, config=None, *, set=(), seeds=None, engine=None, worker
     from maglev.report import check_output_dir
 
     from .studies import cases as S
-    from .studies.study import WorkersLost, check as check_cases, load_config, plan, rows_of, \
-        write_csv
+    from .studies.study import WorkersLost, check as check_cases, default_seeds, load_config, \
+        plan, rows_of, write_csv
 
     if seeds is not None and not (1 <= seeds <= 1000):
         raise ConfigError(f"--seeds = {seeds} is out of range; allowed [1, 1000]")
@@ -616,6 +617,8 @@ def run_study(name: str, config=None, *, set=(), seeds=None, engine=None, worker
     base, over = load_config(config, _set_items(set))
     if tables:
         over = {**over, **{k: {**over.get(k, {}), **v} for k, v in tables.items()}}
+    if seeds is None:
+        seeds = default_seeds(config, _set_items(set))
     cases = plan(name, base, over, seeds=seeds, engine=engine)
     tables = dict(S.resolve(name, over))
     out = check_output_dir(out if out is not None else f"results/study/{name}")
@@ -683,7 +686,8 @@ def criterion(config=None, *, max_gap_mm: float, speed_kmh: float, set=(), seeds
     speed_kmh : float
         The speed [km/h], in (0, 500].
     seeds : int, optional
-        Judge over the roughness seeds 1..N, N in [1, 1000] (default: the configured seed).
+        Judge over N roughness seeds from ``roughness.seed``, N in [1, 1000] (default
+        ``[study] seeds`` of the configuration, 4; 1: the configured profile alone).
     quantile : float, optional
         Judge the Q quantile over the seeds, Q in [0, 1] (default: the mean).
     dr_min, dr_max : float
@@ -724,7 +728,8 @@ def criterion(config=None, *, max_gap_mm: float, speed_kmh: float, set=(), seeds
     from maglev.report import atomic_write, check_output_dir, json_default
 
     from .studies.criterion import DR_RANGE, girder_figures, probe_entry, solve
-    from .studies.study import WorkersLost, case_key, load_config, quiet_close
+    from .studies.study import WorkersLost, case_key, default_seeds, load_config, quiet_close
+    from .studies.study import seed_list as seeds_from
 
     say = notes or (lambda _line: None)
     if not (0 < max_gap_mm <= 100):
@@ -741,7 +746,8 @@ def criterion(config=None, *, max_gap_mm: float, speed_kmh: float, set=(), seeds
                           f"--dr-min < --dr-max <= {DR_RANGE[1]:g}")
     base, _ = load_config(config, _set_items(set))
     base = mconfig.merge(base, {"train": {"speed_kmh": speed_kmh}, "guideway": {"rigid": False}})
-    seed_list = ([base["roughness"]["seed"]] if seeds is None else list(range(1, seeds + 1)))
+    seed_list = seeds_from(base, seeds if seeds is not None
+                           else default_seeds(config, _set_items(set)))
     out = check_output_dir(out)             # before the cluster starts or a probe runs
     session = _session(out, workers=workers, scheduler=scheduler, client=client, fmus=fmus,
                        need_fmus=True, progress=False, retry_failed=False, quiet=notes is None,

@@ -23,6 +23,8 @@ from orchestrator.studies.criterion import solve
 from orchestrator.studies.study import case_key, plan, project_version
 
 SHORT = """
+[study]
+seeds = 1                # these tests check the machinery on one roughness profile
 [train]
 cars = 1
 [guideway]
@@ -76,6 +78,54 @@ def test_plan_is_data_keys_dedupe_and_seeds():
     assert {n for n, _ in studies.resolve("all")} == set(studies.ALL) and "controllers" not in studies.ALL
 
 
+def test_seeds_from_the_configuration(tmp_path):
+    """``[study] seeds`` (default 4) sets the realisations of ``study`` and ``criterion`` when
+    ``--seeds`` is not given, ``--set study.seeds=N`` overrides it; N seeds are
+    ``roughness.seed`` and the next N - 1 (``--seeds 1``: the configured profile alone); each
+    seed is its own case (its own key), the deflection-only case one for all."""
+    from orchestrator.studies.study import default_seeds, load_config, seed_list
+
+    assert config.STUDY_SCHEMA["seeds"][0] == 4 and default_seeds(None, []) == 4
+    cfg = tmp_path / "c.toml"
+    cfg.write_text("[roughness]\nseed = 7\n[study]\nseeds = 2\n[study.speed]\nx_values = [110]\n")
+    assert default_seeds(cfg, []) == 2
+    assert default_seeds(cfg, ["study.seeds=3", "train.cars=1"]) == 3
+    base, over = load_config(cfg, ["study.seeds=3", "train.cars=1"])
+    assert over == {"speed": {"x_values": [110]}} and "study" not in base
+    assert base["train"]["cars"] == 1 and base["roughness"]["seed"] == 7
+    assert seed_list(base, None) == seed_list(base, 1) == [7]
+    assert seed_list(base, 3) == [7, 8, 9]
+    v = project_version()
+    cases = plan("speed", base, over, seeds=default_seeds(cfg, []), version=v)
+    assert [c["seed"] for c in cases] == [7, 8] * 3
+    assert len({c["key"] for c in cases}) == 5       # 2 + 2 seeds, deflection only once
+    # the seed is part of the key: seed 7 of a 2-seed study is the 1-seed study's case
+    one = plan("speed", base, over, seeds=1, version=v)
+    assert {c["key"] for c in one} <= {c["key"] for c in cases}
+    assert len({c["key"] for c in one}) == 3
+
+
+@pytest.mark.parametrize("body, sets, name", [
+    ("[study]\nseeds = 0\n", [], "study.seeds = 0 is out of range; allowed [1, 1000]"),
+    ("[study]\nseeds = 1001\n", [], "study.seeds = 1001 is out of range; allowed [1, 1000]"),
+    ("[study]\nseeds = 2.5\n", [], "study.seeds must be an integer"),
+    ("[study]\nseed = 2\n", [], "unknown configuration key study.seed in c.toml"),
+    ("", ["study.seeds=-1"], "study.seeds = -1 is out of range; allowed [1, 1000]"),
+    ("[roughness]\nseed = 2147483647\n", ["study.seeds=2"], "--seeds 2 from roughness.seed"),
+])
+def test_bad_seeds_in_the_configuration_exit_2(tmp_path, capsys, body, sets, name):
+    from orchestrator.cli import main
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(body)
+    for command in (["study", "speed"], ["criterion", "--max-gap-mm", "4", "--speed-kmh", "110"]):
+        args = [*command, str(cfg), *sum((["--set", s] for s in sets), []),
+                "--out", str(tmp_path / "o")]
+        assert main(args) == 2, args
+        err = capsys.readouterr().err
+        assert len(err.strip().splitlines()) == 1 and name in err, err
+        assert not (tmp_path / "o").exists()
+
+
 def test_bad_study_input_is_one_line_exit_2(tmp_path, capsys):
     from orchestrator.cli import main
     cfg = tmp_path / "c.toml"
@@ -97,7 +147,7 @@ series = [{ label = "both", set = {} },
           { label = "0.5 %", set = { "guideway.damping_ratio" = 0.005 } },
           { label = "5 %", set = { "guideway.damping_ratio" = 0.05 } },
           { label = "DR 3000", set = { "guideway.deflection_ratio" = 3000 } },
-          { label = "too soft", set = { "guideway.deflection_ratio" = 150, "train.speed_kmh" = 300 } }]
+          { label = "too soft", set = { "guideway.deflection_ratio" = 100 } }]
 """
 
 
@@ -106,8 +156,9 @@ def _on_disk(out: Path) -> dict:
 
 
 def test_study_interrupted_resumes_on_a_two_worker_local_cluster(fmus, cluster, tmp_path):
-    """Six short cases, one of which fails (a girder far too soft at 300 km/h: a magnet
-    touches the rail).
+    """Six short cases, one of which fails (a girder far too soft, DR 100 at 110 km/h: a
+    magnet touches the rail; DR 150 opens the gap beyond twice the nominal instead, a failed
+    case, at the calibration of the mean over seeds 1-4).
 
     First with ``--scheduler`` on this module's cluster (the FMU bytes shipped to each worker
     once): its process gets SIGTERM once two cases are on disk; it exits 130 with one line and
@@ -201,7 +252,8 @@ def test_criterion_on_a_short_real_case(fmus, cluster, tmp_path):
     from maglev import scenario
     from orchestrator.cosim.run import cosimulate
     from maglev.metrics import max_gap
-    c = config.load(cfg, [f"guideway.deflection_ratio={dr!r}", "train.speed_kmh=110.0"])
+    c = config.load(cfg, [f"guideway.deflection_ratio={dr!r}", "train.speed_kmh=110.0"],
+                    own_tables=("study",))
     sc = scenario.build(c)
     res, _, _ = cosimulate(sc, fmus=fmus)
     assert 1e3 * max_gap(sc, res) == pytest.approx(gaps[dr], rel=1e-9)

@@ -47,7 +47,7 @@ def add_parser(sub) -> None:
     frame.add_config(p)
     p.add_argument("--max-gap-mm", type=float, required=True, help="the gap limit [mm]")
     p.add_argument("--speed-kmh", type=float, required=True, help="the speed [km/h]")
-    frame.add_seeds(p, "roughness seeds 1..N (default: the configured seed)")
+    frame.add_seeds(p)
     p.add_argument("--quantile", type=float, help="judge the Q quantile over the seeds (default: the mean)")
     p.add_argument("--dr-min", type=float, default=1000.0, help="start of the DR bracket (default 1000)")
     p.add_argument("--dr-max", type=float, default=3000.0, help="end of the DR bracket (default 3000)")

@@ -72,7 +72,8 @@ def add_method(p, help: str = "master algorithm (see docs/orchestrator.md)") -> 
     p.add_argument("--method", help=help)
 
 
-def add_seeds(p, help: str = "run every case over the roughness seeds 1..N") -> None:
+def add_seeds(p, help: str = "N roughness seeds from roughness.seed (default [study] seeds, "
+                              "4; 1: the configured profile)") -> None:
     p.add_argument("--seeds", type=int, help=help)
 
 
