@@ -868,6 +868,10 @@ def stability(config=None, *, set=(), controller=None, method=None, fmus=DEFAULT
     from .fmu.build import fmu_paths
 
     cfg = mconfig.load(config, _set_items(set))
+    if mconfig.has_table(cfg):
+        raise _config_error("stability analyses loops of girders of the uniform line (it sets "
+                            "guideway.girders of each loop), and a girder table (guideway.table "
+                            "/ guideway.groups) fixes every girder; analyse the uniform line")
     methods = METHODS
     if method is not None:
         if method not in ALGORITHMS:

@@ -398,3 +398,18 @@ def test_a_missing_table_and_a_conflict_are_refused_at_the_command_line(tmp_path
     cfg.write_text(GROUPS)
     assert_refused(run_cli("run", str(cfg), "--set", "guideway.girders=3", "--out",
                            str(tmp_path / "o")), "guideway.girders = 3", "guideway.groups")
+
+
+@pytest.mark.parametrize("command,words", [
+    ("compare-controllers", ("compare-controllers sets guideway.deflection_ratio",
+                             "girder table")),
+    ("stability", ("stability analyses loops of girders of the uniform line", "girder table"))])
+def test_commands_that_vary_the_girders_refuse_a_table(tmp_path, command, words):
+    """compare-controllers sets every case's deflection ratio and stability sets each loop's
+    girder count: on a table they refuse it in one line that says why (not a line about a
+    key the user did not set)."""
+    (tmp_path / "line.csv").write_text(CSV_HEADER + CSV_ROWS)
+    cfg = tmp_path / "c.toml"
+    cfg.write_text('[guideway]\ntable = "line.csv"\n')
+    assert_refused(run_cli(command, str(cfg), "--out", str(tmp_path / "o")), *words)
+    assert not (tmp_path / "o").exists()

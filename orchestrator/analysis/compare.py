@@ -92,6 +92,10 @@ def compare(cfg_path=None, sets=(), *, speeds=SPEEDS_KMH, deflection_ratios=DEFL
 
     from ..cosim.run import cosimulate
 
+    if config.has_table(config.load(cfg_path, list(sets))):
+        raise ConfigError("compare-controllers sets guideway.deflection_ratio of every case, and "
+                          "a girder table (guideway.table / guideway.groups) fixes each girder's; "
+                          "compare on the uniform line (the [guideway] keys)")
     rows = []
     for dr in deflection_ratios:
         for v in speeds:
