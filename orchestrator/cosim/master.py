@@ -995,6 +995,19 @@ class LoopCoupled(Controlled):
         self._jac[key] = (J, K)
         return J, K
 
+    def _loop_stop(self, r, h, w_res, s_k, it, resid):
+        """Whether the loop's quasi-Newton re-steps stop after iteration ``it`` (>= 1): its
+        residual ``r`` (slopes) within LOOP_TOL of the scale, or the last iteration (its
+        residual then kept in ``resid``, the step's worst); and ``resid``."""
+        res = float((np.abs(r) * h * w_res / s_k).max())
+        self.max_loop_residual = max(self.max_loop_residual, res)
+        if res <= self.LOOP_TOL:
+            return True, resid
+        if it == self.MAX_LOOP_ITERATIONS:
+            return True, max(resid, res)
+        self.n_loop_iterations += 1
+        return False, resid
+
     def _solver(self, k, h, vrate, t, cu, s_vg, y_g, u_c, c_g, i_car, i_ctrl):
         """The inverse of the loop's linear system for car ``k`` at step ``h`` (probed and
         cached per car and step size): the slopes' correction is ``Minv @ r``, ``r`` the
@@ -1110,14 +1123,9 @@ class LoopCoupled(Controlled):
                 for it in range(self.MAX_LOOP_ITERATIONS + 1):
                     r[:3], r[3:] = slope_v(c1k) - s_v, slope_g(y1) - s_g
                     if it:
-                        res = float((np.abs(r) * h * w_res / s_k).max())
-                        self.max_loop_residual = max(self.max_loop_residual, res)
-                        if res <= self.LOOP_TOL:
+                        stop, resid = self._loop_stop(r, h, w_res, s_k, it, resid)
+                        if stop:
                             break
-                        if it == self.MAX_LOOP_ITERATIONS:
-                            resid = max(resid, res)
-                            break
-                        self.n_loop_iterations += 1
                     d = Minv @ r
                     s_v, s_g = s_v + d[:3], s_g + d[3:]
                     car.set_state(saved[i_car])
@@ -1142,14 +1150,9 @@ class LoopCoupled(Controlled):
                 for it in range(self.MAX_LOOP_ITERATIONS + 1):
                     r[:3] = slope_v(c1k) - s_v
                     if it:
-                        res = float((np.abs(r) * h * w_res / s_k).max())
-                        self.max_loop_residual = max(self.max_loop_residual, res)
-                        if res <= self.LOOP_TOL:
+                        stop, resid = self._loop_stop(r, h, w_res, s_k, it, resid)
+                        if stop:
                             break
-                        if it == self.MAX_LOOP_ITERATIONS:
-                            resid = max(resid, res)
-                            break
-                        self.n_loop_iterations += 1
                     s_v = s_v + Minv @ r[:3]
                     car.set_state(saved[i_car])
                     self.n_state_restores += 1
