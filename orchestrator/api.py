@@ -117,8 +117,9 @@ def _controller(cfg: dict, controller) -> None:
         return
     kind = str(controller)
     if not kind.strip():
-        raise _config_error("--controller is empty; give lqg, pid or the path of a "
-                            "controller FMU")
+        from maglev.control import registry as controllers
+        raise _config_error(f"--controller is empty; give {', '.join(controllers.CONTROLLERS)} "
+                            f"or the path of a controller FMU")
     if kind not in config.CONTROLLER_KINDS:
         check_fmu_file(Path(kind), what="--controller FMU")
         kind = str(Path(kind).resolve())

@@ -63,9 +63,12 @@ def add_fmus(p, help: str = "folder of the built FMUs (built if missing)") -> No
 
 
 def add_controller(p) -> None:
-    p.add_argument("--controller", metavar="lqg|pid|FMU",
-                   help="controller of every car: lqg (default), pid, or the path of a "
-                        "controller FMU (sets controller.kind)")
+    from maglev.control import registry as controllers
+    kinds = list(controllers.CONTROLLERS)       # the shipped ones, from the one registry
+    shown = [f"{k} (default)" if k == controllers.DEFAULT_KIND else k for k in kinds]
+    p.add_argument("--controller", metavar="|".join(kinds + ["FMU"]),
+                   help=f"controller of every car: {', '.join(shown)}, or the path of a "
+                        f"controller FMU (sets controller.kind)")
 
 
 def add_method(p, help: str = "master algorithm (see docs/orchestrator.md)") -> None:
