@@ -411,5 +411,8 @@ def test_commands_that_vary_the_girders_refuse_a_table(tmp_path, command, words)
     (tmp_path / "line.csv").write_text(CSV_HEADER + CSV_ROWS)
     cfg = tmp_path / "c.toml"
     cfg.write_text('[guideway]\ntable = "line.csv"\n')
-    assert_refused(run_cli(command, str(cfg), "--out", str(tmp_path / "o")), *words)
-    assert not (tmp_path / "o").exists()
+    # an FMU folder of its own, missing: the refusal comes before any build (a fresh clone
+    # has no build/fmus either)
+    assert_refused(run_cli(command, str(cfg), "--fmus", str(tmp_path / "fmus"), "--out",
+                           str(tmp_path / "o")), *words)
+    assert not (tmp_path / "o").exists() and not (tmp_path / "fmus").exists()

@@ -72,6 +72,16 @@ def floats(text, name):
         raise ConfigError(f"{name} {text!r}: expected comma-separated numbers") from None
 
 
+def refuse_table(cfg: dict) -> None:
+    """The grid sets every case's deflection ratio: a girder table, which fixes each girder's,
+    is refused (one line, :class:`~maglev.errors.ConfigError`)."""
+    from maglev import config
+    if config.has_table(cfg):
+        raise ConfigError("compare-controllers sets guideway.deflection_ratio of every case, and "
+                          "a girder table (guideway.table / guideway.groups) fixes each girder's; "
+                          "compare on the uniform line (the [guideway] keys)")
+
+
 def compare(cfg_path=None, sets=(), *, speeds=SPEEDS_KMH, deflection_ratios=DEFLECTION_RATIOS,
             fmus=None, log=None) -> list[dict]:
     """Run the grid; one row (dict of :data:`COLUMNS`) per controller and case.
@@ -92,10 +102,7 @@ def compare(cfg_path=None, sets=(), *, speeds=SPEEDS_KMH, deflection_ratios=DEFL
 
     from ..cosim.run import cosimulate
 
-    if config.has_table(config.load(cfg_path, list(sets))):
-        raise ConfigError("compare-controllers sets guideway.deflection_ratio of every case, and "
-                          "a girder table (guideway.table / guideway.groups) fixes each girder's; "
-                          "compare on the uniform line (the [guideway] keys)")
+    refuse_table(config.load(cfg_path, list(sets)))
     rows = []
     for dr in deflection_ratios:
         for v in speeds:

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import sys
 
-from ..analysis.compare import compare, DEFLECTION_RATIOS, floats, plot, SPEEDS_KMH, write_table
+from ..analysis.compare import (compare, DEFLECTION_RATIOS, floats, plot, refuse_table,
+                                SPEEDS_KMH, write_table)
 
 
 def cmd_compare(args) -> int:
@@ -19,7 +20,8 @@ def cmd_compare(args) -> int:
     drs = (floats(args.deflection_ratios, "--deflection-ratios")
            if args.deflection_ratios is not None else DEFLECTION_RATIOS)
     from maglev import config
-    config.load(args.config, args.set)           # a bad file or key: exit 2 before any run
+    # a bad file or key, or a girder table: exit 2 before any build or run
+    refuse_table(config.load(args.config, args.set))
     for v in speeds:
         config.load(None, [f"train.speed_kmh={v!r}"])
     for dr in drs:
