@@ -3,7 +3,7 @@
 Every case is co-simulated with the FMUs at the defaults of ``run`` (no ``--step``: the
 ``controlled`` method at ``[cosim] rtol`` / ``atol``) and compared with the monolithic
 reference (:func:`maglev.reference.solve_reference`; for the foreign PD controller the same
-PD law as a :class:`~maglev.controller.LinearController`). Bounds: max-gap error < 0.5 %, DMF
+PD law as a :class:`~maglev.control.lqg.LinearController`). Bounds: max-gap error < 0.5 %, DMF
 error < 0.2 %, the same contact outcome as the reference. The references take 30-300 s each,
 so every one is solved once and cached (pickled RunResult) under ``--cache``.
 
@@ -28,7 +28,7 @@ for _v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 import numpy as np
 
 from maglev import config, scenario
-from maglev.controller import LinearController
+from maglev.control.lqg import LinearController
 from maglev.metrics import dmf, max_gap
 
 #: name -> (--set overrides, controller: "own" or "pd" (the foreign PD of tests/foreign))

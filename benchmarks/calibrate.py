@@ -11,7 +11,7 @@ them) and prints the targets of :mod:`orchestrator.studies.calibration` as a tab
 Without ``--patch`` the cases are the ``calibrate`` study's at the defaults (the FMUs, as
 ``python -m orchestrator study calibrate`` runs them). A candidate is a set of module
 constants of the physics, e.g. ``--patch maglev.roughness.FRA_WHITE_ABOVE=0.2 --patch
-"maglev.controller._VREF=(3000.0, 30.0)"`` (VALUE a Python literal): its cases run in process
+"maglev.control.lqg._VREF=(3000.0, 30.0)"`` (VALUE a Python literal): its cases run in process
 (the plain-Python components, which are the FMUs' models; the FMUs carry their own copy of
 ``maglev`` and do not see the constants) on the workers, with the constants set for the case
 and restored after it. ``--quick`` runs fewer cases (rigid track at 20, 60 and 120 km/h, the

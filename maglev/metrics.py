@@ -128,7 +128,7 @@ def girders_left(sc: Scenario, res: RunResult) -> int:
 
 def _margins(sc: Scenario):
     """Stability margins of the run's car with its controller (None for a foreign FMU)."""
-    from .margins import stability_margins
+    from .control.margins import stability_margins
     return stability_margins(sc.train.car, sc.controller_law())
 
 

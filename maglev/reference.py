@@ -36,7 +36,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from . import interrupt
-from .controller import LinearController
+from .control.lqg import LinearController
 from .errors import ConfigError, Interrupted, SimulationError, check_choice, gap_error
 from .results import RunResult
 from .scenario import Scenario

@@ -20,7 +20,7 @@ import numpy as np
 
 from .control.registry import DEFAULT_KIND, is_shipped
 from .control.registry import get as get_controller
-from .controller import LinearController, LQGWeights
+from .control.lqg import LinearController, LQGWeights
 from .errors import ParameterError
 from .girder_table import girders_of_config
 from .guideway import GuidewayLine, build_line, build_table_line

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from scipy.linalg import solve_continuous_are
 
-from maglev.controller import LQGWeights, design_lqg
+from maglev.control.lqg import LQGWeights, design_lqg
 from maglev.errors import ParameterError
 from maglev.parameters import LOAD_CASES, VehicleParams
 from maglev.vehicle import CarModel

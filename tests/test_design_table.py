@@ -6,8 +6,8 @@ import sys
 
 import numpy as np
 
-import maglev.controller as mc
-from maglev.controller import LQGWeights, design_lqg, write_design_table
+import maglev.control.lqg as mc
+from maglev.control.lqg import LQGWeights, design_lqg, write_design_table
 from maglev.parameters import VehicleParams
 
 
@@ -36,7 +36,7 @@ def test_a_default_design_imports_no_python_control(fmus):
     load, both presets) without importing python-control (a changed weight designs with it:
     the test above)."""
     code = ("import sys\n"
-            "from maglev.controller import LQGWeights, design_lqg\n"
+            "from maglev.control.lqg import LQGWeights, design_lqg\n"
             "from maglev.parameters import VehicleParams\n"
             "for load in ('empty', 'normal', 'full'):\n"
             "    for p in ('paper', 'robust'):\n"

@@ -1,5 +1,5 @@
-"""The PID levitation controller (maglev.pid, PIDControllerComponent) and the stability
-margins (maglev.margins): the law against its written form, stability and margins on every
+"""The PID levitation controller (maglev.control.pid, PIDControllerComponent) and the stability
+margins (maglev.control.margins): the law against its written form, stability and margins on every
 load case, the margins against an independent eigenvalue and frequency-response check."""
 
 import math
@@ -8,12 +8,13 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from maglev import config, margins, scenario
+from maglev import config, scenario
+from maglev.control import margins
 from maglev.components import PIDControllerComponent
-from maglev.controller import LQGWeights, design_lqg, lqg_as_linear
+from maglev.control.lqg import LQGWeights, design_lqg, lqg_as_linear
 from maglev.errors import ConfigError, ParameterError
 from maglev.parameters import LOAD_CASES, OperatingPoint, VehicleParams
-from maglev.pid import PIDGains, pid_law
+from maglev.control.pid import PIDGains, pid_law
 
 #: documented floor of the default PID's margins over the three load cases (docs/controllers.md)
 GRM_MIN_DB, PM_MIN_DEG = 3.5, 15.0

@@ -6,7 +6,7 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from maglev import config, scenario
-from maglev.controller import design_lqg, lqg_as_linear
+from maglev.control.lqg import design_lqg, lqg_as_linear
 from maglev.metrics import dmf, energy_residual, max_gap
 from maglev.reference import solve_reference
 from maglev.vehicle import CarModel
@@ -231,7 +231,7 @@ def test_pieces_matches_rk45(case):
     sc = build(*sets)
     ctrl = None
     if law == "pd":
-        from maglev.controller import LinearController
+        from maglev.control.lqg import LinearController
         I = np.eye(3)
         kp, kd, kc, R = 3400.0, 32.0, 3000.0, 12.8
         ctrl = LinearController(Ac=np.zeros((0, 0)), Bc=np.zeros((0, 9)), Cc=np.zeros((3, 0)),

@@ -22,7 +22,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 #: the files allowed to name a shipped controller: the registry, each controller's own law,
 #: component and slave script, and the components' package that exports the classes
-OWN = {"maglev/control/registry.py", "maglev/controller.py", "maglev/pid.py",
+OWN = {"maglev/control/registry.py", "maglev/control/lqg.py", "maglev/control/pid.py",
        "maglev/components/controller.py", "maglev/components/__init__.py",
        "fmus/controller/controller_fmu.py", "fmus/pid/pid_fmu.py"}
 

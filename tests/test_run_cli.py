@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from maglev import config, scenario
-from maglev.controller import LinearController
+from maglev.control.lqg import LinearController
 from maglev.reference import solve_reference
 from orchestrator.analysis.convergence import errors
 from orchestrator.cosim.run import cosimulate
@@ -158,11 +158,11 @@ def test_pid_cosimulation_converges_on_the_baseline(fmus, reference_cache):
 
 def test_run_and_compare_controllers_cli(fmus, tmp_path):
     """``run --controller pid`` and ``compare-controllers`` on a one-case grid of the short
-    run with one car: the summary carries the margins of maglev.margins for the car and its law, the
+    run with one car: the summary carries the margins of maglev.control.margins for the car and its law, the
     comparison has one row per controller with the same figures as a run of it."""
-    from maglev.margins import stability_margins
+    from maglev.control.margins import stability_margins
     from maglev.parameters import VehicleParams
-    from maglev.pid import PIDGains, pid_law
+    from maglev.control.pid import PIDGains, pid_law
 
     folder = str(fmus["vehicle"].parent)
     sets = sum((["--set", s] for s in SHORT + ["train.cars=1"]), [])

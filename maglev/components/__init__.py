@@ -11,8 +11,8 @@ the components can be tested, profiled and used by a Python master directly.
 * :mod:`~maglev.components.vehicle`: :class:`VehicleComponent`, one car (5 dof plus 3 magnets,
   :class:`~maglev.vehicle.CarModel`).
 * :mod:`~maglev.components.controller`: :class:`ControllerComponent`, the LQG of one car
-  (:func:`~maglev.controller.design_lqg`), and :class:`PIDControllerComponent`, the PID
-  (:func:`~maglev.pid.pid_law`).
+  (:func:`~maglev.control.lqg.design_lqg`), and :class:`PIDControllerComponent`, the PID
+  (:func:`~maglev.control.pid.pid_law`).
 * :mod:`~maglev.components.guideway`: :class:`GuidewayComponent`, a line of girders with rigid
   lead-in/out and roughness (:class:`~maglev.guideway.GuidewayLine`), 12 magnet ports.
 * :mod:`~maglev.components.mapping`: :func:`component_parameters`, the components' parameters

@@ -2,10 +2,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..controller import LQGWeights, design_lqg
+from ..control.lqg import LQGWeights, design_lqg
 from ..errors import check_choice, check_range
 from ..parameters import OperatingPoint
-from ..pid import GAIN_NAMES, PIDGains, pid_law
+from ..control.pid import GAIN_NAMES, PIDGains, pid_law
 from .base import Component
 from .discretisation import foh_matrices
 from .ports import (BASELINE_CAR, BASELINE_OP, car_params, car_ports, input_port, numbered,
@@ -78,7 +78,7 @@ class _LinearController(Component):
 class ControllerComponent(_LinearController):
     """The LQG levitation controller of one car (paper section 3.1, docs/model.md §6).
 
-    Designed at construction with :func:`~maglev.controller.design_lqg` for the car of its own
+    Designed at construction with :func:`~maglev.control.lqg.design_lqg` for the car of its own
     parameters (the same names as the vehicle's, so it is designed for the same operating
     point) and the weights of ``preset``/``softness``/``gap_ref``/``accel_ref``.
 
@@ -209,13 +209,13 @@ class ControllerComponent(_LinearController):
 
 
 class PIDControllerComponent(_LinearController):
-    """The PID levitation controller of one car (:mod:`maglev.pid`): decentralised, per
+    """The PID levitation controller of one car (:mod:`maglev.control.pid`): decentralised, per
     magnet an outer gap loop (PID on the gap and gap rate), an inner current loop, a voltage
     amplifier lag and the feed-forward of the nominal voltage R i_0.
 
     Parameters: the car's (the same names as the vehicle's: R, i_0 and z_0 come from them)
     and the gains ``kp`` [A/m], ``kd`` [A s/m], ``ki`` [A/(m s)], ``kc`` [V/A], ``tau_a`` [s]
-    (:class:`~maglev.pid.PIDGains`), all gains tunable between steps (the state is kept).
+    (:class:`~maglev.control.pid.PIDGains`), all gains tunable between steps (the state is kept).
 
     Inputs per the controller contract (``docs/fmus.md §8``): ``airgap_j`` [m],
     ``airgap_rate_j`` [m/s], ``current_j`` [A]. Over a step the gap is taken as
@@ -223,7 +223,7 @@ class PIDControllerComponent(_LinearController):
     Outputs: ``voltage_j = R i_0 + dv_j`` and ``voltage_rate_j = dv_j'`` (exact, with the
     current inputs: the law has no direct feedthrough, its voltage is a state).
 
-    State: the law's ``xc = [eta (3), dv (3)]`` of :func:`~maglev.pid.pid_law` as
+    State: the law's ``xc = [eta (3), dv (3)]`` of :func:`~maglev.control.pid.pid_law` as
     ``xi = xc - B_d dz`` (``B_d`` its columns on the gap rates), which obeys
     ``xi' = Ac xi + (Ac B_d + B_z) dz + B_i di``: the gap rate enters only as the slope of the
     gap, as in the LQG's observer, so the held rate never enters the integration. Direct

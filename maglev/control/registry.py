@@ -52,7 +52,7 @@ class ControllerSpec:
     settings : callable
         ``settings(parameters) -> object or None``: the ``[controller.parameters]`` table
         (a dict, SI) validated into what the controller takes (the PID's
-        :class:`~maglev.pid.PIDGains`; the LQG takes none and refuses a non-empty table).
+        :class:`~maglev.control.pid.PIDGains`; the LQG takes none and refuses a non-empty table).
         Raises :class:`~maglev.errors.MaglevError` with one line naming the parameter.
     parameters : callable
         ``parameters(sc) -> dict``: the component's parameters of a
@@ -70,7 +70,7 @@ class ControllerSpec:
         registry; default one series of the label at the defaults.
     prepare : callable or None
         ``prepare()``: what the build computes into the ``maglev`` package before it packs
-        any FMU (the LQG's design table, :func:`maglev.controller.write_design_table`); it
+        any FMU (the LQG's design table, :func:`maglev.control.lqg.write_design_table`); it
         may raise OSError (a read-only package), which the build passes over.
     """
 
@@ -180,19 +180,19 @@ def _lqg_parameters(sc) -> dict:
 
 
 def _lqg_law(sc):
-    from ..controller import design_lqg, lqg_as_linear
+    from .lqg import design_lqg, lqg_as_linear
     return lqg_as_linear(design_lqg(sc.train.car, sc.weights))
 
 
 def _lqg_prepare() -> None:
-    from ..controller import DESIGN_TABLE, design_table_is_current, write_design_table
+    from .lqg import DESIGN_TABLE, design_table_is_current, write_design_table
     if not design_table_is_current(DESIGN_TABLE):
         write_design_table(DESIGN_TABLE)
 
 
 def _pid_settings(parameters: dict):
     from ..errors import ConfigError
-    from ..pid import GAIN_NAMES, PIDGains
+    from .pid import GAIN_NAMES, PIDGains
     unknown = sorted(set(parameters) - set(GAIN_NAMES))
     if unknown:
         raise ConfigError(f"controller.parameters.{unknown[0]}: the PID has no such gain; "
@@ -205,7 +205,7 @@ def _pid_parameters(sc) -> dict:
 
 
 def _pid_law(sc):
-    from ..pid import pid_law
+    from .pid import pid_law
     return pid_law(sc.controller_settings, sc.train.car)
 
 

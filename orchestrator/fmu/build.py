@@ -6,8 +6,8 @@ the shared slave module ``fmus/maglev_fmu_slave.py``, pythonfmu's Python part an
 ``maglev`` package in ``resources/``, so that a host needs only a Python with numpy, scipy and
 python-control (see ``docs/fmus.md``). Before packing any FMU, every shipped controller's
 ``prepare`` runs (:mod:`maglev.control.registry`): the LQG is designed for the
-default parameters (every load, both presets) into ``maglev/lqg_designs.json``
-(:func:`maglev.controller.write_design_table`) unless that table is current, so that every FMU
+default parameters (every load, both presets) into ``maglev/control/lqg_designs.json``
+(:func:`maglev.control.lqg.write_design_table`) unless that table is current, so that every FMU
 of a build carries the same resources and a controller instance with those parameters starts
 without importing python-control. The modelDescription gets units,
 feedthrough dependencies and InitialUnknowns from

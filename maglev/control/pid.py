@@ -15,7 +15,7 @@ a state of the controller: the law has no direct feedthrough of the current or o
 so the voltage rate ``dv' = (u - dv) / tau_a`` is computable from the state and the inputs,
 which keeps the co-simulation masters second order on the voltage link.
 
-Design of the defaults (rigid track; :func:`maglev.margins.stability_margins` gives the
+Design of the defaults (rigid track; :func:`maglev.control.margins.stability_margins` gives the
 margins): the magnet's negative stiffness is ``k_z = k_i i_0 / z_0``, so the gap loop needs
 ``kp > i_0 / z_0`` (1264, 1361, 1479 A/m empty, normal, full), and the closer kp is to it the
 softer and slower the loop. Slow is what the co-simulation needs: every coupling error of the
@@ -42,9 +42,9 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from .controller import LinearController
-from .errors import check_range
-from .parameters import OperatingPoint, VehicleParams
+from .lqg import LinearController
+from ..errors import check_range
+from ..parameters import OperatingPoint, VehicleParams
 
 #: bounds of the gains (for the one-line refusals); generous, the stability check decides
 _BOUNDS = {
@@ -104,7 +104,7 @@ def gap_gain(gains: PIDGains, car: VehicleParams) -> float:
 
 
 def pid_law(gains: PIDGains | None = None, car: VehicleParams | None = None) -> LinearController:
-    """The PID law of one car as a :class:`~maglev.controller.LinearController`.
+    """The PID law of one car as a :class:`~maglev.control.lqg.LinearController`.
 
     State ``xc = [eta_1..3, dv_1..3]`` (gap integrals [m s], voltage increments [V]); input
     ``y = [dz_1..3, dz_1'..3', di_1..3]``; output ``dv = xc[3:6]`` (no direct feedthrough).

@@ -43,9 +43,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import ParameterError, check_choice, check_range
-from .parameters import VehicleParams
-from .vehicle import CarModel
+from ..errors import ParameterError, check_choice, check_range
+from ..parameters import VehicleParams
+from ..vehicle import CarModel
 
 PRESETS = {
     # name: (softness). "paper" is calibrated (docs/model.md, "Calibration"): at 0.6, with the
@@ -274,7 +274,7 @@ def write_design_table(path=DESIGN_TABLE, loads=("empty", "normal", "full"),
     path = Path(path)
     tmp = path.with_name(path.name + ".part")
     with open(tmp, "w", encoding="utf-8") as f:
-        json.dump({"about": "LQG gains of maglev.controller.design_lqg by problem key "
+        json.dump({"about": "LQG gains of maglev.control.lqg.design_lqg by problem key "
                             "(written by python -m orchestrator build)", "designs": designs}, f)
     os.replace(tmp, path)
     global _designs

@@ -32,9 +32,9 @@ import math
 
 import numpy as np
 
-from .controller import LinearController
-from .parameters import VehicleParams
-from .vehicle import CarModel
+from .lqg import LinearController
+from ..parameters import VehicleParams
+from ..vehicle import CarModel
 
 #: frequency grid of the loop response [rad/s]: 1e-3 .. 1e4 rad/s, far beyond the loops'
 #: crossovers (0.1-100 rad/s); a crossing is bracketed between two points and then refined on
