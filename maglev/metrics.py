@@ -161,6 +161,10 @@ def summarize(sc: Scenario, res: RunResult, wall_time_s: float) -> dict:
                                       for g, v in enumerate(per_girder)]),
         "girder_start_m": [float(v) for v in sc.line.starts[:-1]],
         "girder_frequencies_hz": [] if modes is None else [float(f) for f in modes.frequencies_hz[:6]],
+        # a girder table mixes girders: the first girder's six above, every girder's lowest here
+        "first_frequency_per_girder_hz": ([] if modes is None else
+                                          [float(sc.line.girder_modes(g).frequencies_hz[0])
+                                           for g in range(sc.line.n_girders)]),
         "energy_balance_residual": energy_residual(res),
         "midspan_deflection_max_mm": float(1e3 * np.abs(res.midspan).max()) if res.midspan.size else None,
         "voltage_peak_V": float(np.abs(res.voltage + op.v0[0]).max()) if res.voltage.size else None,

@@ -10,6 +10,7 @@ or refusal (exit 2, one line) of a table.
 """
 
 import json
+import math
 import subprocess
 import sys
 
@@ -314,6 +315,22 @@ def test_mixed_line_cosimulation_agrees_with_the_reference(mixed_runs):
                                rtol=5e-3)
     assert max(ref["airgap_max_per_girder_mm"]) == pytest.approx(ref["airgap_max_mm"], rel=1e-12)
     assert ref["girder_start_m"] == [0.0, 25.0, 50.0, 80.0]
+
+
+def test_the_summary_gives_every_girders_lowest_frequency(mixed_runs, mixed_toml):
+    """``first_frequency_per_girder_hz`` against the closed form of a simply supported span,
+    pi / (2 L^2) sqrt(EI / m): the single spans' sine modes to rounding (1e-9); the two-span
+    girder's lowest mode is the antisymmetric one, whose middle support is a node, so it has
+    the frequency of one of its spans, to its finite elements' discretisation (measured
+    1.3e-8; 1e-6 allowed); ``girder_frequencies_hz`` stays the first girder's."""
+    girders = girders_of_config(config.load(str(mixed_toml)))
+    f1 = [math.pi / (2.0 * g.span_m ** 2) * math.sqrt(g.EI / g.mass_per_length) for g in girders]
+    for cmd in ("run", "reference"):
+        s, _ = mixed_runs[cmd]
+        got = s["first_frequency_per_girder_hz"]
+        np.testing.assert_allclose(got[:3], f1[:3], rtol=1e-9)
+        assert got[3] == pytest.approx(f1[3], rel=1e-6)
+        assert s["girder_frequencies_hz"][0] == pytest.approx(f1[0], rel=1e-9)
 
 
 def test_run_and_reference_write_the_line_figure(mixed_runs):
