@@ -109,3 +109,26 @@ def test_pilot_of_a_run_without_roughness_probes_with_the_default_roughness():
     assert c["roughness"]["level"] == "normal" and c["guideway"]["rigid"] is True
     assert c["train"]["cars"] == 1 and c["train"]["speed_kmh"] == 40 and c["train"]["load"] == "full"
     assert cfg["roughness"]["level"] == "none"          # the run's configuration is untouched
+
+
+def test_cases_that_vary_only_the_girders_share_one_pilot(fmus, monkeypatch):
+    """The pilot runs on rigid track, so its configuration (and so its cache key) leaves the
+    girders out: a study's deflection-ratio, span, continuity and damping cases reuse the
+    baseline's bound instead of measuring it again. The lead-in stays (it decides which
+    roughness the pilot sees). Measured here: the bound at deflection ratio 500 equals the
+    baseline's bit for bit when the girders are kept in the pilot's configuration."""
+    base = pilot.pilot_config(config.load(None))
+    for sets in (["guideway.deflection_ratio=500"], ["guideway.span_m=40", "guideway.girders=3"],
+                 ["guideway.spans_per_girder=3", "guideway.damping_ratio=0.05"],
+                 ["guideway.rigid=true"]):
+        assert pilot.pilot_config(config.load(None, sets)) == base, sets
+    assert pilot.pilot_config(config.load(None, ["guideway.lead_in_m=30"])) != base
+    # the girders really do not enter: the pilot with them kept gives the same bound
+    cfg = config.load(None, ["guideway.deflection_ratio=500"])
+    kw = dict(fmus=fmus, rtol=0.002, method="loop",
+              controller_parameters=cfg["controller"]["parameters"])
+    shared = pilot.loop_bound(cfg, **kw).step_s
+    kept = pilot.pilot_config
+    monkeypatch.setattr(pilot, "pilot_config",
+                        lambda c: {**kept(c), "guideway": {**c["guideway"], "rigid": True}})
+    assert pilot.loop_bound(cfg, **kw).step_s == shared

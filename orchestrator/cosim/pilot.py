@@ -41,6 +41,8 @@ from pathlib import Path
 
 import numpy as np
 
+from maglev import config
+
 from ..fmu.keys import read_cache, result_digest, write_cache
 
 #: the first (largest) pilot step [s]
@@ -96,7 +98,8 @@ class LoopBound:
 
 
 def pilot_config(cfg: dict) -> dict:
-    """The pilot's configuration: the run's, with one car on rigid track (the loop alone).
+    """The pilot's configuration: the run's, with one car on rigid track (the loop alone; the
+    girders' keys are the defaults', the lead-in the run's).
 
     A run without roughness (``roughness.level = "none"``: the girders' deflection alone)
     gives the pilot nothing to measure on rigid track, so its pilot runs on the default
@@ -104,7 +107,14 @@ def pilot_config(cfg: dict) -> dict:
     probe."""
     c = copy.deepcopy(cfg)
     c["train"]["cars"] = 1
-    c["guideway"]["rigid"] = True
+    # on rigid track the girders do not enter the loop, so their keys are the defaults' and
+    # the cases of a study that vary only the girders share one pilot (in study all, 25
+    # pilots a seed instead of 111). Measured: the bounds at deflection ratio 500 and damping
+    # 0.05 equal the baseline's bit for bit; span, spans per girder, girders and lead-out
+    # change it by 1e-12 (the line's length moves the roughness samples' grid). The lead-in
+    # stays: it decides which roughness passes in the window (30 m: 6.94 ms against 7.20).
+    c["guideway"] = {**config.defaults()["guideway"], "rigid": True,
+                     "lead_in_m": cfg["guideway"]["lead_in_m"]}
     if c["roughness"]["level"] == "none":
         c["roughness"].update(level="normal", file="")
     return c
