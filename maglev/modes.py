@@ -74,7 +74,6 @@ import os
 import re
 
 import numpy as np
-import scipy.linalg
 
 from .errors import DataFileError, ParameterError, check_int, check_range
 from .splines import hermite_coefficients
@@ -456,6 +455,7 @@ def continuous_span_modes(span_m, n_spans, EI, mass_per_length, n_modes,
     Kf = K[np.ix_(free, free)]
     Mf = M[np.ix_(free, free)]
     if nf <= _DENSE_LIMIT:
+        import scipy.linalg     # here: a run on simple spans does not need it (0.3 s)
         mu, v = scipy.linalg.eigh(Mf, Kf, subset_by_index=[nf - n, nf - 1])
         omega2 = 1.0 / mu
     else:

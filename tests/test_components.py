@@ -44,6 +44,53 @@ def test_foh_matches_solve_ivp():
         np.testing.assert_allclose(got, ref, rtol=1e-9, atol=1e-11 * np.abs(ref).max())
 
 
+def test_expm_against_scipy_and_closed_forms():
+    """The components' numpy ``expm`` (Pade 13, scaling and squaring) against
+    ``scipy.linalg.expm`` on random matrices of 1-norms from 1e-8 to 30 (single and
+    stacked, each matrix its own scaling) and on the vehicle's and controller's augmented
+    matrices at the steps a run takes, to 1e-13 of the result's largest entry (1e-12 at norm
+    30, where scipy's own error against a 50-digit mpmath result was 9e-15 to 1.4e-14 and this
+    one's 4e-16 to 9e-16); and against closed
+    forms: a rotation ``[[0, w], [-w, 0]]`` gives ``[[cos, sin], [-sin, cos]]`` (1e-14) and a
+    nilpotent Jordan block the truncated series exactly."""
+    import scipy.linalg
+    from maglev.components.discretisation import expm, hold_matrices
+
+    rng = np.random.default_rng(3)
+    for scale in (1e-8, 1e-3, 1.0, 5.0, 30.0):
+        tol = 1e-12 if scale > 10 else 1e-13
+        A = rng.standard_normal((5, 6, 6))
+        A *= scale / np.abs(A).sum(axis=-2).max(axis=-1)[:, None, None]
+        A[0] *= 1e-3                         # a stack with different scalings
+        ref = np.stack([scipy.linalg.expm(a) for a in A])
+        got = expm(A)
+        for g, r in zip(got, ref):
+            assert np.abs(g - r).max() <= tol * np.abs(r).max(), scale
+        assert np.abs(expm(A[2]) - ref[2]).max() <= tol * np.abs(ref[2]).max()
+    for w in (0.1, 3.0, 250.0):
+        R = expm(np.array([[0.0, w], [-w, 0.0]]))
+        np.testing.assert_allclose(R, [[np.cos(w), np.sin(w)], [-np.sin(w), np.cos(w)]],
+                                   atol=1e-14 * max(1.0, w))
+    N = np.diag([1.0, 1.0, 1.0], 1) * 2.0
+    np.testing.assert_allclose(expm(N), np.eye(4) + N + N @ N / 2 + N @ N @ N / 6, rtol=0,
+                               atol=1e-15)
+    car, ctrl = VehicleComponent(), ControllerComponent()
+    for h in (1e-4, 0.002, 0.0072, 0.05):
+        for A, B in ((car._Af, car._Bf), (ctrl.lqg.Ac, ctrl._Bxi)):
+            A, B = np.asarray(A, dtype=float), np.asarray(B, dtype=float)
+            Ad, G = hold_matrices(A, B, h, 3)
+            n, m = A.shape[-1], B.shape[-1]
+            M = np.zeros((n + 4 * m, n + 4 * m))
+            M[:n, :n], M[:n, n:n + m] = A, B
+            for j in range(1, 4):
+                M[n + (j - 1) * m:n + j * m, n + j * m:n + (j + 1) * m] = np.eye(m)
+            E = scipy.linalg.expm(M * h)
+            assert np.abs(Ad - E[:n, :n]).max() <= 1e-13 * np.abs(E).max()
+            for j in range(4):
+                Gj = E[:n, n + j * m:n + (j + 1) * m]
+                assert np.abs(G[j] - Gj).max() <= 1e-13 * np.abs(E).max()
+
+
 def test_foh_batched_oscillators():
     """A stack of 2x2 systems gives the same as each one alone (the guideway's vectorised use)."""
     w = np.array([5.0, 50.0, 500.0])

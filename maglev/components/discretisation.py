@@ -6,15 +6,16 @@ the vehicle's surface, up to a cubic) exactly::
     x(t + h) = Ad x + G0 u0 + G1 u1,
     expm([[A, B, 0], [0, 0, I], [0, 0, 0]] h) = [[Ad, G0, G1], [0, I, h I], [0, 0, I]]
 
-(:func:`foh_matrices`, one ``scipy.linalg.expm`` of the augmented matrix), with the matrices
-cached per step size ``h`` (:class:`StepCache`); a step is a few matrix-vector products,
-without Python loops over modes or magnets.
+(:func:`foh_matrices`, one matrix exponential of the augmented matrix, :func:`expm`), with
+the matrices cached per step size ``h`` (:class:`StepCache`); a step is a few matrix-vector
+products, without Python loops over modes or magnets.
 """
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
-import scipy.linalg
 
 CACHE_SIZE = 32              #: step sizes whose discretisations are kept
 
@@ -52,8 +53,90 @@ def hold_matrices(A, B, h, order=1):
     M[..., :n, n:n + m] = B
     for j in range(1, k):
         M[..., n + (j - 1) * m:n + j * m, n + j * m:n + (j + 1) * m] = np.eye(m)
-    E = scipy.linalg.expm(M * h)
+    E = expm(M * h)
     return E[..., :n, :n], [E[..., :n, n + j * m:n + (j + 1) * m] for j in range(k)]
+
+
+#: Pade degree 13's coefficients and the norm up to which its backward error is below the
+#: unit roundoff (Higham, SIAM J. Matrix Anal. Appl. 26 (2005) 1179, Table 2.3 and (10.42))
+_B13 = (64764752532480000.0, 32382376266240000.0, 7771770303897600.0, 1187353796428800.0,
+        129060195264000.0, 10559470521600.0, 670442572800.0, 33522128640.0, 1323241920.0,
+        40840800.0, 960960.0, 16380.0, 182.0, 1.0)
+_THETA13 = 5.371920351148152
+#: 1 / |c_27|, the leading coefficient of the degree-13 approximant's backward error:
+#: binomial(26, 13) 27!
+_C27_RECIP = 10400600.0 * 10888869450418352160768000000.0
+
+
+def _norm1(a) -> float:
+    return float(np.abs(a).sum(axis=0).max())
+
+
+def _expm_one(A):
+    n = A.shape[0]
+    ident = np.eye(n)
+    a1 = _norm1(A)
+    if a1 == 0.0:
+        return ident
+    if not math.isfinite(a1):
+        raise ValueError("expm: the matrix has values that are not finite")
+    A2 = A @ A
+    A4 = A2 @ A2
+    A6 = A4 @ A2
+    # the scaling from the norms of the powers, which are far below the powers of the norm
+    # for the components' non-normal, badly scaled matrices (Al-Mohy and Higham, SIAM J.
+    # Matrix Anal. Appl. 31 (2009) 970, Algorithm 5.1): fewer squarings, fewer digits lost
+    d6 = _norm1(A6) ** (1.0 / 6.0)
+    d8 = _norm1(A4 @ A4) ** 0.125
+    d10 = _norm1(A4 @ A6) ** 0.1
+    eta = min(max(d6, d8), max(d8, d10))
+    s = max(int(math.ceil(math.log2(eta / _THETA13))), 0) if eta > 0.0 else 0
+    # and more if the approximant's backward error bound at that scaling is above roundoff
+    P = np.abs(A) * 2.0 ** -s
+    P2 = P @ P
+    P8 = (P2 @ P2) @ (P2 @ P2)
+    v = ((np.ones(n) @ (P8 @ P8)) @ P8) @ P2 @ P       # the 1-norm of |A|^27
+    alpha = float(v.max()) / (a1 * 2.0 ** -s * _C27_RECIP)
+    if alpha > 0.0:
+        s += max(int(math.ceil(math.log2(alpha / 2.0 ** -53) / 26.0)), 0)
+    if s:
+        A, A2, A4, A6 = A * 2.0 ** -s, A2 * 4.0 ** -s, A4 * 16.0 ** -s, A6 * 64.0 ** -s
+    b = _B13
+    U = A @ (A6 @ (b[13] * A6 + b[11] * A4 + b[9] * A2)
+             + b[7] * A6 + b[5] * A4 + b[3] * A2 + b[1] * ident)
+    V = (A6 @ (b[12] * A6 + b[10] * A4 + b[8] * A2)
+         + b[6] * A6 + b[4] * A4 + b[2] * A2 + b[0] * ident)
+    E = np.linalg.solve(V - U, V + U)
+    for _ in range(s):
+        E = E @ E
+    return E
+
+
+def expm(A):
+    """The matrix exponential ``e^A`` of a square matrix or a stack of them.
+
+    Scaling and squaring with the degree-13 Pade approximant, the scaling chosen from the
+    1-norms of the matrix's powers and the approximant's backward error (Al-Mohy and Higham
+    2009, as ``scipy.linalg.expm``, whose lower degrees for small norms are left out: degree
+    13 is accurate there too). Numpy only, so that the components (and the FMUs) need no
+    scipy on a run's path: ``scipy.linalg`` costs about 0.3 s of a fresh process's imports
+    (it loads ``numpy.f2py`` and ``numpy.testing`` through its array-API layer). Agrees with
+    ``scipy.linalg.expm`` and with a 40-digit mpmath result to about 1e-15 of the result's
+    largest entry on the components' matrices (tests/test_components.py).
+
+    Parameters
+    ----------
+    A : array_like, shape (..., n, n)
+
+    Returns
+    -------
+    numpy.ndarray, shape (..., n, n)
+    """
+    A = np.asarray(A, dtype=float)
+    if A.ndim == 2:
+        return _expm_one(A)
+    flat = A.reshape((-1,) + A.shape[-2:])
+    return np.stack([_expm_one(a) for a in flat]).reshape(A.shape)
 
 
 def foh_matrices(A, B, h):
