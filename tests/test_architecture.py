@@ -189,3 +189,25 @@ def test_the_cosim_package_imports_neither_dask_nor_matplotlib():
                        timeout=120, env=dict(os.environ, PYTHONPATH=str(ROOT)))
     assert p.returncode == 0, p.stderr
     assert p.stdout.strip() == "[]", p.stdout
+
+
+def test_a_run_on_simple_spans_imports_no_scipy():
+    """The run's path (the command's and the API's modules, the co-simulation package, the
+    baseline's scenario, its components stepping) loads no scipy module: scipy.linalg alone
+    is about 0.3 s of a fresh process (docs/orchestrator.md, "Imports of a fresh run"); the
+    discretisations take the numpy ``expm``. In a fresh interpreter."""
+    code = ("import importlib, pkgutil, sys, orchestrator.cosim as c\n"
+            "for m in pkgutil.iter_modules(c.__path__):\n"
+            "    importlib.import_module('orchestrator.cosim.' + m.name)\n"
+            "import orchestrator.api, orchestrator.cli.run\n"
+            "from orchestrator.cosim.run import cosimulate\n"
+            "from maglev import config, scenario\n"
+            "sc = scenario.build(config.load(None, ['guideway.girders=1', 'train.cars=1', "
+            "'guideway.lead_in_m=10', 'guideway.lead_out_m=1']))\n"
+            "res, m, _ = cosimulate(sc, fmus='in-process', method='loop')\n"
+            "assert res.status == 'ok', res.message\n"
+            "print(sorted(k for k in sys.modules if k.split('.')[0] == 'scipy'))\n")
+    p = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True,
+                       timeout=300, env=dict(os.environ, PYTHONPATH=str(ROOT)))
+    assert p.returncode == 0, p.stderr
+    assert p.stdout.strip().splitlines()[-1] == "[]", p.stdout
