@@ -847,7 +847,10 @@ class LoopCoupled(Controlled):
     #: the levitation loop's pilot (orchestrator/cosim/pilot.py) runs this method's own exchange
     pilot_method = "loop"
     #: half of controlled's: the pilot sees the loop on rigid track, and the girders add to
-    #: its error (one car on the baseline line: -0.49 % at 0.004, -0.17 % at 0.002)
+    #: its error (one car on the baseline line: -0.49 % at 0.004, -0.17 % at 0.002). It is
+    #: what bounds the baseline's step (7.2 ms, 1414 steps; off: 1297) and what keeps the
+    #: 2-span max gap within 0.5 % (-0.37 %; 0.004: -0.61 %; 20 km/h at 0.008: -0.57 %):
+    #: benchmarks/bounds.py, docs/orchestrator.md "Which bound costs what"
     pilot_rtol = 0.002
     #: the slopes are solved again until their residual is below this fraction of the estimate's scale
     LOOP_TOL = 0.05
@@ -870,9 +873,8 @@ class LoopCoupled(Controlled):
         #: the cubic through its ends, which must follow the shortest roughness wavelength
         #: (maglev.roughness.WAVELENGTH_MIN_M, read now) in WAVELENGTH_STEPS steps
         self.roughness_step = self.roughness_step_bound(system.sc)
-        #: and the girders: the guideway takes the forces along their rates at t_k, so its
-        #: slowest mode must take GIRDER_STEPS steps a period (the DMF's error is second
-        #: order in h f_1: 24 girders of 12.5 m, f_1 = 9.0 Hz, at 6 ms 0.49 %, at 4 ms 0.13 %)
+        #: and the girders: their slowest mode must take GIRDER_STEPS steps a period (see
+        #: there: what the bound guards is mostly the DMF's sampling of the midspan peak)
         self.girder_step = self.girder_step_bound(system.sc)
         self.max_step = max(min(self.max_step, self.roughness_step, self.girder_step),
                             self.min_step)
@@ -1197,7 +1199,13 @@ class LoopCoupled(Controlled):
 
     #: steps per shortest roughness wavelength at the train speed (the largest step)
     WAVELENGTH_STEPS = 4.0
-    #: steps per period of the girders' slowest mode (the largest step)
+    #: steps per period of the girders' slowest mode (the largest step). Measured on 24
+    #: girders of 12.5 m (f_1 = 9.0 Hz, tests/test_line.py), worst girder's DMF error: 30
+    #: 0.12 % (3019 steps), 20 0.29 %, 15 0.40 % (1856). Of the max DMF's error at 15
+    #: (-0.40 %) -0.32 % is the sampling of the midspan peak at the step ends (the reference's
+    #: own midspan sampled at the run's times), the coupling's own -0.08 %; the line the forces
+    #: take (along their rates, or with the previous step's curvature) moves it by 0.01-0.02 %
+    #: (benchmarks/bounds.py, docs/orchestrator.md "Which bound costs what")
     GIRDER_STEPS = 30.0
 
     @classmethod
