@@ -11,11 +11,13 @@ monolithic reference, the worst girder's DMF error and, as ``sampling``, the DMF
 reference's own midspan deflection sampled at the run's step ends (linear between the
 reference's 1 ms samples): the part of the DMF error that is the sampling of the midspan
 peak, not the coupling (the co-simulation records the midspan at its step ends only, and
-``maglev.metrics.dmf`` takes the largest sample).
+``maglev.metrics.dmf`` takes the largest sample); ``between`` is the DMF error (the worst
+girder's in parentheses) with the peak of run and reference alike found between the samples
+(:func:`peak_between`).
 
 Usage: ``python benchmarks/bounds.py [--cases baseline,2-span] [--girder-steps 30,20,15]
-[--loop-rtol 0.002,0.004,0.008,0] [--fixed 0.008,0.004] [--cache results/acceptance]
-[--fmus build/fmus]``; the case ``24x12.5`` is the 24 girders of 12.5 m of
+[--loop-rtol 0.002,0.004,0.008,0] [--fixed 0.008,0.004] [--set cosim.rtol=0.2 ...]
+[--cache results/acceptance] [--fmus build/fmus]``; the case ``24x12.5`` is the 24 girders of 12.5 m of
 ``tests/test_line.py`` (f_1 = 9.0 Hz), beside the matrix's.
 """
 
@@ -52,16 +54,36 @@ def sampled_dmf(sc, ref, t):
     return np.maximum.reduceat(per_span, sc.line.span_offsets[:-1])
 
 
-def run(name, gs, loop_rtol, h, *, cache, fmus, pd):
+def peak_between(t, y):
+    """Largest ``|y|`` of every column [same unit], the peak found between the samples: the
+    parabola through the largest sample and its two neighbours (times ``t`` [s]), where it
+    has a maximum."""
+    a = np.abs(y)
+    out = a.max(axis=0)
+    for j, k in enumerate(a.argmax(axis=0)):
+        if 0 < k < len(t) - 1:
+            c = np.polyfit(t[k - 1:k + 2] - t[k], a[k - 1:k + 2, j], 2)
+            if c[0] < 0.0:
+                out[j] = max(out[j], c[2] - c[1] ** 2 / (4.0 * c[0]))
+    return out
+
+
+def _dmf_between(sc, res):
+    per_span = peak_between(res.time, res.midspan) / sc.static_envelope()
+    return np.maximum.reduceat(per_span, sc.line.span_offsets[:-1])
+
+
+def run(name, gs, loop_rtol, h, *, cache, fmus, pd, extra=()):
     """One case with ``GIRDER_STEPS = gs``, ``cosim.loop_rtol = loop_rtol`` (or held at step
     ``h`` [s] without the pilot); a dict of its figures."""
     from maglev.metrics import dmf, max_gap
     from orchestrator.cosim.master import LoopCoupled
     from orchestrator.cosim.run import cosimulate
 
-    sets = [f"cosim.loop_rtol={loop_rtol}"]
+    sets = list(extra) + [f"cosim.loop_rtol={loop_rtol}"]
     if h:
-        sets = [f"cosim.min_step_s={h}", f"cosim.max_step_s={h}", "cosim.loop_rtol=0"]
+        sets = list(extra) + [f"cosim.min_step_s={h}", f"cosim.max_step_s={h}",
+                              "cosim.loop_rtol=0"]
     saved = LoopCoupled.GIRDER_STEPS
     LoopCoupled.GIRDER_STEPS = gs
     try:
@@ -80,9 +102,12 @@ def run(name, gs, loop_rtol, h, *, cache, fmus, pd):
     if not sc.line.rigid and res.status == "ok":
         d_res, d_ref = dmf(sc, res), dmf(sc, ref)
         d_smp = sampled_dmf(sc, ref, res.time)
+        b_res, b_ref = _dmf_between(sc, res), _dmf_between(sc, ref)
         row.update(dmf_err=d_res.max() / d_ref.max() - 1.0,
                    dmf_worst=float(np.abs(d_res / d_ref - 1.0).max()),
-                   sampling=d_smp.max() / d_ref.max() - 1.0)
+                   sampling=d_smp.max() / d_ref.max() - 1.0,
+                   between=b_res.max() / b_ref.max() - 1.0,
+                   between_worst=float(np.abs(b_res / b_ref - 1.0).max()))
     return row
 
 
@@ -96,6 +121,8 @@ def main(argv=None) -> int:
     ap.add_argument("--loop-rtol", default="0.002,0.004,0.008,0")
     ap.add_argument("--fixed", default="", help="steps H [s] to hold the loop method at "
                                                 "(no pilot), instead of the loop-rtol sweep")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="an override for every run (not its reference), e.g. cosim.rtol=0.2")
     ap.add_argument("--cache", default="results/acceptance")
     ap.add_argument("--fmus", default="build/fmus")
     args = ap.parse_args(argv)
@@ -104,16 +131,17 @@ def main(argv=None) -> int:
     pd = {"pd": A.build_pd_fmu(cache / "pd"), "pd-stateless": A.build_pd_fmu(cache / "pd", False)}
     fixed = _floats(args.fixed)
     print("| case | GIRDER_STEPS | loop_rtol (fixed h) | girder / pilot bound [ms] | steps "
-          "(rejected) | max-gap error | DMF error | worst girder | sampling | stepping [s] |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
+          "(rejected) | max-gap error | DMF error | worst girder | sampling | between | stepping [s] |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for name in [n.strip() for n in args.cases.split(",") if n.strip()]:
         for gs in _floats(args.girder_steps):
             for lr, h in ([(0.0, h) for h in fixed] or
                           [(lr, None) for lr in _floats(args.loop_rtol)]):
-                e = run(name, gs, lr, h, cache=cache, fmus=fmus, pd=pd)
+                e = run(name, gs, lr, h, cache=cache, fmus=fmus, pd=pd, extra=args.set)
                 pilot = f"{e['pilot_ms']:.2f}" if e["pilot_ms"] else "-"
                 d = (f"{100 * e['dmf_err']:+.3f} % | {100 * e['dmf_worst']:.3f} % | "
-                     f"{100 * e['sampling']:+.3f} %") if "dmf_err" in e else "- | - | -"
+                     f"{100 * e['sampling']:+.3f} % | {100 * e['between']:+.3f} % "
+                     f"({100 * e['between_worst']:.3f} %)") if "dmf_err" in e else "- | - | - | -"
                 lab = f"({1e3 * h:g} ms)" if h else (f"{lr:g}" if lr else "off")
                 print(f"| {name} | {gs:g} | {lab} | {e['girder_ms']:.2f} / {pilot} | "
                       f"{e['steps']} ({e['rejected']}) | {100 * e['gap_err']:+.3f} % | {d} | "
