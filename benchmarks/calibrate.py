@@ -5,7 +5,7 @@
                                    [--workers N] [--scheduler ADDRESS] [--out DIR]
 
 Runs the cases of the ``calibrate`` study (orchestrator/studies/cases.py) on Dask with the study
-machinery (:class:`orchestrator.studies.study.Session`, results per case on disk, a rerun reuses
+machinery (:class:`orchestrator.studies.session.Session`, results per case on disk, a rerun reuses
 them) and prints the targets of :mod:`orchestrator.studies.calibration` as a table.
 
 Without ``--patch`` the cases are the ``calibrate`` study's at the defaults (the FMUs, as
@@ -56,7 +56,9 @@ def _patch(items) -> dict:
 
 
 def main() -> int:
-    from orchestrator.studies import calibration, study
+    from orchestrator.studies import calibration, plan, store
+    from orchestrator.studies import cases as S
+    from orchestrator.studies.session import Session
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--patch", action="append", default=[], metavar="maglev.MODULE.NAME=VALUE")
@@ -72,12 +74,12 @@ def main() -> int:
     args = ap.parse_args()
     patch = _patch(args.patch)
     try:
-        base, _ = study.load_config(None, args.set)
+        base, _ = plan.load_config(None, args.set)
         if args.seeds is None:          # the study's default: [study] seeds (4)
-            args.seeds = study.default_seeds(None, args.set)
+            args.seeds = plan.default_seeds(None, args.set)
         over = None
         if args.quick:
-            t = study.S.STUDIES["calibrate"]
+            t = S.STUDIES["calibrate"]
             series = [dict(s) for s in t["series"]]
             for s in series:
                 if s["label"] == "roughness only":
@@ -85,8 +87,8 @@ def main() -> int:
                 elif s["label"] == "DR 3000":
                     s["x_values"] = [40]
             over = {"calibrate": {"series": series}}
-        cases = study.plan("calibrate", base, over, seeds=args.seeds,
-                           engine="reference" if args.engine == "reference" else None)
+        cases = plan.plan("calibrate", base, over, seeds=args.seeds,
+                          engine="reference" if args.engine == "reference" else None)
     except MaglevError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -99,16 +101,16 @@ def main() -> int:
             c["in_process"] = c["engine"] != "reference"
             how = "reference" if c["engine"] == "reference" else "cosim in process"
             # the candidate is part of what decides the numbers, hence of the key
-            c["key"] = study.case_key(c["config"], f"{how} {json.dumps(patch, sort_keys=True)}",
-                                      study.project_version())
+            c["key"] = plan.case_key(c["config"], f"{how} {json.dumps(patch, sort_keys=True)}",
+                                     plan.project_version())
     out = Path(args.out or f"results/calibrate/{tag}")
     # --workers sizes the LocalCluster only (Session refuses it beside a scheduler)
     workers = None if args.scheduler else args.workers
-    with study.Session(out, workers=workers, scheduler=args.scheduler, fmus_dir=args.fmus,
-                       need_fmus=not patch and args.engine == "cosim", quiet=True) as session:
+    with Session(out, workers=workers, scheduler=args.scheduler, fmus_dir=args.fmus,
+                 need_fmus=not patch and args.engine == "cosim", quiet=True) as session:
         session.run(cases)
-        rows = study.rows_of(cases, session.store)
-    study.write_csv(out / "results.csv", rows)
+        rows = store.rows_of(cases, session.store)
+    store.write_csv(out / "results.csv", rows)
     targets = calibration.evaluate(rows)
     used = sorted({c["seed"] for c in cases})
     head = f"candidate {json.dumps(patch) if patch else 'the defaults'}" + \

@@ -456,7 +456,7 @@ class StudyResult:
     @property
     def failed(self) -> list[dict]:
         """The rows whose case could not be computed (status ``failed`` or ``error``)."""
-        from .studies.study import RESULTS
+        from .studies.store import RESULTS
         return [r for r in self.rows if r["status"] not in RESULTS]
 
     @property
@@ -466,14 +466,14 @@ class StudyResult:
 
     def metrics(self) -> list[str]:
         """The aggregated metrics: the common ones and every table's plotted ones."""
-        from .studies.study import AGGREGATED
+        from .studies.store import AGGREGATED
         return list(dict.fromkeys([*AGGREGATED, *(m for t in self.tables.values()
                                                   for m in t["metrics"])]))
 
     def aggregate(self, metrics=None) -> list[dict]:
         """Per study, series, x and metric: the mean over the seeds and its 95 % band
         (``aggregate.csv``); ``metrics`` default :meth:`metrics`."""
-        from .studies.study import aggregate
+        from .studies.store import aggregate
         return aggregate(self.rows, self.metrics() if metrics is None else list(metrics))
 
     def _energy(self):
@@ -486,7 +486,7 @@ class StudyResult:
     @property
     def findings(self) -> list[dict]:
         """Each finding of the paper beside the measured numbers (what ``report.md`` states)."""
-        from .studies.studyreport import findings
+        from .studies.report import findings
         return findings(self.aggregate(), self.rows, self._energy())
 
     def report(self, out=None) -> list[Path]:
@@ -494,8 +494,8 @@ class StudyResult:
         ``report.md`` into ``out`` (default :attr:`out`); returns the paths."""
         from maglev.report import check_output_dir
 
-        from .studies.study import write_csv
-        from .studies.studyreport import write_outputs
+        from .studies.report import write_outputs
+        from .studies.store import write_csv
 
         out = self.out if out is None else check_output_dir(out)
         out.mkdir(parents=True, exist_ok=True)
@@ -508,26 +508,6 @@ class StudyResult:
                              checks=self.checks, seeds=self.seeds, tables=self.tables)
         self.paths = [out / "results.csv", out / "aggregate.csv", *figs]
         return self.paths
-
-
-def _session(out, *, workers, scheduler, client, fmus, need_fmus, progress, retry_failed,
-             quiet, worker_timeout):
-    from .studies.study import WORKER_TIMEOUT_S, Session, check_fmus_option
-
-    if need_fmus:
-        check_fmus_option(fmus)
-    return Session(out, workers=workers, scheduler=scheduler, client=client, fmus_dir=fmus,
-                   need_fmus=need_fmus, progress=progress, retry_failed=retry_failed,
-                   quiet=quiet, worker_timeout=WORKER_TIMEOUT_S if worker_timeout is None
-                   else worker_timeout)
-
-
-def _on_disk_note(e, session, cases, rest):
-    """``e`` (raised once the store exists) with what stays on disk, for its message."""
-    n = len({c["key"] for c in cases})
-    e.on_disk, e.n_cases = session.on_disk(cases), n
-    e.written = f"{e.on_disk} of {n} cases are on disk in {session.out}; {rest}"
-    return e
 
 
 def run_study(name: str, config=None, *, set=(), seeds=None, engine=None, workers=None,
@@ -608,8 +588,10 @@ def run_study(name: str, config=None, *, set=(), seeds=None, engine=None, worker
     from maglev.report import check_output_dir
 
     from .studies import cases as S
-    from .studies.study import WorkersLost, check as check_cases, default_seeds, load_config, \
-        plan, rows_of, write_csv
+    from .studies.plan import default_seeds, load_config, plan
+    from .studies.session import WorkersLost, quiet_close
+    from .studies.store import rows_of, write_csv
+    from .studies.study import check as check_cases, on_disk_note, open_session
 
     if seeds is not None and not (1 <= seeds <= 1000):
         raise ConfigError(f"--seeds = {seeds} is out of range; allowed [1, 1000]")
@@ -623,10 +605,10 @@ def run_study(name: str, config=None, *, set=(), seeds=None, engine=None, worker
     cases = plan(name, base, over, seeds=seeds, engine=engine)
     tables = dict(S.resolve(name, over))
     out = check_output_dir(out if out is not None else f"results/study/{name}")
-    session = _session(out, workers=workers, scheduler=scheduler, client=client, fmus=fmus,
-                       need_fmus=any(c["engine"] == "cosim" for c in cases) or bool(check),
-                       progress=bool(progress), retry_failed=retry_failed, quiet=quiet,
-                       worker_timeout=worker_timeout)
+    session = open_session(out, workers=workers, scheduler=scheduler, client=client, fmus=fmus,
+                           need_fmus=any(c["engine"] == "cosim" for c in cases) or bool(check),
+                           progress=bool(progress), retry_failed=retry_failed, quiet=quiet,
+                           worker_timeout=worker_timeout)
     session.prepare()                   # a build, if needed: an interrupt stops it at once
     t0 = time.perf_counter()
     rest = "rerun the same command to compute the rest"
@@ -643,15 +625,13 @@ def run_study(name: str, config=None, *, set=(), seeds=None, engine=None, worker
                 results = session.run(cases, on_case=on_case)
                 checks = check_cases(session, cases, results, check) if check else []
         except Interrupted as e:
-            from .studies.study import quiet_close
             quiet_close(session)
-            raise _on_disk_note(e, session, cases, rest)
+            raise on_disk_note(e, session, cases, rest)
         except (OutputError, WorkersLost) as e:
             if session.store is None:   # before any case: a refusal
                 raise
-            from .studies.study import quiet_close
             quiet_close(session)
-            raise _on_disk_note(e, session, cases, rest)
+            raise on_disk_note(e, session, cases, rest)
         r = StudyResult(name, out, cases, rows_of(cases, session.store), checks, tables, seeds,
                         session.store, n_computed=session.n_computed,
                         compute_wall_s=session.compute_wall_s, wall_s=time.perf_counter() - t0)
@@ -729,8 +709,10 @@ def criterion(config=None, *, max_gap_mm: float, speed_kmh: float, set=(), seeds
     from maglev.report import atomic_write, check_output_dir, json_default
 
     from .studies.criterion import DR_RANGE, girder_figures, probe_entry, solve
-    from .studies.study import WorkersLost, case_key, default_seeds, load_config, quiet_close
-    from .studies.study import seed_list as seeds_from
+    from .studies.plan import case_key, default_seeds, load_config
+    from .studies.plan import seed_list as seeds_from
+    from .studies.session import WorkersLost, quiet_close
+    from .studies.study import open_session
 
     say = notes or (lambda _line: None)
     if not (0 < max_gap_mm <= 100):
@@ -750,9 +732,9 @@ def criterion(config=None, *, max_gap_mm: float, speed_kmh: float, set=(), seeds
     seed_list = seeds_from(base, seeds if seeds is not None
                            else default_seeds(config, _set_items(set)))
     out = check_output_dir(out)             # before the cluster starts or a probe runs
-    session = _session(out, workers=workers, scheduler=scheduler, client=client, fmus=fmus,
-                       need_fmus=True, progress=False, retry_failed=False, quiet=notes is None,
-                       worker_timeout=worker_timeout)
+    session = open_session(out, workers=workers, scheduler=scheduler, client=client, fmus=fmus,
+                           need_fmus=True, progress=False, retry_failed=False, quiet=notes is None,
+                           worker_timeout=worker_timeout)
     failures, detail, probed = [], {}, []
     t0 = time.perf_counter()
 

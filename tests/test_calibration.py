@@ -14,7 +14,7 @@ from maglev import config
 from maglev import roughness
 from orchestrator.studies import calibration
 from orchestrator.studies import cases as studies
-from orchestrator.studies.study import plan, project_version
+from orchestrator.studies.plan import plan, project_version
 from orchestrator.studies.workers import _patched
 
 

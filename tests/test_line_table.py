@@ -353,7 +353,7 @@ def test_export_ssp_carries_the_table(fmus, mixed_toml, tmp_path):
 
 def test_study_plans_a_table_and_refuses_a_series_it_fixes(mixed_toml, tmp_path, capsys):
     from orchestrator.cli import main
-    from orchestrator.studies.study import load_config, plan
+    from orchestrator.studies.plan import load_config, plan
     base, over = load_config(str(mixed_toml), [])
     cases = plan("speed", base, over, version="x")
     assert cases and all(scenario.build(c["config"]).line.n_girders == 4 for c in cases

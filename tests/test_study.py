@@ -20,7 +20,7 @@ import pytest
 from maglev import config
 from orchestrator.studies import cases as studies
 from orchestrator.studies.criterion import solve
-from orchestrator.studies.study import case_key, plan, project_version
+from orchestrator.studies.plan import case_key, plan, project_version
 
 SHORT = """
 [study]
@@ -83,7 +83,7 @@ def test_seeds_from_the_configuration(tmp_path):
     ``--seeds`` is not given, ``--set study.seeds=N`` overrides it; N seeds are
     ``roughness.seed`` and the next N - 1 (``--seeds 1``: the configured profile alone); each
     seed is its own case (its own key), the deflection-only case one for all."""
-    from orchestrator.studies.study import default_seeds, load_config, seed_list
+    from orchestrator.studies.plan import default_seeds, load_config, seed_list
 
     assert config.STUDY_SCHEMA["seeds"][0] == 4 and default_seeds(None, []) == 4
     cfg = tmp_path / "c.toml"
@@ -264,7 +264,7 @@ def test_monte_carlo_aggregate_mean_and_band():
     """Four seeds with max gaps 1, 2, 3, 4 mm (one failed seed left out of the statistics): the
     mean is 2.5 mm and the 95 % band the 2.5 / 97.5 percentiles by linear interpolation
     between order statistics, 1 + 0.025 x 3 = 1.075 and 4 - 0.075 = 3.925 mm."""
-    from orchestrator.studies.study import aggregate
+    from orchestrator.studies.store import aggregate
     rows = [{"study": "s", "series": "a", "x": 110, "seed": i + 1, "status": "ok",
              "airgap_max_mm": g, "dmf_max": 1.0} for i, g in enumerate([3.0, 1.0, 4.0, 2.0])]
     rows.append({"study": "s", "series": "a", "x": 110, "seed": 5, "status": "failed",

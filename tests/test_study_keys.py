@@ -22,7 +22,7 @@ from maglev import config
 from orchestrator.analysis import stability
 from orchestrator.cosim import pilot
 from orchestrator.fmu import keys
-from orchestrator.studies import study, workers
+from orchestrator.studies import plan, session, store, workers
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -266,7 +266,7 @@ SIX_X = [100, 110, 120, 130, 140, 150]
 def _damage(out: Path, keys_: list) -> dict:
     """Six kinds of damaged summary.json, one per case; the last is a valid summary of
     another case copied in (its key names the other case)."""
-    good = {"status": "ok", "message": "", **{m: 1.0 for m in study.METRICS},
+    good = {"status": "ok", "message": "", **{m: 1.0 for m in store.METRICS},
             "stability_margins": None}
     kinds = {"list": b"[]", "utf8": b'{"status": "ok", "message": "\xff\xfe"}', "empty": b"{}",
              "status only": b'{"status": "ok"}',
@@ -288,8 +288,8 @@ def test_damaged_case_files_are_recomputed_and_a_folder_in_the_way_refused(tmp_p
     cfg = tmp_path / "six.toml"
     cfg.write_text(TINY + f'[study.speed]\nx_values = {SIX_X}\nseries = [{{ label = "both", set = {{}} }}]\n')
     out = tmp_path / "out"
-    base, over = study.load_config(cfg, [])
-    ks = [c["key"] for c in study.plan("speed", base, over, engine="reference")]
+    base, over = plan.load_config(cfg, [])
+    ks = [c["key"] for c in plan.plan("speed", base, over, engine="reference")]
     assert len(set(ks)) == 6
     _damage(out, ks)
     args = ["speed", cfg, "--engine", "reference", "--out", out]
@@ -317,9 +317,9 @@ def test_store_serves_only_a_valid_summary_of_its_own_case(tmp_path):
     out = tmp_path / "out"
     ks = [f"{i:016x}" for i in range(6)]
     _damage(out, ks)
-    st = study.Store(out)
+    st = store.Store(out)
     assert [st.get(k) for k in ks] == [None] * 6
-    good = {"status": "ok", "message": "", **{m: 1.0 for m in study.METRICS}, "key": ks[0]}
+    good = {"status": "ok", "message": "", **{m: 1.0 for m in store.METRICS}, "key": ks[0]}
     (out / "cases" / ks[0] / "summary.json").write_text(json.dumps(good))
     assert st.get(ks[0])["key"] == ks[0]
     st.expect[ks[0]] = "abc"
@@ -329,7 +329,7 @@ def test_store_serves_only_a_valid_summary_of_its_own_case(tmp_path):
     contact = {"status": "contact", "message": "car 1 magnet 1 touched the rail", "key": ks[1]}
     (out / "cases" / ks[1] / "summary.json").write_text(json.dumps(contact))
     assert st.get(ks[1])["status"] == "contact"
-    s = study.Session(out, need_fmus=False)
+    s = session.Session(out, need_fmus=False)
     s.store = st                    # (a session makes its store once its cluster is up)
     case = {"key": ks[0], "engine": "reference", "timeseries": ["energy"], "config": {}}
     for blob in (b"", b"time_s,E_K_J\nabc,1\n", b"h\n1,2,3,4,5,6\n1,2,3\n"):
@@ -430,7 +430,7 @@ def test_case_key_follows_the_bytes_of_the_data_files(tmp_path, table, key):
     """An edited girder table, modes file or roughness file at the same path is a new case:
     the stored one is never served for it."""
     from maglev import config as mconfig
-    from orchestrator.studies.study import case_key
+    from orchestrator.studies.plan import case_key
     f = tmp_path / "data.csv"
     f.write_text("a,b\n1,2\n")
     cfg = mconfig.defaults()

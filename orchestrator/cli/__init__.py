@@ -7,7 +7,7 @@ run         co-simulation of the FMUs (builds them first if they are missing)
 build       build the four FMUs into a folder
 export-ssp  write the system as an SSP 1.0 file
 compare-controllers  LQG paper, LQG robust and PID side by side over speeds and deflection ratios
-study       run a parametric study of the paper on Dask (``orchestrator.studies.study``)
+study       run a parametric study of the paper on Dask (``orchestrator.studies``)
 criterion   smallest deflection ratio for a max-gap limit (``orchestrator.studies.criterion``)
 stability   coupling stability of the fixed-step masters (``orchestrator.analysis.stability``)
 

@@ -28,7 +28,7 @@ def on_cluster(compute):
     before anything is stored goes on to :func:`orchestrator.cli.main` (exit 2 or 130)."""
     from maglev.errors import Interrupted, OutputError
 
-    from ..studies.study import WorkersLost
+    from ..studies.session import WorkersLost
 
     try:
         return compute(), None
@@ -87,7 +87,7 @@ def add_progress(p) -> None:
 def add_cluster(p) -> None:
     """``--set``, ``--workers`` / ``--scheduler``, ``--worker-timeout``, ``--fmus`` and
     ``--no-progress``: the options of a command that runs cases on Dask."""
-    from ..studies.study import WORKER_TIMEOUT_S
+    from ..studies.session import WORKER_TIMEOUT_S
 
     add_set(p)
     p.add_argument("--workers", type=int, help="LocalCluster worker processes (default: cores)")

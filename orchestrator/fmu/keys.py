@@ -32,12 +32,13 @@ from maglev.control import registry as controllers
 ROOT = Path(__file__).resolve().parents[2]
 
 #: the modules of ``orchestrator/`` that no computed number depends on: the command line and
-#: the API (a case's configuration, which they assemble, is in its key),
-#: the study tables, the planning and reports of studies and criteria, the SSP export and the
-#: convergence tables (tests/test_study_keys.py checks that a case never imports them); paths
-#: below ``orchestrator/``, a folder standing for everything in it
+#: the API (a case's configuration, which they assemble, is in its key), the study tables, the
+#: planning, result store, Dask session and reports of studies and criteria, the SSP export and
+#: the convergence tables (tests/test_study_keys.py checks that a case never imports them);
+#: paths below ``orchestrator/``, a folder standing for everything in it
 NOT_ON_RUN_PATH = ("__main__.py", "api.py", "cli", "studies/study.py", "studies/cases.py",
-                   "studies/studyreport.py", "studies/criterion.py", "analysis/compare.py",
+                   "studies/plan.py", "studies/store.py", "studies/session.py",
+                   "studies/report.py", "studies/criterion.py", "analysis/compare.py",
                    "studies/calibration.py", "fmu/ssp.py", "analysis/convergence.py")
 
 #: the libraries whose version can change a result

@@ -184,7 +184,7 @@ ENGINES = ("cosim", "reference")
 #: the keys of a series entry
 SERIES_KEYS = ("label", "set", "x_values")
 #: the summary.json numbers a study's figure can plot (``metrics``): every scalar metric a
-#: case's summary has (``orchestrator.studies.study.METRICS`` but the margins table and the times)
+#: case's summary has (``orchestrator.studies.store.METRICS`` but the margins table and the times)
 PLOTTABLE = ("airgap_max_mm", "airgap_max_run_mm", "dmf_max", "midspan_deflection_max_mm",
              "energy_balance_residual", "voltage_peak_V", "current_peak_A",
              "heave_accel_peak_m_s2", "ride_awk_rms_max_m_s2", "ride_vdv_max_m_s1_75",
@@ -230,7 +230,7 @@ def resolve(name: str, overrides: dict | None = None) -> list[tuple[str, dict]]:
 
 def _check(name: str, t: dict) -> None:
     # every key that is accepted is used (title and metrics reach the figure and report.md,
-    # orchestrator.studies.studyreport), so a value that cannot be used is refused, not ignored
+    # orchestrator.studies.report), so a value that cannot be used is refused, not ignored
     where = f"study.{name}"
     for key in ("title", "x_label"):
         if key in t and (not isinstance(t[key], str) or not t[key].strip()):

@@ -8,7 +8,7 @@ the root of ``g(DR) - limit`` with ``g`` the max gap (with ``--seeds N``: its me
 [100, 20000]) and closes the bracket with Brent's method on log DR (scipy's ``brentq``) until
 its ends are within 1 % of each other; the answer is the bracket's upper end, a DR that was
 run and keeps the gap within the limit. Every probe is one run per seed on the Dask cluster
-of :class:`orchestrator.studies.study.Session`, stored like a study's cases (a rerun reuses them).
+of :class:`orchestrator.studies.session.Session`, stored like a study's cases (a rerun reuses them).
 
 It prints the DR, the girder's flexural stiffness ``EI = P L^2 DR / 48`` (P = 359 kN) and
 its first frequency, and writes ``criterion.json`` with every probe.

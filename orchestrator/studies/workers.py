@@ -1,11 +1,11 @@
 """What runs on a study's Dask workers: one case, and the worker plugins.
 
-:func:`run_case` runs one case of :mod:`orchestrator.studies.study` (a co-simulation at the defaults
+:func:`run_case` runs one case of :mod:`orchestrator.studies.plan` (a co-simulation at the defaults
 of :func:`orchestrator.cosim.run.cosimulate`, or the monolithic reference) and never raises for a
 case that fails. :class:`ShipFMUs` writes the FMUs' bytes once into a worker's local
 directory (for a cluster whose workers may be on another machine); :class:`HardExit` ends a
 worker process with ``os._exit`` (pythonfmu 0.7 corrupts the heap at interpreter teardown).
-Kept apart from :mod:`orchestrator.studies.study` so that the command line does not import
+Kept apart from :mod:`orchestrator.studies.session` so that the command line does not import
 dask.distributed for the other commands.
 """
 

@@ -2,7 +2,7 @@
 reason is measured (the girder-only DMF is computed from the case's configuration), not a
 fixed sentence."""
 
-from orchestrator.studies import studyreport as R
+from orchestrator.studies import report as R
 
 
 def _agg(study, series_values, metric="airgap_max_mm"):
@@ -85,7 +85,7 @@ def test_a_finding_flips_on_the_mean_over_seeds_and_shows_its_band():
     mean 1.0 / 1.9 / 2.35 mm at 60 + 20 * 0.1 / 0.45 = 64.4 km/h: reproduced on the mean,
     band [55-77]. DMF at 80 km/h 1.08 and 1.11: the mean 1.095 < 1.1 reproduced, band
     [1.080-1.110]; seed 2 alone is above the limit."""
-    from orchestrator.studies.study import aggregate
+    from orchestrator.studies.store import aggregate
 
     rows = _speed_rows({1: ((2.0,) * 3, (1.0, 1.5, 2.1), (1.02, 1.05, 1.08)),
                         2: ((2.0,) * 3, (1.0, 2.3, 2.6), (1.02, 1.05, 1.11))})
@@ -111,7 +111,7 @@ def test_a_finding_flips_on_the_mean_over_seeds_and_shows_its_band():
 
 def test_report_says_what_the_band_is(tmp_path):
     """report.md states that the findings are judged on the mean and what ``[lo-hi]`` is."""
-    from orchestrator.studies.study import aggregate
+    from orchestrator.studies.store import aggregate
 
     rows = _speed_rows({1: ((2.0,) * 3, (1.0, 1.5, 2.1), (1.02, 1.05, 1.08)),
                         2: ((2.0,) * 3, (1.0, 2.3, 2.6), (1.02, 1.05, 1.11))})

@@ -17,6 +17,7 @@ the largest of the same figure computed on each seed alone.
 from __future__ import annotations
 
 import json
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -358,218 +359,295 @@ def _dmf_top(agg):
     return max(v) if v else None
 
 
+class _Inputs:
+    """What every finding reads: the aggregate it is judged on (``agg``), the rows (``rows``),
+    the energy time series of Fig. 12 (``energy``, or None), the bands over the seeds
+    (``band``, a :class:`_Band`) and the girder-only DMFs solved so far (``solved``, shared
+    by the span-length and the DMF findings: one solve per girder and speed)."""
+
+    def __init__(self, agg: list[dict], rows: list[dict], energy: np.ndarray | None):
+        self.agg, self.rows, self.energy = agg, rows, energy
+        self.band = _Band(agg, rows)
+        self.solved: dict = {}
+
+
+def _finding(statement, paper, measured, ok, criterion, reason=WHY) -> dict:
+    """One row of the findings table: ``ok`` None is "not measured" (its study was not run),
+    and ``reason`` is kept only where the finding is not reproduced."""
+    status = "not measured" if ok is None else ("reproduced" if ok else "not reproduced")
+    return {"finding": statement, "paper": paper, "measured": measured, "criterion": criterion,
+            "status": status, "why": "" if ok or ok is None else reason}
+
+
+_SPEED = "speed"
+
+
+def _flat_on_rigid_track(inp: _Inputs) -> dict:
+    """1a: on rigid rough track the gap does not depend on speed (Fig. 6)."""
+    agg, B = inp.agg, inp.band
+    rough = _mean(agg, _SPEED, "roughness only", "airgap_max_mm")
+    if rough is None:
+        return _finding("On rigid rough track the gap does not depend on speed (Fig. 6)", "flat",
+                        "study speed not run", None, "max / min <= 1.5")
+    x, g = rough[0], rough[1]
+    ratio = float(g.max() / g.min())
+
+    def rc(a):
+        return _curve(a, _SPEED, "roughness only")[1]
+    return _finding(
+        "On rigid rough track the gap does not depend on speed (Fig. 6)", "flat",
+        f"{B.text(lambda a: rc(a).min())} to {B.text(lambda a: rc(a).max())} mm over "
+        f"{x.min():g}-{x.max():g} km/h, max/min {B.text(lambda a: rc(a).max() / rc(a).min())}"
+        + B.count(lambda a: rc(a).max() / rc(a).min() <= 1.5),
+        ratio <= 1.5, "max / min <= 1.5")
+
+
+def _crossover(inp: _Inputs) -> dict:
+    """1b: roughness dominates below about 60 km/h, girder deflection above (Figs. 6, 7a)."""
+    agg, B = inp.agg, inp.band
+    rough = _mean(agg, _SPEED, "roughness only", "airgap_max_mm")
+    defl = _mean(agg, _SPEED, "deflection only", "airgap_max_mm")
+    if rough is None or defl is None:
+        return _finding("Roughness dominates below about 60 km/h, girder deflection above "
+                        "(Figs. 6, 7a)", "crossover ~60 km/h", "study speed not run", None,
+                        "crossover in 50-70 km/h")
+    x = rough[0]
+    xc = _crossing(x, defl[1], rough[1])
+
+    def cross(a):
+        xr, r = _curve(a, _SPEED, "roughness only")
+        xd, d = _curve(a, _SPEED, "deflection only")
+        if len(xr) != len(xd) or np.any(xr != xd):
+            return None
+        return _crossing(xr, d, r)
+    return _finding(
+        "Roughness dominates below about 60 km/h, girder deflection above (Figs. 6, 7a)",
+        "crossover ~60 km/h",
+        "deflection only overtakes roughness only at "
+        + (f"{B.text(cross, '{:.0f}')} km/h" if xc is not None else "no speed of the study")
+        + B.count(lambda a: cross(a) is not None and 50 <= cross(a) <= 70)
+        + " (" + ", ".join(f"{v:g}: {a:.2f}/{b:.2f}" for v, a, b in zip(x, defl[1], rough[1]))
+        + " mm deflection/roughness)",
+        xc is not None and 50 <= xc <= 70, "crossover in 50-70 km/h")
+
+
+def _linear_growth(inp: _Inputs) -> dict:
+    """1c: the gap fluctuation grows about linearly with speed (Fig. 6)."""
+    agg, B = inp.agg, inp.band
+    both = _mean(agg, _SPEED, "deflection and roughness", "airgap_max_mm")
+    if both is None or len(both[0]) < 3:
+        return _finding("Gap fluctuation grows about linearly with speed (Fig. 6)", "yes",
+                        "study speed not run" if both is None else "fewer than 3 speeds",
+                        None, "slope > 0 and R^2 >= 0.9")
+    x = both[0]
+
+    def fit(a):
+        xa, ga = _curve(a, _SPEED, "deflection and roughness")
+        p = np.polyfit(xa, ga, 1)
+        return p[0], 1 - np.sum((ga - np.polyval(p, xa)) ** 2) / np.sum((ga - ga.mean()) ** 2)
+    slope, r2 = fit(agg)
+    ends = lambda i: (lambda a: _curve(a, _SPEED, "deflection and roughness")[1][i])  # noqa: E731
+    return _finding(
+        "Gap fluctuation grows about linearly with speed (Fig. 6)", "yes",
+        f"{B.text(ends(0))} mm ({x[0]:g} km/h) to {B.text(ends(-1))} mm ({x[-1]:g} km/h); "
+        f"linear fit slope {B.text(lambda a: fit(a)[0], '{:.1f}', 1e3)} um per km/h, "
+        f"R^2 {B.text(lambda a: fit(a)[1], '{:.3f}')}"
+        + B.count(lambda a: fit(a)[0] > 0 and fit(a)[1] >= 0.9),
+        bool(slope > 0 and r2 >= 0.9), "slope > 0 and R^2 >= 0.9")
+
+
+def _roughness_amplitude(inp: _Inputs) -> dict:
+    """2: the gap fluctuation scales with the roughness amplitude (Fig. 7a)."""
+    agg, B = inp.agg, inp.band
+    levels = ("fair (2.1 mm)", "normal (4.1 mm)", "poor (6.1 mm)")
+    lv = [_mean(agg, "roughness", f, "airgap_max_mm") for f in levels]
+    if not all(v is not None for v in lv):
+        return _finding("Gap fluctuation scales with roughness amplitude (Fig. 7a)",
+                        "grows with the level", "study roughness not run", None,
+                        "fair < normal < poor at every speed")
+
+    def mono_of(a):
+        c = [_curve(a, "roughness", f)[1] for f in levels]
+        return bool(np.all(c[0] < c[1]) and np.all(c[1] < c[2]))
+
+    def ratio_of(a, pick):
+        c = [_curve(a, "roughness", f)[1] for f in (levels[0], levels[2])]
+        return pick(c[1] / c[0])
+    mono = mono_of(agg)
+    return _finding(
+        "Gap fluctuation scales with roughness amplitude (Fig. 7a)",
+        "grows with the level", f"fair < normal < poor at every speed: {'yes' if mono else 'no'}"
+        + B.count(mono_of) + f"; poor / fair {B.text(lambda a: ratio_of(a, np.min))} to "
+        f"{B.text(lambda a: ratio_of(a, np.max))} (amplitudes 6.1 / 2.1 = 2.90)",
+        mono, "fair < normal < poor at every speed")
+
+
+def _dr_criterion(inp: _Inputs) -> dict:
+    """3: with the +-4 mm limit at 110 km/h, DR >= 2000 (Fig. 8)."""
+    agg, B = inp.agg, inp.band
+    if not any(r["study"] == "deflection-ratio" for r in agg):
+        return _finding("With the +-4 mm limit at 110 km/h, DR >= 2000 (Fig. 8)", "DR 2000",
+                        "study deflection-ratio not run", None, "smallest DR in 1800-2200")
+    dr, text = dr_for_limit(agg)
+    return _finding(
+        "With the +-4 mm limit at 110 km/h, DR >= 2000 (Fig. 8)", "DR 2000",
+        (f"DR {B.text(lambda a: dr_for_limit(a)[0], '{:.0f}')} " if dr is not None
+         else "no DR ") + f"({text})"
+        + B.count(lambda a: dr_for_limit(a)[0] is not None and 1800 <= dr_for_limit(a)[0] <= 2200),
+        dr is not None and 1800 <= dr <= 2200, "smallest DR in 1800-2200 "
+        "(`criterion` solves it to 1 %)")
+
+
+#: 4, 6: the studies whose finding is that they barely change gap and DMF: study -> (the
+#: finding, its figure, the largest spread over the series at one speed, the paper's words)
+_BARELY = {"span-length": ("Span length (20-40 m at DR 1500) barely changes gap or DMF",
+                           "Fig. 9", 0.2, "barely changes; DMF < 1.1"),
+           "damping": ("Girder damping 0.5-10 % changes neither gap nor DMF",
+                       "Fig. 11", 0.1, "changes neither")}
+
+
+def _barely_changes(inp: _Inputs, study: str) -> dict:
+    """4 (``span-length``), 6 (``damping``): the study barely changes gap or DMF
+    (:data:`_BARELY`)."""
+    agg, rows, B = inp.agg, inp.rows, inp.band
+    name, fig, lim, paper = _BARELY[study]
+    g = _series(agg, study, "airgap_max_mm")
+    d = _series(agg, study, "dmf_max")
+    if not (g and len({len(v[0]) for v in g.values()}) == 1):
+        return _finding(f"{name} ({fig})", paper, f"study {study} not run", None,
+                        f"spread <= {100 * lim:g} %")
+    spread_g, where_g = _spread(g)
+    spread_d, where_d = _spread(d) if d else (None, "")
+    dmax = max(float(v[1].max()) for v in d.values()) if d else None
+    dmf_ok = study != "span-length" or (dmax is not None and dmax < 1.1)
+    ok = spread_g <= lim and (spread_d is None or spread_d <= lim) and dmf_ok
+    reason = _spread_reason(g, rows, study) if spread_g > lim else ""
+    if not dmf_ok:
+        study_rows = [r for r in rows if r.get("study") == study]
+        reason += ("; " if reason else "") + "DMF: " + _dmf_reason(study_rows, inp.solved)
+    if spread_d is not None and spread_d > lim:
+        reason += ("; " if reason else "") + f"the DMF spread {100 * spread_d:.1f} %: {UNEXPLAINED}"
+
+    def spread_of(a, metric):
+        return _spread(_series(a, study, metric))[0]
+
+    def dmax_of(a):
+        return max(float(v[1].max()) for v in _series(a, study, "dmf_max").values())
+    return _finding(
+        f"{name} ({fig})", paper,
+        f"largest spread over the series at one speed: gap "
+        f"{B.text(lambda a: spread_of(a, 'airgap_max_mm'), '{:.1f}', 100)} % "
+        f"({where_g}), DMF "
+        + (B.text(lambda a: spread_of(a, 'dmf_max'), '{:.1f}', 100) if d else "n/a")
+        + f" % ({where_d}); DMF max "
+        + (B.text(dmax_of, '{:.3f}') if d else "n/a")
+        + B.count(lambda a: spread_of(a, "airgap_max_mm") <= lim
+                  and (not d or spread_of(a, "dmf_max") <= lim)
+                  and (study != "span-length" or dmax_of(a) < 1.1)), ok,
+        f"spread (max - min) / mean <= {100 * lim:g} % at every speed"
+        + (", DMF < 1.1" if study == "span-length" else ""), reason=reason or UNEXPLAINED)
+
+
+def _continuity(inp: _Inputs) -> dict:
+    """5: continuous girders lower the gap at high speed, 3 spans lowest (Fig. 10)."""
+    agg, B = inp.agg, inp.band
+    c = {k: v for k, v in _series(agg, "continuity", "airgap_max_mm").items()}
+    kinds = ("simple", "2-span continuous", "3-span continuous")
+    if len(c) != 3:
+        return _finding("Continuous girders lower the gap at high speed, 3 spans lowest "
+                        "(Fig. 10)", "simple > 2-span > 3-span", "study continuity not run",
+                        None, "simple > 2-span > 3-span at the highest speed")
+    s1, s2, s3 = (c[k] for k in kinds)
+    i = int(np.argmax(s1[0]))
+    ok = bool(s3[1][i] < s2[1][i] < s1[1][i])
+
+    def at_top(kind):
+        return lambda a: _curve(a, "continuity", kind)[1][i]
+    return _finding(
+        "Continuous girders lower the gap at high speed, 3 spans lowest (Fig. 10)",
+        "simple > 2-span > 3-span",
+        f"at {s1[0][i]:g} km/h: simple {B.text(at_top(kinds[0]))}, 2-span "
+        f"{B.text(at_top(kinds[1]))}, 3-span {B.text(at_top(kinds[2]))} mm"
+        + B.count(lambda a: at_top(kinds[2])(a) < at_top(kinds[1])(a) < at_top(kinds[0])(a)),
+        ok, "simple > 2-span > 3-span at the highest speed")
+
+
+def _energy_balance(inp: _Inputs) -> dict:
+    """7: the bogie energy balances; the secondary suspension absorbs the cabin's input
+    (Fig. 12)."""
+    energy = inp.energy
+    if energy is None or not len(energy):
+        return _finding("Bogie energy balances; the cabin input is absorbed by the secondary "
+                        "suspension (Fig. 12)", "balances", "study energy not run", None,
+                        "residual < 1e-6")
+    EK, ES, EC, EM, ED = energy[-1, 1:6]
+    scale = np.abs(energy[:, 1:6]).max()
+    resid = float(np.abs(energy[:, 1] + energy[:, 2] - (energy[:, 3] + energy[:, 4]
+                                                         - energy[:, 5])).max() / scale)
+    return _finding(
+        "Bogie energy balances; the cabin input is absorbed by the secondary suspension "
+        "(Fig. 12)", "balances",
+        f"residual {resid:.1e} of the largest term; at the end E_C {EC:.1f} J, E_M "
+        f"{EM:.1f} J, E_D {ED:.1f} J dissipated, E_K + E_S {EK + ES:.2f} J",
+        resid < 1e-6, "residual < 1e-6 (the absorption is shown, not judged)")
+
+
+def _dmf_everywhere(inp: _Inputs) -> dict:
+    """8: the DMF stays below 1.1 in every case, judged on the mean over the seeds of each
+    case (study, series, x), with a small hump near 51 km/h (shown, not judged)."""
+    agg, rows, B = inp.agg, inp.rows, inp.band
+    dmr = list({r["key"]: r for r in rows if r.get("status") == "ok" and
+                r.get("dmf_max") not in (None, "")}.values())
+    top_mean = _dmf_top(agg)
+    if top_mean is None:
+        return _finding("DMF stays below 1.1 in every case, with a small hump near 51 km/h",
+                        "< 1.1", "no case with a DMF", None, "DMF < 1.1")
+    groups = [r for r in agg if r["metric"] == "dmf_max" and r["mean"] is not None]
+    above = sorted((r for r in groups if r["mean"] >= 1.1), key=lambda r: -r["mean"])
+    where = "; >= 1.1 in " + ", ".join(
+        f"{r['study']} / {r['series']} / {r['x']} km/h ({r['mean']:.3f})"
+        for r in above[:6]) + (f" and {len(above) - 6} more" if len(above) > 6 else "") \
+        if above else ""
+    hump = ""
+    if _mean(agg, _SPEED, "deflection and roughness", "airgap_max_mm") is not None:
+        dd = _mean(agg, _SPEED, "deflection and roughness", "dmf_max")
+        if dd is not None:
+            hump = "; baseline DMF against speed " + ", ".join(
+                f"{x:g}: {v:.3f}" for x, v in zip(dd[0], dd[1]))
+    return _finding(
+        "DMF stays below 1.1 in every case, with a small hump near 51 km/h",
+        "< 1.1", f"DMF max over {len(groups)} cases {B.text(_dmf_top, '{:.3f}')}"
+        + B.count(lambda a: _dmf_top(a) < 1.1) + f"{where}{hump}", top_mean < 1.1,
+        "DMF < 1.1 in every ok case (the hump is shown, not judged: the speed grid is coarse)",
+        reason=_dmf_reason(dmr, inp.solved) if top_mean >= 1.1 else UNEXPLAINED)
+
+
+#: the findings of the paper in the order of ``report.md``, one function each (an
+#: :class:`_Inputs` -> one row: :func:`_finding`); a new finding is a function and a line here
+FINDINGS = (
+    _flat_on_rigid_track,                           # 1a
+    _crossover,                                     # 1b
+    _linear_growth,                                 # 1c
+    _roughness_amplitude,                           # 2
+    _dr_criterion,                                  # 3
+    partial(_barely_changes, study="span-length"),  # 4
+    partial(_barely_changes, study="damping"),      # 6
+    _continuity,                                    # 5
+    _energy_balance,                                # 7
+    _dmf_everywhere,                                # 8
+)
+
+
 def findings(agg: list[dict], rows: list[dict], energy: np.ndarray | None) -> list[dict]:
-    """The findings of the paper (docs/model.md §8), each with the measured numbers and
-    ``status`` "reproduced", "not reproduced" or "not measured", and the reason.
+    """The findings of the paper (docs/model.md §8, :data:`FINDINGS`), each with the measured
+    numbers and ``status`` "reproduced", "not reproduced" or "not measured", and the reason.
 
     Every finding is judged on ``agg`` (with several roughness seeds: the mean over them at
     each study, series and x); with several seeds in ``rows`` each figure quoted is followed
     by its band ``[lo-hi]``: the smallest and the largest of the same figure computed on each
     seed alone (:class:`_Band`)."""
-    out = []
-    solved: dict = {}        # girder-only DMFs, asked for by findings 4 and 8
-    B = _Band(agg, rows)
-
-    def add(statement, paper, measured, ok, criterion, reason=WHY):
-        status = "not measured" if ok is None else ("reproduced" if ok else "not reproduced")
-        out.append({"finding": statement, "paper": paper, "measured": measured,
-                    "criterion": criterion, "status": status,
-                    "why": "" if ok or ok is None else reason})
-
-    sp = "speed"
-    rough = _mean(agg, sp, "roughness only", "airgap_max_mm")
-    defl = _mean(agg, sp, "deflection only", "airgap_max_mm")
-    both = _mean(agg, sp, "deflection and roughness", "airgap_max_mm")
-    # 1a rigid rough track: flat
-    if rough is not None:
-        x, g = rough[0], rough[1]
-        ratio = float(g.max() / g.min())
-
-        def rc(a):
-            return _curve(a, sp, "roughness only")[1]
-        add("On rigid rough track the gap does not depend on speed (Fig. 6)", "flat",
-            f"{B.text(lambda a: rc(a).min())} to {B.text(lambda a: rc(a).max())} mm over "
-            f"{x.min():g}-{x.max():g} km/h, max/min {B.text(lambda a: rc(a).max() / rc(a).min())}"
-            + B.count(lambda a: rc(a).max() / rc(a).min() <= 1.5),
-            ratio <= 1.5, "max / min <= 1.5")
-    else:
-        add("On rigid rough track the gap does not depend on speed (Fig. 6)", "flat", "study speed not run",
-            None, "max / min <= 1.5")
-    # 1b crossover
-    if rough is not None and defl is not None:
-        x = rough[0]
-        xc = _crossing(x, defl[1], rough[1])
-
-        def cross(a):
-            xr, r = _curve(a, sp, "roughness only")
-            xd, d = _curve(a, sp, "deflection only")
-            if len(xr) != len(xd) or np.any(xr != xd):
-                return None
-            return _crossing(xr, d, r)
-        add("Roughness dominates below about 60 km/h, girder deflection above (Figs. 6, 7a)",
-            "crossover ~60 km/h",
-            "deflection only overtakes roughness only at "
-            + (f"{B.text(cross, '{:.0f}')} km/h" if xc is not None else "no speed of the study")
-            + B.count(lambda a: cross(a) is not None and 50 <= cross(a) <= 70)
-            + " (" + ", ".join(f"{v:g}: {a:.2f}/{b:.2f}" for v, a, b in zip(x, defl[1], rough[1]))
-            + " mm deflection/roughness)",
-            xc is not None and 50 <= xc <= 70, "crossover in 50-70 km/h")
-    else:
-        add("Roughness dominates below about 60 km/h, girder deflection above (Figs. 6, 7a)",
-            "crossover ~60 km/h", "study speed not run", None, "crossover in 50-70 km/h")
-    # 1c linear growth
-    if both is not None and len(both[0]) >= 3:
-        x, g = both[0], both[1]
-
-        def fit(a):
-            xa, ga = _curve(a, sp, "deflection and roughness")
-            p = np.polyfit(xa, ga, 1)
-            return p[0], 1 - np.sum((ga - np.polyval(p, xa)) ** 2) / np.sum((ga - ga.mean()) ** 2)
-        slope, r2 = fit(agg)
-        ends = lambda i: (lambda a: _curve(a, sp, "deflection and roughness")[1][i])  # noqa: E731
-        add("Gap fluctuation grows about linearly with speed (Fig. 6)", "yes",
-            f"{B.text(ends(0))} mm ({x[0]:g} km/h) to {B.text(ends(-1))} mm ({x[-1]:g} km/h); "
-            f"linear fit slope {B.text(lambda a: fit(a)[0], '{:.1f}', 1e3)} um per km/h, "
-            f"R^2 {B.text(lambda a: fit(a)[1], '{:.3f}')}"
-            + B.count(lambda a: fit(a)[0] > 0 and fit(a)[1] >= 0.9),
-            bool(slope > 0 and r2 >= 0.9), "slope > 0 and R^2 >= 0.9")
-    else:
-        add("Gap fluctuation grows about linearly with speed (Fig. 6)", "yes",
-            "study speed not run" if both is None else "fewer than 3 speeds",
-            None, "slope > 0 and R^2 >= 0.9")
-    # 2 roughness amplitude
-    levels = ("fair (2.1 mm)", "normal (4.1 mm)", "poor (6.1 mm)")
-    lv = [_mean(agg, "roughness", f, "airgap_max_mm") for f in levels]
-    if all(v is not None for v in lv):
-        def mono_of(a):
-            c = [_curve(a, "roughness", f)[1] for f in levels]
-            return bool(np.all(c[0] < c[1]) and np.all(c[1] < c[2]))
-
-        def ratio_of(a, pick):
-            c = [_curve(a, "roughness", f)[1] for f in (levels[0], levels[2])]
-            return pick(c[1] / c[0])
-        mono = mono_of(agg)
-        add("Gap fluctuation scales with roughness amplitude (Fig. 7a)",
-            "grows with the level", f"fair < normal < poor at every speed: {'yes' if mono else 'no'}"
-            + B.count(mono_of) + f"; poor / fair {B.text(lambda a: ratio_of(a, np.min))} to "
-            f"{B.text(lambda a: ratio_of(a, np.max))} (amplitudes 6.1 / 2.1 = 2.90)",
-            mono, "fair < normal < poor at every speed")
-    else:
-        add("Gap fluctuation scales with roughness amplitude (Fig. 7a)", "grows with the level",
-            "study roughness not run", None, "fair < normal < poor at every speed")
-    # 3 DR criterion
-    has_dr = any(r["study"] == "deflection-ratio" for r in agg)
-    if has_dr:
-        dr, text = dr_for_limit(agg)
-        add("With the +-4 mm limit at 110 km/h, DR >= 2000 (Fig. 8)", "DR 2000",
-            (f"DR {B.text(lambda a: dr_for_limit(a)[0], '{:.0f}')} " if dr is not None
-             else "no DR ") + f"({text})"
-            + B.count(lambda a: dr_for_limit(a)[0] is not None and 1800 <= dr_for_limit(a)[0] <= 2200),
-            dr is not None and 1800 <= dr <= 2200, "smallest DR in 1800-2200 "
-            "(`criterion` solves it to 1 %)")
-    else:
-        add("With the +-4 mm limit at 110 km/h, DR >= 2000 (Fig. 8)", "DR 2000",
-            "study deflection-ratio not run", None, "smallest DR in 1800-2200")
-    # 4, 6: span length and damping barely change gap and DMF
-    for study, fig, lim, paper in (("span-length", "Fig. 9", 0.2, "barely changes; DMF < 1.1"),
-                                   ("damping", "Fig. 11", 0.1, "changes neither")):
-        g = _series(agg, study, "airgap_max_mm")
-        d = _series(agg, study, "dmf_max")
-        name = {"span-length": "Span length (20-40 m at DR 1500) barely changes gap or DMF",
-                "damping": "Girder damping 0.5-10 % changes neither gap nor DMF"}[study]
-        if g and len({len(v[0]) for v in g.values()}) == 1:
-            spread_g, where_g = _spread(g)
-            spread_d, where_d = _spread(d) if d else (None, "")
-            dmax = max(float(v[1].max()) for v in d.values()) if d else None
-            dmf_ok = study != "span-length" or (dmax is not None and dmax < 1.1)
-            ok = spread_g <= lim and (spread_d is None or spread_d <= lim) and dmf_ok
-            reason = _spread_reason(g, rows, study) if spread_g > lim else ""
-            if not dmf_ok:
-                study_rows = [r for r in rows if r.get("study") == study]
-                reason += ("; " if reason else "") + "DMF: " + _dmf_reason(study_rows, solved)
-            if spread_d is not None and spread_d > lim:
-                reason += ("; " if reason else "") + f"the DMF spread {100 * spread_d:.1f} %: {UNEXPLAINED}"
-
-            def spread_of(a, metric, study=study):
-                return _spread(_series(a, study, metric))[0]
-
-            def dmax_of(a, study=study):
-                return max(float(v[1].max()) for v in _series(a, study, "dmf_max").values())
-            add(f"{name} ({fig})", paper,
-                f"largest spread over the series at one speed: gap "
-                f"{B.text(lambda a: spread_of(a, 'airgap_max_mm'), '{:.1f}', 100)} % "
-                f"({where_g}), DMF "
-                + (B.text(lambda a: spread_of(a, 'dmf_max'), '{:.1f}', 100) if d else "n/a")
-                + f" % ({where_d}); DMF max "
-                + (B.text(dmax_of, '{:.3f}') if d else "n/a")
-                + B.count(lambda a, d=d, study=study, lim=lim: spread_of(a, "airgap_max_mm") <= lim
-                          and (not d or spread_of(a, "dmf_max") <= lim)
-                          and (study != "span-length" or dmax_of(a) < 1.1)), ok,
-                f"spread (max - min) / mean <= {100 * lim:g} % at every speed"
-                + (", DMF < 1.1" if study == "span-length" else ""), reason=reason or UNEXPLAINED)
-        else:
-            add(f"{name} ({fig})", paper, f"study {study} not run", None,
-                f"spread <= {100 * lim:g} %")
-    # 5 continuity
-    c = {k: v for k, v in _series(agg, "continuity", "airgap_max_mm").items()}
-    kinds = ("simple", "2-span continuous", "3-span continuous")
-    if len(c) == 3:
-        s1, s2, s3 = (c[k] for k in kinds)
-        i = int(np.argmax(s1[0]))
-        ok = bool(s3[1][i] < s2[1][i] < s1[1][i])
-
-        def at_top(kind):
-            return lambda a: _curve(a, "continuity", kind)[1][i]
-        add("Continuous girders lower the gap at high speed, 3 spans lowest (Fig. 10)",
-            "simple > 2-span > 3-span",
-            f"at {s1[0][i]:g} km/h: simple {B.text(at_top(kinds[0]))}, 2-span "
-            f"{B.text(at_top(kinds[1]))}, 3-span {B.text(at_top(kinds[2]))} mm"
-            + B.count(lambda a: at_top(kinds[2])(a) < at_top(kinds[1])(a) < at_top(kinds[0])(a)),
-            ok, "simple > 2-span > 3-span at the highest speed")
-    else:
-        add("Continuous girders lower the gap at high speed, 3 spans lowest (Fig. 10)",
-            "simple > 2-span > 3-span", "study continuity not run", None,
-            "simple > 2-span > 3-span at the highest speed")
-    # 7 energy
-    if energy is not None and len(energy):
-        EK, ES, EC, EM, ED = energy[-1, 1:6]
-        scale = np.abs(energy[:, 1:6]).max()
-        resid = float(np.abs(energy[:, 1] + energy[:, 2] - (energy[:, 3] + energy[:, 4]
-                                                             - energy[:, 5])).max() / scale)
-        add("Bogie energy balances; the cabin input is absorbed by the secondary suspension "
-            "(Fig. 12)", "balances",
-            f"residual {resid:.1e} of the largest term; at the end E_C {EC:.1f} J, E_M "
-            f"{EM:.1f} J, E_D {ED:.1f} J dissipated, E_K + E_S {EK + ES:.2f} J",
-            resid < 1e-6, "residual < 1e-6 (the absorption is shown, not judged)")
-    else:
-        add("Bogie energy balances; the cabin input is absorbed by the secondary suspension "
-            "(Fig. 12)", "balances", "study energy not run", None, "residual < 1e-6")
-    # 8 DMF everywhere: judged on the mean over the seeds of each case (study, series, x)
-    dmr = list({r["key"]: r for r in rows if r.get("status") == "ok" and
-                r.get("dmf_max") not in (None, "")}.values())
-    top_mean = _dmf_top(agg)
-    if top_mean is not None:
-        groups = [r for r in agg if r["metric"] == "dmf_max" and r["mean"] is not None]
-        above = sorted((r for r in groups if r["mean"] >= 1.1), key=lambda r: -r["mean"])
-        where = "; >= 1.1 in " + ", ".join(
-            f"{r['study']} / {r['series']} / {r['x']} km/h ({r['mean']:.3f})"
-            for r in above[:6]) + (f" and {len(above) - 6} more" if len(above) > 6 else "") \
-            if above else ""
-        hump = ""
-        if both is not None:
-            dd = _mean(agg, sp, "deflection and roughness", "dmf_max")
-            if dd is not None:
-                hump = "; baseline DMF against speed " + ", ".join(
-                    f"{x:g}: {v:.3f}" for x, v in zip(dd[0], dd[1]))
-        add("DMF stays below 1.1 in every case, with a small hump near 51 km/h",
-            "< 1.1", f"DMF max over {len(groups)} cases {B.text(_dmf_top, '{:.3f}')}"
-            + B.count(lambda a: _dmf_top(a) < 1.1) + f"{where}{hump}", top_mean < 1.1,
-            "DMF < 1.1 in every ok case (the hump is shown, not judged: the speed grid is coarse)",
-            reason=_dmf_reason(dmr, solved) if top_mean >= 1.1 else UNEXPLAINED)
-    else:
-        add("DMF stays below 1.1 in every case, with a small hump near 51 km/h", "< 1.1",
-            "no case with a DMF", None, "DMF < 1.1")
-    return out
+    inp = _Inputs(agg, rows, energy)
+    return [f(inp) for f in FINDINGS]
 
 
 def write_report(path: Path, name: str, rows, agg, found, figures, checks, seeds,
