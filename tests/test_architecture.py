@@ -3,7 +3,9 @@
 The physics (``maglev/``) imports neither fmpy, pythonfmu nor ``orchestrator``; a slave script
 (``fmus/``) never imports ``orchestrator``; the monolithic reference never reaches the
 co-simulation's coupling code; no tracked file names a path outside the repository; the
-project's modules import each other without cycles.
+project's modules import each other without cycles; the modules of ``orchestrator/studies/``
+import each other only as their roles allow, and the planning, the store and the report
+import no Dask.
 """
 
 import ast
@@ -180,12 +182,63 @@ def test_the_cosim_package_imports_neither_dask_nor_matplotlib():
     notebook) loads neither Dask nor matplotlib: a figure's module is imported where it is
     drawn, a cluster only by the studies. In a fresh interpreter, so that nothing another test
     imported counts."""
-    code = ("import importlib, pkgutil, sys, orchestrator.cosim as c\n"
+    code = ("import importlib, pkgutil, orchestrator.cosim as c\n"
             "for m in pkgutil.iter_modules(c.__path__):\n"
-            "    importlib.import_module('orchestrator.cosim.' + m.name)\n"
-            "print(sorted({k.split('.')[0] for k in sys.modules} & "
-            "{'dask', 'distributed', 'matplotlib'}))\n")
+            "    importlib.import_module('orchestrator.cosim.' + m.name)\n")
+    assert _loaded_after(code, {"dask", "distributed", "matplotlib"}) == []
+
+
+def _loaded_after(code: str, names: set) -> list[str]:
+    """Which of the top-level packages ``names`` a fresh interpreter has loaded after ``code``."""
+    code += "import sys\nprint(' '.join(sorted({k.split('.')[0] for k in sys.modules})))\n"
     p = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True,
                        timeout=120, env=dict(os.environ, PYTHONPATH=str(ROOT)))
     assert p.returncode == 0, p.stderr
-    assert p.stdout.strip() == "[]", p.stdout
+    return sorted(set(p.stdout.split()) & names)
+
+
+#: what each module of ``orchestrator/studies/`` may import of that package (docs/architecture.md,
+#: "orchestrator/studies/"): the planning, the store and the report stand apart from the Dask
+#: session, which uses the planning (the project version), the store and the workers' task
+STUDY_IMPORTS = {
+    "cases": set(),
+    "plan": {"cases"},
+    "store": set(),
+    "session": {"plan", "store", "workers"},
+    "workers": set(),
+    "worker_signals": set(),
+    "study": {"plan", "session"},
+    "report": {"cases", "calibration"},
+    "criterion": set(),
+    "calibration": set(),
+}
+#: the modules of ``orchestrator/studies/`` that import no Dask, directly or through another
+#: module: a study's cases, its stored results and its report are read without a cluster
+STUDY_NO_DASK = ("cases", "plan", "store", "report", "criterion", "calibration")
+
+
+def test_the_study_modules_import_each_other_by_their_roles():
+    """Every module of ``orchestrator/studies/`` has its row in :data:`STUDY_IMPORTS` (a new
+    module says what it may use) and imports no other module of the package than its row's."""
+    pkg = "orchestrator.studies."
+    have = {m[len(pkg):] for m in MODULES if m.startswith(pkg)}
+    assert have == set(STUDY_IMPORTS), f"rows missing or stale: {sorted(have ^ set(STUDY_IMPORTS))}"
+    for name, allowed in STUDY_IMPORTS.items():
+        used = {i[len(pkg):] for i in _imports(MODULES[pkg + name]) if i.startswith(pkg)}
+        assert used <= allowed, f"orchestrator.studies.{name} imports {sorted(used - allowed)}"
+
+
+@pytest.mark.parametrize("name", STUDY_NO_DASK)
+def test_planning_store_and_report_import_no_dask(name):
+    """The closure of the module (every project module it reaches, imports inside functions
+    included) imports neither dask nor distributed."""
+    reached = _closure(f"orchestrator.studies.{name}")
+    bad = sorted(m for m in reached if _top(_imports(MODULES[m])) & {"dask", "distributed"})
+    assert not bad, f"orchestrator.studies.{name} reaches Dask through {bad}"
+
+
+def test_the_planning_and_the_store_load_no_dask():
+    """The same at run time, in a fresh interpreter: planning a study and reading its store
+    and report load neither dask nor distributed."""
+    code = "import orchestrator.studies.plan, orchestrator.studies.store, orchestrator.studies.report\n"
+    assert _loaded_after(code, {"dask", "distributed"}) == []
