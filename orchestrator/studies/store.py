@@ -19,6 +19,12 @@ Results (``--out DIR``)
     Per study, series, x value and metric (:func:`aggregate`): the number of seeds, the mean
     and the 95 % band (2.5 and 97.5 percentiles over the roughness realisations).
 
+A case in which a magnet touches the rail is a result of that case: status ``contact``, with
+its metrics up to the contact and the message. A case that could not be computed (an FMU
+error, an invalid case) is recorded with status ``failed`` (``error`` for an unexpected
+exception) and its message (:data:`STATUSES`); a failed case is not served on resume when
+``--retry-failed`` is given (:meth:`orchestrator.studies.session.Session.done`).
+
 Every file is written by :func:`maglev.report.atomic_write`: a full disk is one line, exit 1,
 the cases written kept and no temporary file left. Nothing here imports Dask.
 """
@@ -41,7 +47,6 @@ METRICS = ("airgap_max_mm", "airgap_max_run_mm", "dmf_max", "midspan_deflection_
            "energy_balance_residual", "voltage_peak_V", "current_peak_A",
            "heave_accel_peak_m_s2", "ride_awk_rms_max_m_s2", "ride_vdv_max_m_s1_75",
            "ride_sperling_wz_max", "stability_margins", "simulated_time_s", "wall_time_s")
-
 
 
 def _atomic_write(path: Path, text: str) -> None:

@@ -32,8 +32,31 @@ from .session import WORKER_TIMEOUT_S, Session
 def open_session(out, *, workers, scheduler, client, fmus, need_fmus, progress, retry_failed,
                  quiet, worker_timeout) -> Session:
     """The :class:`~orchestrator.studies.session.Session` of a study or a criterion, its
-    options checked (``--fmus`` when FMUs are needed, the cluster's by the session) before
-    anything starts; ``worker_timeout`` None: :data:`WORKER_TIMEOUT_S`."""
+    options checked before anything starts.
+
+    Parameters
+    ----------
+    out : path
+        The study's folder (its store, ``out/cases``, is made once the cluster is up).
+    workers, scheduler, client
+        The cluster: LocalCluster worker processes in [1, 256], a scheduler's address, or a
+        Client of the caller's (at most one of them; none: a LocalCluster, one per core).
+    fmus : path
+        The folder of the built FMUs, checked here (:func:`check_fmus_option`) when
+        ``need_fmus``.
+    need_fmus : bool
+        Whether a case runs the FMUs (a study of the reference alone needs none).
+    progress, retry_failed, quiet : bool
+        A progress bar on stderr; failed cases computed again; no lines on stdout.
+    worker_timeout : float or None
+        How long a scheduler without workers is waited for [s], in (0, 3600]; None:
+        :data:`~orchestrator.studies.session.WORKER_TIMEOUT_S`.
+
+    Raises
+    ------
+    maglev.errors.ConfigError
+        An option out of its range, one line naming it.
+    """
     if need_fmus:
         check_fmus_option(fmus)
     return Session(out, workers=workers, scheduler=scheduler, client=client, fmus_dir=fmus,
@@ -43,7 +66,9 @@ def open_session(out, *, workers, scheduler, client, fmus, need_fmus, progress, 
 
 
 def on_disk_note(e, session: Session, cases: list[dict], rest: str):
-    """``e`` (raised once the store exists) with what stays on disk, for its message."""
+    """``e`` (raised once the store exists) with what stays on disk, for its message:
+    ``e.on_disk`` and ``e.n_cases`` (distinct cases on disk, of all), ``e.written`` the
+    sentence, ended by ``rest`` (what to do next)."""
     n = len({c["key"] for c in cases})
     e.on_disk, e.n_cases = session.on_disk(cases), n
     e.written = f"{e.on_disk} of {n} cases are on disk in {session.out}; {rest}"
