@@ -6,12 +6,13 @@ it, the DMF in a second panel) against speed, one line per series, the +-4 mm ga
 dashed; with ``--seeds N`` each line is the mean over the roughness realisations and the band
 their 2.5-97.5 percentiles. Fig. 12 plots the bogie energy terms of paper Eq. 15 against time.
 
-Each finding is judged on measured numbers only; a finding whose study was not run is "not
-measured". The thresholds that decide "reproduced" are stated beside each finding (they are
-the targets of the calibration in issue 10 where it gives one). Over several roughness seeds
-(``[study] seeds``, default 4) a finding is judged on the mean over the seeds at each study,
-series and x, and each figure it quotes has its band beside it: ``[lo-hi]``, the smallest and
-the largest of the same figure computed on each seed alone.
+Each finding is one function of :data:`FINDINGS` (in the order of ``report.md``), judged on
+measured numbers only; a finding whose study was not run is "not measured". The thresholds
+that decide "reproduced" are stated beside each finding (they are the targets of the
+calibration in issue 10 where it gives one). Over several roughness seeds (``[study] seeds``,
+default 4) a finding is judged on the mean over the seeds at each study, series and x, and
+each figure it quotes has its band beside it: ``[lo-hi]``, the smallest and the largest of the
+same figure computed on each seed alone.
 """
 
 from __future__ import annotations
