@@ -122,3 +122,34 @@ def test_report_says_what_the_band_is(tmp_path):
     assert "2 roughness seeds each" in text
     assert "judged on the mean over the roughness seeds" in text
     assert "min-max over the seeds" in text and "64 [55-77] km/h" in text
+
+
+def test_a_case_failed_on_every_seed_leaves_the_findings_judged_on_the_rest():
+    """A speed-study case that failed on both seeds (deflection only at 80 km/h) and a
+    continuity case missing at the top speed (3-span at 140 km/h): the findings are written,
+    judged at the x the series share (the crossing of the example above on 40-60 km/h is
+    not reached: "no speed"; the continuity at 120 km/h, the highest speed all three girders
+    have) instead of the report failing on series of unequal length."""
+    from orchestrator.studies.store import aggregate
+
+    rows = _speed_rows({1: ((2.0,) * 3, (1.0, 1.5, 2.1), (1.02, 1.05, 1.08)),
+                        2: ((2.0,) * 3, (1.0, 2.3, 2.6), (1.02, 1.05, 1.11))})
+    for r in rows:
+        if r["series"] == "deflection only" and r["x"] == 80:
+            r.update(status="failed", airgap_max_mm="", dmf_max="", message="stopped")
+    for seed in (1, 2):
+        for kind, gaps in (("simple", (3.0, 4.0)), ("2-span continuous", (2.8, 3.5)),
+                           ("3-span continuous", (2.6, None))):
+            for x, g in zip((120, 140), gaps):
+                rows.append({"key": f"c{seed}{kind}{x}", "study": "continuity", "series": kind,
+                             "x": x, "seed": seed, "status": "ok" if g else "failed",
+                             "airgap_max_mm": g if g else "", "dmf_max": ""})
+    agg = aggregate(rows)
+    found = R.findings(agg, rows, None)
+    cross = _find(found, "Roughness dominates")
+    assert cross["status"] == "not reproduced"
+    assert "no speed of the study" in cross["measured"]
+    assert "40: 1.00/2.00, 60: 1.90/2.00 mm" in cross["measured"], cross["measured"]
+    cont = _find(found, "Continuous girders")
+    assert cont["status"] == "reproduced"
+    assert cont["measured"].startswith("at 120 km/h: simple 3.00"), cont["measured"]

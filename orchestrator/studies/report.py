@@ -167,6 +167,21 @@ def _fmt(v, f="{:.2f}"):
     return "n/a" if v is None else f.format(v)
 
 
+def _aligned(a, b):
+    """``(x, a values, b values)`` of two series ``(x, mean, ...)`` at the x both have (a
+    case that failed on every seed leaves its x out of one series only)."""
+    x = np.intersect1d(a[0], b[0])
+    return x, a[1][np.searchsorted(a[0], x)], b[1][np.searchsorted(b[0], x)]
+
+
+def _value_at(x, values, at):
+    """The value of a series ``(x, values)`` at ``at`` (ValueError if it has none there)."""
+    i = np.flatnonzero(np.asarray(x) == at)
+    if not i.size:
+        raise ValueError(f"no value at {at:g}")
+    return values[int(i[0])]
+
+
 def _crossing(x, a, b):
     """First x where a - b changes sign from < 0 to >= 0 (linear interpolation), or None."""
     d = a - b
@@ -412,22 +427,21 @@ def _crossover(inp: _Inputs) -> dict:
         return _finding("Roughness dominates below about 60 km/h, girder deflection above "
                         "(Figs. 6, 7a)", "crossover ~60 km/h", "study speed not run", None,
                         "crossover in 50-70 km/h")
-    x = rough[0]
-    xc = _crossing(x, defl[1], rough[1])
+    x, r_mean, d_mean = _aligned(rough, defl)
+    xc = _crossing(x, d_mean, r_mean)
 
     def cross(a):
         xr, r = _curve(a, _SPEED, "roughness only")
         xd, d = _curve(a, _SPEED, "deflection only")
-        if len(xr) != len(xd) or np.any(xr != xd):
-            return None
-        return _crossing(xr, d, r)
+        xa, ra, da = _aligned((xr, r), (xd, d))
+        return _crossing(xa, da, ra)
     return _finding(
         "Roughness dominates below about 60 km/h, girder deflection above (Figs. 6, 7a)",
         "crossover ~60 km/h",
         "deflection only overtakes roughness only at "
         + (f"{B.text(cross, '{:.0f}')} km/h" if xc is not None else "no speed of the study")
         + B.count(lambda a: cross(a) is not None and 50 <= cross(a) <= 70)
-        + " (" + ", ".join(f"{v:g}: {a:.2f}/{b:.2f}" for v, a, b in zip(x, defl[1], rough[1]))
+        + " (" + ", ".join(f"{v:g}: {a:.2f}/{b:.2f}" for v, a, b in zip(x, d_mean, r_mean))
         + " mm deflection/roughness)",
         xc is not None and 50 <= xc <= 70, "crossover in 50-70 km/h")
 
@@ -559,15 +573,23 @@ def _continuity(inp: _Inputs) -> dict:
                         "(Fig. 10)", "simple > 2-span > 3-span", "study continuity not run",
                         None, "simple > 2-span > 3-span at the highest speed")
     s1, s2, s3 = (c[k] for k in kinds)
-    i = int(np.argmax(s1[0]))
-    ok = bool(s3[1][i] < s2[1][i] < s1[1][i])
+    # the highest speed all three girders have (a case that failed on every seed is missing)
+    common = np.intersect1d(np.intersect1d(s1[0], s2[0]), s3[0])
+    if not common.size:
+        return _finding("Continuous girders lower the gap at high speed, 3 spans lowest "
+                        "(Fig. 10)", "simple > 2-span > 3-span",
+                        "no speed at which all three girders have a result", None,
+                        "simple > 2-span > 3-span at the highest speed")
+    top = float(common.max())
+    g1, g2, g3 = (_value_at(sk[0], sk[1], top) for sk in (s1, s2, s3))
+    ok = bool(g3 < g2 < g1)
 
     def at_top(kind):
-        return lambda a: _curve(a, "continuity", kind)[1][i]
+        return lambda a: _value_at(*_curve(a, "continuity", kind), top)
     return _finding(
         "Continuous girders lower the gap at high speed, 3 spans lowest (Fig. 10)",
         "simple > 2-span > 3-span",
-        f"at {s1[0][i]:g} km/h: simple {B.text(at_top(kinds[0]))}, 2-span "
+        f"at {top:g} km/h: simple {B.text(at_top(kinds[0]))}, 2-span "
         f"{B.text(at_top(kinds[1]))}, 3-span {B.text(at_top(kinds[2]))} mm"
         + B.count(lambda a: at_top(kinds[2])(a) < at_top(kinds[1])(a) < at_top(kinds[0])(a)),
         ok, "simple > 2-span > 3-span at the highest speed")
