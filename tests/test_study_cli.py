@@ -258,7 +258,8 @@ def test_scheduler_that_is_not_dask_fails_in_bounded_time(fmus, tmp_path):
     p = cli("study", "speed", str(cfg), "--out", str(out), "--fmus", str(fmus["vehicle"].parent),
             "--scheduler", f"tcp://127.0.0.1:{port}", timeout=120)
     assert p.returncode == 2, p.stdout + p.stderr
-    one_line(p.stderr, f"--scheduler tcp://127.0.0.1:{port}", "answers")
+    # one wording, whether distributed's connect or the probe's own wait gives up first
+    one_line(p.stderr, f"--scheduler tcp://127.0.0.1:{port}", "nothing answers at that address")
     assert not out.exists()
 
 

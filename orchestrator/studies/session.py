@@ -72,16 +72,19 @@ def probe_scheduler(address: str, timeout: float = CONNECT_TIMEOUT_S) -> dict:
     what = f"--scheduler {address}"
     try:
         ident = asyncio.run(asyncio.wait_for(ask(), timeout))
-    except (asyncio.TimeoutError, TimeoutError):
+    except (asyncio.TimeoutError, TimeoutError, OSError) as e:
+        # distributed's connect gives up with an OSError at the same limit as this wait: the
+        # same refused address must say the same thing whichever comes first
         if not _accepts(address):
             raise ConfigError(f"{what}: nothing answers at that address within {timeout:g} s") \
+                from None
+        if isinstance(e, OSError) and not isinstance(e, TimeoutError):
+            raise ConfigError(f"{what}: no Dask scheduler answers ({type(e).__name__}: {e})") \
                 from None
         raise ConfigError(f"{what}: the address accepts connections but is not a Dask scheduler "
                           f"(no answer in its protocol within {timeout:g} s)") from None
     except ValueError as e:
         raise ConfigError(f"{what}: not an address ({e}); give tcp://HOST:PORT") from None
-    except OSError as e:
-        raise ConfigError(f"{what}: no Dask scheduler answers ({type(e).__name__}: {e})") from None
     except Exception as e:                   # it answered, with something that is not Dask
         raise ConfigError(f"{what}: the address answers but is not a Dask scheduler "
                           f"({type(e).__name__}: {e})") from None
