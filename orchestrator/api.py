@@ -229,7 +229,7 @@ class Outcome:
 
 def simulate(config=None, *, set=(), fmus=None, controller=None, method=None, step=None,
              engine: str = "cosim", progress=None, out=None, stability_check: bool = True,
-             fmu_timeout=None, isolate: bool = True, notes=None) -> Outcome:
+             fmu_timeout=None, isolate: bool = True, notes=None, step_finished=None) -> Outcome:
     """Co-simulate the configured run (or solve its monolithic reference); one result.
 
     Parameters
@@ -268,12 +268,23 @@ def simulate(config=None, *, set=(), fmus=None, controller=None, method=None, st
         or hangs fails the run with its samples instead of ending this process.
     notes : callable, optional
         Called with each note as it comes (default: :func:`warnings.warn`).
-
-    Returns
-    -------
-    Outcome
-        The summary, the time series, the notes; ``status`` ``"ok"``, ``"failed"`` or
-        ``"interrupted"``.
+    step_finished : callable, optional
+        ``step_finished(t, values)``, as :func:`fmpy.simulate_fmu`'s: called in this process
+        after every accepted communication step, in order, with the time the step ended at
+        ``t`` [s] (the recorded samples after t = 0: ``outcome.time[1:]``; the last is the
+        run's end) and ``values``, a read-only mapping of read-only arrays of that step, by
+        the connections' names: ``"airgap"`` (every magnet's air gap [m]) and ``"current"``
+        (its current [A]), both as deviations from the operating point and ordered as
+        ``outcome.airgap`` (car by car, magnets 1-3), and ``"midspan"`` (every span's midspan
+        deflection [m]). A false return value (``False``, ``0``; not ``None``, so a function
+        that only collects need not return anything) stops the run after that step: the
+        outcome's ``status`` is ``"interrupted"``, its ``message`` "stopped by step_finished
+        at t = ... s", its samples are those up to ``t`` (:meth:`Outcome.write` writes them,
+        ``out`` too). An exception it raises ends the run and is raised here. The FMUs step
+        in a child process (``isolate``): each step's values come to this process through a
+        pipe and the child waits for the answer (tens of microseconds per step; nothing
+        without a callback). ``engine="cosim"`` only: the reference samples its dense output
+        a chunk of steps at a time, and is refused with a callback.
 
     Raises
     ------
@@ -289,6 +300,19 @@ def simulate(config=None, *, set=(), fmus=None, controller=None, method=None, st
     (..., 'loop')
     >>> o.airgap.shape[1]                                             # doctest: +SKIP
     3
+
+    A callback collects the air gaps as the run goes, and stops it at t = 1 s:
+
+    >>> gaps = []
+    >>> def watch(t, values):
+    ...     gaps.append((t, values["airgap"].max()))
+    ...     return t < 1.0
+    >>> o = orchestrator.simulate(set={"train.cars": 1, "guideway.girders": 1},
+    ...                           step_finished=watch)                # doctest: +SKIP
+    >>> o.status, o.message                                         # doctest: +SKIP
+    ('interrupted', 'stopped by step_finished at t = 1.0... s')
+    >>> gaps[-1][0] == o.time[-1]                                    # doctest: +SKIP
+    True
     """
     from maglev import config as mconfig
     from maglev import interrupt
@@ -297,6 +321,13 @@ def simulate(config=None, *, set=(), fmus=None, controller=None, method=None, st
     say = notes or _warn
     if engine not in ENGINES:
         raise _config_error(f"engine = {engine!r} is unknown; allowed: {', '.join(ENGINES)}")
+    if step_finished is not None and not callable(step_finished):
+        raise _config_error(f"step_finished = {step_finished!r} is not callable; allowed: a "
+                            f"function (t, values) -> bool, or None")
+    if step_finished is not None and engine == "reference":
+        raise _config_error("step_finished applies to engine='cosim' only (the reference "
+                            "samples its dense output a chunk of steps at a time); leave it "
+                            "out or use engine='cosim'")
     cfg = mconfig.load(config, _set_items(set))
     from maglev.girder_table import girders_of_config
     girders_of_config(cfg)                # a bad girder table: refused before a build
@@ -368,7 +399,8 @@ def simulate(config=None, *, set=(), fmus=None, controller=None, method=None, st
         from maglev.report import prepare_figures
         res, m, _ = cosimulate(sc, fmus=IN_PROCESS if paths is None else paths,
                                progress=bool(progress), isolate=isolate and paths is not None,
-                               meanwhile=prepare_figures if out is not None else None)
+                               meanwhile=prepare_figures if out is not None else None,
+                               step_finished=step_finished)
         t_cosim = time.perf_counter() - t0  # loading the FMUs, initialising and stepping them
         for n in res.info.get("notes", []):
             note(f"note: {n}")

@@ -7,6 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 import orchestrator
@@ -135,3 +136,86 @@ def test_set_as_a_dict_and_as_strings_is_the_same_configuration():
     b = config.load(None, ["train.speed_kmh=80", "vehicle.magnet=nonlinear",
                            "guideway.rigid=true"])
     assert a == b
+
+
+# -- step_finished -------------------------------------------------------------------------
+def _fmu_folder(fmus):
+    return fmus["vehicle"].parent
+
+
+@pytest.mark.parametrize("where", ["fmus", "in-process"])
+def test_step_finished_sees_every_recorded_step_in_order(fmus, where):
+    """The callback runs in this process (the FMUs step in a child: the values come over a
+    pipe) after every accepted step: its times are the recorded samples after t = 0, in
+    order, the last the run's end; its values are the samples' own (equal to the last bit:
+    float64 both ways), read-only."""
+    seen = []
+
+    def collect(t, values):
+        seen.append((t, values))            # returns None: goes on
+        with pytest.raises(TypeError):
+            values["airgap"] = None         # a read-only mapping ...
+        assert not values["airgap"].flags.writeable     # ... of read-only arrays
+
+    o = orchestrator.simulate(set=SHORT, fmus=_fmu_folder(fmus) if where == "fmus" else where,
+                              step_finished=collect)
+    assert o.ok, o.message
+    times = [t for t, _ in seen]
+    assert times == list(o.time[1:])
+    assert times[-1] == o.simulated_time_s and all(np.diff(times) > 0)
+    for name, series in (("airgap", o.airgap), ("current", o.current), ("midspan", o.midspan)):
+        assert sorted(seen[0][1]) == ["airgap", "current", "midspan"]
+        np.testing.assert_array_equal(np.array([v[name] for _, v in seen]), series[1:],
+                                      err_msg=name)
+
+
+@pytest.mark.parametrize("where", ["fmus", "in-process"])
+def test_step_finished_returning_false_stops_the_run_there(fmus, where, tmp_path):
+    """False at the first step that ends at t >= 1 s: the run stops after that step, marked
+    interrupted with the time, its samples up to there kept, the files (``out`` and a later
+    ``write``) consistent with them."""
+    seen = []
+
+    def until_one_second(t, values):
+        seen.append(t)
+        return t < 1.0
+
+    o = orchestrator.simulate(set=SHORT, fmus=_fmu_folder(fmus) if where == "fmus" else where,
+                              step_finished=until_one_second, out=tmp_path / "out")
+    stop = seen[-1]
+    assert stop >= 1.0 and all(t < 1.0 for t in seen[:-1])
+    assert o.status == "interrupted" and o.summary["status"] == "interrupted"
+    assert o.message == f"stopped by step_finished at t = {stop:.6g} s"
+    assert list(o.time[1:]) == seen and o.time[-1] == stop == o.simulated_time_s
+    assert o.dmf_max is None                # the train had not left the girder
+    o.write(tmp_path / "later")
+    for folder in ("out", "later"):
+        s = json.loads((tmp_path / folder / "summary.json").read_text())
+        assert s["status"] == "interrupted" and s["message"] == o.message
+        rows = np.loadtxt(tmp_path / folder / "timeseries.csv", delimiter=",", skiprows=1)
+        assert rows.shape[0] == len(o.time) and np.isfinite(rows).all()
+        # timeseries.csv holds 9 significant digits (%.9g): half a unit of the 9th of 1.00...
+        assert rows[-1, 0] == pytest.approx(stop, rel=5e-9)
+
+
+@pytest.mark.parametrize("where", ["fmus", "in-process"])
+def test_an_exception_in_step_finished_is_raised_by_simulate(fmus, where):
+    class Mine(Exception):
+        pass
+
+    def fails(t, values):
+        if t >= 0.5:
+            raise Mine(f"at {t}")
+
+    with pytest.raises(Mine, match="at 0.5"):
+        orchestrator.simulate(set=SHORT, fmus=_fmu_folder(fmus) if where == "fmus" else where,
+                              step_finished=fails)
+
+
+def test_step_finished_refused_where_it_does_not_apply():
+    with pytest.raises(ConfigError) as e:
+        orchestrator.simulate(set=SHORT, engine="reference", step_finished=lambda t, v: True)
+    assert "step_finished applies to engine='cosim' only" in str(e.value)
+    assert "\n" not in str(e.value)
+    with pytest.raises(ConfigError, match="step_finished = 3 is not callable"):
+        orchestrator.simulate(set=SHORT, fmus="in-process", step_finished=3)

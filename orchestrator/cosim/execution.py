@@ -13,7 +13,9 @@ at the end, whatever the outcome; the counters from ``stats()`` into the result'
   the algorithm) is retried smaller.
 
 After every accepted step the observers (:class:`~orchestrator.cosim.recorder.Recorder`, the
-progress bar) read the algorithm's signal store. A failure (an FMU error, a gap that closes)
+progress bar, a caller's ``step_finished`` callback) read the algorithm's signal store; a
+callback that returns a false value stops the run there, as an interrupt does (``status``
+``"interrupted"``, ``message`` "stopped by step_finished at t = ..."). A failure (an FMU error, a gap that closes)
 or an interrupt (:mod:`maglev.interrupt`, checked between two steps) ends the run with the
 samples so far and ``status`` ``"failed"`` or ``"interrupted"``.
 """
@@ -30,7 +32,15 @@ from maglev.errors import Interrupted, SimulationError
 from maglev.results import RunResult
 
 from .instances import StepError
-from .recorder import Progress, Recorder
+from .recorder import Progress, Recorder, step_values
+
+
+class _Stopped(Exception):
+    """A ``step_finished`` callback asked to stop (or raised: ``error``)."""
+
+    def __init__(self, t, error=None):
+        super().__init__(t)
+        self.t, self.error = t, error
 
 
 class StepController:
@@ -82,14 +92,31 @@ class StepController:
 
 
 class Execution:
-    """Run ``algorithm`` to ``t_end`` [s] (see the module docstring)."""
+    """Run ``algorithm`` to ``t_end`` [s] (see the module docstring).
 
-    def __init__(self, algorithm, t_end: float, *, progress: bool = False, recorder=Recorder):
+    ``step_finished(t, values)``, if given, is called after every accepted step with its end
+    time [s] and :func:`~orchestrator.cosim.recorder.step_values` of the store; a false value
+    other than None stops the run there (the sample at ``t`` kept); an exception it raises is
+    raised by :meth:`run` once the algorithm is released.
+    """
+
+    def __init__(self, algorithm, t_end: float, *, progress: bool = False, recorder=Recorder,
+                 step_finished=None):
         self.m = algorithm
         self.recorder = recorder            # its class (one in shared memory: isolation.py)
         self.t_end = float(t_end)
         self.progress = progress
+        self.step_finished = step_finished
         self.steps: list[float] = []        # the accepted steps [s]
+
+    def _observe(self, t: float) -> None:
+        """The caller's ``step_finished`` after the step that ended at ``t`` [s]."""
+        try:
+            go = self.step_finished(t, step_values(self.m.signals))
+        except BaseException as e:          # the caller's: raised as it is, after the release
+            raise _Stopped(t, e) from None
+        if go is not None and not go:
+            raise _Stopped(t)
 
     def run(self) -> RunResult:
         m = self.m
@@ -100,7 +127,7 @@ class Execution:
         rec = self.recorder(m.signals, n_guess, m.sys.sc.girder.n_spans)
         wall0 = _time.perf_counter()
         bar = Progress(self.t_end) if self.progress else None
-        failure = None
+        failure = error = None
         try:
             m.initialize()
             rec.record(0.0)
@@ -115,10 +142,16 @@ class Execution:
         except Interrupted as e:
             m.status = "interrupted"
             m.message = f"{e} at t = {rec.time[rec.n - 1] if rec.n else 0.0:.6g} s"
+        except _Stopped as e:
+            m.status = "interrupted"
+            m.message = f"stopped by step_finished at t = {e.t:.6g} s"
+            error = e.error
         finally:
             if bar is not None:
                 bar.close()
             m.release()
+        if error is not None:
+            raise error
         res = rec.result()
         if failure is not None:
             res.info["error"] = failure         # its type decides the outcome (outcome.finish)
@@ -151,6 +184,8 @@ class Execution:
             rec.record(i * h)
             if bar is not None:
                 bar.update(i * h)
+            if self.step_finished is not None:
+                self._observe(i * h)
         return n * h
 
     def _run_variable(self, rec, bar):
@@ -182,6 +217,8 @@ class Execution:
             rec.record(t)
             if bar is not None:
                 bar.update(t)
+            if self.step_finished is not None:
+                self._observe(t)
             # a step cut short by an event does not limit the next proposal
             if not (cut and rep.error < 1.0 and h < ctl.h):
                 ctl.update(rep, h)

@@ -18,7 +18,11 @@ for it, while the parent only supervises:
   next safe point and returns its result as a run does; a child still inside the same FMU call
   ``grace_s`` later is killed;
 - the child hands back its value (or its exception) pickled in a file and leaves with
-  ``os._exit`` (never through the interpreter's teardown, which pythonfmu 0.7 can corrupt).
+  ``os._exit`` (never through the interpreter's teardown, which pythonfmu 0.7 can corrupt);
+- with ``on_message`` (a run's ``step_finished`` callback, which must run in the caller's
+  process) the child can :func:`ask` the parent: it writes a message into a pipe and waits
+  for the answer, which the parent computes between two looks at the marker (the child
+  marks itself outside any FMU call while it waits, so the caller's time is no FMU's).
 
 A child that dies, is killed or ends without a value raises :class:`Crash`, whose message names
 the instance, its FMU file, the FMI function, the simulated time and what happened (the signal,
@@ -65,10 +69,12 @@ _CTL_SIZE = 1 << 16
 _REC = struct.Struct("ddd")          # recording: generation, capacity, samples
 _REC_AT = 64
 _N = struct.Struct("d")
+_LEN = struct.Struct("I")            # a message's length in bytes (ask / on_message)
 _REG = struct.Struct("I")            # the instances' registry: its length in bytes, then lines
 _REG_AT = 128
 
 _child: dict | None = None           # in a supervised child: its shared area and folder
+_asker = None                        # call's on_message when fn runs here (no fork)
 
 
 class Crash(SimulationError):
@@ -105,7 +111,8 @@ def active() -> bool:
     return _child is not None
 
 
-def call(fn, *, timeout_s: float, grace_s: float = GRACE_S, extract=(), meanwhile=None):
+def call(fn, *, timeout_s: float, grace_s: float = GRACE_S, extract=(), meanwhile=None,
+         on_message=None):
     """``fn()`` run in a forked child; its value, or its exception raised here.
 
     Parameters
@@ -127,6 +134,10 @@ def call(fn, *, timeout_s: float, grace_s: float = GRACE_S, extract=(), meanwhil
         the child works, started after the fork (so the child inherits none of it half done)
         and joined before ``call`` returns or raises; its exceptions are ignored (it may
         only prepare what the caller would otherwise do later itself).
+    on_message : callable, optional
+        ``on_message(bytes) -> bytes``: the answer to each :func:`ask` of the child, computed
+        here (without ``os.fork``: in this process too). An exception it raises ends the
+        child (SIGKILL) and is raised by ``call``.
 
     Raises
     ------
@@ -135,7 +146,7 @@ def call(fn, *, timeout_s: float, grace_s: float = GRACE_S, extract=(), meanwhil
         nest: a child supervises its own child as its parent supervises it.
     """
     if not hasattr(os, "fork"):
-        return fn()
+        return _here(fn, on_message)
     interrupt.check()                   # a safe point: a signal already received stops here
     for path in extract:
         try:
@@ -151,18 +162,33 @@ def call(fn, *, timeout_s: float, grace_s: float = GRACE_S, extract=(), meanwhil
     sys.stderr.flush()
     parent = os.getpid()
     wall0 = time.monotonic()
+    # the pipes of ask: (child -> parent, parent -> child)
+    pipes = (os.pipe(), os.pipe()) if on_message is not None else None
     try:
         pid = os.fork()
     except OSError:                     # no process left to fork: unsupervised, as before
         shutil.rmtree(folder, ignore_errors=True)
         ctl.close()
-        return fn()
+        _close(pipes)
+        return _here(fn, on_message)
     if pid == 0:
-        _child_main(fn, ctl, folder, parent)        # never returns
+        chan = None
+        if pipes is not None:
+            (up_r, up_w), (down_r, down_w) = pipes
+            os.close(up_r)
+            os.close(down_w)
+            chan = (up_w, down_r)
+        _child_main(fn, ctl, folder, parent, chan)  # never returns
+    chan = None
+    if pipes is not None:
+        (up_r, up_w), (down_r, down_w) = pipes
+        os.close(up_w)
+        os.close(down_r)
+        chan = (up_r, down_w, on_message)
     helper = _start(meanwhile) if meanwhile is not None else None
     done = False
     try:
-        status, reason = _supervise(pid, ctl, timeout_s, grace_s)
+        status, reason = _supervise(pid, ctl, timeout_s, grace_s, chan)
         done = True
         out = os.path.join(folder, "outcome.pkl")
         if reason is None and os.WIFEXITED(status) and os.WEXITSTATUS(status) == 0 \
@@ -182,8 +208,73 @@ def call(fn, *, timeout_s: float, grace_s: float = GRACE_S, extract=(), meanwhil
                 pass
         shutil.rmtree(folder, ignore_errors=True)
         ctl.close()
+        if chan is not None:
+            _close(((chan[0], chan[1]),))
         if helper is not None:
             helper.join()
+
+
+def _close(pipes) -> None:
+    for pair in pipes or ():
+        for fd in pair:
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+
+
+def _here(fn, on_message):
+    """``fn()`` in this process, its :func:`ask` answered by ``on_message`` directly."""
+    global _asker
+    outer, _asker = _asker, on_message
+    try:
+        return fn()
+    finally:
+        _asker = outer
+
+
+def ask(message: bytes) -> bytes:
+    """From the function of :func:`call`: ``message`` to the parent's ``on_message``, its
+    answer back (this process waits for it, marked as outside any FMU call).
+
+    Raises
+    ------
+    SimulationError
+        No ``on_message`` was given, or the parent closed the pipe.
+    """
+    if _asker is not None:              # no fork (_here): the answer in this process
+        return _asker(message)
+    ctx = _child or {}
+    chan = ctx.get("chan")
+    if chan is None:
+        raise SimulationError("isolation.ask: the supervised call has no on_message")
+    up, down = chan
+    # the wait is the caller's time, not an FMU call's: no time limit, no FMU blamed
+    MARK.pack_into(ctx["ctl"], 0, -1.0, 0.0, 0.0)
+    _write_all(up, _LEN.pack(len(message)) + message)
+    head = _read_exact(down, _LEN.size)
+    body = _read_exact(down, _LEN.unpack(head)[0]) if head is not None else None
+    if body is None:
+        raise SimulationError("the supervising process closed the pipe of step_finished")
+    return body
+
+
+def _write_all(fd: int, data: bytes) -> None:
+    view = memoryview(data)
+    while view:
+        view = view[os.write(fd, view):]
+
+
+def _read_exact(fd: int, n: int):
+    """``n`` bytes from ``fd``, or None at its end."""
+    parts, left = [], n
+    while left:
+        b = os.read(fd, left)
+        if not b:
+            return None
+        parts.append(b)
+        left -= len(b)
+    return b"".join(parts)
 
 
 def _start(work):
@@ -211,7 +302,7 @@ def _die_with_parent(parent: int) -> None:
         os._exit(1)
 
 
-def _child_main(fn, ctl, folder, parent) -> None:
+def _child_main(fn, ctl, folder, parent, chan=None) -> None:
     global _child
     code = 0
     try:
@@ -229,7 +320,7 @@ def _child_main(fn, ctl, folder, parent) -> None:
                 signal.signal(s, signal.SIG_IGN)
         except ValueError:              # not the main thread (cannot happen after fork)
             pass
-        _child = {"ctl": ctl, "folder": folder}
+        _child = {"ctl": ctl, "folder": folder, "chan": chan}
         install_call_marker(ctl, _register)
         extract_into(folder)
         with interrupt.deferred():
@@ -355,8 +446,9 @@ class SharedRecorder(Recorder):
 
 
 # -- the parent --------------------------------------------------------------------------------
-def _supervise(pid: int, ctl, timeout_s: float, grace_s: float):
-    """Wait for the child; (its wait status, why it was killed or None)."""
+def _supervise(pid: int, ctl, timeout_s: float, grace_s: float, chan=None):
+    """Wait for the child, answering its messages (``chan``: the pipe to read, the pipe to
+    answer into, ``on_message``); (its wait status, why it was killed or None)."""
     try:
         pidfd = os.pidfd_open(pid)
     except (AttributeError, OSError):
@@ -364,15 +456,21 @@ def _supervise(pid: int, ctl, timeout_s: float, grace_s: float):
     last, since = None, time.monotonic()
     sent = None
     reason = None
+    up = chan[0] if chan is not None else None
     try:
         while True:
             got, status = os.waitpid(pid, os.WNOHANG)
             if got:
                 return status, reason
-            if pidfd is not None:
-                select.select([pidfd], [], [], POLL_S)
+            fds = [fd for fd in (pidfd, up) if fd is not None]
+            wait = POLL_S if pidfd is not None else min(POLL_S, 0.02)
+            if fds:
+                ready = select.select(fds, [], [], wait)[0]
             else:
-                time.sleep(min(POLL_S, 0.02))
+                ready = []
+                time.sleep(wait)
+            if up is not None and up in ready and reason is None and not _answer(chan):
+                up = None                   # the child closed its end (it is ending)
             now = time.monotonic()
             rec = MARK.unpack_from(ctl, 0)
             if rec != last:
@@ -400,6 +498,22 @@ def _supervise(pid: int, ctl, timeout_s: float, grace_s: float):
     finally:
         if pidfd is not None:
             os.close(pidfd)
+
+
+def _answer(chan) -> bool:
+    """Read one message of the child and write ``on_message``'s answer; False at the pipe's
+    end. ``on_message``'s exceptions propagate (the caller kills the child)."""
+    up, down, on_message = chan
+    head = _read_exact(up, _LEN.size)
+    body = _read_exact(up, _LEN.unpack(head)[0]) if head is not None else None
+    if body is None:
+        return False
+    reply = on_message(body)
+    try:
+        _write_all(down, _LEN.pack(len(reply)) + reply)
+    except OSError:                     # the child died meanwhile: the wait tells how
+        pass
+    return True
 
 
 def _registry(ctl) -> dict:

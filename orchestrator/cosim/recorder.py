@@ -6,13 +6,22 @@ algorithm's own attributes) after every accepted step and never write to it.
 
 from __future__ import annotations
 
+from types import MappingProxyType
+
 import numpy as np
 
 from maglev.results import RunResult
 
 from ..progress import TimeBar as Progress
 
-__all__ = ["SignalStore", "Recorder", "Progress"]   # Progress: the run's bar (orchestrator/progress.py)
+__all__ = ["SignalStore", "Recorder", "Progress", "STEP_VALUES", "step_values"]
+# Progress: the run's bar (orchestrator/progress.py)
+
+#: what a ``step_finished`` callback gets of every accepted step, by the connections' names:
+#: ``airgap`` and ``current`` (nm,) as deviations from the operating point [m], [A] (as the
+#: :class:`~maglev.results.RunResult` and ``timeseries.csv`` hold them), ``midspan`` (ns,)
+#: every span's midspan deflection [m]
+STEP_VALUES = ("airgap", "current", "midspan")
 
 
 class SignalStore:
@@ -32,6 +41,31 @@ class SignalStore:
 
     def __init__(self, **arrays):
         self.__dict__.update(arrays)
+
+
+def step_values(s: SignalStore) -> MappingProxyType:
+    """The values of :data:`STEP_VALUES` now in the store: a read-only mapping of read-only
+    arrays of their own (the store's arrays change at the next step), SI units."""
+    out = {"airgap": s.airgap - s.z0, "current": s.current - s.i0, "midspan": s.midspan.copy()}
+    for a in out.values():
+        a.flags.writeable = False
+    return MappingProxyType(out)
+
+
+def pack_step(t: float, values) -> bytes:
+    """``t`` [s] and ``values`` (:func:`step_values`) as bytes (:func:`unpack_step` reads
+    them back): what a supervised child hands its parent at every step."""
+    a, c, m = values["airgap"], values["current"], values["midspan"]
+    return (np.array([a.size, m.size], dtype=np.float64).tobytes()
+            + np.concatenate(([t], a, c, m)).tobytes())
+
+
+def unpack_step(data: bytes):
+    """``(t, values)`` of :func:`pack_step`'s bytes."""
+    nm, ns = (int(x) for x in np.frombuffer(data, dtype=np.float64, count=2))
+    v = np.frombuffer(data, dtype=np.float64, offset=16)     # read-only: bytes underneath
+    return float(v[0]), MappingProxyType({"airgap": v[1:1 + nm], "current": v[1 + nm:1 + 2 * nm],
+                                          "midspan": v[1 + 2 * nm:1 + 2 * nm + ns]})
 
 
 class Recorder:

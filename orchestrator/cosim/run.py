@@ -18,6 +18,7 @@ from pathlib import Path
 from maglev.errors import ConfigError, ParameterError
 
 from .master import ALGORITHMS, DEFAULT_FIXED_METHOD, DEFAULT_STEP, make_master
+from .recorder import Recorder
 
 
 #: ``fmus=IN_PROCESS``: the plain-Python components instead of the FMUs (only by this name)
@@ -138,7 +139,7 @@ class RunFigures:
 
 
 def cosimulate(sc, *, fmus=None, controller_fmu=None, method=None, step=None, progress=False,
-               in_process=False, isolate=False, meanwhile=None):
+               in_process=False, isolate=False, meanwhile=None, step_finished=None):
     """Run the co-simulation of scenario ``sc``; returns (RunResult, master, system).
 
     ``fmus``: the FMU paths (:func:`orchestrator.fmu.build.fmu_paths`), or ``"in-process"``
@@ -157,6 +158,11 @@ def cosimulate(sc, *, fmus=None, controller_fmu=None, method=None, step=None, pr
     cannot act upon (an FMU call that does not return) keeps them too. Then ``master`` is a
     :class:`RunFigures` and ``system`` None; ``meanwhile`` (a callable) runs in this process
     while the child works (:func:`orchestrator.cosim.isolation.call`).
+
+    ``step_finished(t, values)`` is called in this process after every accepted step
+    (:class:`~orchestrator.cosim.execution.Execution`; ``values``:
+    :func:`~orchestrator.cosim.recorder.step_values`); with ``isolate`` the child hands each
+    step's values over a pipe and waits for the answer (:func:`orchestrator.cosim.isolation.ask`).
     """
     if isinstance(fmus, str) and fmus == IN_PROCESS:
         fmus, in_process = None, True
@@ -166,7 +172,8 @@ def cosimulate(sc, *, fmus=None, controller_fmu=None, method=None, step=None, pr
                           "plain-Python components")
     if isolate and not in_process:
         return _isolated(sc, fmus=fmus, controller_fmu=controller_fmu, method=method,
-                         step=step, progress=progress, meanwhile=meanwhile)
+                         step=step, progress=progress, meanwhile=meanwhile,
+                         step_finished=step_finished)
     from .system import CosimSystem
 
     cs = sc.config["cosim"]
@@ -216,12 +223,11 @@ def cosimulate(sc, *, fmus=None, controller_fmu=None, method=None, step=None, pr
     try:
         m = make_master(method, system, h, progress=progress, **options)
         from . import isolation
-        if isolation.active():          # the samples where the supervising parent reads them
-            from .execution import Execution
-            res = Execution(m, sc.t_end, progress=progress,
-                            recorder=isolation.SharedRecorder).run()
-        else:
-            res = m.run(sc.t_end)
+        from .execution import Execution
+        # in a supervised child the samples go where the supervising parent reads them
+        res = Execution(m, sc.t_end, progress=progress, step_finished=step_finished,
+                        recorder=isolation.SharedRecorder if isolation.active()
+                        else Recorder).run()
     finally:
         system.terminate()
     res.info["notes"] = list(system.notes)
@@ -237,19 +243,33 @@ def cosimulate(sc, *, fmus=None, controller_fmu=None, method=None, step=None, pr
     return res, m, system
 
 
-def _isolated(sc, *, method, step, meanwhile=None, **kw):
+def _relay(t, values) -> bool:
+    """A supervised child's ``step_finished``: the step's values to the parent, its answer."""
+    from . import isolation
+    from .recorder import pack_step
+    return isolation.ask(pack_step(t, values)) == b"\x01"
+
+
+def _isolated(sc, *, method, step, meanwhile=None, step_finished=None, **kw):
     """:func:`cosimulate` in a supervised child process (``isolate=True``)."""
     import numpy as np
 
     from maglev.errors import FMUError, Interrupted, SimulationError
 
     from . import isolation
+    from .recorder import unpack_step
 
     cs = sc.config["cosim"]
     name, h = resolve_method(cs, method, step)
+    answer = None
+    if step_finished is not None:
+        def answer(data: bytes) -> bytes:
+            go = step_finished(*unpack_step(data))
+            return b"\x00" if go is not None and not go else b"\x01"
 
     def child():
-        res, m, _ = cosimulate(sc, method=method, step=step, **kw)
+        res, m, _ = cosimulate(sc, method=method, step=step,
+                               step_finished=_relay if answer is not None else None, **kw)
         return res, RunFigures(m)
 
     files = [p for p in (kw.get("fmus") or {}).values()]
@@ -259,7 +279,7 @@ def _isolated(sc, *, method, step, meanwhile=None, **kw):
         files.append(foreign)
     try:
         res, figures = isolation.call(child, timeout_s=cs["fmu_timeout_s"], extract=files,
-                                      meanwhile=meanwhile)
+                                      meanwhile=meanwhile, on_message=answer)
         return res, figures, None
     except isolation.Crash as c:
         res, wall = c.partial, c.wall_s
