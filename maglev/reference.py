@@ -410,7 +410,7 @@ def piece_grid(sc, t_end, h_max, t_start=0.0):
     return start, h, jump
 
 
-def _solve_pieces(sysm, sc, t_out, t_end, h_max, chunk=64, t_start=0.0, Y0=None):
+def _solve_pieces(sysm, sc, t_out, t_end, h_max, chunk=64, t_start=0.0, Y0=None, progress=None):
     """Dormand-Prince 5(4) at fixed steps on the pieces of :func:`piece_grid` from
     ``t_start`` (state ``Y0``, default rest) to ``t_end``, the samples ``t_out`` (within that
     interval) from its dense output (see :func:`solve_reference`).
@@ -448,6 +448,8 @@ def _solve_pieces(sysm, sc, t_out, t_end, h_max, chunk=64, t_start=0.0, Y0=None)
     K_last = None
     for s0 in range(0, nstep, chunk):
         try:
+            if progress is not None:
+                progress(float(start[s0]))
             interrupt.check()         # a safe point: the samples reached so far are kept
         except Interrupted as e:
             failed = e
@@ -536,7 +538,11 @@ def _solve_pieces(sysm, sc, t_out, t_end, h_max, chunk=64, t_start=0.0, Y0=None)
             break
         Y = Yend[:, s1].copy()
         done = s1
-    ok = sample_step < done
+    # a sample at the start is the initial state, no step needed (kept when a window of
+    # _solve_windows is interrupted at its first safe point; theta = 0 gives it bit for bit)
+    first = t_out <= start[0] + 1e-12
+    Ys[:, first] = Yend[:, :1]
+    ok = (sample_step < done) | first
     return t_out[ok], Ys[:, ok], failed, n_rhs, done, Yend[:, done]
 
 
@@ -604,7 +610,7 @@ def _concat_results(parts, midspan):
     return RunResult(**kw)
 
 
-def _solve_windows(sysm, sc, t_out, t_end, h_max):
+def _solve_windows(sysm, sc, t_out, t_end, h_max, progress=None):
     """:func:`_solve_pieces` window by window (:func:`girder_windows`): only the girders under
     the train are in the ODE; every other girder is in free vibration, advanced exactly
     (:func:`free_vibration`) from when the last magnet left it to when one arrives again and
@@ -663,7 +669,8 @@ def _solve_windows(sysm, sc, t_out, t_end, h_max):
         # (k = 0: the window's one girder has no magnet on it and stays at rest, unused)
         sel = (t_out >= t0 - 1e-12) & ((t_out <= t1 + 1e-12) if last else (t_out < t1 - 1e-12))
         t_arr, Y_arr, failed, n_rhs, done, Y1 = _solve_pieces(ws, wsc, t_out[sel], t1, h_max,
-                                                               t_start=t0, Y0=Y0)
+                                                               t_start=t0, Y0=Y0,
+                                                               progress=progress)
         nfev += n_rhs
         steps += done
         part = ws.outputs(t_arr, Y_arr)
@@ -712,7 +719,8 @@ def _locate_failure(sysm, t0, t1, Y0):
 def solve_reference(sc: Scenario, controller: LinearController | None = None, *,
                     rtol: float = 1e-8, atol: float = 1e-11, method: str = "pieces",
                     sample_step: float | None = None, t_end: float | None = None,
-                    magnet: str | None = None, max_step: float | None = None) -> RunResult:
+                    magnet: str | None = None, max_step: float | None = None,
+                    progress=None) -> RunResult:
     """Integrate the coupled system of ``sc`` from static equilibrium to ``t_end``.
 
     Parameters
@@ -746,6 +754,12 @@ def solve_reference(sc: Scenario, controller: LinearController | None = None, *,
         Largest step of ``"pieces"`` [s]; default ``1.5 / omega_max`` (omega_max the
         largest |eigenvalue| of the girders' modes and of the vehicle-controller block
         [rad/s]), at most 2 ms.
+    progress : callable, optional
+        Called with the simulated time reached [s] at every safe point, just before the
+        interrupt check there (:mod:`maglev.interrupt`; ``"pieces"``: every 64 steps, about
+        0.1 s; other methods: every segment between support crossings); every sample up to
+        that time is kept if the run stops there. For a progress display, or for a test that
+        raises a signal at a chosen simulated time (``tests/test_faults.py``).
 
     Returns
     -------
@@ -772,14 +786,16 @@ def solve_reference(sc: Scenario, controller: LinearController | None = None, *,
             max_step = min(MAX_STEP_S, STEP_OMEGA / w_max) if w_max > 0 else MAX_STEP_S
         if sc.line.rigid:
             t_arr, Y_arr, failed, nfev, steps, _ = _solve_pieces(sysm, sc, t_out, t_end,
-                                                                 max_step)
+                                                                 max_step, progress=progress)
             res = sysm.outputs(t_arr, Y_arr)
         else:
-            res, failed, nfev, steps = _solve_windows(sysm, sc, t_out, t_end, max_step)
+            res, failed, nfev, steps = _solve_windows(sysm, sc, t_out, t_end, max_step,
+                                                      progress=progress)
         info = dict(nfev=nfev, steps=steps, method=f"monolithic {method} (Dormand-Prince 5, "
                     f"fixed steps <= {max_step:.3g} s)", max_step=max_step)
     else:
-        t_arr, Y_arr, failed, nfev = _solve_adaptive(sysm, sc, t_out, t_end, method, rtol, atol)
+        t_arr, Y_arr, failed, nfev = _solve_adaptive(sysm, sc, t_out, t_end, method, rtol, atol,
+                                                     progress)
         info = dict(nfev=nfev, method=f"monolithic {method}", rtol=rtol, atol=atol)
         res = sysm.outputs(t_arr, Y_arr)
     res.info.update(info, wall_time_s=_time.perf_counter() - wall0, t_end=t_end,
@@ -793,7 +809,7 @@ def solve_reference(sc: Scenario, controller: LinearController | None = None, *,
     return res
 
 
-def _solve_adaptive(sysm, sc, t_out, t_end, method, rtol, atol):
+def _solve_adaptive(sysm, sc, t_out, t_end, method, rtol, atol, progress=None):
     """scipy's solve_ivp on the segments between support crossings (the former default)."""
     breaks = np.concatenate([[0.0], sc.crossing_times(), [t_end]])
     breaks = np.unique(breaks[(breaks >= 0) & (breaks <= t_end)])
@@ -811,6 +827,9 @@ def _solve_adaptive(sysm, sc, t_out, t_end, method, rtol, atol):
         # the segment end is always evaluated: it is the next segment's initial state
         t_eval = np.append(sel, t1) if (sel.size == 0 or sel[-1] < t1) else sel
         try:
+            if progress is not None:
+                progress(float(t0))
+            interrupt.check()           # a safe point: the segments before stay
             sol = solve_ivp(sysm.rhs, (t0, t1), Y, method=method, rtol=rtol, atol=atol,
                             t_eval=t_eval, events=event)
         except Interrupted as e:

@@ -332,7 +332,8 @@ def simulate(config=None, *, set=(), fmus=None, controller=None, method=None, st
     from maglev.girder_table import girders_of_config
     girders_of_config(cfg)                # a bad girder table: refused before a build
     if engine == "reference":
-        return _reference(cfg, controller=controller, method=method, step=step, out=out)
+        return _reference(cfg, controller=controller, method=method, step=step, out=out,
+                          progress=progress)
     from maglev import scenario
     from maglev.errors import Interrupted, ParameterError
 
@@ -419,7 +420,7 @@ def simulate(config=None, *, set=(), fmus=None, controller=None, method=None, st
     return o
 
 
-def _reference(cfg, *, controller, method, step, out) -> Outcome:
+def _reference(cfg, *, controller, method, step, out, progress=None) -> Outcome:
     from maglev import interrupt, scenario
     from maglev.metrics import summarize
     from maglev.reference import solve_reference
@@ -433,8 +434,18 @@ def _reference(cfg, *, controller, method, step, out) -> Outcome:
     _controller(cfg, controller)
     wall0 = time.perf_counter()
     sc = scenario.build(cfg)
+    bar = None
+    if progress:
+        from .progress import TimeBar
+        bar = TimeBar(sc.t_end)
     with one_blas_thread(), interrupt.deferred():   # the solve stops at a safe point
-        res = solve_reference(sc)
+        try:
+            res = solve_reference(sc, progress=bar.update if bar is not None else None)
+            if bar is not None and res.time.size:
+                bar.update(res.time[-1])
+        finally:
+            if bar is not None:
+                bar.close()
         summary = summarize(sc, res, time.perf_counter() - wall0)
         summary["method"] = "monolithic"
         o = Outcome(sc, res, summary, f"reference, V = {sc.V*3.6:.0f} km/h")

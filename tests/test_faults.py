@@ -131,24 +131,42 @@ def test_summary_states_the_roughness_peak_used(tmp_path):
 
 
 # -- 2. interrupts --------------------------------------------------------------------------
-def test_sigint_inside_an_fmu_step_keeps_a_consistent_partial_result(tmp_path, fmus, faulty_fmu):
-    """The FMU sends SIGINT to its process from inside its own step (the worst moment: its
-    Python code runs in this interpreter). The run stops at the next step boundary: exit 130,
-    one line, the samples up to there, marked interrupted, no FMU blamed."""
+# Every interrupt of a run or a solve below is raised at a chosen simulated time by the code
+# it interrupts (the test FMU from inside its step, the reference's progress hook), so that
+# what is kept is known exactly; only the build's is sent from outside (once its files appear).
+@pytest.mark.parametrize("sig,target", [
+    (signal.SIGINT, 0),         # to the FMU's own process: a Ctrl-C inside an FMU's code
+    (signal.SIGTERM, 0),
+    (signal.SIGINT, 1),         # to the supervising command, which forwards it
+    (signal.SIGINT, 2),         # to the process group: a terminal's Ctrl-C
+    pytest.param(signal.SIGTERM, 2, marks=pytest.mark.slow),   # a kill of the whole group
+], ids=["SIGINT-own", "SIGTERM-own", "SIGINT-parent", "SIGINT-group", "SIGTERM-group"])
+def test_signal_inside_an_fmu_step_keeps_a_consistent_partial_result(tmp_path, fmus, faulty_fmu,
+                                                                     sig, target):
+    """The FMU sends the signal from inside its own step at t = 0.102 s (the worst moment: its
+    Python code runs in the run's process), to its own process, to the command that
+    supervises it, or to the process group (the command in a session of its own). The run
+    stops at the next step boundary: exit 130, one line, the samples up to there, marked
+    interrupted, no FMU blamed."""
     out = tmp_path / "int"
+    name = signal.Signals(sig).name
     p = subprocess.run([sys.executable, "-m", "orchestrator", "run", *SETS,
-                        "--set", "controller.parameters.fault=5", "--controller", faulty_fmu,
+                        "--set", "controller.parameters.fault=5",
+                        "--set", f"controller.parameters.signal_number={int(sig)}",
+                        "--set", f"controller.parameters.signal_target={target}",
+                        "--controller", faulty_fmu,
                         "--fmus", fmus_dir(fmus), "--out", out],
-                       capture_output=True, text=True, timeout=300,
+                       capture_output=True, text=True, timeout=300, start_new_session=True,
                        env={**os.environ, "TMPDIR": str(tmp_path)})
     assert p.returncode == 130, p.stderr
-    line = one_line(p.stderr, "interrupted by SIGINT at t = 0.10", "written to")
-    assert "failed" not in line
+    line = one_line(p.stderr, f"interrupted by {name} at t = 0.108 s", "written to")
+    assert "failed" not in line and "was stopped" not in line
     s, rows = assert_consistent(out, "interrupted")
-    assert "interrupted by SIGINT" in s["message"]
+    assert s["message"] == f"interrupted by {name} at t = 0.108 s"
     # the signal came during the step from t = 0.102 s (the first at or after 0.1 s, 6 ms
     # steps); that step completes, the next is not taken
     assert s["simulated_time_s"] == pytest.approx(0.108, abs=1e-9)
+    assert rows.shape[0] == 19                              # t = 0, 6 ms, ..., 108 ms
     assert s["dmf"] == [None] and s["dmf_max"] is None      # the girder was never reached
     # 9. the run left no extracted FMU behind in its temporary folder
     assert not [d for d in os.listdir(tmp_path) if d.startswith("maglev-fmu-")]
@@ -163,47 +181,65 @@ def test_sigint_while_loading_writes_nothing(tmp_path, fmus, faulty_fmu, cli):
     assert not out.exists()
 
 
-def _signal_later(args, sig, delay, tmp_path):
-    p = subprocess.Popen([sys.executable, "-m", "orchestrator", *map(str, args)],
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    time.sleep(delay)
-    p.send_signal(sig)
-    _, err = p.communicate(timeout=300)
-    return p.returncode, err
+# the reference command's path (orchestrator/cli/reference.py: simulate, then finish) with
+# the solve's progress hook sending the signal at the first safe point at or after AT
+_REFERENCE_SIGNAL = """
+import os, signal, sys
+from pathlib import Path
+from maglev import config, interrupt, scenario
+from maglev.metrics import summarize
+from maglev.reference import solve_reference
+from orchestrator.cosim.outcome import finish
+
+sig, target, at, out = signal.Signals[sys.argv[1]], sys.argv[2], float(sys.argv[3]), Path(sys.argv[4])
+interrupt.install()                         # as the command line does
+sc = scenario.build(config.load(None, []))
+sent = []
+
+def progress(t):
+    if t >= at and not sent:
+        sent.append(t)
+        os.killpg(0, sig) if target == "group" else os.kill(os.getpid(), sig)
+
+with interrupt.deferred():
+    res = solve_reference(sc, progress=progress)
+    summary = summarize(sc, res, 0.0)
+    summary["method"] = "monolithic"
+    code = finish(sc, res, summary, out, "reference")
+print(repr(sent[0]) if sent else "none")
+sys.exit(code)
+"""
 
 
-@pytest.mark.parametrize("command,sig,delay", [
-    pytest.param("run", signal.SIGTERM, 6.0, marks=pytest.mark.slow),
-    ("reference", signal.SIGINT, 4.0),
-    # late enough for the reference to have finished its lead-in segment (about 40 s here)
-    pytest.param("reference", signal.SIGINT, 60.0, marks=pytest.mark.slow),
+@pytest.mark.parametrize("sig,target,at", [
+    (signal.SIGINT, "own", 1.0),            # in the lead-in, before the girders
+    # on the girders, at a window's first safe point (the window's first sample, its
+    # initial state, is kept too)
+    (signal.SIGTERM, "group", 6.0),
 ])
-def test_signal_from_outside_at_some_moment(tmp_path, fmus, command, sig, delay):
-    """A signal from outside at a moment the test does not control (loading, stepping or the
-    solve, depending on the machine's load): exit 130, one line, and on disk either nothing
-    or a consistent partial result marked interrupted."""
-    out = tmp_path / command
-    args = [command, "--out", out] + (["--fmus", fmus_dir(fmus), "--step", "0.002"]
-                                      if command == "run" else [])
-    code, err = _signal_later(args, sig, delay, tmp_path)
+def test_signal_during_the_reference_at_a_chosen_time(tmp_path, sig, target, at):
+    """The baseline's reference, a signal at the first safe point at or after ``at`` (the
+    solve's own progress hook sends it): exit 130, one line, the samples up to the safe point
+    written (every 1 ms sample at or before it), marked interrupted."""
+    import math
+
+    from maglev.reference import girder_windows
+    out = tmp_path / "ref"
+    p = subprocess.run([sys.executable, "-c", _REFERENCE_SIGNAL, signal.Signals(sig).name,
+                        target, str(at), str(out)], capture_output=True, text=True,
+                       timeout=600, start_new_session=True)
     name = signal.Signals(sig).name
-    if code == 0:
-        pytest.skip(f"the {command} finished before the signal ({delay} s)")
-    assert code == 130, err
-    one_line(err, f"interrupted by {name}")
-    if (out / "summary.json").exists():
-        if json.loads((out / "summary.json").read_text())["status"] == "ok":
-            # the signal came after the run, while its files were written: they are complete
-            # and say so, and the exit code still reports the interrupt (outcome.finish); the
-            # fast reference (3-4 s here) often ends near the 4 s delay
-            assert "while writing" in err, err
-            s, _ = assert_consistent(out, "ok")
-            assert s["simulated_time_s"] == pytest.approx(9.91, abs=0.01)
-        else:
-            s, _ = assert_consistent(out, "interrupted")
-            assert 0.0 <= s["simulated_time_s"] < 9.92
-    else:
-        assert not out.exists() or not any(out.iterdir())
+    assert p.returncode == 130, p.stderr
+    sent = float(p.stdout.strip().splitlines()[-1])
+    assert at <= sent < at + 0.2                    # a safe point every 64 steps (<= 2 ms)
+    if at > 4.0:                                    # the safe point opens a window
+        sc = scenario.build(config.load(None, []))
+        assert any(abs(sent - t0) < 1e-9 for t0, *_ in girder_windows(sc, sc.t_end))
+    last = math.floor(sent / 1e-3 + 1e-9) * 1e-3
+    one_line(p.stderr, f"interrupted by {name} at t = {last:.6g} s", "written to")
+    s, rows = assert_consistent(out, "interrupted")
+    assert s["simulated_time_s"] == pytest.approx(last, abs=1e-12)
+    assert rows.shape[0] == round(last / 1e-3) + 1
 
 
 def test_sigint_during_build_leaves_no_partial_fmu(tmp_path):

@@ -11,10 +11,17 @@ fault  what the FMU does
 2      fmi2ExitInitializationMode fails ("calibration table missing")
 3      fmi2GetFMUstate fails ("state cannot be saved")
 4      fmi2GetReal fails
-5      the FMU sends SIGINT to its own process from inside its step (a Ctrl-C that lands
-       while an FMU's code runs)
+5      the FMU sends a signal from inside its step (a Ctrl-C or a kill that lands while
+       an FMU's code runs), once, in the first step from ``fault_time`` on
 6      the same from inside fmi2ExitInitializationMode (while the FMUs are loading)
 ====== ==========================================================================
+
+The signal of faults 5 and 6 is ``signal_number`` (default 2, SIGINT; 15 is SIGTERM), sent to
+``signal_target``: 0 its own process (default), 1 its parent process (the supervisor of an
+isolated run, which forwards it to the FMU's process: the FMU waits inside its call, up to
+60 s, until the forwarded signal is there, so that it lands at the same moment as the
+others), 2 its process group (what a terminal's Ctrl-C does: the command, its children and
+the FMU's process at once; run the command in a session of its own).
 
 The environment variable ``FAULTY_CONTROLLER_SETUP_FAILS=1`` makes fmi2SetupExperiment fail
 (it runs before any parameter is set). Written with plain pythonfmu, none of the project's code.
@@ -23,6 +30,7 @@ The environment variable ``FAULTY_CONTROLLER_SETUP_FAILS=1`` makes fmi2SetupExpe
 import math
 import os
 import signal
+import time
 
 from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real
 
@@ -37,9 +45,14 @@ class FaultyController(Fmi2Slave):
         super().__init__(**kwargs)
         self.fault = 0
         self.fault_time = 0.1
+        self.signal_number = int(signal.SIGINT)
+        self.signal_target = 0
         self.t = 0.0
         self.register_variable(Integer("fault", causality=Fmi2Causality.parameter,
                                        variability=Fmi2Variability.tunable))
+        for name in ("signal_number", "signal_target"):
+            self.register_variable(Integer(name, causality=Fmi2Causality.parameter,
+                                           variability=Fmi2Variability.tunable))
         self.register_variable(Real("fault_time", causality=Fmi2Causality.parameter,
                                     variability=Fmi2Variability.tunable))
         for j in (1, 2, 3):
@@ -66,7 +79,7 @@ class FaultyController(Fmi2Slave):
         if self.fault == 2:
             raise RuntimeError("calibration table missing")
         if self.fault == 6:
-            os.kill(os.getpid(), signal.SIGINT)
+            self._send()
 
     def _get_fmu_state(self):
         if self.fault == 3:
@@ -77,5 +90,22 @@ class FaultyController(Fmi2Slave):
         self.t = current_time + step_size
         if self.fault == 5 and current_time >= self.fault_time - 1e-12 and not getattr(self, "_sent", False):
             self._sent = True
-            os.kill(os.getpid(), signal.SIGINT)
+            self._send()
         return True
+
+    def _send(self):
+        sig = signal.Signals(self.signal_number)
+        if self.signal_target == 2:
+            os.killpg(os.getpgrp(), sig)
+        elif self.signal_target == 1:
+            # blocked until it is pending here, then delivered as it came
+            signal.pthread_sigmask(signal.SIG_BLOCK, {sig})
+            try:
+                os.kill(os.getppid(), sig)
+                t0 = time.monotonic()
+                while sig not in signal.sigpending() and time.monotonic() - t0 < 60.0:
+                    time.sleep(0.001)
+            finally:
+                signal.pthread_sigmask(signal.SIG_UNBLOCK, {sig})
+        else:
+            os.kill(os.getpid(), sig)
