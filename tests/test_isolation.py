@@ -179,8 +179,10 @@ def test_ctrl_c_during_a_hung_call_stops_and_keeps_the_samples(fmus, crashing_fm
                              "--out", str(out), "--no-progress"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     try:
-        while not flag.exists():
+        t0 = time.monotonic()
+        while not flag.exists():            # a condition, bounded against a hang
             assert proc.poll() is None, proc.communicate()
+            assert time.monotonic() - t0 < 240, "the FMU never entered its hanging call"
             time.sleep(0.05)
         proc.send_signal(signal.SIGINT)
         stdout, stderr = proc.communicate(timeout=120)

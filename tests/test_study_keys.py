@@ -10,10 +10,8 @@ import csv
 import json
 import os
 import shutil
-import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -374,30 +372,29 @@ def test_a_contact_only_study_exits_0_and_a_case_not_computed_exits_1(tmp_path):
 
 
 # ---------------------------------------------------------------------------- interrupt
-def test_an_interrupted_study_leaves_nothing_in_tmpdir(fmus, tmp_path):
-    """SIGINT while the worker is inside a co-simulation case (its FMUs extracted): exit 130,
-    and the TMPDIR set for the command is empty afterwards (no extracted FMU copies, no
-    dask-scratch-space/, no scratch folder of the command)."""
+def test_an_interrupted_study_leaves_nothing_in_tmpdir(fmus, faulty_fmu, tmp_path):
+    """SIGINT while the worker is inside a co-simulation case (its FMUs extracted): the
+    case's controller FMU sends it to the process group at t = 0.1 s of its run, from inside
+    its step (a terminal's Ctrl-C: the command, in a session of its own, its workers, which
+    ignore it, and the case's process). Exit 130, no case on disk, and the TMPDIR set for
+    the command is empty afterwards (no extracted FMU copies, no dask-scratch-space/, no
+    scratch folder of the command)."""
     cfg = tmp_path / "c.toml"
-    cfg.write_text(TINY + "[study.speed]\nx_values = [40, 50, 60]\n"
+    cfg.write_text(TINY + f'[controller]\nkind = "{faulty_fmu}"\n'
+                   "[controller.parameters]\nfault = 5\nsignal_target = 2\n"
+                   "[study.speed]\nx_values = [40, 50, 60]\n"
                    'series = [{ label = "both", set = {} }]\n')
     out, tmp = tmp_path / "out", tmp_path / "tmp"
     tmp.mkdir()
     env = dict(os.environ, PYTHONPATH=str(ROOT), TMPDIR=str(tmp))
-    proc = subprocess.Popen([sys.executable, "-m", "orchestrator", "study", "speed", str(cfg),
-                             "--fmus", str(fmus["vehicle"].parent), "--out", str(out),
-                             "--workers", "1", "--no-progress"], cwd=ROOT, env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    t0 = time.monotonic()
-    while not list(tmp.glob("**/maglev-fmu-*")):
-        assert proc.poll() is None, proc.communicate()
-        assert time.monotonic() - t0 < 120, "no FMU was extracted"
-        time.sleep(0.05)
-    assert list(tmp.glob("maglev-study-*/**/maglev-fmu-*")), list(tmp.rglob("*"))[:10]
-    time.sleep(0.5)                                     # inside the case
-    proc.send_signal(signal.SIGINT)
-    stdout, stderr = proc.communicate(timeout=90)
-    assert proc.returncode == 130, stdout + stderr
+    p = subprocess.run([sys.executable, "-m", "orchestrator", "study", "speed", str(cfg),
+                        "--fmus", str(fmus["vehicle"].parent), "--out", str(out),
+                        "--workers", "1", "--no-progress"], cwd=ROOT, env=env,
+                       capture_output=True, text=True, timeout=300, start_new_session=True)
+    assert p.returncode == 130, p.stdout + p.stderr
+    assert "Traceback" not in p.stderr
+    assert p.stderr.strip().splitlines()[-1].startswith(
+        "interrupted by SIGINT: 0 of 3 cases are on disk"), p.stderr
     assert list(tmp.iterdir()) == []
 
 

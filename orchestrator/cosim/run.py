@@ -261,15 +261,14 @@ def _isolated(sc, *, method, step, meanwhile=None, step_finished=None, **kw):
 
     cs = sc.config["cosim"]
     name, h = resolve_method(cs, method, step)
-    answer = None
-    if step_finished is not None:
-        def answer(data: bytes) -> bytes:
-            go = step_finished(*unpack_step(data))
-            return b"\x00" if go is not None and not go else b"\x01"
+    def answer(data: bytes) -> bytes:
+        go = step_finished(*unpack_step(data))
+        return b"\x00" if go is not None and not go else b"\x01"
 
     def child():
         res, m, _ = cosimulate(sc, method=method, step=step,
-                               step_finished=_relay if answer is not None else None, **kw)
+                               step_finished=_relay if step_finished is not None else None,
+                               **kw)
         return res, RunFigures(m)
 
     files = [p for p in (kw.get("fmus") or {}).values()]
@@ -279,7 +278,8 @@ def _isolated(sc, *, method, step, meanwhile=None, step_finished=None, **kw):
         files.append(foreign)
     try:
         res, figures = isolation.call(child, timeout_s=cs["fmu_timeout_s"], extract=files,
-                                      meanwhile=meanwhile, on_message=answer)
+                                      meanwhile=meanwhile,
+                                      on_message=answer if step_finished is not None else None)
         return res, figures, None
     except isolation.Crash as c:
         res, wall = c.partial, c.wall_s
