@@ -1,11 +1,49 @@
-"""Shared pytest fixtures, and the end of the test process."""
+"""Shared pytest fixtures, and the end of the test process.
 
+What a session fixture hands out is shared by every test after it: it comes read-only (the
+``fmus`` mapping, the reference's arrays) or as a copy of its own (the reference's scenario
+and configuration), so that a test cannot change what the next one sees. The FMU folders are
+shared too: a test writes into its own ``tmp_path`` (a copy of the folder if it must change
+or count what is in it), never into a fixture's folder; the runs' own caches there (the
+loop pilot's, the stability check's) are keyed by everything that decides their content.
+"""
+
+import copy
 import os
 import sys
 
 import pytest
 
 _SESSION = {}
+
+
+class ReadOnlyDict(dict):
+    """A dict that refuses every change (``dict(d)`` is a copy to change); still a ``dict``
+    for the code that checks, and it pickles and copies."""
+
+    def _refuse(self, *args, **kwargs):
+        raise TypeError("this mapping is a session fixture's, shared by every test: change a "
+                        "copy of it (dict(fmus))")
+
+    __setitem__ = __delitem__ = __ior__ = _refuse
+    clear = pop = popitem = setdefault = update = _refuse
+
+    def __reduce__(self):
+        return type(self), (dict(self),)
+
+    def __copy__(self):
+        return dict(self)
+
+    def __deepcopy__(self, memo):
+        return copy.deepcopy(dict(self), memo)
+
+
+def _read_only(res):
+    """``res`` (a RunResult) with every array read-only (in place: the cached one)."""
+    for v in vars(res).values():
+        if hasattr(v, "flags"):
+            v.flags.writeable = False
+    return res
 
 
 def pytest_sessionstart(session):
@@ -48,7 +86,7 @@ def fmus(tmp_path_factory):
 
     out = tmp_path_factory.mktemp("fmus")
     paths = build_fmus(out)
-    return {name: paths[name] for name in ("vehicle", "guideway", "controller", "pid")}
+    return ReadOnlyDict({name: paths[name] for name in ("vehicle", "guideway", "controller", "pid")})
 
 
 @pytest.fixture(scope="session")
@@ -68,7 +106,10 @@ def pd_fmu(tmp_path_factory):
 @pytest.fixture(scope="session")
 def reference_cache():
     """Monolithic reference solutions shared by the tests of a session, by configuration
-    (and ``rtol``, default solve_reference's)."""
+    (and ``rtol``, default solve_reference's): ``get(*sets) -> (scenario, result)``, each call
+    a scenario of its own (a shallow copy with its own configuration: a test may set
+    ``sc.config["cosim"][...]``) and a result whose arrays are read-only (its own
+    ``info``)."""
     from maglev import config, scenario
     from maglev.reference import solve_reference
 
@@ -79,8 +120,13 @@ def reference_cache():
         if k not in cache:
             sc = scenario.build(config.load(None, list(sets)))
             kw = {} if rtol is None else {"rtol": rtol}
-            cache[k] = (sc, solve_reference(sc, controller, **kw))
-        return cache[k]
+            cache[k] = (sc, _read_only(solve_reference(sc, controller, **kw)))
+        sc, res = cache[k]
+        mine = copy.copy(sc)
+        mine.config = copy.deepcopy(sc.config)
+        res = copy.copy(res)
+        res.info = dict(res.info)
+        return mine, res
     return get
 
 

@@ -212,6 +212,12 @@ def test_an_exception_in_step_finished_is_raised_by_simulate(fmus, where):
                               step_finished=fails)
 
 
+def test_the_reference_draws_its_progress_bar(capsys):
+    o = orchestrator.simulate(set=SHORT, engine="reference", progress=True)
+    err = capsys.readouterr().err
+    assert o.ok and f"{o.simulated_time_s:.2f}/{o.simulated_time_s:.2f} s simulated" in err, err
+
+
 def test_step_finished_refused_where_it_does_not_apply():
     with pytest.raises(ConfigError) as e:
         orchestrator.simulate(set=SHORT, engine="reference", step_finished=lambda t, v: True)

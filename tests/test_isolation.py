@@ -359,3 +359,37 @@ def test_meanwhile_runs_here_while_the_child_works_and_is_joined():
     assert isolation.call(lambda: 7, timeout_s=10, meanwhile=bad) == 7
     os.close(r)
     os.close(w)
+
+
+def test_the_child_asks_and_the_parent_answers_in_order():
+    """``ask`` from the child, ``on_message`` in the parent: every message answered in
+    order, the parent's own state changed (a callback runs in the caller's process); an
+    exception of ``on_message`` ends the child and is raised by ``call``; ``ask`` without
+    ``on_message`` is refused."""
+    from maglev.errors import SimulationError
+    from orchestrator.cosim import isolation
+
+    parent = os.getpid()
+    got = []
+
+    def answer(msg):
+        got.append((os.getpid(), msg))
+        return msg[::-1]
+
+    def child():
+        return [isolation.ask(b"%d-x" % i) for i in range(200)], os.getpid()
+
+    replies, pid = isolation.call(child, timeout_s=10, on_message=answer)
+    assert pid != parent and replies == [(b"%d-x" % i)[::-1] for i in range(200)]
+    assert got == [(parent, b"%d-x" % i) for i in range(200)]
+
+    class Refused(Exception):
+        pass
+
+    def refuse(msg):
+        raise Refused(msg.decode())
+
+    with pytest.raises(Refused, match="0-x"):
+        isolation.call(child, timeout_s=10, on_message=refuse)
+    with pytest.raises(SimulationError, match="has no on_message"):
+        isolation.call(lambda: isolation.ask(b"?"), timeout_s=10)

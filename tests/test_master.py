@@ -71,9 +71,8 @@ def test_multirate_controller_is_first_order(reference_cache):
     sc, ref = reference_cache()
     rows = []
     for h in (0.002, 0.001):
-        sc.config["cosim"]["controller_period_s"] = 2 * h
+        sc.config["cosim"]["controller_period_s"] = 2 * h     # the fixture's copy: ours
         rows += study(sc, ref, "multirate", [h])
-    sc.config["cosim"]["controller_period_s"] = 0.0
     p = observed_orders(rows, "gap")[0]
     assert 0.7 < p < 1.4, rows
 
@@ -122,11 +121,8 @@ def test_iterative_meets_its_tolerance_and_beats_gauss_seidel(reference_cache):
 
 def test_iteration_cap_is_reported(reference_cache):
     sc, _ = reference_cache()
-    sc.config["cosim"]["max_iterations"] = 1
-    try:
-        res, m, _ = cosimulate(sc, method="iterative", step=0.008, in_process=True)
-    finally:
-        sc.config["cosim"]["max_iterations"] = 10
+    sc.config["cosim"]["max_iterations"] = 1             # the fixture's copy: ours
+    res, m, _ = cosimulate(sc, method="iterative", step=0.008, in_process=True)
     assert m.n_cap_hits == m.n_steps and res.info["iteration_cap_hits"] == m.n_steps
 
 

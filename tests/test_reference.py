@@ -183,6 +183,22 @@ def test_pieces_matches_rk45_on_a_short_run():
     assert energy_residual(new) < 1e-3
 
 
+def test_the_progress_hook_sees_the_safe_points_and_changes_nothing():
+    """``progress`` is called at every safe point with the time reached, increasing, from 0
+    (the lead-in window) and at the window starts on the line; the solve is the same to the
+    last bit with and without it."""
+    from maglev.reference import girder_windows
+    sc = build(*SHORT_ONE_CAR, "guideway.girders=2")
+    seen = []
+    with_hook = solve_reference(sc, progress=seen.append)
+    plain = solve_reference(sc)
+    assert seen[0] == 0.0 and all(np.diff(seen) > 0) and seen[-1] < sc.t_end
+    starts = [t0 for t0, *_ in girder_windows(sc, sc.t_end)]
+    assert all(any(abs(t - t0) < 1e-12 for t in seen) for t0 in starts)
+    for name in ("time", "gap", "current", "midspan", "energy"):
+        np.testing.assert_array_equal(getattr(with_hook, name), getattr(plain, name))
+
+
 def test_piece_grid_holds_every_knot_crossing():
     """No step of the fixed-step method straddles a roughness knot or a support under any
     magnet: every crossing time is a step boundary (to 1e-9 s, the merge tolerance), and no
