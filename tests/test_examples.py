@@ -1,6 +1,7 @@
 """The scripts of examples/ run as a user runs them (a fresh interpreter, the FMUs of the test
 session) and print what they say; the study's on a Client the script made, left open."""
 
+import json
 import os
 import subprocess
 import sys
@@ -29,6 +30,8 @@ def test_every_example_is_tested():
 def test_example_run(fmus, tmp_path):
     out = run_example("run.py", fmus, tmp_path)
     assert "<Outcome ok" in out and "wrote" in out and "Figure" in out
+    s = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert f"watched {s['n_steps']} steps, the last at t = {s['simulated_time_s']:.3f} s" in out
     assert (tmp_path / "out" / "summary.json").is_file()
 
 
