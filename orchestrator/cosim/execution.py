@@ -15,9 +15,10 @@ at the end, whatever the outcome; the counters from ``stats()`` into the result'
 After every accepted step the observers (:class:`~orchestrator.cosim.recorder.Recorder`, the
 progress bar, a caller's ``step_finished`` callback) read the algorithm's signal store; a
 callback that returns a false value stops the run there, as an interrupt does (``status``
-``"interrupted"``, ``message`` "stopped by step_finished at t = ..."). A failure (an FMU error, a gap that closes)
-or an interrupt (:mod:`maglev.interrupt`, checked between two steps) ends the run with the
-samples so far and ``status`` ``"failed"`` or ``"interrupted"``.
+``"interrupted"``, ``message`` "stopped by step_finished at t = ..."). A failure (an FMU
+error, a gap that closes) or an interrupt (:mod:`maglev.interrupt`, checked between two
+steps) ends the run with the samples so far and ``status`` ``"failed"`` or
+``"interrupted"``.
 """
 
 from __future__ import annotations
