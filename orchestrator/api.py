@@ -282,8 +282,8 @@ def simulate(config=None, *, set=(), fmus=None, controller=None, method=None, st
         at t = ... s", its samples are those up to ``t`` (:meth:`Outcome.write` writes them,
         ``out`` too). An exception it raises ends the run and is raised here. The FMUs step
         in a child process (``isolate``): each step's values come to this process through a
-        pipe and the child waits for the answer (tens of microseconds per step; nothing
-        without a callback). ``engine="cosim"`` only: the reference samples its dense output
+        pipe and the child waits for the answer (about 0.1 ms per step on the baseline,
+        ``docs/api.md``; nothing without a callback). ``engine="cosim"`` only: the reference samples its dense output
         a chunk of steps at a time, and is refused with a callback.
 
     Raises
