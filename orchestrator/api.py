@@ -280,7 +280,8 @@ def simulate(config=None, *, set=(), fmus=None, controller=None, method=None, st
         that only collects need not return anything) stops the run after that step: the
         outcome's ``status`` is ``"interrupted"``, its ``message`` "stopped by step_finished
         at t = ... s", its samples are those up to ``t`` (:meth:`Outcome.write` writes them,
-        ``out`` too). An exception it raises ends the run and is raised here. The FMUs step
+        ``out`` too). An exception it raises ends the run and is raised here; an interrupt
+        (Ctrl-C) while it runs is acted upon when it has returned, as between two steps. The FMUs step
         in a child process (``isolate``): each step's values come to this process through a
         pipe and the child waits for the answer (about 0.1 ms per step on the baseline,
         ``docs/api.md``; nothing without a callback). ``engine="cosim"`` only: the reference samples its dense output
