@@ -187,6 +187,7 @@ def test_step_finished_returning_false_stops_the_run_there(fmus, where, tmp_path
     assert o.status == "interrupted" and o.summary["status"] == "interrupted"
     assert o.message == f"stopped by step_finished at t = {stop:.6g} s"
     assert list(o.time[1:]) == seen and o.time[-1] == stop == o.simulated_time_s
+    assert o.n_steps == len(seen)
     assert o.dmf_max is None                # the train had not left the girder
     o.write(tmp_path / "later")
     for folder in ("out", "later"):
@@ -225,3 +226,29 @@ def test_step_finished_refused_where_it_does_not_apply():
     assert "\n" not in str(e.value)
     with pytest.raises(ConfigError, match="step_finished = 3 is not callable"):
         orchestrator.simulate(set=SHORT, fmus="in-process", step_finished=3)
+
+
+def test_a_stop_before_a_failing_step_wins(fmus, faulty_fmu):
+    """The controller FMU's voltage turns NaN in the step after t = 0.102 s (gauss-seidel at
+    6 ms), and the callback says stop at 0.102 s: the run stops there, not failed (the step
+    that fails is never tried)."""
+    seen = []
+
+    def until(t, values):
+        seen.append(t)
+        return t < 0.1
+
+    o = orchestrator.simulate(set={**SHORT, "controller.parameters.fault": 1},
+                              fmus=_fmu_folder(fmus), controller=str(faulty_fmu),
+                              method="gauss-seidel", step=0.006, stability_check=False,
+                              step_finished=until, notes=lambda note: None)
+    assert o.status == "interrupted", o.message
+    assert o.message == "stopped by step_finished at t = 0.102 s"
+    assert o.time[-1] == pytest.approx(0.102, abs=1e-12) and len(o.time) == 18
+    assert seen[-1] == o.time[-1]
+    # without the stop the same run fails in that step
+    o = orchestrator.simulate(set={**SHORT, "controller.parameters.fault": 1},
+                              fmus=_fmu_folder(fmus), controller=str(faulty_fmu),
+                              method="gauss-seidel", step=0.006, stability_check=False,
+                              notes=lambda note: None)
+    assert o.status == "failed" and "voltage_1 = nan" in o.message
