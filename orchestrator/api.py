@@ -229,7 +229,7 @@ class Outcome:
 
 def simulate(config=None, *, set=(), fmus=None, controller=None, method=None, step=None,
              engine: str = "cosim", progress=None, out=None, stability_check: bool = True,
-             fmu_timeout=None, isolate: bool = True, notes=None) -> Outcome:
+             fmu_timeout=None, isolate: bool = True, notes=None, step_finished=None) -> Outcome:
     """Co-simulate the configured run (or solve its monolithic reference); one result.
 
     Parameters
@@ -268,12 +268,24 @@ def simulate(config=None, *, set=(), fmus=None, controller=None, method=None, st
         or hangs fails the run with its samples instead of ending this process.
     notes : callable, optional
         Called with each note as it comes (default: :func:`warnings.warn`).
-
-    Returns
-    -------
-    Outcome
-        The summary, the time series, the notes; ``status`` ``"ok"``, ``"failed"`` or
-        ``"interrupted"``.
+    step_finished : callable, optional
+        ``step_finished(t, values)``, as :func:`fmpy.simulate_fmu`'s: called in this process
+        after every accepted communication step, in order, with the time the step ended at
+        ``t`` [s] (the recorded samples after t = 0: ``outcome.time[1:]``; the last is the
+        run's end) and ``values``, a read-only mapping of read-only arrays of that step, by
+        the connections' names: ``"airgap"`` (every magnet's air gap [m]) and ``"current"``
+        (its current [A]), both as deviations from the operating point and ordered as
+        ``outcome.airgap`` (car by car, magnets 1-3), and ``"midspan"`` (every span's midspan
+        deflection [m]). A false return value (``False``, ``0``; not ``None``, so a function
+        that only collects need not return anything) stops the run after that step: the
+        outcome's ``status`` is ``"interrupted"``, its ``message`` "stopped by step_finished
+        at t = ... s", its samples are those up to ``t`` (:meth:`Outcome.write` writes them,
+        ``out`` too). An exception it raises ends the run and is raised here; an interrupt
+        (Ctrl-C) while it runs is acted upon when it has returned, as between two steps. The FMUs step
+        in a child process (``isolate``): each step's values come to this process through a
+        pipe and the child waits for the answer (about 0.1 ms per step on the baseline,
+        ``docs/api.md``; nothing without a callback). ``engine="cosim"`` only: the reference samples its dense output
+        a chunk of steps at a time, and is refused with a callback.
 
     Raises
     ------
@@ -289,6 +301,19 @@ def simulate(config=None, *, set=(), fmus=None, controller=None, method=None, st
     (..., 'loop')
     >>> o.airgap.shape[1]                                             # doctest: +SKIP
     3
+
+    A callback collects the air gaps as the run goes, and stops it at t = 1 s:
+
+    >>> gaps = []
+    >>> def watch(t, values):
+    ...     gaps.append((t, values["airgap"].max()))
+    ...     return t < 1.0
+    >>> o = orchestrator.simulate(set={"train.cars": 1, "guideway.girders": 1},
+    ...                           step_finished=watch)                # doctest: +SKIP
+    >>> o.status, o.message                                         # doctest: +SKIP
+    ('interrupted', 'stopped by step_finished at t = 1.0... s')
+    >>> gaps[-1][0] == o.time[-1]                                    # doctest: +SKIP
+    True
     """
     from maglev import config as mconfig
     from maglev import interrupt
@@ -297,11 +322,19 @@ def simulate(config=None, *, set=(), fmus=None, controller=None, method=None, st
     say = notes or _warn
     if engine not in ENGINES:
         raise _config_error(f"engine = {engine!r} is unknown; allowed: {', '.join(ENGINES)}")
+    if step_finished is not None and not callable(step_finished):
+        raise _config_error(f"step_finished = {step_finished!r} is not callable; allowed: a "
+                            f"function (t, values) -> bool, or None")
+    if step_finished is not None and engine == "reference":
+        raise _config_error("step_finished applies to engine='cosim' only (the reference "
+                            "samples its dense output a chunk of steps at a time); leave it "
+                            "out or use engine='cosim'")
     cfg = mconfig.load(config, _set_items(set))
     from maglev.girder_table import girders_of_config
     girders_of_config(cfg)                # a bad girder table: refused before a build
     if engine == "reference":
-        return _reference(cfg, controller=controller, method=method, step=step, out=out)
+        return _reference(cfg, controller=controller, method=method, step=step, out=out,
+                          progress=progress)
     from maglev import scenario
     from maglev.errors import Interrupted, ParameterError
 
@@ -368,7 +401,8 @@ def simulate(config=None, *, set=(), fmus=None, controller=None, method=None, st
         from maglev.report import prepare_figures
         res, m, _ = cosimulate(sc, fmus=IN_PROCESS if paths is None else paths,
                                progress=bool(progress), isolate=isolate and paths is not None,
-                               meanwhile=prepare_figures if out is not None else None)
+                               meanwhile=prepare_figures if out is not None else None,
+                               step_finished=step_finished)
         t_cosim = time.perf_counter() - t0  # loading the FMUs, initialising and stepping them
         for n in res.info.get("notes", []):
             note(f"note: {n}")
@@ -387,7 +421,7 @@ def simulate(config=None, *, set=(), fmus=None, controller=None, method=None, st
     return o
 
 
-def _reference(cfg, *, controller, method, step, out) -> Outcome:
+def _reference(cfg, *, controller, method, step, out, progress=None) -> Outcome:
     from maglev import interrupt, scenario
     from maglev.metrics import summarize
     from maglev.reference import solve_reference
@@ -401,8 +435,18 @@ def _reference(cfg, *, controller, method, step, out) -> Outcome:
     _controller(cfg, controller)
     wall0 = time.perf_counter()
     sc = scenario.build(cfg)
+    bar = None
+    if progress:
+        from .progress import TimeBar
+        bar = TimeBar(sc.t_end)
     with one_blas_thread(), interrupt.deferred():   # the solve stops at a safe point
-        res = solve_reference(sc)
+        try:
+            res = solve_reference(sc, progress=bar.update if bar is not None else None)
+            if bar is not None and res.time.size:
+                bar.update(res.time[-1])
+        finally:
+            if bar is not None:
+                bar.close()
         summary = summarize(sc, res, time.perf_counter() - wall0)
         summary["method"] = "monolithic"
         o = Outcome(sc, res, summary, f"reference, V = {sc.V*3.6:.0f} km/h")
