@@ -155,7 +155,9 @@ def test_a_controller_without_state_support_runs_at_the_defaults(fmus, stateless
     res, m, system = cosimulate(sc, fmus=fmus, controller_fmu=stateless_pd)
     assert res.status == "ok", res.message
     assert not m.ctrl_stateful and m.n_rejected == 0
-    assert m.n_state_saves == 2 * (m.n_steps + m.n_rejected)   # guideway and car, per step
+    # the car alone is saved (for its re-steps): a step that cannot be rolled back needs no
+    # guideway state
+    assert m.n_state_saves == m.n_steps
     assert abs(max_gap(sc, res) / max_gap(sc, ref) - 1) < 0.005
     from maglev.errors import ParameterError
     with pytest.raises(ParameterError, match="canGetAndSetFMUstate = false"):

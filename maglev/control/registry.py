@@ -72,6 +72,13 @@ class ControllerSpec:
         ``prepare()``: what the build computes into the ``maglev`` package before it packs
         any FMU (the LQG's design table, :func:`maglev.controller.write_design_table`); it
         may raise OSError (a read-only package), which the build passes over.
+    linear : bool
+        Whether its component is linear time-invariant in its inputs (a linear law stepped
+        exactly, as the LQG and the PID): the ``loop`` master then computes the controller's
+        outputs after a re-step from its probed sensitivities instead of setting its inputs
+        and reading them (exact to rounding, ``docs/orchestrator.md``, "The loop method").
+        Default False (the outputs are read); a foreign controller FMU is never taken as
+        linear.
     """
 
     kind: str
@@ -86,6 +93,7 @@ class ControllerSpec:
     variant_key: str | None = None
     comparisons: tuple = field(default=())
     prepare: Callable[[], None] | None = None
+    linear: bool = False
 
     def component_class(self):
         """The component class (imported now)."""
@@ -215,11 +223,11 @@ DEFAULT_KIND = register(ControllerSpec(
     fmu_key="controller", model_name="MaglevLQGController",
     slave_script="fmus/controller/controller_fmu.py",
     settings=_lqg_settings, parameters=_lqg_parameters, law=_lqg_law, prepare=_lqg_prepare,
-    variant_key="preset",
+    variant_key="preset", linear=True,
     comparisons=(("LQG paper", {"controller.preset": "paper"}),
                  ("LQG robust", {"controller.preset": "robust"})))).kind
 
 register(ControllerSpec(
     kind="pid", label="PID", component="maglev.components.controller:PIDControllerComponent",
     fmu_key="pid", model_name="MaglevPIDController", slave_script="fmus/pid/pid_fmu.py",
-    settings=_pid_settings, parameters=_pid_parameters, law=_pid_law))
+    settings=_pid_settings, parameters=_pid_parameters, law=_pid_law, linear=True))

@@ -187,7 +187,9 @@ class Master:
         self._hpa = z((nc, 4))             # heave, pitch, their accelerations, of every car
         self.heave, self.pitch = self._hpa[:, 0], self._hpa[:, 1]
         self.heave_accel, self.pitch_accel = self._hpa[:, 2], self._hpa[:, 3]
-        self._car_u = [z(len(ci)) for _ in range(nc)]
+        # each car's inputs, a row of one array (the loop method sets them for all cars at once)
+        self._CU = z((nc, len(ci)))
+        self._car_u = list(self._CU)
         self._ctrl_y = [None] * nc         # each controller's inputs (from its car's outputs)
         # what the observers read: the same arrays, written in place by the exchange
         self.signals = SignalStore(position=self.position, airgap=self.airgap,
@@ -881,8 +883,19 @@ class LoopCoupled(Controlled):
         self.max_loop_residual = 0.0
         self.ctrl_stateful = all(getattr(c, "can_get_and_set_state", True) for c in system.ctrls)
         self._rollback = self.ctrl_stateful
-        # the state-saving instances: all of them, or without the controllers
-        self._saving = system.instances if self.ctrl_stateful else [system.guideway, *system.cars]
+        # the state-saving instances: all of them, or (a controller that cannot save its
+        # state, so no step is ever rolled back) the cars alone, which the loop re-steps
+        self._saving = system.instances if self.ctrl_stateful else list(system.cars)
+        nc = self.nc
+        self._i_car = [1 + k for k in range(nc)] if self.ctrl_stateful else list(range(nc))
+        self._i_ctrl = [1 + nc + k for k in range(nc)] if self.ctrl_stateful else [None] * nc
+        #: whether a re-stepped controller's end outputs come from its probed sensitivities
+        #: (a shipped controller declared linear, maglev.control.registry) instead of a read
+        self._ctrl_linear = bool(getattr(system, "ctrl_linear", False)) and self.ctrl_stateful
+        # each car's FMI calls as bound methods, resolved once
+        self._fns = [(system.car_in[k].set, system.car_out[k].get, system.cars[k].do_step,
+                      system.cars[k].set_state, system.ctrl_in[k].set, system.ctrl_out[k].get,
+                      system.ctrls[k].do_step, system.ctrls[k].set_state) for k in range(nc)]
         L = system.layouts
         ki = L["ctrl_in"]
         self._ki_g = ki["airgap"] if "airgap" in ki else None
@@ -890,11 +903,22 @@ class LoopCoupled(Controlled):
         self._jac: dict = {}                # (car, h) -> (J, K) ; car -> F
         self._minv: dict = {}               # (car, h) -> the loop system's inverse
         self._feed: dict = {}
-        # the car outputs' gap and gap rate as index arrays (one gather each in the step)
+        self._stack: dict = {}              # h -> every car's inverse, [K F] (_stacked)
+        # the car outputs' gap, gap rate and current (F's columns) as an index array
         ar = np.arange(self._co_len)
-        self._y_gap, self._y_gapd = ar[self._co[0]], ar[self._co[1]]
-        self._r6 = np.zeros(6)              # a car's slope residual (voltage, gap)
-        self._w_res = np.ones(6)            # its weights (the voltage's set per step)
+        self._y_sub = np.concatenate([ar[p] for p in self._co[:3]])
+        # the flat positions in the cars' outputs (a row per car) of the store's currents,
+        # forces and gaps, its gap rates, force rates and positions (magnets in store order)
+        rows = ar[None, :] + self._co_len * np.arange(nc)[:, None]
+        gap, gapd, cur, force, _, fr, pos = self._co
+        self._flat_cfg = np.concatenate([rows[:, cur].ravel(), rows[:, force].ravel(),
+                                         rows[:, gap].ravel()])
+        self._flat_gapd, self._flat_fr, self._flat_pos = (rows[:, p].ravel()
+                                                          for p in (gapd, fr, pos))
+        self._cars = list(range(nc))
+        self._zeros = np.zeros((nc, 3))
+        self._R = np.zeros((nc, 6))         # the cars' slope residuals (voltage, gap)
+        self._w_res = np.ones(6)            # their weights (the voltage's set per step)
         self._impulse = np.zeros(self.nm)   # the force impulse the guideway has missed
         self._impulse_h = 0.0               # the step it was missed over [s]
         self._carry = np.zeros(self.nm)
@@ -995,19 +1019,6 @@ class LoopCoupled(Controlled):
         self._jac[key] = (J, K)
         return J, K
 
-    def _loop_stop(self, r, h, w_res, s_k, it, resid):
-        """Whether the loop's quasi-Newton re-steps stop after iteration ``it`` (>= 1): its
-        residual ``r`` (slopes) within LOOP_TOL of the scale, or the last iteration (its
-        residual then kept in ``resid``, the step's worst); and ``resid``."""
-        res = float((np.abs(r) * h * w_res / s_k).max())
-        self.max_loop_residual = max(self.max_loop_residual, res)
-        if res <= self.LOOP_TOL:
-            return True, resid
-        if it == self.MAX_LOOP_ITERATIONS:
-            return True, max(resid, res)
-        self.n_loop_iterations += 1
-        return False, resid
-
     def _solver(self, k, h, vrate, t, cu, s_vg, y_g, u_c, c_g, i_car, i_ctrl):
         """The inverse of the loop's linear system for car ``k`` at step ``h`` (probed and
         cached per car and step size): the slopes' correction is ``Minv @ r``, ``r`` the
@@ -1029,26 +1040,73 @@ class LoopCoupled(Controlled):
         return Minv
 
     # -- the step -------------------------------------------------------------------------
+    # The per-step work of the master is many operations on arrays of three to twelve numbers,
+    # so what costs is their count (about 1 us each), not their size: every car's loop is one
+    # stacked array (a row per car, ``(nc, ...)``), so that the operations of a step do not
+    # grow with the cars; only the FMI calls are per car (docs/orchestrator.md, "Speed").
+
+    def _slopes_v(self, C, h, BV):
+        """The Hermite-consistent voltage slopes of every car (nc, 3) from the controllers'
+        end outputs ``C`` (nc, outputs)."""
+        if self.sys.has_vrate:
+            return C[:, self._ko_v] / h - C[:, self._ko_vr] / 6.0 + BV
+        return C[:, self._ko_v] / h + BV
+
+    def _slopes_g(self, Y, h, BG):
+        """The Hermite-consistent gap slopes of every car (nc, 3) from its end outputs ``Y``."""
+        return Y[:, self._co[0]] / h - Y[:, self._co[1]] / 6.0 + BG
+
+    def _loop_stop(self, R, h, w_res, s_res, it, resid, active):
+        """The cars of ``active`` whose quasi-Newton re-steps go on after iteration ``it`` (>=
+        1), and ``resid``: a car stops when its residual ``R[k]`` (slopes) is within LOOP_TOL
+        of its scale, or at the last iteration (its residual then kept in ``resid``, the
+        step's worst)."""
+        res = (np.abs(R) * h * w_res / s_res).max(axis=1).tolist()
+        self.max_loop_residual = max(self.max_loop_residual, max(res[k] for k in active))
+        going = [k for k in active if not res[k] <= self.LOOP_TOL]
+        if it == self.MAX_LOOP_ITERATIONS:
+            for k in going:
+                resid = max(resid, res[k])
+            return [], resid
+        self.n_loop_iterations += len(going)
+        return going, resid
+
+    def _stacked(self, h, stateful, t, CU, S_vg, Yg, U_c, Cg):
+        """Every car's loop inverse at step ``h`` as one ``(nc, n, n)`` array (probed now for
+        a new step size, :meth:`_solver`), and ``[K F]`` ``(nc, 6, 12)`` for a linear
+        controller (None otherwise): the stacked operands of one step's solves."""
+        got = self._stack.get(h)
+        if got is None:
+            vrate = self.sys.has_vrate
+            for k in range(self.nc):
+                i_car, i_ctrl = self._i_car[k], self._i_ctrl[k]
+                if stateful:
+                    self._solver(k, h, vrate, t, CU[k], S_vg[k], Yg[k], U_c[k], Cg[k],
+                                 i_car, i_ctrl)
+                else:
+                    self._solver(k, h, vrate, t, CU[k], S_vg[k], Yg[k], None, None, i_car, None)
+            Minv = np.array([self._minv[(k, h)] for k in range(self.nc)])
+            KF = None
+            if self._ctrl_linear:
+                KF = np.array([np.hstack([self._jac[(k, h)][1], self._feed[k]])
+                               for k in range(self.nc)])
+            got = self._stack[h] = (Minv, KF)
+        return got
+
     def try_step(self, t, h, *, force: bool = False, reject: bool = False) -> StepReport:
-        # the per-step work of the master is many operations on arrays of three to twelve
-        # numbers, so what costs is their count (about 1 us each): indices are resolved once
-        # (__init__), each car's transfers are called on local names, and the store's start is
-        # copied into buffers allocated once (docs/orchestrator.md, "Speed")
         S = self.sys
         nm, nc = self.nm, self.nc
         insts = self._saving
         self._save_start(insts)
         F_pred = self.force + h * self.force_rate
-        F0, Fr0 = self.force.copy(), self.force_rate.copy()
         # the impulse the guideway missed so far, spread over at least the step it was missed
         # in (never a large force over a short step)
         self._carry = self._impulse / max(h, self._impulse_h)
         o, acc, jerk = self._guideway_step(t, h, True, self._carry)
-        nm_err = np.zeros((2, nm))                  # gap and current measures per magnet
-        resid = 0.0
-        c1 = [None] * nc
         vrate = S.has_vrate
         rtol = self.rtol
+        gap, gapd = self._co[0], self._co[1]
+        k_v, k_vr, ki_gr = self._ko_v, self._ko_vr, self._ki_gr
         # the scales of the loop's residual (current, gap) at t_k, every magnet at once; the
         # residual of the slopes (voltage, gap) is weighted by the current error the voltage's
         # drives (h * h / (2 L_0)) and by h for the gap's
@@ -1057,123 +1115,143 @@ class LoopCoupled(Controlled):
             (self._abs[2 * nm:] + rtol * np.abs(self.airgap - self.z0)).reshape(nc, 3)], axis=1)
         w_res = self._w_res
         w_res[:3] = 0.5 * h / self._L0
-        y_gap, y_gapd = self._y_gap, self._y_gapd
-        k_v, k_vr, ki_gr = self._ko_v, self._ko_vr, self._ki_gr
+        # every car's values at t_k, (nc, 3) each: voltage, its rate, gap, its rate
+        C0 = np.array(self._c)
+        V0 = C0[:, k_v]
+        VD0 = C0[:, k_vr] if vrate else self._zeros
+        G0 = self.airgap.reshape(nc, 3).copy()
+        GD0 = self.airgap_rate.reshape(nc, 3).copy()
+        # the cars' inputs: the surface's cubic, the voltage from t_k along the slope s_v
         a = self._r_start
-        r_a, rd_a = a[:nm], a[nm:]
+        CU = self._CU
+        CU[:, self._ci_r], CU[:, self._ci_rd] = a[:nm].reshape(nc, 3), a[nm:].reshape(nc, 3)
+        CU[:, self._ci_v] = V0
+        CU[:, self._ci_acc], CU[:, self._ci_jerk] = acc.reshape(nc, 3), jerk.reshape(nc, 3)
+        S_vg = VD0.copy() if vrate else np.zeros((nc, 3))
+        S_gg = GD0
+        CU[:, self._ci_vr] = S_vg
+        # Hermite-consistent slopes: s = P y_end + b
+        BV = -V0 / h + (VD0 / 6.0 if vrate else 0.0)
+        BG = -G0 / h + GD0 / 6.0
+        # the controllers' inputs: their car's outputs at t_k, the gap along the slope s_g
+        U_c = np.array(self._ctrl_y)
+        fns = self._fns
+        ctrl_src = S.ctrl_src
         stateful = self.ctrl_stateful
         saved = self._saved
-        ctrl_src = S.ctrl_src
+        ys = []
+        if stateful:
+            if ki_gr is not None:
+                U_c[:, ki_gr] = S_gg
+            for k in range(nc):
+                car_in, car_out, car_step, _, ctrl_in, _, ctrl_step, _ = fns[k]
+                ctrl_in(U_c[k])
+                ctrl_step(t, h)
+                car_in(CU[k])
+                car_step(t, h)
+                ys.append(car_out())
+            Yg = np.array(ys)
+        else:
+            # the controller cannot be rolled back: the cars first (guess), each controller
+            # once with the gap slope of its car's end, then the cars' loops alone
+            for k in range(nc):
+                car_in, car_out, car_step = fns[k][:3]
+                car_in(CU[k])
+                car_step(t, h)
+                ys.append(car_out())
+            Yg = np.array(ys)
+            if ki_gr is not None:
+                U_c[:, ki_gr] = self._slopes_g(Yg, h, BG)
+            for k in range(nc):
+                fns[k][4](U_c[k])
+                fns[k][6](t, h)
+        # the controllers' outputs with their inputs at the cars' end values
+        X = Yg[:, ctrl_src]
+        cs = []
         for k in range(nc):
-            sl = slice(3 * k, 3 * k + 3)
-            i_car = 1 + k
-            i_ctrl = (1 + nc + k) if stateful else None
-            car, ctrl = S.cars[k], S.ctrls[k]
-            car_in, car_out = S.car_in[k].set, S.car_out[k].get
-            ctrl_in, ctrl_out = S.ctrl_in[k].set, S.ctrl_out[k].get
-            c0 = self._c[k]
-            v0 = c0[k_v]
-            vd0 = c0[k_vr] if vrate else np.zeros(3)
-            g0, gd0 = self.airgap[sl].copy(), self.airgap_rate[sl].copy()
-            cu = self._car_u[k]
-            cu[self._ci_r], cu[self._ci_rd], cu[self._ci_v] = r_a[sl], rd_a[sl], v0
-            cu[self._ci_acc], cu[self._ci_jerk] = acc[sl], jerk[sl]
-            y_start = self._ctrl_y[k]               # the controller's inputs at t_k
-            s_vg = vd0.copy() if vrate else np.zeros(3)
-            s_gg = gd0.copy()
-            # Hermite-consistent slopes: s = P y_end + b
-            bv = -v0 / h + (vd0 / 6.0 if vrate else 0.0)
-            bg = -g0 / h + gd0 / 6.0
-            s_k = s_res[k]
-
-            def slope_v(c):
-                if vrate:
-                    return c[k_v] / h - c[k_vr] / 6.0 + bv
-                return c[k_v] / h + bv
-
-            def slope_g(y):
-                return y[y_gap] / h - y[y_gapd] / 6.0 + bg
-
-            def ctrl_inputs(s_g):
-                u = y_start.copy()
-                if ki_gr is not None:
-                    u[ki_gr] = s_g
-                return u
-
-            def step_car(s_v):
-                cu[self._ci_vr] = s_v
-                car_in(cu)
-                car.do_step(t, h)
-                return car_out()
-
-            def read_ctrl(y):
-                ctrl_in(y[ctrl_src])
-                return ctrl_out()
-
+            fns[k][4](X[k])
+            cs.append(fns[k][5]())
+        Cg = np.array(cs)
+        Minv, KF = self._stacked(h, stateful, t, CU, S_vg, Yg, U_c, Cg)
+        S_v, S_g = S_vg, S_gg
+        Y1, C1 = Yg.copy(), Cg.copy()
+        R = self._R
+        if not stateful:
+            R[:, 3:] = 0.0
+        resid = 0.0
+        active = self._cars
+        y_sub = self._y_sub
+        for it in range(self.MAX_LOOP_ITERATIONS + 1):
+            R[:, :3] = self._slopes_v(C1, h, BV) - S_v
             if stateful:
-                u_c = ctrl_inputs(s_gg)
-                ctrl_in(u_c)
-                ctrl.do_step(t, h)
-                y_g = step_car(s_vg)
-                c_g = read_ctrl(y_g)
-                Minv = self._solver(k, h, vrate, t, cu, s_vg, y_g, u_c, c_g, i_car, i_ctrl)
-                s_v, s_g = s_vg, s_gg
-                y1, c1k = y_g, c_g
-                r = self._r6
-                for it in range(self.MAX_LOOP_ITERATIONS + 1):
-                    r[:3], r[3:] = slope_v(c1k) - s_v, slope_g(y1) - s_g
-                    if it:
-                        stop, resid = self._loop_stop(r, h, w_res, s_k, it, resid)
-                        if stop:
-                            break
-                    d = Minv @ r
-                    s_v, s_g = s_v + d[:3], s_g + d[3:]
-                    car.set_state(saved[i_car])
-                    ctrl.set_state(saved[i_ctrl])
-                    self.n_state_restores += 2
-                    ctrl_in(ctrl_inputs(s_g))
-                    ctrl.do_step(t, h)
-                    y1 = step_car(s_v)
-                    c1k = read_ctrl(y1)
+                R[:, 3:] = self._slopes_g(Y1, h, BG) - S_g
+            if it:
+                active, resid = self._loop_stop(R, h, w_res, s_res, it, resid, active)
+                if not active:
+                    break
+            if stateful:
+                D = np.matmul(Minv, R[:, :, None])[:, :, 0]
+                if len(active) == nc:
+                    S_v, S_g = S_v + D[:, :3], S_g + D[:, 3:]
+                else:
+                    S_v, S_g = S_v.copy(), S_g.copy()
+                    S_v[active] += D[active, :3]
+                    S_g[active] += D[active, 3:]
+                if ki_gr is not None:
+                    U_c[:, ki_gr] = S_g
             else:
-                # the controller cannot be rolled back: the car first (guess), the controller
-                # once with the gap slope of the car's end, then the car's loop alone
-                y_g = step_car(s_vg)
-                s_g = slope_g(y_g)
-                ctrl_in(ctrl_inputs(s_g))
-                ctrl.do_step(t, h)
-                c_g = read_ctrl(y_g)
-                Minv = self._solver(k, h, vrate, t, cu, s_vg, y_g, None, None, i_car, None)
-                s_v, y1, c1k = s_vg, y_g, c_g
-                r = self._r6
-                r[3:] = 0.0
-                for it in range(self.MAX_LOOP_ITERATIONS + 1):
-                    r[:3] = slope_v(c1k) - s_v
-                    if it:
-                        stop, resid = self._loop_stop(r, h, w_res, s_k, it, resid)
-                        if stop:
-                            break
-                    s_v = s_v + Minv @ r[:3]
-                    car.set_state(saved[i_car])
-                    self.n_state_restores += 1
-                    y1 = step_car(s_v)
-                    c1k = read_ctrl(y1)
-            self._take_car_outputs(k, y1)
-            c1[k] = c1k
-            # the estimate: how far the lines end from the consistent end values
-            nm_err[0, sl] = h * np.abs(gd0 - y1[y_gapd]) / 6.0
-            if vrate:
-                nm_err[1, sl] = h * np.abs(vd0 - c1k[k_vr]) / 6.0 * (0.5 * h / self._L0)
-            # (without voltage rates the voltage's line is the secant between consistent
-            # values: its shape error is the loop's, which the pilot bounds)
-        d_f = np.abs(self.force - F_pred)
-        scale = self._abs + rtol * np.abs(np.concatenate([self.current, self.force, self.airgap])
-                                          - self._nom)
-        ratio = np.concatenate([nm_err[1], d_f, nm_err[0]]) / scale
+                D = np.matmul(Minv, R[:, :3, None])[:, :, 0]
+                if len(active) == nc:
+                    S_v = S_v + D
+                else:
+                    S_v = S_v.copy()
+                    S_v[active] += D[active]
+            CU[:, self._ci_vr] = S_v
+            for k in active:
+                car_in, car_out, car_step, car_set, ctrl_in, _, ctrl_step, ctrl_set = fns[k]
+                car_set(saved[self._i_car[k]])
+                if stateful:
+                    ctrl_set(saved[self._i_ctrl[k]])
+                    ctrl_in(U_c[k])
+                    ctrl_step(t, h)
+                car_in(CU[k])
+                car_step(t, h)
+                Y1[k] = car_out()
+            self.n_state_restores += (2 if stateful else 1) * len(active)
+            if KF is not None:
+                # a linear controller: its end outputs from the guess's through the probed
+                # sensitivities, c_1 = c_g + K (s_g - s_g,g) + F (y_1 - y_g), exact to
+                # rounding; no set-and-read (its inputs are set again before its next step)
+                dX = np.concatenate([S_g - S_gg, Y1[:, y_sub] - Yg[:, y_sub]], axis=1)
+                dC = np.matmul(KF, dX[:, :, None])[:, :, 0]
+                C1 = Cg.copy()
+                C1[:, k_v] += dC[:, :3]
+                if k_vr is not None:
+                    C1[:, k_vr] += dC[:, 3:]
+            else:
+                X = Y1[:, ctrl_src]
+                for k in active:
+                    fns[k][4](X[k])
+                    C1[k] = fns[k][5]()
+        # the estimate: how far the lines end from the consistent end values (gap; the
+        # voltage's as the current error it drives); without voltage rates the voltage's line
+        # is the secant between consistent values: its shape error is the loop's, which the
+        # pilot bounds
+        e_gap = (h * np.abs(GD0 - Y1[:, gapd]) / 6.0).ravel()
+        if vrate:
+            e_cur = (h * np.abs(VD0 - C1[:, k_vr]) / 6.0 * (0.5 * h / self._L0)).ravel()
+        else:
+            e_cur = np.zeros(nm)
+        # the cars' current, force and gap at t_k+1 (magnets in the store's order), taken
+        # into the store only when the step is accepted (a rejected step leaves it as it was)
+        cfg = Y1.take(self._flat_cfg)
+        d_f = np.abs(cfg[nm:2 * nm] - F_pred)
+        scale = self._abs + rtol * np.abs(cfg - self._nom)
+        ratio = np.concatenate([e_cur, d_f, e_gap]) / scale
         err = float(ratio.max()) + resid
         self.last_ratio = ratio
         order = 3 if int(ratio.argmax()) < nm else 2
-        g = self.airgap
+        g = cfg[2 * nm:]
         if not (g.min() > 0.0 and g.max() < 2.0 * self.z0) or not math.isfinite(err):
             err = math.inf
         if not self._rollback:
@@ -1184,7 +1262,9 @@ class LoopCoupled(Controlled):
         else:
             err_report = err
         if (err <= 1.0 or force) and not reject:
-            self._accept(insts, o, c1)
+            F0, Fr0 = self.force.copy(), self.force_rate.copy()
+            self._take_cars(Y1, cfg)
+            self._accept_loop(insts, o, C1)
             # the impulse still missing: the Hermite cubic's integral of the forces over the
             # step minus that of the line the guideway was given (carry included)
             got = 0.5 * h * (F0 + self.force) + h * h / 12.0 * (Fr0 - self.force_rate)
@@ -1194,6 +1274,46 @@ class LoopCoupled(Controlled):
             return StepReport(True, err_report, order)
         self._roll_back(insts)
         return StepReport(False, err_report, order)
+
+    def _take_cars(self, Y, cfg):
+        """Every car's outputs at t_k+1 (``Y``, a row per car; ``cfg`` its currents, forces
+        and gaps in the store's order) into the signal store."""
+        nm = self.nm
+        self.current[:], self.force[:], self.airgap[:] = cfg[:nm], cfg[nm:2 * nm], cfg[2 * nm:]
+        self.airgap_rate[:] = Y.take(self._flat_gapd)
+        self._hpa[:] = Y[:, self._co[4]]
+        self.force_rate[:] = Y.take(self._flat_fr) if self.rates else 0.0
+        self.position[:] = Y.take(self._flat_pos)
+        self._ctrl_y = list(Y[:, self.sys.ctrl_src])
+
+    def _accept_loop(self, insts, o, C):
+        """Accept the step: free the saved states, take the guideway's outputs ``o`` and the
+        controllers' outputs ``C`` (a row per car) at t_k+1."""
+        for inst, s in zip(insts, self._saved):
+            inst.free_state(s)
+        self._saved = None
+        self._take_guideway_step(o)
+        self._c = list(C)
+        self.voltage[:] = C[:, self._ko_v].ravel()
+        if self.sys.has_vrate and self.rates:
+            self.voltage_rate[:] = C[:, self._ko_vr].ravel()
+        else:
+            self.voltage_rate[:] = 0.0
+        self.n_steps += 1
+
+    def _save_start(self, insts):
+        """Save the states of ``insts`` (once per step: a retry reuses them). The master's
+        own state needs no copy: a step writes the store only when it is accepted."""
+        if self._saved is None:
+            self._saved = [i.get_state() for i in insts]
+            self.n_state_saves += len(insts)
+
+    def _roll_back(self, insts):
+        """Every FMU of ``insts`` to its saved state (the store is as the step found it)."""
+        for inst, s in zip(insts, self._saved):
+            inst.set_state(s)
+        self.n_state_restores += len(insts)
+        self.n_rejected += 1
 
     #: steps per shortest roughness wavelength at the train speed (the largest step)
     WAVELENGTH_STEPS = 4.0

@@ -59,6 +59,9 @@ class CosimSystem:
         elif kind == "fmu":
             controller_fmu = sc.config["controller"]["kind"]
         self.controller_kind = kind
+        #: whether every controller is a shipped one declared linear time-invariant in its
+        #: inputs (:attr:`maglev.control.registry.ControllerSpec.linear`); never a foreign FMU
+        self.ctrl_linear = kind != "fmu" and controllers.get(kind).linear
         if fmus is None and kind != "fmu":
             from maglev.components import GuidewayComponent, VehicleComponent
             from .instances import ComponentInstance
