@@ -53,7 +53,7 @@ def timed_fmu_calls():
 
     def port_group(self, names):
         g = orig_pg(self, names)
-        s, gt = g._set, g._get
+        s, gt, rd = g._set, g._get, g._read
 
         def ts(v):
             t0 = time.perf_counter(); s(v); acc["t"] += time.perf_counter() - t0
@@ -61,9 +61,13 @@ def timed_fmu_calls():
         def tg():
             t0 = time.perf_counter(); r = gt(); acc["t"] += time.perf_counter() - t0
             return r
-        g._set, g._get = ts, tg
+
+        def tr():
+            t0 = time.perf_counter(); r = rd(); acc["t"] += time.perf_counter() - t0
+            return r
+        g._set, g._get, g._read = ts, tg, tr
         if g.n:
-            g.set, g.get = ts, tg
+            g.set, g.get, g.read = ts, tg, tr
         return g
 
     def do_step(self, t, h):

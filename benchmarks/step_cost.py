@@ -65,6 +65,7 @@ class Timed:
             g = orig_pg(inst, names)
             if g.n:
                 g.set, g.get = timed(g._set, "set"), timed(g._get, "get")
+                g.read = timed(g._read, "get")      # the unchecked read (PortGroup.read)
             return g
         cls.port_group = port_group
         for name in _FUNCS[1:]:

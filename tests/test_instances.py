@@ -45,3 +45,22 @@ def test_in_process_and_fmu_instances_agree_on_a_closed_gap(fmus):
         assert "magnet 1 touched the rail" in fmu.last_log         # the FMU's warning
     finally:
         fmu.terminate()
+
+
+def test_read_is_get_without_the_check_and_check_values_names_the_first_bad_row():
+    """``PortGroup.read`` gives what ``get`` gives, without its finiteness check; one
+    ``check_values`` over the rows of several groups raises the StepError ``get`` would, for
+    the first group whose row holds a NaN, an inf or a value beyond VALUE_MAX, naming its
+    instance and variable."""
+    import pytest
+    from orchestrator.cosim.instances import VALUE_MAX, StepError, check_values
+    insts = [ComponentInstance(VehicleComponent(), f"car{k + 1}") for k in range(2)]
+    groups = [i.port_group(["airgap_1", "current_2"]) for i in insts]
+    assert np.array_equal(groups[0].read(), groups[0].get())
+    rows = np.array([g.read() for g in groups])
+    check_values(groups, rows)                      # all usable: nothing
+    for bad in (np.nan, np.inf, 2 * VALUE_MAX):
+        r = rows.copy()
+        r[1, 1] = bad
+        with pytest.raises(StepError, match="car2.*current_2"):
+            check_values(groups, r)

@@ -189,3 +189,100 @@ def test_every_method_runs_either_magnet(method, magnet):
     res, m, _ = cosimulate(sc, in_process=True, method=method)
     assert res.status == "ok", res.message
     assert abs(max_gap(sc, res) / ref - 1) < 0.03
+
+
+TWO = ["guideway.girders=1", "guideway.lead_in_m=10", "guideway.lead_out_m=2", "train.cars=2"]
+
+
+def _loop_run(sets, linear=None, steps=40, h=0.004, rejects=(), calls=None, loop_tol=None):
+    """The loop method held at ``h`` for ``steps`` steps (in process), the steps of
+    ``rejects`` rolled back once first; ``linear`` overrides the system's ``ctrl_linear``;
+    ``calls`` (a list) records each controller's calls; ``loop_tol`` the re-steps' stop
+    test (``LoopCoupled.LOOP_TOL``). Returns the store's signals stacked
+    per step and the master."""
+    sc = scenario.build(config.load(None, sets))
+    system = CosimSystem(sc, None)
+    if linear is not None:
+        system.ctrl_linear = linear
+    if calls is not None:
+        for inst, group in zip(system.ctrls, system.ctrl_in):
+            _record(inst, group, calls)
+    m = make_master("loop", system, h, min_step=h, max_step=h)
+    if loop_tol is not None:
+        m.LOOP_TOL = loop_tol
+    m.initialize()
+    rows = []
+    for k in range(steps):
+        if k in rejects:
+            assert not m.try_step(k * h, h, reject=True).accepted
+        assert m.try_step(k * h, h, force=True).accepted
+        s = m.signals
+        rows.append(np.concatenate([s.position, s.airgap, s.airgap_rate, s.current, s.voltage,
+                                    s.force, s.midspan, s.motion.ravel()]))
+    return np.array(rows), m
+
+
+def _record(inst, group, calls):
+    """Log (instance name, call) in ``calls`` for the steps, state restores and input sets of
+    a controller instance (its inputs' port group ``group``)."""
+    def wrap(f, what):
+        def w(*a):
+            calls.append((inst.name, what))
+            return f(*a)
+        return w
+    inst.do_step = wrap(inst.do_step, "do_step")
+    inst.set_state = wrap(inst.set_state, "set_state")
+    group.set = wrap(group.set, "set")
+
+
+def test_two_cars_roll_back_bit_for_bit():
+    """Two cars (their loops one stacked solve): steps rejected and redone with the same size
+    give bit for bit the run that never rejected them (== after 40 steps): a rejected step
+    leaves the store as it found it (it is written only when a step is accepted) and every
+    FMU is set back."""
+    a, _ = _loop_run(TWO)
+    b, m = _loop_run(TWO, rejects=(3, 11, 12, 30))
+    assert m.n_rejected == 4
+    assert np.array_equal(a, b)
+
+
+@pytest.mark.parametrize("magnet", ["linear", "nonlinear"])
+def test_linear_controller_outputs_equal_the_read(magnet):
+    """A controller declared linear (the LQG) gives its end outputs after a re-step from its
+    probed K and F instead of a set-and-read: the same run to rounding (1e-11 of each
+    signal's peak; the two differ by the finite differences' rounding in K and F) with two
+    FMI calls fewer per controller re-step, also with the nonlinear magnet's quasi-Newton
+    re-steps (their stop test tightened, so that the cars re-step a different number of
+    times)."""
+    sets = TWO + [f"vehicle.magnet={magnet}"]
+    tol = 1e-7 if magnet == "nonlinear" else None
+    read, m_read = _loop_run(sets, linear=False, loop_tol=tol)
+    lin, m_lin = _loop_run(sets, linear=True, loop_tol=tol)
+    assert m_lin._ctrl_linear and not m_read._ctrl_linear
+    peak = np.abs(read).max(axis=0)
+    assert (np.abs(lin - read) <= 1e-11 * np.maximum(peak, 1e-300)).all()
+    assert m_lin.n_loop_iterations == m_read.n_loop_iterations
+    if magnet == "nonlinear":
+        assert m_lin.n_loop_iterations > 0
+    restep = m_lin.nc * (m_lin.n_steps + m_lin.n_rejected) + m_lin.n_loop_iterations
+    calls = lambda m: sum(i.calls for i in m.sys.instances)     # noqa: E731
+    assert calls(m_read) - calls(m_lin) == 2 * restep
+
+
+def test_a_controller_steps_only_after_its_inputs_are_set():
+    """FMI semantics with the end outputs computed (no set after a re-step): every step of a
+    controller comes after a set of its inputs since its last step or state restore."""
+    calls = []
+    _loop_run(TWO, linear=True, steps=20, rejects=(5,), calls=calls)
+    for name in ("ctrl1", "ctrl2"):
+        seen = [c for n, c in calls if n == name]
+        assert seen.count("do_step") > 20
+        fresh = False
+        for c in seen:
+            if c == "set":
+                fresh = True
+            elif c == "do_step":
+                assert fresh, seen
+                fresh = False
+            else:                               # a restored state: set again before a step
+                fresh = False

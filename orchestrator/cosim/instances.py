@@ -338,20 +338,40 @@ class StepError(SimulationError):
 class PortGroup:
     """A fixed list of Real variables of one instance, transferred in one call."""
 
-    def __init__(self, inst, names, setter, getter):
+    def __init__(self, inst, names, setter, getter, reader=None):
         self.inst = inst
         self.names = tuple(names)
         self.n = len(self.names)
         self._set, self._get = setter, getter
+        self._read = reader or getter
         if self.n:                      # the hot path: no extra frame per transfer
-            self.set, self.get = setter, getter
+            self.set, self.get, self.read = setter, getter, self._read
 
     def set(self, values):
         """Set the group's variables to ``values`` (one FMI call)."""
 
     def get(self) -> np.ndarray:
-        """The group's values (one FMI call)."""
+        """The group's values (one FMI call), checked finite (else :class:`StepError` naming
+        the variable)."""
         return np.zeros(0)
+
+    def read(self) -> np.ndarray:
+        """The group's values (one FMI call) without the finiteness check of :meth:`get`: for
+        a caller that checks the values of several groups at once (:func:`check_values`)
+        before it passes any of them on."""
+        return np.zeros(0)
+
+
+def check_values(groups, values) -> None:
+    """Raise :class:`StepError` as :meth:`PortGroup.get` would, for the first of ``groups``
+    whose row of ``values`` (one row per group, read with :meth:`PortGroup.read`) holds a
+    value that is not finite or beyond :data:`VALUE_MAX`; nothing when all are usable (one
+    check for all the rows: the largest magnitude, as the getters')."""
+    if abs(values).max() <= VALUE_MAX:
+        return
+    for g, v in zip(groups, values):
+        if not abs(v).max() <= VALUE_MAX:
+            _check_finite(g.inst.name, g.inst.t, g.names, v)
 
 
 # --------------------------------------------------------------------------------------------
@@ -567,7 +587,16 @@ class FMUInstance:
                 _check_finite(self.name, self.t, names, v)
             return v
 
-        return PortGroup(self, names, setter, getter)
+        def reader():
+            # getter without the check (PortGroup.read; the caller checks, check_values)
+            self.calls += 1
+            mark(mbuf, 0, m_get, self.t, self.calls)
+            status = c_get(comp, vr, cn, ptr)
+            if status > 1:
+                self._transfer_failed("fmi2GetReal", names, status)
+            return whole.copy()
+
+        return PortGroup(self, names, setter, getter, reader)
 
     def do_step(self, t: float, h: float):
         self.calls += 1
@@ -800,7 +829,11 @@ class ComponentInstance:
                 _check_finite(self.name, self.t, names, v)
             return v
 
-        return PortGroup(self, names, setter, getter)
+        def reader():
+            self.calls += 1
+            return c.output_vector()[out_idx]
+
+        return PortGroup(self, names, setter, getter, reader)
 
     def do_step(self, t, h):
         self.calls += 1

@@ -70,6 +70,7 @@ from maglev.components.discretisation import hermite_derivatives
 from maglev.errors import ParameterError, check_choice, gap_error
 from maglev.results import RunResult
 
+from .instances import check_values
 from .recorder import SignalStore
 
 
@@ -893,8 +894,10 @@ class LoopCoupled(Controlled):
         #: (a shipped controller declared linear, maglev.control.registry) instead of a read
         self._ctrl_linear = bool(getattr(system, "ctrl_linear", False)) and self.ctrl_stateful
         # each car's FMI calls as bound methods, resolved once
-        self._fns = [(system.car_in[k].set, system.car_out[k].get, system.cars[k].do_step,
-                      system.cars[k].set_state, system.ctrl_in[k].set, system.ctrl_out[k].get,
+        # each car's FMI calls as bound methods, resolved once; the outputs read unchecked
+        # and every car's checked at once (instances.check_values) before any is passed on
+        self._fns = [(system.car_in[k].set, system.car_out[k].read, system.cars[k].do_step,
+                      system.cars[k].set_state, system.ctrl_in[k].set, system.ctrl_out[k].read,
                       system.ctrls[k].do_step, system.ctrls[k].set_state) for k in range(nc)]
         L = system.layouts
         ki = L["ctrl_in"]
@@ -1151,6 +1154,7 @@ class LoopCoupled(Controlled):
                 car_step(t, h)
                 ys.append(car_out())
             Yg = np.array(ys)
+            check_values(S.car_out, Yg)
         else:
             # the controller cannot be rolled back: the cars first (guess), each controller
             # once with the gap slope of its car's end, then the cars' loops alone
@@ -1160,6 +1164,7 @@ class LoopCoupled(Controlled):
                 car_step(t, h)
                 ys.append(car_out())
             Yg = np.array(ys)
+            check_values(S.car_out, Yg)
             if ki_gr is not None:
                 U_c[:, ki_gr] = self._slopes_g(Yg, h, BG)
             for k in range(nc):
@@ -1172,6 +1177,7 @@ class LoopCoupled(Controlled):
             fns[k][4](X[k])
             cs.append(fns[k][5]())
         Cg = np.array(cs)
+        check_values(S.ctrl_out, Cg)
         Minv, KF = self._stacked(h, stateful, t, CU, S_vg, Yg, U_c, Cg)
         S_v, S_g = S_vg, S_gg
         Y1, C1 = Yg.copy(), Cg.copy()
@@ -1217,6 +1223,7 @@ class LoopCoupled(Controlled):
                 car_in(CU[k])
                 car_step(t, h)
                 Y1[k] = car_out()
+            check_values(S.car_out, Y1)
             self.n_state_restores += (2 if stateful else 1) * len(active)
             if KF is not None:
                 # a linear controller: its end outputs from the guess's through the probed
@@ -1233,6 +1240,7 @@ class LoopCoupled(Controlled):
                 for k in active:
                     fns[k][4](X[k])
                     C1[k] = fns[k][5]()
+                check_values(S.ctrl_out, C1)
         # the estimate: how far the lines end from the consistent end values (gap; the
         # voltage's as the current error it drives); without voltage rates the voltage's line
         # is the secant between consistent values: its shape error is the loop's, which the
