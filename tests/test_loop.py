@@ -97,17 +97,23 @@ def test_probed_jacobians_equal_finite_differences_of_the_components():
     system.terminate()
 
 
-def test_the_loop_interface_is_consistent_to_rounding_for_linear_fmus(fmus):
+def test_the_loop_interface_is_consistent_to_rounding_for_linear_fmus(fmus, monkeypatch):
     """With the linear magnet and the LQG (FMUs), the solved slopes are the Hermite-consistent
     slopes of the values the FMUs reach, to rounding: the largest residual after a car's
-    re-step is below 1e-6 of the tolerance's scale (the method is exact up to the input
-    shape), and no re-step beyond the first was needed."""
+    re-step (evaluated here, CHECK_EXACT_LOOP; a run leaves it out for a linear car and
+    controller) is below 1e-6 of the tolerance's scale (the method is exact up to the input
+    shape), and no re-step beyond the first was needed; the run without the evaluation is
+    the same, == ."""
     sc = scenario.build(config.load(None, SHORT))
+    plain, m0, _ = cosimulate(sc, fmus=fmus)
+    assert m0._loop_exact and m0.max_loop_residual == 0.0
+    monkeypatch.setattr(LoopCoupled, "CHECK_EXACT_LOOP", True)
     res, m, _ = cosimulate(sc, fmus=fmus)
     assert res.status == "ok", res.message
     assert m.name == "loop" and m.n_steps > 100
-    assert m.max_loop_residual < 1e-6
+    assert 0.0 < m.max_loop_residual < 1e-6
     assert m.n_loop_iterations == 0
+    assert np.array_equal(res.gap, plain.gap) and np.array_equal(res.voltage, plain.voltage)
 
 
 def test_order_and_error_against_the_reference():

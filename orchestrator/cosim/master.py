@@ -855,6 +855,9 @@ class LoopCoupled(Controlled):
     #: the slopes are solved again until their residual is below this fraction of the estimate's scale
     LOOP_TOL = 0.05
     MAX_LOOP_ITERATIONS = 3
+    #: evaluate the residual after the re-step also when the car and the controller are
+    #: linear (it is then rounding: a check of the method, not needed to step)
+    CHECK_EXACT_LOOP = False
     NO_ROLLBACK_SAFETY = 2.0
     STATE = Controlled.STATE + ("_impulse",)
 
@@ -893,6 +896,11 @@ class LoopCoupled(Controlled):
         #: whether a re-stepped controller's end outputs come from its probed sensitivities
         #: (a shipped controller declared linear, maglev.control.registry) instead of a read
         self._ctrl_linear = bool(getattr(system, "ctrl_linear", False)) and self.ctrl_stateful
+        #: and whether the car is linear too (the linearised magnet): then one re-step makes
+        #: the loop consistent to rounding by construction, and its residual is not evaluated
+        #: (CHECK_EXACT_LOOP: the tests evaluate it, tests/test_loop.py)
+        self._loop_exact = (self._ctrl_linear
+                            and system.sc.config["vehicle"]["magnet"] == "linear")
         # each car's FMI calls as bound methods, resolved once
         # each car's FMI calls as bound methods, resolved once; the outputs read unchecked
         # and every car's checked at once (instances.check_values) before any is passed on
@@ -1059,6 +1067,18 @@ class LoopCoupled(Controlled):
         """The Hermite-consistent gap slopes of every car (nc, 3) from its end outputs ``Y``."""
         return Y[:, self._co[0]] / h - Y[:, self._co[1]] / 6.0 + BG
 
+    def _residual_scales(self, h):
+        """The scales of the loop's residual (current, gap) at t_k, a row per car, and its
+        weights: the residual of the slopes (voltage, gap) is weighted by the current error
+        the voltage's drives (h * h / (2 L_0)) and by h for the gap's."""
+        nm, nc, rtol = self.nm, self.nc, self.rtol
+        s_res = np.concatenate([
+            (self._abs[:nm] + rtol * np.abs(self.current - self.i0)).reshape(nc, 3),
+            (self._abs[2 * nm:] + rtol * np.abs(self.airgap - self.z0)).reshape(nc, 3)], axis=1)
+        w_res = self._w_res
+        w_res[:3] = 0.5 * h / self._L0
+        return s_res, w_res
+
     def _loop_stop(self, R, h, w_res, s_res, it, resid, active):
         """The cars of ``active`` whose quasi-Newton re-steps go on after iteration ``it`` (>=
         1), and ``resid``: a car stops when its residual ``R[k]`` (slopes) is within LOOP_TOL
@@ -1110,14 +1130,6 @@ class LoopCoupled(Controlled):
         rtol = self.rtol
         gap, gapd = self._co[0], self._co[1]
         k_v, k_vr, ki_gr = self._ko_v, self._ko_vr, self._ki_gr
-        # the scales of the loop's residual (current, gap) at t_k, every magnet at once; the
-        # residual of the slopes (voltage, gap) is weighted by the current error the voltage's
-        # drives (h * h / (2 L_0)) and by h for the gap's
-        s_res = np.concatenate([
-            (self._abs[:nm] + rtol * np.abs(self.current - self.i0)).reshape(nc, 3),
-            (self._abs[2 * nm:] + rtol * np.abs(self.airgap - self.z0)).reshape(nc, 3)], axis=1)
-        w_res = self._w_res
-        w_res[:3] = 0.5 * h / self._L0
         # every car's values at t_k, (nc, 3) each: voltage, its rate, gap, its rate
         C0 = np.array(self._c)
         V0 = C0[:, k_v]
@@ -1187,11 +1199,17 @@ class LoopCoupled(Controlled):
         resid = 0.0
         active = self._cars
         y_sub = self._y_sub
+        s_res = None
+        exact = self._loop_exact and not self.CHECK_EXACT_LOOP
         for it in range(self.MAX_LOOP_ITERATIONS + 1):
+            if it and exact:
+                break               # one re-step is consistent to rounding (_loop_exact)
             R[:, :3] = self._slopes_v(C1, h, BV) - S_v
             if stateful:
                 R[:, 3:] = self._slopes_g(Y1, h, BG) - S_g
             if it:
+                if s_res is None:
+                    s_res, w_res = self._residual_scales(h)
                 active, resid = self._loop_stop(R, h, w_res, s_res, it, resid, active)
                 if not active:
                     break
