@@ -1130,12 +1130,13 @@ class LoopCoupled(Controlled):
         rtol = self.rtol
         gap, gapd = self._co[0], self._co[1]
         k_v, k_vr, ki_gr = self._ko_v, self._ko_vr, self._ki_gr
-        # every car's values at t_k, (nc, 3) each: voltage, its rate, gap, its rate
+        # every car's values at t_k, (nc, 3) each: voltage, its rate, gap, its rate (views:
+        # the store is written only when the step is accepted, after their last use)
         C0 = np.array(self._c)
         V0 = C0[:, k_v]
         VD0 = C0[:, k_vr] if vrate else self._zeros
-        G0 = self.airgap.reshape(nc, 3).copy()
-        GD0 = self.airgap_rate.reshape(nc, 3).copy()
+        G0 = self.airgap.reshape(nc, 3)
+        GD0 = self.airgap_rate.reshape(nc, 3)
         # the cars' inputs: the surface's cubic, the voltage from t_k along the slope s_v
         a = self._r_start
         CU = self._CU
