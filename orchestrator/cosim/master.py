@@ -88,7 +88,8 @@ class Master:
       are every method's;
     - :meth:`state` / :meth:`restore`: the master's own state between two steps (the signal
       store and what a step starts from, :attr:`STATE`), which the rollback of a rejected
-      step and the stability analysis both save and set back; :meth:`state_fixed` names the
+      step (``controlled``; ``loop`` writes the store only on acceptance) and the stability
+      analysis save and set back; :meth:`state_fixed` names the
       entries that are no dynamic state (the magnets' positions);
     - :meth:`release`: free what a run that stops early leaves (saved FMU states); the
       execution calls it whatever the outcome.
@@ -819,6 +820,14 @@ class LoopCoupled(Controlled):
     nonlinear magnet (or any FMU whose sensitivities change) the solve is repeated with the
     same Jacobians (quasi-Newton) until the slopes are consistent to ``LOOP_TOL`` of the
     tolerance (at most ``MAX_LOOP_ITERATIONS`` re-steps; what is left enters the estimate).
+
+    The cars are solved together: every car's guess steps, then one stacked residual and
+    solve (the cars' inverses as one ``(nc, 6, 6)`` array), the re-steps (per car, of the cars
+    still above the tolerance), the estimate and the store over all cars at once; the store
+    is written only when the step is accepted. For a controller declared linear
+    (``ControllerSpec.linear`` of :mod:`maglev.control.registry`: the LQG, the PID) the end
+    outputs after a re-step are computed by the second line above instead of read; with a
+    linear car too the re-step's residual (rounding) is not evaluated (``CHECK_EXACT_LOOP``).
 
     The guideway takes the forces along their rates at t_k and gives the surface under the
     magnets as the Hermite cubic over the step, as in gauss-seidel; the impulse that its
