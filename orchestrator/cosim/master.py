@@ -910,7 +910,6 @@ class LoopCoupled(Controlled):
         #: (CHECK_EXACT_LOOP: the tests evaluate it, tests/test_loop.py)
         self._loop_exact = (self._ctrl_linear
                             and system.sc.config["vehicle"]["magnet"] == "linear")
-        # each car's FMI calls as bound methods, resolved once
         # each car's FMI calls as bound methods, resolved once; the outputs read unchecked
         # and every car's checked at once (instances.check_values) before any is passed on
         self._fns = [(system.car_in[k].set, system.car_out[k].read, system.cars[k].do_step,
