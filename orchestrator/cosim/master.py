@@ -1136,7 +1136,7 @@ class LoopCoupled(Controlled):
         o, acc, jerk = self._guideway_step(t, h, True, self._carry)
         vrate = S.has_vrate
         rtol = self.rtol
-        gap, gapd = self._co[0], self._co[1]
+        gapd = self._co[1]
         k_v, k_vr, ki_gr = self._ko_v, self._ko_vr, self._ki_gr
         # every car's values at t_k, (nc, 3) each: voltage, its rate, gap, its rate (views:
         # the store is written only when the step is accepted, after their last use)
