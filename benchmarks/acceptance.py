@@ -1,7 +1,7 @@
 """Acceptance matrix of the error-controlled co-simulation (not a test: it prints a table).
 
 Every case is co-simulated with the FMUs at the defaults of ``run`` (no ``--step``: the
-``controlled`` method at ``[cosim] rtol`` / ``atol``) and compared with the monolithic
+``loop`` method, error-controlled at its own tolerances) and compared with the monolithic
 reference (:func:`maglev.reference.solve_reference`; for the foreign PD controller the same
 PD law as a :class:`~maglev.control.lqg.LinearController`). Bounds: max-gap error < 0.5 %, DMF
 error < 0.2 %, the same contact outcome as the reference. The references take 30-300 s each,
