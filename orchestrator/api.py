@@ -485,7 +485,7 @@ class StudyResult:
 
     def __repr__(self):
         return (f"<StudyResult {self.name}: {len(self.rows)} rows, {len(self.failed)} failed, "
-                f"{len(self.contacts)} in contact, in {self.out}>")
+                f"{len(self.contacts)} in contact, {len(self.opened)} opened, in {self.out}>")
 
     @property
     def columns(self) -> list[str]:
@@ -507,6 +507,12 @@ class StudyResult:
     def contacts(self) -> list[dict]:
         """The rows in which a magnet touched the rail (a result: status ``contact``)."""
         return [r for r in self.rows if r["status"] == "contact"]
+
+    @property
+    def opened(self) -> list[dict]:
+        """The rows in which a magnet's gap opened beyond twice the nominal gap, where the
+        linearised magnet ends (a result: status ``opened``)."""
+        return [r for r in self.rows if r["status"] == "opened"]
 
     def metrics(self) -> list[str]:
         """The aggregated metrics: the common ones and every table's plotted ones."""

@@ -208,7 +208,7 @@ STUDY_IMPORTS = {
     "workers": set(),
     "worker_signals": set(),
     "study": {"plan", "session"},
-    "report": {"cases", "calibration"},
+    "report": {"cases", "calibration", "store"},
     "criterion": set(),
     "calibration": set(),
 }

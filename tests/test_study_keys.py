@@ -371,6 +371,28 @@ def test_a_contact_only_study_exits_0_and_a_case_not_computed_exits_1(tmp_path):
     assert list(tmp.iterdir()) == []
 
 
+def test_a_gap_opened_beyond_twice_the_nominal_is_a_result_too(tmp_path):
+    """A girder of DR 300 at 200 km/h: magnet 1's gap opens beyond twice the nominal gap
+    (measured: at t = 0.649 s; the linearised magnet's range ends there). Like a contact it
+    is a result of the case (status ``opened``, its metrics up to then, exit 0, its line in
+    report.md and on stdout), not a case that could not be computed."""
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(TINY + "[study.speed]\nx_values = [200]\nseries = ["
+                   '{ label = "soft", set = { "guideway.deflection_ratio" = 300, '
+                   '"roughness.level" = "none" } }]\n')
+    out = tmp_path / "out"
+    p = study_cli("speed", cfg, "--engine", "reference", "--out", out)
+    assert p.returncode == 0, p.stdout + p.stderr
+    assert "0 failed, 1 with a gap opened beyond twice the nominal" in p.stdout, p.stdout
+    r = rows(out)
+    assert [x["status"] for x in r] == ["opened"], r
+    assert "opened beyond twice the nominal gap" in r[0]["message"]
+    assert float(r[0]["airgap_max_mm"]) > 9.0          # up to the opening: about z_0 = 10 mm
+    rep = (out / "report.md").read_text()
+    assert "1 cases (0 ok, 1 with a gap opened beyond twice the nominal, 0 failed)" in rep
+    assert "## Failed cases" not in rep and "opened beyond twice the nominal gap" in rep
+
+
 # ---------------------------------------------------------------------------- interrupt
 def test_an_interrupted_study_leaves_nothing_in_tmpdir(fmus, faulty_fmu, tmp_path):
     """SIGINT while the worker is inside a co-simulation case (its FMUs extracted): the

@@ -24,8 +24,8 @@ def add_parser(sub) -> None:
 
 
 def cmd_study(args) -> int:
-    """CLI hook of ``python -m orchestrator study NAME``; exit 0 (every case computed: ok or
-    contact), 1 if a case could not be computed (failed or error) or the results could not be
+    """CLI hook of ``python -m orchestrator study NAME``; exit 0 (every case computed: ok,
+    contact or opened), 1 if a case could not be computed (failed or error) or the results could not be
     written (a full disk), 2 bad input (refused before anything is written), 130 interrupted
     (every finished case stays on disk)."""
     from maglev import interrupt
@@ -44,14 +44,16 @@ def cmd_study(args) -> int:
         print(f"check {c['study']} / {c['series']} / x = {c['x']} / seed {c['seed']}: "
               f"max gap error {'n/a' if e1 is None else f'{100 * e1:.2f} %'}, "
               f"DMF error {'n/a' if e2 is None else f'{100 * e2:.3f} %'}")
-    bad, contact = r.failed, r.contacts
+    bad, contact, opened = r.failed, r.contacts, r.opened
     n_keys = len({c["key"] for c in r.cases})
     rate = (f"; {r.n_computed} computed in {r.compute_wall_s:.1f} s, "
             f"{60 * r.n_computed / r.compute_wall_s:.1f} cases per minute"
             if r.compute_wall_s > 0 else "")
     print(f"{len(r.rows)} rows ({n_keys} distinct cases), {len(bad)} failed"
-          f"{f', {len(contact)} ended in contact' if contact else ''}, in {r.wall_s:.1f} s{rate}")
-    for row in (bad + contact)[:10]:
+          f"{f', {len(contact)} ended in contact' if contact else ''}"
+          f"{f', {len(opened)} with a gap opened beyond twice the nominal' if opened else ''}"
+          f", in {r.wall_s:.1f} s{rate}")
+    for row in (bad + contact + opened)[:10]:
         print(f"  {row['status']}: {row['study']} / {row['series']} / x = {row['x']} / seed "
               f"{row['seed']}: {row['message']}")
     for p in r.paths:

@@ -26,6 +26,7 @@ import numpy as np
 from maglev.report import atomic_write
 
 from . import cases as S
+from .store import GAP_LIMITS, RESULTS
 
 GAP_LIMIT_MM = 4.0
 DESIGN_SPEED_KMH = 110.0
@@ -57,10 +58,11 @@ def _series(agg: list[dict], study: str, metric: str) -> dict:
 
 def _contacts(rows, study: str) -> dict:
     """{series label: [(x, max gap up to the contact [mm] or None)]} of the study's cases in
-    which a magnet touched the rail (status ``contact``)."""
+    which the gap reached a limit of the model: a magnet touched the rail (status
+    ``contact``) or its gap opened beyond twice the nominal gap (``opened``)."""
     out: dict = {}
     for r in rows or ():
-        if r.get("study") == study and r.get("status") == "contact":
+        if r.get("study") == study and r.get("status") in GAP_LIMITS:
             g = r.get("airgap_max_mm")
             out.setdefault(r["series"], []).append(
                 (float(r["x"]), None if g in (None, "") else float(g)))
@@ -682,10 +684,12 @@ def write_report(path: Path, name: str, rows, agg, found, figures, checks, seeds
     tables = tables or S.STUDIES
     n_ok = sum(r["status"] == "ok" for r in rows)
     n_contact = sum(r["status"] == "contact" for r in rows)
+    n_opened = sum(r["status"] == "opened" for r in rows)
     lines = [f"# Study `{name}`", "",
              f"{len(rows)} cases ({n_ok} ok, "
              + (f"{n_contact} ended in contact, " if n_contact else "")
-             + f"{len(rows) - n_ok - n_contact} failed)"
+             + (f"{n_opened} with a gap opened beyond twice the nominal, " if n_opened else "")
+             + f"{len(rows) - n_ok - n_contact - n_opened} failed)"
              + (f", {seeds} roughness seeds each" if seeds and seeds > 1 else "")
              + ". Each case is one co-simulation at the defaults of `python -m orchestrator run`"
              " (or the monolithic reference where the study says so); every number below is "
@@ -705,15 +709,17 @@ def write_report(path: Path, name: str, rows, agg, found, figures, checks, seeds
         lines += ["", "Where a finding is not reproduced:", ""]
         for f in why:
             lines.append(f"- {f['finding']}: {f['why']}.")
-    contact = [r for r in rows if r["status"] == "contact"]
+    contact = [r for r in rows if r["status"] in GAP_LIMITS]
     if contact:
-        lines += ["", "## Cases that ended in contact", "",
-                  "A magnet touched the rail: a result of the case (its metrics up to the "
-                  "contact are in `results.csv`), not a failure of the computation.", ""]
+        lines += ["", "## Cases that ended in contact or with the gap opened", "",
+                  "A magnet touched the rail (`contact`) or its gap opened beyond twice the "
+                  "nominal gap, where the linearised magnet ends (`opened`): a result of the "
+                  "case (its metrics up to then are in `results.csv`), not a failure of the "
+                  "computation.", ""]
         for r in contact:
             lines.append(f"- {r['study']} / {r['series']} / x = {r['x']} / seed {r['seed']} "
                          f"(`{r['key']}`): {r['message']}")
-    failed = [r for r in rows if r["status"] not in ("ok", "contact")]
+    failed = [r for r in rows if r["status"] not in RESULTS]
     if failed:
         lines += ["", "## Failed cases", ""]
         for r in failed:

@@ -20,7 +20,8 @@ Results (``--out DIR``)
     and the 95 % band (2.5 and 97.5 percentiles over the roughness realisations).
 
 A case in which a magnet touches the rail is a result of that case: status ``contact``, with
-its metrics up to the contact and the message. A case that could not be computed (an FMU
+its metrics up to the contact and the message; so is one in which a magnet's gap opens
+beyond twice the nominal gap (the linearised magnet's limit): status ``opened``. A case that could not be computed (an FMU
 error, an invalid case) is recorded with status ``failed`` (``error`` for an unexpected
 exception) and its message (:data:`STATUSES`); a failed case is not served on resume when
 ``--retry-failed`` is given (:meth:`orchestrator.studies.session.Session.done`).
@@ -56,11 +57,14 @@ def _atomic_write(path: Path, text: str) -> None:
     atomic_write(path, lambda fh: fh.write(text))
 
 
-#: the statuses of a stored case: ``ok`` and ``contact`` (a magnet touched the rail: a
-#: physical outcome of the case, with its metrics up to the contact) are results; ``failed``
-#: and ``error`` are cases that could not be computed (the study then exits 1)
-STATUSES = ("ok", "contact", "failed", "error")
-RESULTS = ("ok", "contact")
+#: the statuses of a stored case: ``ok``, ``contact`` (a magnet touched the rail) and
+#: ``opened`` (a magnet's gap opened beyond twice the nominal gap, where the linearised model
+#: ends) are results: physical outcomes of the case, with its metrics up to that moment;
+#: ``failed`` and ``error`` are cases that could not be computed (the study then exits 1)
+STATUSES = ("ok", "contact", "opened", "failed", "error")
+RESULTS = ("ok", "contact", "opened")
+#: the results in which the gap reached a limit of the model (the figures mark them)
+GAP_LIMITS = ("contact", "opened")
 
 
 def _valid_summary(s, key: str) -> bool:

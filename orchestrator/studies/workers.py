@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 from distributed.diagnostics.plugin import WorkerPlugin
 
-from maglev.errors import GapClosedError, MaglevError
+from maglev.errors import GapClosedError, GapOpenedError, MaglevError
 
 from ..fmu.keys import code_digest, note_patch
 
@@ -142,7 +142,9 @@ def run_case(case: dict, fmus_ref: dict | None) -> dict:
 
     Never raises for a case that fails. A run that ends because a magnet touched the rail
     (a :class:`~maglev.errors.GapClosedError`) is a result of the case: ``status``
-    ``contact``, with the metrics up to the contact and the ``message``. Otherwise a case that
+    ``contact``, with the metrics up to the contact and the ``message``; one whose gap opened
+    beyond twice the nominal gap (:class:`~maglev.errors.GapOpenedError`) too, ``opened``.
+    Otherwise a case that
     could not be computed has ``status`` ``failed`` (a :class:`~maglev.errors.MaglevError`:
     the run stopped, or the case is invalid) or ``error`` (anything else) and the ``message``. A case with ``patch`` (module constants,
     see :func:`_patched`) runs with them set, in process (``in_process``: the plain-Python
@@ -173,8 +175,12 @@ def run_case(case: dict, fmus_ref: dict | None) -> dict:
                                    in_process=in_process, isolate=not in_process)
             summary = cosim_summary(sc, res, m, time.perf_counter() - wall0,
                                     time.perf_counter() - t0)
-        if summary.get("status") == "failed" and isinstance(res.info.get("error"), GapClosedError):
-            summary["status"] = "contact"
+        if summary.get("status") == "failed":
+            err = res.info.get("error")
+            if isinstance(err, GapClosedError):
+                summary["status"] = "contact"
+            elif isinstance(err, GapOpenedError):
+                summary["status"] = "opened"
         if "energy" in case.get("timeseries", ()) and res.energy is not None and len(res.time):
             every = max(1, int(round(ENERGY_SAMPLE_S / max(res.time[1] - res.time[0], 1e-12)))) \
                 if len(res.time) > 1 else 1
