@@ -572,13 +572,18 @@ class FMUInstance:
             if status > 1:
                 self._transfer_failed("fmi2SetReal", names, status)
 
-        def getter():
+        def reader():
+            # the values without the finiteness check (PortGroup.read: the caller checks,
+            # check_values)
             self.calls += 1
             mark(mbuf, 0, m_get, self.t, self.calls)
             status = c_get(comp, vr, cn, ptr)
             if status > 1:
                 self._transfer_failed("fmi2GetReal", names, status)
-            v = whole.copy()
+            return whole.copy()
+
+        def getter():
+            v = reader()
             # the largest magnitude tells all values are usable (a NaN propagates to it, and
             # the comparison is then false; a dot product would be one operation less but
             # warns on overflow): two array operations, where min() and max() took twice the
@@ -586,15 +591,6 @@ class FMUInstance:
             if not abs(v).max() <= VALUE_MAX:
                 _check_finite(self.name, self.t, names, v)
             return v
-
-        def reader():
-            # getter without the check (PortGroup.read; the caller checks, check_values)
-            self.calls += 1
-            mark(mbuf, 0, m_get, self.t, self.calls)
-            status = c_get(comp, vr, cn, ptr)
-            if status > 1:
-                self._transfer_failed("fmi2GetReal", names, status)
-            return whole.copy()
 
         return PortGroup(self, names, setter, getter, reader)
 
