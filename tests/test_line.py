@@ -16,6 +16,8 @@ from maglev.components import MAX_SPANS, GuidewayComponent
 from maglev.errors import ConfigError, ParameterError
 from maglev.metrics import dmf
 
+from guideway_replay import replay_twice
+
 V = 30.0
 H = 1e-3
 
@@ -88,18 +90,7 @@ def test_restore_reproduces_the_following_steps_bit_for_bit():
             g.set_inputs(_inputs(g.t, 20.0 + V * g.t))
             g.do_step(g.t, H)
         s = g.get_state()
-        runs = []
-        for rep in range(2):
-            g.set_state(s)
-            out = []
-            for k in range(1500):
-                if k == 700:
-                    g.set_parameter("damping_ratio", 0.02)
-                g.set_inputs(_inputs(g.t, 20.0 + V * g.t))
-                out.append(g.output_vector().copy())
-                g.do_step(g.t, H)
-            out.append(g.output_vector().copy())
-            runs.append(np.array(out))
+        runs = replay_twice(g, s, 1500, H, lambda t: _inputs(t, 20.0 + V * t), change_at=700)
         assert np.abs(runs[0][:, 24:32]).max() > 0.0
         np.testing.assert_array_equal(runs[0], runs[1])
         g.set_state(s)

@@ -25,6 +25,8 @@ from maglev.girder_table import decode, encode, girders_of_config
 from maglev.modes import girder_modes
 from maglev.parameters import GirderParams
 
+from guideway_replay import replay_twice
+
 GROUPS = """
 [[guideway.groups]]
 count = 2
@@ -218,17 +220,8 @@ def test_restore_of_a_mixed_line_repeats_bit_for_bit():
         g.set_inputs(_inputs(g.t, 5.0 + 30.0 * g.t))
         g.do_step(g.t, 1e-3)
     s = g.get_state()
-    runs = []
-    for rep in range(2):
-        g.set_state(s)
-        out = []
-        for k in range(1500):
-            if k == 500:
-                g.set_parameter("damping_ratio", 0.02)      # every girder's
-            g.set_inputs(_inputs(g.t, 5.0 + 30.0 * g.t))
-            out.append(g.output_vector().copy())
-            g.do_step(g.t, 1e-3)
-        runs.append(np.array(out))
+    # the damping ratio changed at step 500: every girder's
+    runs = replay_twice(g, s, 1500, 1e-3, lambda t: _inputs(t, 5.0 + 30.0 * t), change_at=500)
     np.testing.assert_array_equal(runs[0], runs[1])
 
 
